@@ -1,0 +1,116 @@
+"""Env steps per second of QuadrotorObstacle-v0 against a bare PyBullet loop (the floor).
+
+Both run in this process, pinned to one core, interleaved over several rounds (best round
+counts, as these machines are noisy):
+
+- env: ``QuadrotorObstacleEnv`` at 30 Hz control / 240 Hz physics, 40-beam laser, uniformly
+  random actions, resets included;
+- floor: the same world (ground, cylinder, vehicle) stepped by a plain loop doing what any
+  rotor-level env must do per control step: 8 x (4 rotor forces + 1 torque + stepSimulation),
+  read the base state, and one 40-ray ``rayTestBatch``; it replays the env run's actions and
+  resets, so the physics does the same work.
+
+It also times ``reset()`` (moving the body, never rebuilding the world).
+
+    python benchmarks/env_step.py [--steps 20000] [--rounds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+import pybullet as pb
+
+from quadrotor_gym import QuadrotorObstacleEnv
+
+
+def env_steps_per_second(
+    env: QuadrotorObstacleEnv, actions: np.ndarray
+) -> tuple[float, list[int]]:
+    """Steps/s over ``actions`` (n, 4), resetting whenever an episode ends; and the reset steps."""
+    env.reset(seed=0)
+    resets = []
+    start = time.perf_counter()
+    for i, action in enumerate(actions):
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+            resets.append(i)
+    return len(actions) / (time.perf_counter() - start), resets
+
+
+def floor_steps_per_second(
+    env: QuadrotorObstacleEnv, actions: np.ndarray, resets: list[int]
+) -> float:
+    """Steps/s of a bare PyBullet loop on the env's own world (client, bodies, rays).
+
+    It applies the same rotor forces as the env run and moves the body back to the start at
+    the same steps, so the physics does the same work; rays are cast from a fixed pose.
+    """
+    env.reset(seed=0)
+    cid, drone = env._client, env._drone
+    thrusts = env.dynamics.thrusts(actions).tolist()
+    yaw_mixer = env.params.mixer[2]
+    torques = [[0.0, 0.0, float(yaw_mixer @ t)] for t in thrusts]
+    rotors = [list(r) for r in env.params.rotor_positions]
+    home = [0.0, 0.0, env.cruise_altitude]
+    angles = env.laser_angles
+    starts = [home] * len(angles)
+    ends = (np.array(home) + env.laser_range * np.stack(
+        [np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)).tolist()
+    reset_at = set(resets)
+    start = time.perf_counter()
+    for i, (thrust, torque) in enumerate(zip(thrusts, torques, strict=True)):
+        forces = [[0.0, 0.0, t] for t in thrust]
+        for _ in range(env.dynamics.substeps):
+            for force, r in zip(forces, rotors, strict=True):
+                pb.applyExternalForce(drone, -1, force, r, pb.LINK_FRAME, physicsClientId=cid)
+            pb.applyExternalTorque(drone, -1, torque, pb.LINK_FRAME, physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+        pb.getBasePositionAndOrientation(drone, physicsClientId=cid)
+        pb.getBaseVelocity(drone, physicsClientId=cid)
+        pb.rayTestBatch(starts, ends, physicsClientId=cid)
+        if i in reset_at:
+            pb.resetBasePositionAndOrientation(drone, home, [0, 0, 0, 1], physicsClientId=cid)
+            pb.resetBaseVelocity(drone, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+    return len(actions) / (time.perf_counter() - start)
+
+
+def reset_milliseconds(env: QuadrotorObstacleEnv, n: int = 2000) -> float:
+    start = time.perf_counter()
+    for i in range(n):
+        env.reset(seed=i)
+    return (time.perf_counter() - start) / n * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20000, help="control steps per round")
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+
+    env = QuadrotorObstacleEnv()
+    actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 4)).astype(np.float32)
+    env_best, floor_best, resets = 0.0, 0.0, []
+    for _ in range(args.rounds):
+        rate, resets = env_steps_per_second(env, actions)
+        env_best = max(env_best, rate)
+        floor_best = max(floor_best, floor_steps_per_second(env, actions, resets))
+    reset_ms = min(reset_milliseconds(env) for _ in range(args.rounds))
+    env.close()
+
+    print(f"QuadrotorObstacle-v0 (30 Hz control, 240 Hz physics, 40 beams, one core), "
+          f"best of {args.rounds} rounds of {args.steps} steps")
+    print(f"  env   : {env_best:8.0f} steps/s  ({len(resets)} resets per round)")
+    print(f"  floor : {floor_best:8.0f} steps/s  (bare PyBullet loop, same substeps and rays)")
+    print(f"  ratio : {floor_best / env_best:8.2f}x  floor/env (target <= 1.5)")
+    print(f"  reset : {reset_ms:8.3f} ms     (target < 2)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,22 @@
+"""Gymnasium environments for quadrotor obstacle avoidance on PyBullet.
+
+Importing this package registers ``QuadrotorObstacle-v0``; ``gym.make(
+"quadrotor_gym:QuadrotorObstacle-v0")`` imports it on demand.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from quadrotor_gym.dynamics import QuadrotorDynamics
+from quadrotor_gym.obstacle_env import QuadrotorObstacleEnv
+from quadrotor_gym.params import IRIS, QuadrotorParams
+
+__all__ = ["IRIS", "QuadrotorDynamics", "QuadrotorObstacleEnv", "QuadrotorParams"]
+
+MAX_EPISODE_STEPS = 300
+
+if "QuadrotorObstacle-v0" not in registry:
+    register(
+        id="QuadrotorObstacle-v0",
+        entry_point="quadrotor_gym.obstacle_env:QuadrotorObstacleEnv",
+        max_episode_steps=MAX_EPISODE_STEPS,
+    )

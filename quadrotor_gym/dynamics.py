@@ -1,0 +1,289 @@
+"""Analytic rigid-body model of the quadrotor, with exact Jacobians.
+
+State (12,), the convention shared by the environment (``info["state"]``), the model and `gps`:
+
+    ====  ==========================================  =======
+    idx   quantity                                    unit
+    ====  ==========================================  =======
+    0-2   position x, y, z (world; z up)              m
+    3-5   roll, pitch, yaw (ZYX Euler angles)         rad
+    6-8   linear velocity (world frame)               m/s
+    9-11  angular velocity p, q, r (body frame)       rad/s
+    ====  ==========================================  =======
+
+Action (4,): one entry per rotor in [-1, 1]; rotor thrust ``T_i = (a_i + 1) / 2 * T_max``
+(out-of-range values are clipped, as in the environment).
+
+One control step integrates ``substeps`` physics steps of length ``h`` with the actions held
+(zero-order hold), using the same semi-implicit Euler scheme as Bullet: velocities are updated
+from the forces at the current state, then positions and angles from the new velocities::
+
+    v+ = v + h (R(eul) e3 sum(T) / m - g e3)
+    w+ = w + h I^-1 (M T - w x I w)
+    p+ = p + h v+
+    eul+ = eul + h E(eul) w+
+
+with ``M`` the rotor mixer and ``E`` the body-rate to Euler-rate map. Bullet integrates the
+orientation with the exact exponential map instead of Euler rates; the difference is
+O(h^2 |w|^2) per physics step (about 1e-5 rad at 1 rad/s), far below the model's tolerance
+against the simulator. There is no aerodynamic drag in either: the environment switches off
+PyBullet's default damping.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from quadrotor_gym.params import IRIS, QuadrotorParams
+
+STATE_DIM = 12
+ACTION_DIM = 4
+
+
+def rotation_matrix(euler: np.ndarray) -> np.ndarray:
+    """Body-to-world rotation matrices ``Rz(yaw) Ry(pitch) Rx(roll)``.
+
+    Args:
+        euler: (..., 3) roll, pitch, yaw in radians.
+
+    Returns:
+        (..., 3, 3) rotation matrices.
+    """
+    euler = np.asarray(euler, dtype=float)
+    cr, cp, cy = np.cos(euler[..., 0]), np.cos(euler[..., 1]), np.cos(euler[..., 2])
+    sr, sp, sy = np.sin(euler[..., 0]), np.sin(euler[..., 1]), np.sin(euler[..., 2])
+    rows = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def euler_from_quaternion(quaternion: np.ndarray) -> np.ndarray:
+    """ZYX Euler angles (roll, pitch, yaw) from quaternions in PyBullet order (x, y, z, w).
+
+    Args:
+        quaternion: (..., 4) unit quaternions.
+
+    Returns:
+        (..., 3) roll, pitch, yaw in radians; pitch in [-pi/2, pi/2].
+    """
+    q = np.asarray(quaternion, dtype=float)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def quaternion_from_euler(euler: np.ndarray) -> np.ndarray:
+    """Quaternions (x, y, z, w) of ZYX Euler angles, the inverse of `euler_from_quaternion`.
+
+    Args:
+        euler: (..., 3) roll, pitch, yaw in radians.
+
+    Returns:
+        (..., 4) unit quaternions in PyBullet order.
+    """
+    half = 0.5 * np.asarray(euler, dtype=float)
+    cr, cp, cy = np.cos(half[..., 0]), np.cos(half[..., 1]), np.cos(half[..., 2])
+    sr, sp, sy = np.sin(half[..., 0]), np.sin(half[..., 1]), np.sin(half[..., 2])
+    return np.stack(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ],
+        axis=-1,
+    )
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(..., 3) vectors to (..., 3, 3) cross-product matrices."""
+    zero = np.zeros_like(v[..., 0])
+    return np.stack(
+        [
+            np.stack([zero, -v[..., 2], v[..., 1]], axis=-1),
+            np.stack([v[..., 2], zero, -v[..., 0]], axis=-1),
+            np.stack([-v[..., 1], v[..., 0], zero], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+class QuadrotorDynamics:
+    """Discrete-time quadrotor model ``x_{t+1} = f(x_t, u_t)`` over one control period.
+
+    Implements the `gps` dynamics protocol: ``state_dim``, ``action_dim``, ``dt``,
+    ``step(x, u)`` and ``linearize(x, u)``, batched over any leading dimensions.
+
+    Args:
+        params: vehicle parameters.
+        physics_dt: physics step in seconds (the simulator's fixed time step).
+        substeps: physics steps per control step; ``dt = physics_dt * substeps``.
+    """
+
+    state_dim = STATE_DIM
+    action_dim = ACTION_DIM
+
+    def __init__(
+        self, params: QuadrotorParams = IRIS, physics_dt: float = 1.0 / 240.0, substeps: int = 8
+    ) -> None:
+        if physics_dt <= 0 or substeps < 1:
+            raise ValueError(f"need physics_dt > 0 and substeps >= 1, got {physics_dt}, {substeps}")
+        self.params = params
+        self.physics_dt = float(physics_dt)
+        self.substeps = int(substeps)
+        self.dt = self.physics_dt * self.substeps
+        self._inertia = np.asarray(params.inertia, dtype=float)
+        self._mixer = params.mixer
+        self._half_max_thrust = 0.5 * params.max_thrust
+
+    @property
+    def hover_action(self) -> np.ndarray:
+        """(4,) action whose thrusts balance gravity."""
+        level = 2.0 * self.params.hover_thrust / self.params.max_thrust - 1.0
+        return np.full(ACTION_DIM, level)
+
+    def thrusts(self, u: np.ndarray) -> np.ndarray:
+        """Rotor thrusts in newtons, (..., 4), of actions (..., 4) (clipped to [-1, 1])."""
+        return (np.clip(u, -1.0, 1.0) + 1.0) * self._half_max_thrust
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """States (..., 12) one control period after states (..., 12) under actions (..., 4)."""
+        x, u = self._check(x, u)
+        thrust = self.thrusts(u)
+        for _ in range(self.substeps):
+            x = self._substep(x, thrust)
+        return x
+
+    def linearize(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Exact Jacobians of `step`: ``A = df/dx`` (..., 12, 12) and ``B = df/du`` (..., 12, 4).
+
+        Clipped action components (|u_i| > 1) have zero columns in ``B``.
+        """
+        x, u = self._check(x, u)
+        thrust = self.thrusts(u)
+        dthrust_du = np.where(np.abs(u) < 1.0, self._half_max_thrust, 0.0)  # (..., 4)
+        batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x = np.broadcast_to(x, (*batch, STATE_DIM))
+        A = np.broadcast_to(np.eye(STATE_DIM), (*batch, STATE_DIM, STATE_DIM)).copy()
+        B = np.zeros((*batch, STATE_DIM, ACTION_DIM))
+        for _ in range(self.substeps):
+            Jx, Jt, x = self._substep_jacobian(x, thrust)
+            A = Jx @ A
+            B = Jx @ B + Jt * dthrust_du[..., None, :]
+        return A, B
+
+    # -- internals -----------------------------------------------------------------------
+
+    def _check(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        if x.shape[-1:] != (STATE_DIM,) or u.shape[-1:] != (ACTION_DIM,):
+            raise ValueError(
+                f"expected states (..., {STATE_DIM}) and actions (..., {ACTION_DIM}), "
+                f"got {x.shape} and {u.shape}"
+            )
+        return x, u
+
+    def _accelerations(self, x: np.ndarray, thrust: np.ndarray):
+        """Linear acceleration (world) and angular acceleration (body), each (..., 3)."""
+        euler, omega = x[..., 3:6], x[..., 9:12]
+        R = rotation_matrix(euler)
+        total = thrust.sum(axis=-1)
+        acc = R[..., :, 2] * (total / self.params.mass)[..., None]
+        acc = acc - np.array([0.0, 0.0, self.params.gravity])
+        torque = thrust @ self._mixer.T
+        gyro = np.cross(omega, omega * self._inertia)
+        return acc, (torque - gyro) / self._inertia, R
+
+    @staticmethod
+    def _euler_rates(euler: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """Euler-angle rates (..., 3) of body rates ``omega`` (..., 3): ``E(euler) omega``."""
+        sr, cr = np.sin(euler[..., 0]), np.cos(euler[..., 0])
+        cp, tp = np.cos(euler[..., 1]), np.tan(euler[..., 1])
+        a = sr * omega[..., 1] + cr * omega[..., 2]
+        return np.stack(
+            [omega[..., 0] + tp * a, cr * omega[..., 1] - sr * omega[..., 2], a / cp], axis=-1
+        )
+
+    def _substep(self, x: np.ndarray, thrust: np.ndarray) -> np.ndarray:
+        h = self.physics_dt
+        acc, alpha, _ = self._accelerations(x, thrust)
+        v = x[..., 6:9] + h * acc
+        omega = x[..., 9:12] + h * alpha
+        p = x[..., 0:3] + h * v
+        euler = x[..., 3:6] + h * self._euler_rates(x[..., 3:6], omega)
+        return np.concatenate([p, euler, v, omega], axis=-1)
+
+    def _substep_jacobian(self, x: np.ndarray, thrust: np.ndarray):
+        """One physics step: its state Jacobian (..., 12, 12), thrust Jacobian (..., 12, 4),
+        and the next state (..., 12)."""
+        h, m = self.physics_dt, self.params.mass
+        J = self._inertia
+        acc, alpha, R = self._accelerations(x, thrust)
+        v = x[..., 6:9] + h * acc
+        omega_old = x[..., 9:12]
+        omega = omega_old + h * alpha
+        euler = x[..., 3:6]
+        p = x[..., 0:3] + h * v
+        euler_next = euler + h * self._euler_rates(euler, omega)
+
+        batch = x.shape[:-1]
+        sr, cr = np.sin(euler[..., 0]), np.cos(euler[..., 0])
+        sp, cp = np.sin(euler[..., 1]), np.cos(euler[..., 1])
+        sy, cy = np.sin(euler[..., 2]), np.cos(euler[..., 2])
+        total = thrust.sum(axis=-1)
+
+        # d(acc)/d(euler): derivative of the thrust axis R e3 times total thrust / m.
+        dz_droll = np.stack([-cy * sp * sr + sy * cr, -sy * sp * sr - cy * cr, -cp * sr], -1)
+        dz_dpitch = np.stack([cy * cp * cr, sy * cp * cr, -sp * cr], -1)
+        dz_dyaw = np.stack([-sy * sp * cr + cy * sr, cy * sp * cr + sy * sr, np.zeros(batch)], -1)
+        dacc_deuler = np.stack([dz_droll, dz_dpitch, dz_dyaw], axis=-1) * (total / m)[
+            ..., None, None
+        ]
+        # d(alpha)/d(omega) = -I^-1 ([w]x I - [I w]x).
+        dalpha_domega = -(_skew(omega_old) * J - _skew(omega_old * J)) / J[:, None]
+        # d(E(euler) w)/d(euler) at the new body rate w.
+        a = sr * omega[..., 1] + cr * omega[..., 2]
+        b = cr * omega[..., 1] - sr * omega[..., 2]
+        zero = np.zeros(batch)
+        dE = np.stack(
+            [
+                np.stack([sp / cp * b, a / cp**2, zero], -1),
+                np.stack([-a, zero, zero], -1),
+                np.stack([b / cp, a * sp / cp**2, zero], -1),
+            ],
+            axis=-2,
+        )
+        E = np.stack(
+            [
+                np.stack([np.ones(batch), sr * sp / cp, cr * sp / cp], -1),
+                np.stack([zero, cr, -sr], -1),
+                np.stack([zero, sr / cp, cr / cp], -1),
+            ],
+            axis=-2,
+        )
+        eye3 = np.eye(3)
+        domega_domega = eye3 + h * dalpha_domega
+        Jx = np.zeros((*batch, STATE_DIM, STATE_DIM))
+        Jx[..., 0:3, 0:3] = eye3
+        Jx[..., 0:3, 3:6] = h * h * dacc_deuler
+        Jx[..., 0:3, 6:9] = h * eye3
+        Jx[..., 3:6, 3:6] = eye3 + h * dE
+        Jx[..., 3:6, 9:12] = h * E @ domega_domega
+        Jx[..., 6:9, 3:6] = h * dacc_deuler
+        Jx[..., 6:9, 6:9] = eye3
+        Jx[..., 9:12, 9:12] = domega_domega
+
+        dacc_dthrust = np.broadcast_to(R[..., :, 2:3] / m, (*batch, 3, ACTION_DIM))
+        dalpha_dthrust = self._mixer / J[:, None]
+        Jt = np.zeros((*batch, STATE_DIM, ACTION_DIM))
+        Jt[..., 0:3, :] = h * h * dacc_dthrust
+        Jt[..., 3:6, :] = h * h * E @ dalpha_dthrust
+        Jt[..., 6:9, :] = h * dacc_dthrust
+        Jt[..., 9:12, :] = h * dalpha_dthrust
+        return Jx, Jt, np.concatenate([p, euler_next, v, omega], axis=-1)

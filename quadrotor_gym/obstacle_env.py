@@ -1,0 +1,470 @@
+"""Quadrotor obstacle avoidance on PyBullet: fly past a tall cylinder seen by a planar laser."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+import pybullet as pb
+from gymnasium import spaces
+
+from quadrotor_gym.dynamics import STATE_DIM, QuadrotorDynamics
+from quadrotor_gym.params import IRIS, QuadrotorParams
+
+PHYSICS_HZ = 240
+# Collision filter groups: laser rays test the world group only, never the vehicle itself.
+_WORLD_GROUP, _VEHICLE_GROUP = 0b01, 0b10
+OBSTACLE_HEIGHT = 8.0  # m: well above max_altitude, so the cylinder cannot be overflown
+
+
+class QuadrotorObstacleEnv(gym.Env):
+    """A quadrotor flies along +x past vertical cylinders, sensing them with a planar laser.
+
+    ## Description
+    A rigid-body quadrotor (default: the 3DR Iris, see `quadrotor_gym.params`) is simulated by
+    PyBullet in DIRECT mode at 240 Hz. It starts near ``x = 0`` at cruise altitude and must reach
+    the goal line ``x = goal_x`` behind one tall cylinder (the paper's scene; count, radius and
+    distance configurable). The laser cannot see past the cylinder, so from straight in front of
+    it passing left and passing right are equally good: the optimal behaviour is two-modal.
+
+    Each rotor's thrust is applied at its rotor position and the rotors' drag torque at the
+    body, re-applied at every physics step; actions are held between control steps (zero-order
+    hold, ``control_hz`` = 30 by default, i.e. 8 physics steps). PyBullet's default damping is
+    switched off; there is no aerodynamic drag. `dynamics` is the matching analytic model.
+
+    ## Action Space
+    ``Box(-1, 1, (4,), float32)``, one entry per rotor (rotor order in `quadrotor_gym.params`).
+    Rotor thrust ``T_i = (a_i + 1) / 2 * T_max`` with ``T_max`` = 7.07 N for the Iris; hover is
+    ``a_i`` = 0.041. Out-of-range entries are clipped; NaN/inf or a wrong shape raises
+    ``ValueError``.
+
+    ## Observation Space
+    ``Box(float32)``. With ``obs_mode="full"`` (default), 50 entries:
+
+    | index   | observation                                        | range      | unit  |
+    |---------|----------------------------------------------------|------------|-------|
+    | 0-39    | laser distances / ``laser_range`` (1 = no hit)     | [0, 1]     | -     |
+    | 40-42   | roll, pitch, yaw (ZYX Euler)                       | [-pi, pi]  | rad   |
+    | 43-45   | linear velocity in the body frame                  | [-20, 20]  | m/s   |
+    | 46-48   | angular velocity in the body frame                 | [-40, 40]  | rad/s |
+    | 49      | altitude z                                         | [0, 10]    | m     |
+
+    There is no absolute horizontal position. With ``obs_mode="laser"``, only entries 0-39 (the
+    paper's observation). Beam ``i`` points at ``laser_angles[i]`` (radians from the heading,
+    counter-clockwise positive) in the horizontal plane through the vehicle's centre.
+
+    ## Rewards
+    Per step: forward progress ``x_{t+1} - x_t`` (m), minus ``control_cost * |a - a_hover|^2``,
+    minus ``tilt_cost * tilt^2`` (tilt: angle of the body z axis from vertical, rad), minus
+    ``crash_penalty`` on the step that crashes.
+
+    ## Starting State
+    ``x = 0``, ``y ~ U(-start_offset, start_offset)``, ``z = cruise_altitude``, level, yaw 0,
+    each world velocity component ``~ U(-start_velocity, start_velocity)``, no rotation. An exact
+    12-dim state (`quadrotor_gym.dynamics` convention) can be set with
+    ``reset(options={"initial_state": x0})``.
+
+    ## Episode End
+    Terminated on a crash (``info["crash_reason"]``: ``"obstacle"`` contact with a cylinder,
+    ``"ground"``, ``"altitude"`` above ``max_altitude``, ``"out_of_bounds"`` beyond
+    ``lateral_bound`` or behind ``x = -2``, ``"flip"`` tilt above ``max_tilt``) or on crossing
+    the goal line (``info["success"]``). Truncated only by the time limit of the registered env
+    (300 steps, 10 s).
+
+    ## Info
+    ``position`` (3,), ``quaternion`` (x, y, z, w), ``velocity`` (world, 3), ``angular_velocity``
+    (body, 3), ``state`` (12,), ``laser`` (raw distances in m), ``crashed``, ``crash_reason``,
+    ``success``, ``side`` (``"left"`` for +y, ``"right"`` for -y, fixed when the vehicle passes
+    the first cylinder's x, else None).
+
+    Args:
+        render_mode: None, ``"rgb_array"`` (offscreen TinyRenderer) or ``"human"`` (GUI).
+        obs_mode: ``"full"`` or ``"laser"``.
+        control_hz: control rate in Hz; must divide 240.
+        n_beams: number of laser beams.
+        laser_fov: laser field of view in rad, centred on the heading.
+        laser_range: laser range in m.
+        n_obstacles: number of cylinders, in a row along +x at y = 0.
+        obstacle_distance: x of the first cylinder's axis, m.
+        obstacle_radius: cylinder radius, m.
+        obstacle_spacing: distance between consecutive cylinders, m.
+        obstacles: explicit ``(x, y, radius)`` per cylinder; overrides the four above.
+        goal_x: x of the goal line; default 3.5 m past the last cylinder.
+        cruise_altitude: starting altitude, m.
+        start_offset: half-width of the uniform lateral start offset, m.
+        start_velocity: half-width of the uniform start velocity per axis, m/s.
+        max_altitude: altitude bound, m.
+        lateral_bound: |y| bound, m.
+        max_tilt: tilt bound, rad.
+        control_cost, tilt_cost, crash_penalty: reward weights.
+        camera: ``"chase"`` (behind the vehicle) or ``"top"`` (over the course) for rgb_array.
+        render_size: (width, height) of rgb_array frames in pixels.
+        params: vehicle parameters.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        obs_mode: str = "full",
+        control_hz: int = 30,
+        n_beams: int = 40,
+        laser_fov: float = math.pi,
+        laser_range: float = 5.0,
+        n_obstacles: int = 1,
+        obstacle_distance: float = 3.5,
+        obstacle_radius: float = 0.5,
+        obstacle_spacing: float = 3.0,
+        obstacles: Sequence[Sequence[float]] | None = None,
+        goal_x: float | None = None,
+        cruise_altitude: float = 1.5,
+        start_offset: float = 0.3,
+        start_velocity: float = 0.2,
+        max_altitude: float = 3.0,
+        lateral_bound: float = 3.0,
+        max_tilt: float = 1.0,
+        control_cost: float = 0.005,
+        tilt_cost: float = 0.05,
+        crash_penalty: float = 10.0,
+        camera: str = "chase",
+        render_size: tuple[int, int] = (320, 240),
+        params: QuadrotorParams = IRIS,
+    ) -> None:
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"unknown render_mode {render_mode!r}")
+        if obs_mode not in ("full", "laser"):
+            raise ValueError(f"unknown obs_mode {obs_mode!r}: expected 'full' or 'laser'")
+        if camera not in ("chase", "top"):
+            raise ValueError(f"unknown camera {camera!r}: expected 'chase' or 'top'")
+        if control_hz <= 0 or PHYSICS_HZ % control_hz:
+            raise ValueError(f"control_hz must divide {PHYSICS_HZ}, got {control_hz}")
+        if n_beams < 1 or laser_range <= 0 or not 0 < laser_fov <= 2 * np.pi:
+            raise ValueError("need n_beams >= 1, laser_range > 0 and 0 < laser_fov <= 2 pi")
+        if obstacles is None:
+            if n_obstacles < 0:
+                raise ValueError(f"n_obstacles must be >= 0, got {n_obstacles}")
+            obstacles = [
+                (obstacle_distance + i * obstacle_spacing, 0.0, obstacle_radius)
+                for i in range(n_obstacles)
+            ]
+        obstacle_array = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        if not np.all(np.isfinite(obstacle_array)) or np.any(obstacle_array[:, 2] <= 0):
+            raise ValueError(f"obstacles must be finite (x, y, radius > 0), got {obstacles}")
+        self.obstacles: list[tuple[float, float, float]] = [
+            tuple(map(float, o)) for o in obstacle_array[np.argsort(obstacle_array[:, 0])]
+        ]
+
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": control_hz}
+        self.obs_mode = obs_mode
+        self.params = params
+        self.control_hz = control_hz
+        self.dynamics = QuadrotorDynamics(params, 1.0 / PHYSICS_HZ, PHYSICS_HZ // control_hz)
+        self.laser_range = float(laser_range)
+        if laser_fov >= 2 * np.pi:  # full circle: do not cast the same beam twice
+            self.laser_angles = np.linspace(-np.pi, np.pi, n_beams, endpoint=False)
+        else:
+            self.laser_angles = np.linspace(-laser_fov / 2, laser_fov / 2, n_beams)
+        self.goal_x = (
+            float(goal_x)
+            if goal_x is not None
+            else (self.obstacles[-1][0] if self.obstacles else 0.0) + 3.5
+        )
+        self.cruise_altitude = cruise_altitude
+        self.start_offset = start_offset
+        self.start_velocity = start_velocity
+        self.max_altitude = max_altitude
+        self.lateral_bound = lateral_bound
+        self.max_tilt = max_tilt
+        self.control_cost = control_cost
+        self.tilt_cost = tilt_cost
+        self.crash_penalty = crash_penalty
+        self.camera = camera
+        self.render_size = tuple(render_size)
+
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
+        laser_low, laser_high = np.zeros(n_beams), np.ones(n_beams)
+        if obs_mode == "full":
+            proprio_high = np.array([np.pi] * 3 + [20.0] * 3 + [40.0] * 3 + [10.0])
+            proprio_low = -proprio_high
+            proprio_low[-1] = 0.0
+            laser_low = np.concatenate([laser_low, proprio_low])
+            laser_high = np.concatenate([laser_high, proprio_high])
+        self.observation_space = spaces.Box(
+            laser_low.astype(np.float32), laser_high.astype(np.float32), dtype=np.float32
+        )
+        self._proprio_bounds = (
+            self.observation_space.low[n_beams:].tolist(),
+            self.observation_space.high[n_beams:].tolist(),
+        )
+
+        self._hover_level = float(self.dynamics.hover_action[0])
+        self._half_max_thrust = 0.5 * params.max_thrust
+        self._beam_directions = list(
+            zip(np.cos(self.laser_angles).tolist(), np.sin(self.laser_angles).tolist(), strict=True)
+        )
+        self._client = -1
+        self._build_world()
+
+    # -- world ---------------------------------------------------------------------------
+
+    def _build_world(self) -> None:
+        mode = pb.GUI if self.render_mode == "human" else pb.DIRECT
+        self._client = pb.connect(mode)
+        if self._client < 0:
+            raise RuntimeError("cannot connect to PyBullet (render_mode='human' needs a display)")
+        cid = self._client
+        pb.setGravity(0, 0, -self.params.gravity, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=1.0 / PHYSICS_HZ,
+            numSubSteps=0,
+            deterministicOverlappingPairs=1,
+            physicsClientId=cid,
+        )
+        ground_shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
+        ground_visual = pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=[30, 30, 0.01], rgbaColor=[0.85, 0.85, 0.8, 1],
+            physicsClientId=cid,
+        )
+        self._ground = pb.createMultiBody(
+            0, ground_shape, ground_visual, basePosition=[0, 0, 0], physicsClientId=cid
+        )
+        self._obstacle_ids = []
+        for x, y, radius in self.obstacles:
+            shape = pb.createCollisionShape(
+                pb.GEOM_CYLINDER, radius=radius, height=OBSTACLE_HEIGHT, physicsClientId=cid
+            )
+            visual = pb.createVisualShape(
+                pb.GEOM_CYLINDER, radius=radius, length=OBSTACLE_HEIGHT,
+                rgbaColor=[0.8, 0.3, 0.2, 1], physicsClientId=cid,
+            )
+            self._obstacle_ids.append(
+                pb.createMultiBody(
+                    0, shape, visual, basePosition=[x, y, OBSTACLE_HEIGHT / 2], physicsClientId=cid
+                )
+            )
+        p = self.params
+        body_shape = pb.createCollisionShape(
+            pb.GEOM_CYLINDER, radius=p.collision_radius, height=p.collision_height,
+            physicsClientId=cid,
+        )
+        body_visual = pb.createVisualShape(
+            pb.GEOM_CYLINDER, radius=p.collision_radius, length=p.collision_height,
+            rgbaColor=[0.2, 0.3, 0.8, 1], physicsClientId=cid,
+        )
+        self._drone = pb.createMultiBody(
+            p.mass, body_shape, body_visual, basePosition=[0, 0, self.cruise_altitude],
+            physicsClientId=cid,
+        )
+        pb.setCollisionFilterGroupMask(self._drone, -1, _VEHICLE_GROUP, -1, physicsClientId=cid)
+        pb.changeDynamics(
+            self._drone, -1, localInertiaDiagonal=list(p.inertia), linearDamping=0.0,
+            angularDamping=0.0, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
+            physicsClientId=cid,
+        )
+        self._rotor_positions = [list(r) for r in p.rotor_positions]
+        self._yaw_mixer = p.mixer[2].tolist()
+
+    # -- gymnasium API -------------------------------------------------------------------
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = set(options) - {"initial_state"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}: expected 'initial_state'")
+        if "initial_state" in options:
+            state = np.asarray(options["initial_state"], dtype=float)
+            if state.shape != (STATE_DIM,) or not np.all(np.isfinite(state)):
+                raise ValueError(
+                    f"initial_state must be a finite array of shape ({STATE_DIM},), "
+                    f"got shape {state.shape}"
+                )
+        else:
+            state = np.zeros(STATE_DIM)
+            offset, velocity = self.start_offset, self.start_velocity
+            draw = self.np_random.uniform([-offset, *[-velocity] * 3], [offset, *[velocity] * 3])
+            state[1], state[6:9] = draw[0], draw[1:]
+            state[2] = self.cruise_altitude
+        quaternion = pb.getQuaternionFromEuler(state[3:6].tolist())
+        rotation = np.array(pb.getMatrixFromQuaternion(quaternion)).reshape(3, 3)
+        cid = self._client
+        pb.resetBasePositionAndOrientation(
+            self._drone, state[0:3].tolist(), quaternion, physicsClientId=cid
+        )
+        pb.resetBaseVelocity(
+            self._drone, state[6:9].tolist(), (rotation @ state[9:12]).tolist(),
+            physicsClientId=cid,
+        )
+        self._side = None
+        self._read_state()
+        obs, info = self._observe(crash_reason=None, success=False)
+        return obs, info
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        action = np.asarray(action, dtype=float)
+        if action.shape != (4,):
+            raise ValueError(f"action must have shape (4,), got {action.shape}")
+        values = action.tolist()
+        if not all(map(math.isfinite, values)):
+            raise ValueError(f"action must be finite, got {values}")
+        values = [min(1.0, max(-1.0, v)) for v in values]
+        thrusts = [(v + 1.0) * self._half_max_thrust for v in values]
+        yaw_torque = [0.0, 0.0, sum(m * t for m, t in zip(self._yaw_mixer, thrusts, strict=True))]
+        forces = [[0.0, 0.0, t] for t in thrusts]
+        cid, drone, link_frame = self._client, self._drone, pb.LINK_FRAME
+        x_before = self._state_list[0]
+        for _ in range(self.dynamics.substeps):
+            for force, position in zip(forces, self._rotor_positions, strict=True):
+                pb.applyExternalForce(drone, -1, force, position, link_frame, physicsClientId=cid)
+            pb.applyExternalTorque(drone, -1, yaw_torque, link_frame, physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+        self._read_state()
+
+        x, y = self._state_list[0:2]
+        crash_reason = self._crash_reason()
+        success = crash_reason is None and x >= self.goal_x
+        if self._side is None and self.obstacles and x >= self.obstacles[0][0]:
+            self._side = "left" if y >= self.obstacles[0][1] else "right"
+        tilt = math.acos(min(1.0, max(-1.0, self._cos_tilt)))
+        control = sum((v - self._hover_level) ** 2 for v in values)
+        reward = x - x_before - self.control_cost * control - self.tilt_cost * tilt**2
+        if crash_reason is not None:
+            reward -= self.crash_penalty
+        obs, info = self._observe(crash_reason, success)
+        if self.render_mode == "human":
+            self._follow_camera()
+        return obs, float(reward), crash_reason is not None or success, False, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        width, height = self.render_size
+        position = self._state[0:3]
+        if self.camera == "chase":
+            yaw = self._state[5]
+            eye = position + np.array([-2.5 * math.cos(yaw), -2.5 * math.sin(yaw), 1.2])
+            target = position + np.array([1.5 * math.cos(yaw), 1.5 * math.sin(yaw), -0.3])
+            up = [0, 0, 1]
+        else:
+            centre = np.array([self.goal_x / 2, 0.0, 0.0])
+            eye, target, up = centre + np.array([0, 0, self.goal_x + 4.0]), centre, [1, 0, 0]
+        cid = self._client
+        view = pb.computeViewMatrix(eye.tolist(), list(target), up, physicsClientId=cid)
+        projection = pb.computeProjectionMatrixFOV(
+            60.0, width / height, 0.1, 50.0, physicsClientId=cid
+        )
+        _, _, rgba, _, _ = pb.getCameraImage(
+            width, height, view, projection, renderer=pb.ER_TINY_RENDERER, physicsClientId=cid
+        )
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
+
+    def close(self) -> None:
+        if self._client >= 0:
+            pb.disconnect(physicsClientId=self._client)
+            self._client = -1
+
+    # -- internals -----------------------------------------------------------------------
+
+    def _read_state(self) -> None:
+        """Read the vehicle's state from PyBullet into ``_state`` (12,).
+
+        Scalar work is done on Python floats: for 3-vectors that is several times faster than
+        numpy, and this runs at every control step.
+        """
+        cid = self._client
+        position, quaternion = pb.getBasePositionAndOrientation(self._drone, physicsClientId=cid)
+        velocity, angular = pb.getBaseVelocity(self._drone, physicsClientId=cid)
+        r = pb.getMatrixFromQuaternion(quaternion)  # row-major body-to-world rotation
+        vx, vy, vz = velocity
+        wx, wy, wz = angular
+        self._quaternion = quaternion
+        self._cos_tilt = r[8]
+        self._body_velocity = [
+            r[0] * vx + r[3] * vy + r[6] * vz,
+            r[1] * vx + r[4] * vy + r[7] * vz,
+            r[2] * vx + r[5] * vy + r[8] * vz,
+        ]
+        body_rates = [
+            r[0] * wx + r[3] * wy + r[6] * wz,
+            r[1] * wx + r[4] * wy + r[7] * wz,
+            r[2] * wx + r[5] * wy + r[8] * wz,
+        ]
+        self._state_list = [*position, *pb.getEulerFromQuaternion(quaternion), *velocity,
+                            *body_rates]
+        self._state = np.array(self._state_list)
+
+    def state(self) -> np.ndarray:
+        """A copy of the current 12-dim state (see `quadrotor_gym.dynamics`)."""
+        return self._state.copy()
+
+    def _cast_laser(self) -> list[float]:
+        """Raw laser distances in metres (n_beams floats), ``laser_range`` where nothing is hit.
+
+        Beams start at the vehicle's centre; the vehicle's own body is excluded from the ray
+        test by its collision filter group.
+        """
+        x, y, z = self._state_list[0:3]
+        yaw = self._state_list[5]
+        cos_yaw, sin_yaw, reach = math.cos(yaw), math.sin(yaw), self.laser_range
+        ends = [
+            [x + reach * (c * cos_yaw - s * sin_yaw), y + reach * (s * cos_yaw + c * sin_yaw), z]
+            for c, s in self._beam_directions
+        ]
+        hits = pb.rayTestBatch(
+            [[x, y, z]] * len(ends), ends, collisionFilterMask=_WORLD_GROUP,
+            physicsClientId=self._client,
+        )
+        return [reach * h[2] if h[0] >= 0 else reach for h in hits]
+
+    def _crash_reason(self) -> str | None:
+        x, y, z = self._state_list[0:3]
+        radius = self.params.collision_radius
+        for contact in pb.getContactPoints(bodyA=self._drone, physicsClientId=self._client):
+            return "ground" if contact[2] == self._ground else "obstacle"
+        for ox, oy, orad in self.obstacles:
+            if (x - ox) ** 2 + (y - oy) ** 2 <= (orad + radius) ** 2:
+                return "obstacle"
+        if z <= 0.5 * self.params.collision_height:
+            return "ground"
+        if z > self.max_altitude:
+            return "altitude"
+        if abs(y) > self.lateral_bound or x < -2.0:
+            return "out_of_bounds"
+        if self._cos_tilt < math.cos(self.max_tilt):
+            return "flip"
+        return None
+
+    def _observe(self, crash_reason: str | None, success: bool):
+        laser = self._cast_laser()
+        scale = 1.0 / self.laser_range
+        values = [d * scale for d in laser]
+        state = self._state_list
+        if self.obs_mode == "full":
+            proprio = [*state[3:6], *self._body_velocity, *state[9:12], state[2]]
+            values += [min(hi, max(lo, v)) for v, lo, hi in zip(proprio, *self._proprio_bounds, strict=True)]
+        info = {
+            "position": np.array(state[0:3]),
+            "quaternion": np.array(self._quaternion),
+            "velocity": np.array(state[6:9]),
+            "angular_velocity": np.array(state[9:12]),
+            "state": self._state.copy(),
+            "laser": np.array(laser),
+            "crashed": crash_reason is not None,
+            "crash_reason": crash_reason,
+            "success": bool(success),
+            "side": self._side,
+        }
+        return np.array(values, dtype=np.float32), info
+
+    def _follow_camera(self) -> None:
+        pb.resetDebugVisualizerCamera(
+            3.0, -90.0 + math.degrees(self._state[5]), -25.0, self._state[0:3].tolist(),
+            physicsClientId=self._client,
+        )
