@@ -1,0 +1,459 @@
+"""Demonstration datasets: per-trajectory arrays of variable length, saved as one versioned file.
+
+A trajectory ``i`` of ``T_i`` steps holds, per step ``t < T_i``: the observation the policy sees,
+the executed (noisy) action, the demonstrating controller's mean action and covariance (the
+supervised targets), and the full state ``x_t``; plus the state after the last action, so
+``states[i]`` has ``T_i + 1`` rows. Per trajectory it holds a condition id, the side on which it
+passed the obstacle (``"left"``, ``"right"`` or ``None``), a success flag and a crash reason.
+
+File format ``snnpc.DemoDataset`` version 1: a compressed NumPy ``.npz`` archive (loaded with
+``allow_pickle=False``) with exactly these members, ``N`` trajectories, ``S = sum_i T_i`` steps:
+
+- ``header``: 0-d unicode array, a JSON object with ``format`` (``"snnpc.DemoDataset"``),
+  ``version`` (1), ``num_trajectories`` (N), ``sides`` and ``crash_reasons`` (lists of N strings
+  or nulls) and ``metadata`` (any JSON object: env id and kwargs, seeds, cost weights, ...).
+- ``lengths`` ``(N,)`` int64, ``condition_ids`` ``(N,)`` int64, ``success`` ``(N,)`` bool.
+- ``observations`` ``(S, obs_dim)``, ``actions`` ``(S, m)``, ``action_means`` ``(S, m)``,
+  ``action_covariances`` ``(S, m, m)``: float64, trajectory ``i`` in rows
+  ``o_i : o_i + T_i`` with ``o_i = sum_{j<i} T_j``.
+- ``states`` ``(S + N, n)`` float64, trajectory ``i`` in rows ``o_i + i : o_i + i + T_i + 1``.
+
+Files are written atomically (a temporary file in the same folder, then ``os.replace``), so an
+interrupted save leaves either the old file or none, never a partial one under the final name.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import tempfile
+import zipfile
+import zlib
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from gps._checks import finite_array
+
+FORMAT_NAME = "snnpc.DemoDataset"
+FORMAT_VERSION = 1
+SIDES = ("left", "right", None)
+_STEP_ARRAYS = ("observations", "actions", "action_means", "action_covariances")
+_MEMBERS = frozenset({"header", "lengths", "condition_ids", "success", "states", *_STEP_ARRAYS})
+_HEADER_KEYS = frozenset({"format", "version", "num_trajectories", "sides", "crash_reasons",
+                          "metadata"})
+
+
+class DatasetFormatError(ValueError):
+    """A dataset file is corrupt, truncated, of another format or version, or breaks the
+    schema."""
+
+
+def _json_default(value: object) -> object:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
+def _normalized_metadata(metadata: dict[str, Any] | None) -> dict[str, Any]:
+    if metadata is None:
+        return {}
+    if not isinstance(metadata, dict):
+        raise ValueError(f"metadata must be a dict, got {type(metadata).__name__}")
+    try:
+        return json.loads(json.dumps(metadata, default=_json_default, allow_nan=False))
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"metadata must be JSON-serializable: {error}") from None
+
+
+class DemoDataset:
+    """Demonstration trajectories for supervised policy training (immutable).
+
+    Args:
+        observations: per trajectory, shape ``(T_i, obs_dim)``.
+        actions: executed actions, per trajectory ``(T_i, m)``.
+        action_means: the controller's mean actions, per trajectory ``(T_i, m)``.
+        action_covariances: the controller's action covariances, per trajectory
+            ``(T_i, m, m)``, symmetric positive definite.
+        states: full states, per trajectory ``(T_i + 1, n)`` (including the final state).
+        condition_ids: initial-condition index of each trajectory, ``N`` integers.
+        success: whether each trajectory succeeded, ``N`` booleans.
+        sides: ``"left"``, ``"right"`` or ``None`` per trajectory; default all ``None``.
+        crash_reasons: a string or ``None`` per trajectory; default all ``None``.
+        metadata: JSON-serializable dict (env id and kwargs, seeds, cost weights, ...); numpy
+            scalars and arrays are stored as JSON numbers and lists.
+    """
+
+    def __init__(self, observations: Sequence[np.ndarray], actions: Sequence[np.ndarray],
+                 action_means: Sequence[np.ndarray], action_covariances: Sequence[np.ndarray],
+                 states: Sequence[np.ndarray], condition_ids: Sequence[int],
+                 success: Sequence[bool], sides: Sequence[str | None] | None = None,
+                 crash_reasons: Sequence[str | None] | None = None,
+                 metadata: dict[str, Any] | None = None) -> None:
+        count = len(observations)
+        if count == 0:
+            raise ValueError("a DemoDataset needs at least one trajectory")
+        per_trajectory = {"actions": actions, "action_means": action_means,
+                          "action_covariances": action_covariances, "states": states,
+                          "condition_ids": condition_ids, "success": success}
+        if sides is not None:
+            per_trajectory["sides"] = sides
+        if crash_reasons is not None:
+            per_trajectory["crash_reasons"] = crash_reasons
+        for name, values in per_trajectory.items():
+            if len(values) != count:
+                raise ValueError(f"{name} has {len(values)} entries but observations has "
+                                 f"{count} trajectories")
+        obs, acts, means, covs, xs = [], [], [], [], []
+        for i in range(count):
+            o = finite_array(observations[i], f"observations[{i}]", (None, None))
+            steps = o.shape[0]
+            if steps == 0 or o.shape[1] == 0:
+                raise ValueError(f"observations[{i}] must have shape (T_i, obs_dim) with T_i, "
+                                 f"obs_dim >= 1, got {o.shape}")
+            dims = (o.shape[1], None, None) if i == 0 else (obs[0].shape[1], acts[0].shape[1],
+                                                             xs[0].shape[1])
+            if o.shape[1] != dims[0]:
+                raise ValueError(f"observations[{i}] has obs_dim {o.shape[1]}, trajectory 0 has "
+                                 f"{dims[0]}")
+            a = finite_array(actions[i], f"actions[{i}]", (steps, dims[1]))
+            acts.append(a)
+            means.append(finite_array(action_means[i], f"action_means[{i}]",
+                                      (steps, a.shape[1])))
+            covs.append(self._covariances(action_covariances[i], i, steps, a.shape[1]))
+            xs.append(finite_array(states[i], f"states[{i}] (T_i + 1 rows)",
+                                   (steps + 1, dims[2])))
+            obs.append(o)
+        self._observations = self._frozen(obs)
+        self._actions = self._frozen(acts)
+        self._action_means = self._frozen(means)
+        self._action_covariances = self._frozen(covs)
+        self._states = self._frozen(xs)
+        self._condition_ids = self._integers(condition_ids)
+        self._success = self._booleans(success)
+        self._sides = tuple([None] * count if sides is None else sides)
+        for i, side in enumerate(self._sides):
+            if side not in SIDES:
+                raise ValueError(f"sides[{i}] must be 'left', 'right' or None, got {side!r}")
+        self._crash_reasons = tuple([None] * count if crash_reasons is None else crash_reasons)
+        for i, crash in enumerate(self._crash_reasons):
+            if crash is not None and not isinstance(crash, str):
+                raise ValueError(f"crash_reasons[{i}] must be a string or None, got {crash!r}")
+        self._metadata = _normalized_metadata(metadata)
+
+    @staticmethod
+    def _covariances(value: np.ndarray, i: int, steps: int, m: int) -> np.ndarray:
+        cov = finite_array(value, f"action_covariances[{i}]", (steps, m, m))
+        if not np.allclose(cov, np.swapaxes(cov, 1, 2), rtol=1e-10,
+                           atol=1e-12 * max(float(np.abs(cov).max()), 1e-300)):
+            raise ValueError(f"action_covariances[{i}] must be symmetric")
+        cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+        try:
+            np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            raise ValueError(f"action_covariances[{i}] must be positive definite at every step"
+                             ) from None
+        return cov
+
+    @staticmethod
+    def _frozen(arrays: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        for array in arrays:
+            array.setflags(write=False)
+        return tuple(arrays)
+
+    @staticmethod
+    def _integers(values: Sequence[int]) -> np.ndarray:
+        array = np.asarray(values)
+        if array.ndim != 1 or not np.issubdtype(array.dtype, np.integer):
+            raise ValueError(f"condition_ids must be a sequence of integers, got dtype "
+                             f"{array.dtype} and shape {array.shape}")
+        array = array.astype(np.int64)
+        array.setflags(write=False)
+        return array
+
+    @staticmethod
+    def _booleans(values: Sequence[bool]) -> np.ndarray:
+        array = np.asarray(values)
+        if array.ndim != 1 or array.dtype != np.bool_:
+            raise ValueError(f"success must be a sequence of booleans, got dtype {array.dtype} "
+                             f"and shape {array.shape}")
+        array = array.copy()
+        array.setflags(write=False)
+        return array
+
+    # ----------------------------------------------------------------- contents
+    def __len__(self) -> int:
+        """Number of trajectories."""
+        return len(self._observations)
+
+    @property
+    def observations(self) -> tuple[np.ndarray, ...]:
+        """Per trajectory ``(T_i, obs_dim)``."""
+        return self._observations
+
+    @property
+    def actions(self) -> tuple[np.ndarray, ...]:
+        """Executed actions, per trajectory ``(T_i, m)``."""
+        return self._actions
+
+    @property
+    def action_means(self) -> tuple[np.ndarray, ...]:
+        """Controller mean actions, per trajectory ``(T_i, m)``."""
+        return self._action_means
+
+    @property
+    def action_covariances(self) -> tuple[np.ndarray, ...]:
+        """Controller action covariances, per trajectory ``(T_i, m, m)``."""
+        return self._action_covariances
+
+    @property
+    def states(self) -> tuple[np.ndarray, ...]:
+        """Full states, per trajectory ``(T_i + 1, n)``."""
+        return self._states
+
+    @property
+    def condition_ids(self) -> np.ndarray:
+        """``(N,)`` int64."""
+        return self._condition_ids
+
+    @property
+    def success(self) -> np.ndarray:
+        """``(N,)`` bool."""
+        return self._success
+
+    @property
+    def sides(self) -> tuple[str | None, ...]:
+        """``"left"``, ``"right"`` or ``None`` per trajectory."""
+        return self._sides
+
+    @property
+    def crash_reasons(self) -> tuple[str | None, ...]:
+        """Crash reason (or ``None``) per trajectory."""
+        return self._crash_reasons
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """A copy of the metadata dict."""
+        return copy.deepcopy(self._metadata)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """``T_i`` per trajectory, ``(N,)`` int64."""
+        return np.array([o.shape[0] for o in self._observations], dtype=np.int64)
+
+    @property
+    def num_transitions(self) -> int:
+        """``sum_i T_i``."""
+        return int(self.lengths.sum())
+
+    @property
+    def obs_dim(self) -> int:
+        return self._observations[0].shape[1]
+
+    @property
+    def action_dim(self) -> int:
+        return self._actions[0].shape[1]
+
+    @property
+    def state_dim(self) -> int:
+        return self._states[0].shape[1]
+
+    def transitions(self) -> dict[str, np.ndarray]:
+        """All steps of all trajectories as flat arrays, ``S = sum_i T_i`` rows.
+
+        Returns:
+            ``observations (S, obs_dim)``, ``actions (S, m)``, ``action_means (S, m)``,
+            ``action_covariances (S, m, m)``, ``action_precisions (S, m, m)`` (their inverses,
+            the weights of the supervised loss), ``states (S, n)`` (the state each action was
+            taken in), ``trajectory_index (S,)`` and ``time_index (S,)`` (int64).
+        """
+        lengths = self.lengths
+        covariances = np.concatenate(self._action_covariances)
+        precisions = np.linalg.inv(covariances)
+        return {
+            "observations": np.concatenate(self._observations),
+            "actions": np.concatenate(self._actions),
+            "action_means": np.concatenate(self._action_means),
+            "action_covariances": covariances,
+            "action_precisions": 0.5 * (precisions + np.swapaxes(precisions, 1, 2)),
+            "states": np.concatenate([x[:-1] for x in self._states]),
+            "trajectory_index": np.repeat(np.arange(len(self), dtype=np.int64), lengths),
+            "time_index": np.concatenate([np.arange(t, dtype=np.int64) for t in lengths]),
+        }
+
+    # ---------------------------------------------------------- combining
+    def subset(self, indices: Sequence[int]) -> DemoDataset:
+        """The trajectories at ``indices`` (in that order), with the same metadata."""
+        index = np.asarray(indices)
+        if (index.ndim != 1 or index.size == 0 or not np.issubdtype(index.dtype, np.integer)
+                or index.min() < -len(self) or index.max() >= len(self)):
+            raise ValueError(f"indices must be a non-empty sequence of trajectory indices in "
+                             f"[0, {len(self)}), got {indices!r}")
+        pick = [int(i) for i in index]
+        return DemoDataset(
+            observations=[self._observations[i] for i in pick],
+            actions=[self._actions[i] for i in pick],
+            action_means=[self._action_means[i] for i in pick],
+            action_covariances=[self._action_covariances[i] for i in pick],
+            states=[self._states[i] for i in pick],
+            condition_ids=self._condition_ids[pick], success=self._success[pick],
+            sides=[self._sides[i] for i in pick],
+            crash_reasons=[self._crash_reasons[i] for i in pick], metadata=self._metadata)
+
+    def split(self, fraction: float, seed: int | None = None) -> tuple[DemoDataset, DemoDataset]:
+        """Random split by trajectory: ``round(fraction * N)`` trajectories go to the first
+        part, the rest to the second (each keeps the original order)."""
+        if not (0 < fraction < 1):
+            raise ValueError(f"fraction must be in (0, 1), got {fraction!r}")
+        first = round(fraction * len(self))
+        if not 0 < first < len(self):
+            raise ValueError(f"fraction {fraction} of {len(self)} trajectories leaves one part "
+                             f"empty")
+        order = np.random.default_rng(seed).permutation(len(self))
+        return self.subset(np.sort(order[:first])), self.subset(np.sort(order[first:]))
+
+    @classmethod
+    def concatenate(cls, datasets: Sequence[DemoDataset],
+                    metadata: dict[str, Any] | None = None) -> DemoDataset:
+        """All trajectories of ``datasets`` in order.
+
+        ``metadata`` defaults to the parts' metadata when they all agree, otherwise to
+        ``{"parts": [metadata of each part]}``.
+        """
+        if len(datasets) == 0 or not all(isinstance(d, DemoDataset) for d in datasets):
+            raise ValueError("concatenate needs a non-empty sequence of DemoDataset")
+        dims = {(d.obs_dim, d.action_dim, d.state_dim) for d in datasets}
+        if len(dims) > 1:
+            raise ValueError(f"datasets disagree on (obs_dim, action_dim, state_dim): "
+                             f"{sorted(dims)}")
+        if metadata is None:
+            parts = [d._metadata for d in datasets]
+            metadata = parts[0] if all(p == parts[0] for p in parts) else {"parts": parts}
+        return cls(
+            observations=[o for d in datasets for o in d._observations],
+            actions=[a for d in datasets for a in d._actions],
+            action_means=[a for d in datasets for a in d._action_means],
+            action_covariances=[c for d in datasets for c in d._action_covariances],
+            states=[x for d in datasets for x in d._states],
+            condition_ids=np.concatenate([d._condition_ids for d in datasets]),
+            success=np.concatenate([d._success for d in datasets]),
+            sides=[s for d in datasets for s in d._sides],
+            crash_reasons=[c for d in datasets for c in d._crash_reasons], metadata=metadata)
+
+    # ----------------------------------------------------------------- files
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the dataset to ``path`` (used as given; ``.npz`` is conventional) atomically."""
+        path = os.fspath(path)
+        header = {"format": FORMAT_NAME, "version": FORMAT_VERSION,
+                  "num_trajectories": len(self), "sides": list(self._sides),
+                  "crash_reasons": list(self._crash_reasons), "metadata": self._metadata}
+        members = {
+            "header": np.array(json.dumps(header)),
+            "lengths": self.lengths,
+            "condition_ids": self._condition_ids,
+            "success": self._success,
+            **{name: np.concatenate(getattr(self, name)) for name in _STEP_ARRAYS},
+            "states": np.concatenate(self._states),
+        }
+        directory = os.path.dirname(os.path.abspath(path))
+        handle = tempfile.NamedTemporaryFile(dir=directory, prefix=f".{os.path.basename(path)}.",
+                                             suffix=".tmp", delete=False)
+        try:
+            with handle:
+                np.savez_compressed(handle, **members)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(handle.name, path)
+        except BaseException:
+            if os.path.exists(handle.name):
+                os.unlink(handle.name)
+            raise
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> DemoDataset:
+        """Read a dataset written by :meth:`save`.
+
+        Raises:
+            FileNotFoundError: nothing at ``path``.
+            DatasetFormatError: the file is truncated or corrupt, not a ``snnpc.DemoDataset``,
+                of an unsupported version, or breaks the schema.
+        """
+        path = os.fspath(path)
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"no dataset file at {path!r}")
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                if not isinstance(archive, np.lib.npyio.NpzFile):
+                    raise DatasetFormatError(f"{path!r} is a single .npy array, not a "
+                                             f"{FORMAT_NAME} archive")
+                header = cls._read_header(archive, path)
+                members = {name: archive[name] for name in _MEMBERS - {"header"}}
+        except DatasetFormatError:
+            raise
+        except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile, zlib.error) as error:
+            raise DatasetFormatError(f"{path!r} is truncated, corrupt or not a {FORMAT_NAME} "
+                                     f"file: {error}") from error
+        try:
+            return cls._from_members(header, members)
+        except ValueError as error:
+            raise DatasetFormatError(f"{path!r} breaks the {FORMAT_NAME} v{FORMAT_VERSION} "
+                                     f"schema: {error}") from error
+
+    @staticmethod
+    def _read_header(archive: np.lib.npyio.NpzFile, path: str) -> dict[str, Any]:
+        if "header" not in archive.files:
+            raise DatasetFormatError(f"{path!r} has no header: not a {FORMAT_NAME} file")
+        raw = archive["header"]
+        try:
+            header = json.loads(str(raw[()])) if raw.ndim == 0 else None
+        except json.JSONDecodeError:
+            header = None
+        if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
+            raise DatasetFormatError(f"{path!r} is not a {FORMAT_NAME} file")
+        if header.get("version") != FORMAT_VERSION:
+            raise DatasetFormatError(f"{path!r} has {FORMAT_NAME} format version "
+                                     f"{header.get('version')!r}; this code reads version "
+                                     f"{FORMAT_VERSION}")
+        if set(header) != _HEADER_KEYS or set(archive.files) != _MEMBERS:
+            raise DatasetFormatError(
+                f"{path!r} breaks the {FORMAT_NAME} v{FORMAT_VERSION} schema: header keys "
+                f"{sorted(header)} (expected {sorted(_HEADER_KEYS)}), members "
+                f"{sorted(archive.files)} (expected {sorted(_MEMBERS)})")
+        return header
+
+    @classmethod
+    def _from_members(cls, header: dict[str, Any], members: dict[str, np.ndarray]
+                      ) -> DemoDataset:
+        lengths = members["lengths"]
+        count = header["num_trajectories"]
+        if (lengths.ndim != 1 or not np.issubdtype(lengths.dtype, np.integer)
+                or lengths.shape[0] != count or np.any(lengths < 1)):
+            raise ValueError(f"lengths must be {count} positive integers, got dtype "
+                             f"{lengths.dtype}, shape {lengths.shape}")
+        for name in ("sides", "crash_reasons"):
+            if not isinstance(header[name], list) or len(header[name]) != count:
+                raise ValueError(f"header {name} must be a list of {count} entries")
+        total = int(lengths.sum())
+        for name in _STEP_ARRAYS:
+            if members[name].shape[:1] != (total,) or members[name].dtype != np.float64:
+                raise ValueError(f"{name} must be float64 with {total} rows, got "
+                                 f"{members[name].dtype} {members[name].shape}")
+        if members["states"].shape[:1] != (total + count,):
+            raise ValueError(f"states must have {total + count} rows, got "
+                             f"{members['states'].shape}")
+        step_bounds = np.cumsum(lengths)[:-1]
+        state_bounds = step_bounds + np.arange(1, count)
+        per_trajectory = {name: np.split(members[name], step_bounds) for name in _STEP_ARRAYS}
+        return cls(**per_trajectory, states=np.split(members["states"], state_bounds),
+                   condition_ids=members["condition_ids"], success=members["success"],
+                   sides=header["sides"], crash_reasons=header["crash_reasons"],
+                   metadata=header["metadata"])
+
+    def __repr__(self) -> str:
+        return (f"DemoDataset({len(self)} trajectories, {self.num_transitions} steps, "
+                f"obs_dim={self.obs_dim}, action_dim={self.action_dim}, "
+                f"state_dim={self.state_dim})")
