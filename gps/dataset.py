@@ -386,10 +386,11 @@ class DemoDataset:
         if not os.path.isfile(path):
             raise FileNotFoundError(f"no dataset file at {path!r}")
         try:
-            with np.load(path, allow_pickle=False) as archive:
-                if not isinstance(archive, np.lib.npyio.NpzFile):
-                    raise DatasetFormatError(f"{path!r} is a single .npy array, not a "
-                                             f"{FORMAT_NAME} archive")
+            archive = np.load(path, allow_pickle=False)
+            if not isinstance(archive, np.lib.npyio.NpzFile):
+                raise DatasetFormatError(f"{path!r} is a single .npy array, not a "
+                                         f"{FORMAT_NAME} archive")
+            with archive:
                 header = cls._read_header(archive, path)
                 members = {name: archive[name] for name in _MEMBERS - {"header"}}
         except DatasetFormatError:

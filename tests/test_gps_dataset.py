@@ -1,0 +1,224 @@
+"""DemoDataset: contents, flat transitions, splitting, and the versioned file format."""
+
+import json
+import os
+import zipfile
+
+import numpy as np
+import pytest
+
+import gps
+from gps.dataset import FORMAT_VERSION
+
+
+def make_dataset(lengths=(5, 3, 7), seed=0, obs_dim=4, m=2, n=3) -> gps.DemoDataset:
+    rng = np.random.default_rng(seed)
+    covariances = []
+    for T in lengths:
+        L = np.tril(rng.standard_normal((T, m, m))) + 2 * np.eye(m)
+        covariances.append(L @ np.swapaxes(L, 1, 2))
+    sides = ["left", "right", None, "left"]
+    return gps.DemoDataset(
+        observations=[rng.standard_normal((T, obs_dim)) for T in lengths],
+        actions=[rng.standard_normal((T, m)) for T in lengths],
+        action_means=[rng.standard_normal((T, m)) for T in lengths],
+        action_covariances=covariances,
+        states=[rng.standard_normal((T + 1, n)) for T in lengths],
+        condition_ids=list(range(len(lengths))),
+        success=[i % 2 == 0 for i in range(len(lengths))],
+        sides=[sides[i % 4] for i in range(len(lengths))],
+        crash_reasons=[None if i % 2 == 0 else "collision" for i in range(len(lengths))],
+        metadata={"env_id": "QuadrotorObstacle-v0", "env_kwargs": {"laser_beams": 40},
+                  "seed": np.int64(3), "cost_weights": np.array([1.0, 0.5])},
+    )
+
+
+def assert_same(a: gps.DemoDataset, b: gps.DemoDataset) -> None:
+    assert len(a) == len(b)
+    for name in ("observations", "actions", "action_means", "action_covariances", "states"):
+        for x, y in zip(getattr(a, name), getattr(b, name), strict=True):
+            np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.condition_ids, b.condition_ids)
+    np.testing.assert_array_equal(a.success, b.success)
+    assert a.sides == b.sides and a.crash_reasons == b.crash_reasons
+    assert a.metadata == b.metadata
+
+
+def test_contents_and_shapes():
+    data = make_dataset()
+    assert len(data) == 3 and data.num_transitions == 15
+    assert (data.obs_dim, data.action_dim, data.state_dim) == (4, 2, 3)
+    np.testing.assert_array_equal(data.lengths, [5, 3, 7])
+    assert data.states[1].shape == (4, 3)
+    assert data.sides == ("left", "right", None)
+    assert data.metadata["seed"] == 3 and data.metadata["cost_weights"] == [1.0, 0.5]
+    with pytest.raises(ValueError, match="read-only"):
+        data.actions[0][0, 0] = 1.0
+
+
+def test_transitions_are_flat_and_carry_precisions():
+    data = make_dataset()
+    flat = data.transitions()
+    assert flat["observations"].shape == (15, 4) and flat["action_precisions"].shape == (15, 2, 2)
+    np.testing.assert_array_equal(flat["trajectory_index"], [0] * 5 + [1] * 3 + [2] * 7)
+    np.testing.assert_array_equal(flat["time_index"][5:8], [0, 1, 2])
+    np.testing.assert_array_equal(flat["actions"][6], data.actions[1][1])
+    np.testing.assert_array_equal(flat["states"][8], data.states[2][0])
+    np.testing.assert_allclose(flat["action_precisions"] @ flat["action_covariances"],
+                               np.broadcast_to(np.eye(2), (15, 2, 2)), atol=1e-12)
+
+
+def test_save_load_round_trip_is_exact(tmp_path):
+    data = make_dataset()
+    path = tmp_path / "demos.npz"
+    data.save(path)
+    assert_same(gps.DemoDataset.load(path), data)
+    assert os.listdir(tmp_path) == ["demos.npz"]  # no temporary file left behind
+
+
+def test_save_overwrites_atomically_and_an_interrupted_save_leaves_the_old_file(
+        tmp_path, monkeypatch):
+    path = tmp_path / "demos.npz"
+    old = make_dataset(lengths=(2,))
+    old.save(path)
+
+    def crash(file, **members):
+        file.write(b"PK partial bytes")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez_compressed", crash)
+    with pytest.raises(KeyboardInterrupt):
+        make_dataset().save(path)
+    monkeypatch.undo()
+    assert os.listdir(tmp_path) == ["demos.npz"]
+    assert_same(gps.DemoDataset.load(path), old)
+    make_dataset().save(path)
+    assert len(gps.DemoDataset.load(path)) == 3
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no dataset file"):
+        gps.DemoDataset.load(tmp_path / "absent.npz")
+
+
+def test_truncated_file(tmp_path):
+    path = tmp_path / "demos.npz"
+    make_dataset().save(path)
+    content = path.read_bytes()
+    for size in (0, 10, len(content) // 2, len(content) - 5):
+        path.write_bytes(content[:size])
+        with pytest.raises(gps.DatasetFormatError, match="truncated, corrupt"):
+            gps.DemoDataset.load(path)
+
+
+def test_corrupt_member_is_detected(tmp_path):
+    path = tmp_path / "demos.npz"
+    make_dataset().save(path)
+    with zipfile.ZipFile(path) as archive:
+        info = archive.getinfo("observations.npy")
+    content = bytearray(path.read_bytes())
+    middle = info.header_offset + 30 + len(info.filename) + info.compress_size // 2
+    content[middle] ^= 0xFF
+    path.write_bytes(bytes(content))
+    with pytest.raises(gps.DatasetFormatError):
+        gps.DemoDataset.load(path)
+
+
+def rewrite(path, header_update=None, drop=(), replace=None):
+    """Rewrite a saved dataset with a modified header and members."""
+    with np.load(path, allow_pickle=False) as archive:
+        members = {name: archive[name] for name in archive.files if name not in drop}
+    header = json.loads(str(members["header"][()]))
+    header.update(header_update or {})
+    members["header"] = np.array(json.dumps(header))
+    members.update(replace or {})
+    np.savez(path, **members)
+
+
+def test_wrong_version(tmp_path):
+    path = tmp_path / "demos.npz"
+    make_dataset().save(path)
+    rewrite(path, {"version": FORMAT_VERSION + 1})
+    with pytest.raises(gps.DatasetFormatError, match="version 2; this code reads version 1"):
+        gps.DemoDataset.load(path)
+
+
+def test_other_npz_files_are_not_datasets(tmp_path):
+    path = tmp_path / "other.npz"
+    np.savez(path, weights=np.ones(3))
+    with pytest.raises(gps.DatasetFormatError, match="no header"):
+        gps.DemoDataset.load(path)
+    np.save(tmp_path / "array.npy", np.ones(3))
+    with pytest.raises(gps.DatasetFormatError, match=r"single \.npy array"):
+        gps.DemoDataset.load(tmp_path / "array.npy")
+    rewrite_path = tmp_path / "demos.npz"
+    make_dataset().save(rewrite_path)
+    rewrite(rewrite_path, {"format": "something.else"})
+    with pytest.raises(gps.DatasetFormatError, match=r"not a snnpc\.DemoDataset file"):
+        gps.DemoDataset.load(rewrite_path)
+
+
+@pytest.mark.parametrize(("header_update", "drop", "replace", "match"), [
+    (None, ("states",), None, "members"),
+    ({"extra": 1}, (), None, "header keys"),
+    ({"num_trajectories": 4}, (), None, "lengths must be 4"),
+    ({"sides": ["left"]}, (), None, "sides must be a list of 3"),
+    (None, (), {"lengths": np.array([5, 3, 6])}, "observations must be float64 with 14 rows"),
+    (None, (), {"states": np.zeros((17, 3))}, "states must have 18 rows"),
+    (None, (), {"success": np.array([1, 0, 1])}, "success must be a sequence of booleans"),
+    (None, (), {"action_covariances": np.zeros((15, 2, 2))}, "positive definite"),
+    ({"sides": ["up", None, None]}, (), None, "sides\\[0\\]"),
+])
+def test_wrong_schema(tmp_path, header_update, drop, replace, match):
+    path = tmp_path / "demos.npz"
+    make_dataset().save(path)
+    rewrite(path, header_update, drop, replace)
+    with pytest.raises(gps.DatasetFormatError, match=match):
+        gps.DemoDataset.load(path)
+
+
+def test_split_subset_and_concatenate():
+    data = make_dataset(lengths=(2, 3, 4, 5, 6))
+    train, test = data.split(0.6, seed=1)
+    assert (len(train), len(test)) == (3, 2)
+    assert sorted([*train.condition_ids, *test.condition_ids]) == [0, 1, 2, 3, 4]
+    again, _ = data.split(0.6, seed=1)
+    np.testing.assert_array_equal(again.condition_ids, train.condition_ids)
+    assert train.metadata == data.metadata
+    picked = data.subset([4, 0])
+    np.testing.assert_array_equal(picked.condition_ids, [4, 0])
+    np.testing.assert_array_equal(picked.observations[0], data.observations[4])
+    assert_same(gps.DemoDataset.concatenate([data.subset([0, 1]), data.subset([2, 3, 4])]), data)
+    other = make_dataset(lengths=(2,))
+    merged = gps.DemoDataset.concatenate([data, gps.DemoDataset.concatenate(
+        [other], metadata={"env_id": "other"})])
+    assert merged.metadata["parts"][1] == {"env_id": "other"} and len(merged) == 6
+    with pytest.raises(ValueError, match="leaves one part empty"):
+        data.split(0.05)
+    with pytest.raises(ValueError, match="indices"):
+        data.subset([5])
+    with pytest.raises(ValueError, match="disagree"):
+        gps.DemoDataset.concatenate([data, make_dataset(obs_dim=5)])
+
+
+def test_construction_rejects_bad_trajectories():
+    data = make_dataset()
+    fields = {"observations": list(data.observations), "actions": list(data.actions),
+              "action_means": list(data.action_means),
+              "action_covariances": list(data.action_covariances),
+              "states": list(data.states), "condition_ids": [0, 1, 2],
+              "success": [True, False, True]}
+    cases = [
+        ({"states": [s[:-1] for s in data.states]}, r"states\[0\] \(T_i \+ 1 rows\)"),
+        ({"actions": [*data.actions[:2], np.zeros((7, 3))]}, r"actions\[2\] must have shape"),
+        ({"observations": [*data.observations[:2], np.zeros((7, 5))]}, "obs_dim 5"),
+        ({"action_means": [*data.action_means[:2], np.full((7, 2), np.nan)]}, "NaN"),
+        ({"condition_ids": [0, 1]}, "condition_ids has 2 entries"),
+        ({"condition_ids": [0.5, 1, 2]}, "condition_ids must be a sequence of integers"),
+        ({"observations": []}, "at least one trajectory"),
+        ({"crash_reasons": [None, 3, None]}, r"crash_reasons\[1\]"),
+        ({"metadata": {"f": object()}}, "JSON-serializable"),
+    ]
+    for change, match in cases:
+        with pytest.raises(ValueError, match=match):
+            gps.DemoDataset(**{**fields, **change})
