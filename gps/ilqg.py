@@ -15,6 +15,7 @@ nominal action is cheap get more noise.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -73,10 +74,14 @@ class ILQGResult:
             line search); a linear-quadratic problem takes 2 (one step, one check).
         reason: why the solver stopped, in words.
         cost_history: initial cost followed by the cost after every accepted step.
-        history: one :class:`ILQGIteration` record per iteration.
+        history: one :class:`ILQGIteration` record per iteration whose backward pass
+            succeeded (all of them, unless the solve stopped because none could).
         regularization: the ``mu`` of the final backward pass that produced ``K``, ``k`` and
             ``control_cov`` (0 when ``Quu`` is positive definite at the final trajectory).
         temperature: the covariance scale used.
+        timings: wall-clock seconds spent in ``"derivatives"`` (``dynamics.linearize`` and
+            ``cost.derivatives``), ``"backward_pass"``, ``"line_search"`` (batched rollouts
+            and their costs, plus the initial rollout) and ``"total"``.
     """
 
     X: np.ndarray
@@ -92,6 +97,7 @@ class ILQGResult:
     history: tuple[ILQGIteration, ...]
     regularization: float
     temperature: float
+    timings: dict[str, float]
 
     def controller(self) -> LinearGaussianController:
         """The linear-Gaussian controller ``u_t = K_t x_t + k_t + e_t`` around ``(X, U)``."""
@@ -376,6 +382,7 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
             definite for any regularization up to ``mu_max`` (``luu`` must be positive definite
             in the input directions the dynamics ignore).
     """
+    start = time.perf_counter()
     if not isinstance(dynamics, Dynamics):
         raise TypeError("dynamics must implement the gps.Dynamics protocol (state_dim, "
                         "action_dim, dt, step, linearize)")
@@ -398,6 +405,8 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
         raise ValueError(f"cost.evaluate of the initial trajectory must be a finite scalar, "
                          f"got {J!r}")
     J = float(J)
+    timings = {"derivatives": 0.0, "backward_pass": 0.0,
+               "line_search": time.perf_counter() - start}
 
     schedule = _Regularization(float(mu_init), mu_min, mu_max, mu_factor)
     expansion: _Expansion | None = None
@@ -412,13 +421,17 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
 
     for iteration in range(1, max_iter + 1):
         iterations = iteration
+        tic = time.perf_counter()
         if expansion is None:
             expansion = _expand(dynamics, cost, X, U)
+        toc = time.perf_counter()
         mu_used = schedule.mu
         backward = _backward_pass(expansion, schedule.mu)
         while backward is None and schedule.increase():
             mu_used = schedule.mu
             backward = _backward_pass(expansion, schedule.mu)
+        timings["derivatives"] += toc - tic
+        timings["backward_pass"] += time.perf_counter() - toc
         if backward is None:
             reason = (f"Quu not positive definite for any regularization up to "
                       f"mu_max={mu_max:g}")
@@ -432,8 +445,10 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
             schedule.decrease()
             converged, reason = True, f"gradient norm {gradient:.3g} below tol_grad={tol_grad:g}"
         else:
+            tic = time.perf_counter()
             Xs, Us, alive = _line_search_rollouts(dynamics, X, U, backward, alphas)
             costs = _evaluate_candidates(cost, Xs, Us, alive)
+            timings["line_search"] += time.perf_counter() - tic
             expected_all = -(alphas * backward.dV[0] + alphas**2 * backward.dV[1])
             actual_all = J - costs
             with np.errstate(all="ignore"):
@@ -473,9 +488,13 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
             reason = "stopped by callback"
             break
 
+    tic = time.perf_counter()
     if expansion is None:
         expansion = _expand(dynamics, cost, X, U)
+    toc = time.perf_counter()
     final = _final_backward_pass(expansion, mu_min, mu_max, mu_factor)
+    timings["derivatives"] += toc - tic
+    timings["backward_pass"] += time.perf_counter() - toc
     if final is not None:
         backward, regularization = final
     elif last_backward is not None:
@@ -493,7 +512,9 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
     k = U - np.einsum("tmn,tn->tm", K, X[:-1])
     covariance = temperature * np.linalg.inv(backward.Quu)
     covariance = 0.5 * (covariance + np.swapaxes(covariance, 1, 2))
+    timings["total"] = time.perf_counter() - start
     return ILQGResult(X=X, U=U, K=K, k=k, control_cov=covariance, cost=J, converged=converged,
                       iterations=iterations, reason=reason,
                       cost_history=np.array(cost_history), history=tuple(history),
-                      regularization=regularization, temperature=float(temperature))
+                      regularization=regularization, temperature=float(temperature),
+                      timings=timings)

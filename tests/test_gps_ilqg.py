@@ -199,6 +199,8 @@ def test_pendulum_swing_up_converges_with_decreasing_cost():
     # control_cov is inv(Quu) of an unregularized final pass: symmetric positive definite
     assert result.regularization == 0.0
     assert np.all(np.linalg.eigvalsh(result.control_cov) > 0)
+    parts = [result.timings[key] for key in ("derivatives", "backward_pass", "line_search")]
+    assert min(parts) > 0 and sum(parts) <= result.timings["total"]
 
 
 def test_finite_difference_dynamics_give_the_same_solution():
