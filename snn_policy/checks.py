@@ -1,0 +1,65 @@
+"""Input validation shared by the networks and the trainer: clear errors for bad data."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+ArrayLike = torch.Tensor | np.ndarray | Sequence[float] | Sequence[Sequence[float]]
+
+
+def as_tensor(
+    value: ArrayLike,
+    name: str,
+    trailing_shape: tuple[int, ...],
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str | None = None,
+    n_rows: int | None = None,
+) -> torch.Tensor:
+    """Convert ``value`` to a finite floating tensor of shape ``(N, *trailing_shape)``.
+
+    :param value: array-like data, one row per data point.
+    :param name: what the data is, used in error messages (e.g. ``"inputs"``).
+    :param trailing_shape: required shape of one row.
+    :param dtype: floating dtype of the result.
+    :param device: device of the result (default: keep the tensor's device, CPU for arrays).
+    :param n_rows: required number of rows N, if it must match other data.
+    :return: the tensor, shape ``(N, *trailing_shape)``.
+    :raises ValueError: wrong shape, row count, or non-finite values.
+    """
+    tensor = torch.as_tensor(value, dtype=dtype, device=device)
+    expected = ("N", *trailing_shape)
+    if tensor.ndim != len(expected) or tuple(tensor.shape[1:]) != trailing_shape:
+        raise ValueError(
+            f"{name} must have shape {_shape_text(expected)}, got {tuple(tensor.shape)}"
+        )
+    if n_rows is not None and tensor.shape[0] != n_rows:
+        raise ValueError(
+            f"{name} has {tensor.shape[0]} rows but {n_rows} were expected "
+            "(one per data point, matching the inputs)"
+        )
+    if tensor.shape[0] == 0:
+        raise ValueError(f"{name} is empty (0 rows)")
+    check_finite(tensor, name)
+    return tensor
+
+
+def check_finite(tensor: torch.Tensor, name: str) -> None:
+    """Raise ``ValueError`` naming ``name`` and the first bad row if ``tensor`` has NaN or inf."""
+    finite = torch.isfinite(tensor)
+    if not bool(finite.all()):
+        bad_row = int((~finite).reshape(tensor.shape[0], -1).any(dim=1).nonzero()[0, 0])
+        raise ValueError(f"{name} contains NaN or infinite values (first at row {bad_row})")
+
+
+def check_positive_int(value: int, name: str, minimum: int = 1) -> int:
+    """Return ``value`` if it is an integer >= ``minimum``, else raise ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _shape_text(shape: tuple[int | str, ...]) -> str:
+    return "(" + ", ".join(str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"

@@ -1,0 +1,338 @@
+"""Generalized EM with importance sampling (the paper's Section 3.2-3.4, feed-forward case).
+
+For each data point (x, y) and S hidden configurations h_s of the model (see
+:mod:`snn_policy.components`):
+
+- E-step: weights w_s proportional to p(y|h_s, x) for samples h_s ~ p(h|x) (self-normalized
+  importance sampling with the prior as proposal), or the exact posterior p(h_s|x, y) when the
+  configurations are enumerated; computed in log space and held constant.
+- M-step: one Adam step on the mean over the batch of the surrogate
+  sum_s w_s [log p(y|h_s, x) + log p(h_s|x)].
+
+With exact weights the surrogate's gradient equals the gradient of log p(y|x) (Fisher's
+identity), so ``exact=True`` is exact gradient ascent on the marginal log-likelihood, and an
+MDN or a deterministic network (whose configurations are always enumerated) is trained by
+maximum likelihood through the same code.
+
+Weight decay is decoupled (AdamW): every step multiplies each weight matrix by
+(1 - lr * weight_decay). Biases and log standard deviations are not decayed.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, NamedTuple
+
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from snn_policy.adapters import EMModel, as_em_model
+from snn_policy.checks import ArrayLike, as_tensor, check_positive_int
+from snn_policy.components import chunked_log_marginal
+from snn_policy.gaussian import precision_factor
+
+Validation = tuple[ArrayLike, ArrayLike] | tuple[ArrayLike, ArrayLike, ArrayLike | None]
+
+
+class BatchObjective(NamedTuple):
+    """The EM quantities of one batch, per data point (nats).
+
+    :param surrogate: sum_s w_s [log p(y|h_s, x) + log p(h_s|x)], shape ``(B,)``,
+        differentiable with the weights w held constant.
+    :param log_likelihood: log p(y|x), exact or the importance estimate, shape ``(B,)``,
+        detached.
+    """
+
+    surrogate: torch.Tensor
+    log_likelihood: torch.Tensor
+
+
+@dataclass
+class TrainingHistory:
+    """Per-epoch record of :meth:`EMTrainer.fit` (all values in nats per data point).
+
+    :param objective: mean EM surrogate over the epoch's batches.
+    :param train_log_likelihood: mean log p(y|x) over the epoch's batches, each evaluated just
+        before its update (estimated unless the configurations are enumerated).
+    :param validation_log_likelihood: mean held-out log p(y|x) after each epoch (empty without
+        validation data).
+    :param epoch_seconds: wall-clock time of each epoch's updates.
+    :param seed: the seed of the run's random draws (shuffles, hidden-unit samples).
+    :param best_epoch: with early stopping: the 1-based epoch whose weights the model ends with.
+    :param stopped_early: whether early stopping ended the run.
+    """
+
+    objective: list[float] = field(default_factory=list)
+    train_log_likelihood: list[float] = field(default_factory=list)
+    validation_log_likelihood: list[float] = field(default_factory=list)
+    epoch_seconds: list[float] = field(default_factory=list)
+    seed: int = 0
+    best_epoch: int | None = None
+    stopped_early: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serializable dict of the history."""
+        return asdict(self)
+
+
+class EMTrainer:
+    """Trains an SNN, MDN, SNNPolicy or SB3 Gaussian policy by generalized EM.
+
+    :param n_samples: M, the importance samples per data point of the E-step.
+    :param lr: Adam(W) learning rate.
+    :param weight_decay: decoupled weight decay of the weight matrices (see module docs).
+    :param batch_size: data points per M-step.
+    :param exact: enumerate all 2^k configurations instead of sampling (exact EM; k small).
+    :param seed: seed of the shuffles and hidden-unit samples; None draws one from torch's
+        global generator (recorded in the history).
+    :param device: device to train on; ``fit`` moves the model there.
+    :param max_grad_norm: clip the gradient norm to this (None: no clipping).
+    :param validation_samples: M of the held-out log-likelihood estimate; None evaluates it
+        exactly by enumeration.
+    """
+
+    def __init__(
+        self,
+        n_samples: int = 30,
+        lr: float = 3e-3,
+        weight_decay: float = 0.0,
+        batch_size: int = 100,
+        exact: bool = False,
+        seed: int | None = None,
+        device: torch.device | str = "cpu",
+        max_grad_norm: float | None = 10.0,
+        validation_samples: int | None = None,
+    ) -> None:
+        self.n_samples = check_positive_int(n_samples, "n_samples")
+        if not lr > 0:
+            raise ValueError(f"lr must be > 0, got {lr!r}")
+        if not weight_decay >= 0:
+            raise ValueError(f"weight_decay must be >= 0, got {weight_decay!r}")
+        if max_grad_norm is not None and not max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm must be > 0 or None, got {max_grad_norm!r}")
+        self.lr = float(lr)
+        self.weight_decay = float(weight_decay)
+        self.batch_size = check_positive_int(batch_size, "batch_size")
+        self.exact = bool(exact)
+        self.seed = seed
+        self.device = torch.device(device)
+        self.max_grad_norm = max_grad_norm
+        self.validation_samples = (
+            None
+            if validation_samples is None
+            else check_positive_int(validation_samples, "validation_samples")
+        )
+
+    def objective(
+        self,
+        model: nn.Module,
+        inputs: ArrayLike,
+        targets: ArrayLike,
+        target_precisions: ArrayLike | None = None,
+        generator: torch.Generator | None = None,
+    ) -> BatchObjective:
+        """The EM surrogate and log-likelihood of one batch, as :meth:`fit` uses them.
+
+        :param model: SNN, MDN, SNNPolicy or SB3 Gaussian policy.
+        :param inputs: shape ``(B, *input_shape)``.
+        :param targets: shape ``(B, output_dim)``.
+        :param target_precisions: ``(B, d, d)`` or ``(B, d)`` per-sample precisions, or None.
+        :param generator: source of the hidden-unit samples.
+        """
+        em = as_em_model(model)
+        x, y, factor = self._data(em, inputs, targets, target_precisions)
+        return self._batch_objective(em, x, y, factor, generator)
+
+    def evaluate(
+        self,
+        model: nn.Module,
+        inputs: ArrayLike,
+        targets: ArrayLike,
+        target_precisions: ArrayLike | None = None,
+    ) -> float:
+        """Mean log p(y|x) per data point (nats), exact or with ``validation_samples``."""
+        em = as_em_model(model)
+        x, y, factor = self._data(em, inputs, targets, target_precisions)
+        seed = 0 if self.seed is None else self.seed
+        return self._mean_log_likelihood(em, model, x, y, factor, seed)
+
+    def fit(
+        self,
+        model: nn.Module,
+        inputs: ArrayLike,
+        targets: ArrayLike,
+        target_precisions: ArrayLike | None = None,
+        epochs: int = 15,
+        validation: Validation | None = None,
+        progress: bool = True,
+        early_stopping: int | None = None,
+        normalize_inputs: bool = False,
+        callback: Callable[[int, TrainingHistory], None] | None = None,
+    ) -> TrainingHistory:
+        """Train ``model`` in place.
+
+        :param model: an :class:`~snn_policy.SNN`, :class:`~snn_policy.MDN`,
+            :class:`~snn_policy.SNNPolicy` or SB3 ``ActorCriticPolicy`` with a DiagGaussian
+            action distribution (its actor is fitted, observations to actions).
+        :param inputs: shape ``(N, *input_shape)`` (``(N, input_dim)``, or observations).
+        :param targets: shape ``(N, output_dim)`` (outputs, or actions).
+        :param target_precisions: per-sample precisions replacing the model's output std in
+            the likelihood: ``(N, d, d)`` symmetric positive definite (e.g. the inverse iLQG
+            control covariances) or ``(N, d)`` diagonal.
+        :param epochs: passes over the data.
+        :param validation: ``(inputs, targets)`` or ``(inputs, targets, target_precisions)``
+            held out; its mean log-likelihood is recorded after each epoch.
+        :param progress: show a progress bar.
+        :param early_stopping: patience in epochs: stop when the validation log-likelihood has
+            not improved for this many epochs; the model ends with its best-validation weights.
+        :param normalize_inputs: first set the model's input normalization to the mean and std
+            of ``inputs`` (policies: needs a ``NormalizedFlattenExtractor``).
+        :param callback: called as ``callback(epoch, history)`` after each epoch (1-based),
+            e.g. to checkpoint the model.
+        :return: the :class:`TrainingHistory`.
+        """
+        em = as_em_model(model)
+        epochs = check_positive_int(epochs, "epochs")
+        if early_stopping is not None:
+            check_positive_int(early_stopping, "early_stopping")
+            if validation is None:
+                raise ValueError("early_stopping needs validation data")
+        model.to(self.device)
+        x, y, factor = self._data(em, inputs, targets, target_precisions)
+        val = None
+        if validation is not None:
+            if not isinstance(validation, (tuple, list)) or len(validation) not in (2, 3):
+                raise ValueError(
+                    "validation must be (inputs, targets) or (inputs, targets, precisions)"
+                )
+            val = self._data(em, *validation, prefix="validation ")  # type: ignore[misc]
+        if normalize_inputs:
+            flat = x.reshape(x.shape[0], -1)
+            em.set_input_normalization(flat.mean(dim=0), flat.std(dim=0, unbiased=False))
+
+        seed = self.seed
+        if seed is None:
+            seed = int(torch.randint(0, 2**62, ()).item())
+        history = TrainingHistory(seed=seed)
+        generator = torch.Generator(device=self.device).manual_seed(seed)
+        optimizer = self._optimizer(em.trainable_parameters())
+        best_value, best_state, since_best = -float("inf"), None, 0
+        n = x.shape[0]
+        bar = tqdm(range(1, epochs + 1), desc=f"EM {type(model).__name__}", disable=not progress)
+        for epoch in bar:
+            model.train()
+            start = time.perf_counter()
+            order = torch.randperm(n, generator=generator, device=self.device)
+            total_objective = total_log_likelihood = 0.0
+            for first in range(0, n, self.batch_size):
+                index = order[first : first + self.batch_size]
+                batch_factor = None if factor is None else factor[index]
+                result = self._batch_objective(em, x[index], y[index], batch_factor, generator)
+                loss = -result.surrogate.mean()
+                if not torch.isfinite(loss):
+                    raise FloatingPointError(
+                        f"non-finite EM objective at epoch {epoch}; lower lr or check the data"
+                    )
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if self.max_grad_norm is not None:
+                    params = [p for g in optimizer.param_groups for p in g["params"]]
+                    nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+                optimizer.step()
+                total_objective += float(result.surrogate.detach().sum())
+                total_log_likelihood += float(result.log_likelihood.sum())
+            history.epoch_seconds.append(time.perf_counter() - start)
+            history.objective.append(total_objective / n)
+            history.train_log_likelihood.append(total_log_likelihood / n)
+            postfix = {"train_ll": f"{history.train_log_likelihood[-1]:.3f}"}
+            if val is not None:
+                value = self._mean_log_likelihood(em, model, *val, seed=seed)
+                history.validation_log_likelihood.append(value)
+                postfix["val_ll"] = f"{value:.3f}"
+                if early_stopping is not None:
+                    if value > best_value:
+                        best_value, since_best = value, 0
+                        best_state = copy.deepcopy(model.state_dict())
+                        history.best_epoch = epoch
+                    else:
+                        since_best += 1
+            bar.set_postfix(postfix)
+            if callback is not None:
+                callback(epoch, history)
+            if early_stopping is not None and since_best >= early_stopping:
+                history.stopped_early = True
+                break
+        bar.close()
+        if best_state is not None:
+            model.load_state_dict(best_state)
+        model.eval()
+        return history
+
+    def _batch_objective(
+        self,
+        em: EMModel,
+        x: torch.Tensor,
+        y: torch.Tensor,
+        factor: torch.Tensor | None,
+        generator: torch.Generator | None,
+    ) -> BatchObjective:
+        comps = em.components(x, None if self.exact else self.n_samples, generator)
+        log_lik = comps.log_likelihoods(y, factor)
+        weights = comps.posterior_weights(log_lik)
+        surrogate = (weights * (log_lik + comps.log_prior)).sum(dim=0)
+        return BatchObjective(surrogate, comps.log_marginal(log_lik).detach())
+
+    def _mean_log_likelihood(
+        self,
+        em: EMModel,
+        model: nn.Module,
+        x: torch.Tensor,
+        y: torch.Tensor,
+        factor: torch.Tensor | None,
+        seed: int,
+    ) -> float:
+        """Held-out mean log p(y|x), with the same random numbers at every call."""
+        generator = torch.Generator(device=x.device).manual_seed(seed)
+        was_training = model.training
+        model.eval()
+        with torch.no_grad():
+            values = chunked_log_marginal(
+                lambda chunk: em.components(chunk, self.validation_samples, generator),
+                x,
+                y,
+                factor,
+            )
+        model.train(was_training)
+        return float(values.mean())
+
+    def _data(
+        self,
+        em: EMModel,
+        inputs: ArrayLike,
+        targets: ArrayLike,
+        target_precisions: ArrayLike | None = None,
+        prefix: str = "",
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Validated tensors on the model's device and dtype."""
+        ref = next(iter(em.trainable_parameters()), None)
+        dtype = torch.float32 if ref is None else ref.dtype
+        device = self.device if ref is None else ref.device
+        x = as_tensor(inputs, f"{prefix}inputs", em.input_shape, dtype, device)
+        y = as_tensor(targets, f"{prefix}targets", (em.output_dim,), dtype, device, x.shape[0])
+        factor = None
+        if target_precisions is not None:
+            factor = precision_factor(target_precisions, x.shape[0], em.output_dim, dtype, device)
+        return x, y, factor
+
+    def _optimizer(self, params: list[nn.Parameter]) -> torch.optim.Optimizer:
+        decay = [p for p in params if p.ndim >= 2]
+        no_decay = [p for p in params if p.ndim < 2]
+        groups = [
+            {"params": decay, "weight_decay": self.weight_decay},
+            {"params": no_decay, "weight_decay": 0.0},
+        ]
+        return torch.optim.AdamW([g for g in groups if g["params"]], lr=self.lr)

@@ -1,0 +1,106 @@
+"""Gaussian output likelihoods: a model's own diagonal std, or per-sample precisions from data.
+
+The demonstrations of guided policy search come with the inverse control covariance of the
+trajectory optimizer at every step (iLQG's ``Quu``). The likelihood of a target ``y`` under a
+component mean ``mu`` is then ``N(y; mu, P^-1)`` with that per-sample precision ``P``. It is
+evaluated through a factor ``L`` with ``P = L L^T`` (a Cholesky factor, or the square root of a
+diagonal precision), computed once per dataset by :func:`precision_factor`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from snn_policy.checks import ArrayLike, check_finite
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def precision_factor(
+    precisions: ArrayLike,
+    n_rows: int,
+    dim: int,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str | None = None,
+) -> torch.Tensor:
+    """Validate per-sample precisions and return their factor ``L`` with ``P = L L^T``.
+
+    :param precisions: either full precision matrices, shape ``(N, dim, dim)``, symmetric positive
+        definite (the inverse control covariances), or diagonal precisions, shape ``(N, dim)``,
+        all entries > 0. Units: 1 / (target units)^2.
+    :param n_rows: required N (the number of targets).
+    :param dim: target dimension.
+    :param dtype: dtype of the returned factor.
+    :param device: device of the returned factor.
+    :return: lower Cholesky factors, shape ``(N, dim, dim)``, or square roots of the diagonal
+        precisions, shape ``(N, dim)``.
+    :raises ValueError: wrong shape, non-finite, non-symmetric or not positive definite.
+    """
+    p = torch.as_tensor(precisions, dtype=torch.float64, device=device)
+    if p.ndim not in (2, 3) or p.shape[0] != n_rows or tuple(p.shape[1:]) not in (
+        (dim,),
+        (dim, dim),
+    ):
+        raise ValueError(
+            f"target_precisions must have shape ({n_rows}, {dim}, {dim}) (full precision "
+            f"matrices) or ({n_rows}, {dim}) (diagonal precisions), got {tuple(p.shape)}"
+        )
+    check_finite(p, "target_precisions")
+    if p.ndim == 2:
+        bad = (p <= 0).any(dim=1)
+        if bool(bad.any()):
+            row = int(bad.nonzero()[0, 0])
+            raise ValueError(
+                f"target_precisions (diagonal) must be > 0, row {row} has {p[row].tolist()}"
+            )
+        return p.sqrt().to(dtype)
+    asymmetry = (p - p.transpose(1, 2)).abs().amax(dim=(1, 2))
+    scale = p.abs().amax(dim=(1, 2)).clamp_min(1e-300)
+    bad = asymmetry > 1e-6 * scale
+    if bool(bad.any()):
+        row = int(bad.nonzero()[0, 0])
+        raise ValueError(f"target_precisions[{row}] is not symmetric")
+    factor, info = torch.linalg.cholesky_ex(0.5 * (p + p.transpose(1, 2)))
+    if bool((info > 0).any()):
+        row = int((info > 0).nonzero()[0, 0])
+        raise ValueError(f"target_precisions[{row}] is not positive definite")
+    return factor.to(dtype)
+
+
+def gaussian_log_prob(
+    targets: torch.Tensor,
+    means: torch.Tensor,
+    log_std: torch.Tensor | None = None,
+    factor: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Log density of ``targets`` under Gaussians centred at ``means``, in nats.
+
+    Exactly one of ``log_std`` and ``factor`` is used: ``factor`` (per-sample precisions from
+    the data) when given, else the model's diagonal ``log_std``.
+
+    :param targets: shape ``(B, d)``.
+    :param means: shape ``(S, B, d)``: S candidate means per target (mixture components or
+        samples of the hidden units).
+    :param log_std: log standard deviations broadcastable to ``(S, B, d)``.
+    :param factor: output of :func:`precision_factor` for these B targets: ``(B, d, d)`` lower
+        Cholesky factors or ``(B, d)`` square-root diagonal precisions.
+    :return: log densities, shape ``(S, B)``.
+    """
+    residual = targets - means
+    dim = targets.shape[-1]
+    if factor is None:
+        if log_std is None:
+            raise ValueError("gaussian_log_prob needs log_std or a precision factor")
+        log_std = torch.broadcast_to(log_std, residual.shape)
+        z = residual * torch.exp(-log_std)
+        return -0.5 * z.square().sum(-1) - log_std.sum(-1) - 0.5 * dim * _LOG_2PI
+    if factor.ndim == 2:
+        z = residual * factor
+        half_log_det = torch.log(factor).sum(-1)
+    else:
+        # z = L^T r, so that |z|^2 = r^T L L^T r = r^T P r.
+        z = torch.einsum("bij,sbi->sbj", factor, residual)
+        half_log_det = torch.log(torch.diagonal(factor, dim1=-2, dim2=-1)).sum(-1)
+    return -0.5 * z.square().sum(-1) + half_log_det - 0.5 * dim * _LOG_2PI

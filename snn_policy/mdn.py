@@ -1,0 +1,97 @@
+"""Mixture density network (Bishop 1994): today's standard multi-modal regression baseline."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from snn_policy.checks import check_positive_int
+from snn_policy.components import Components
+from snn_policy.layers import HybridLayer, check_activation
+from snn_policy.mixture import ConditionalGaussianMixture
+from snn_policy.snn import LEARNED, check_output_std
+
+PREDICTED = "predicted"
+LOG_STD_MIN, LOG_STD_MAX = -7.0, 5.0
+
+
+class MDN(ConditionalGaussianMixture):
+    """Deterministic hidden layers feeding a K-component Gaussian mixture head.
+
+    p(y|x) = sum_k pi_k(x) N(y; mu_k(x), diag(std_k(x))^2), with the mixing weights from a
+    softmax. Trained by :class:`~snn_policy.EMTrainer` like the SNN: its K components are always
+    enumerated, so the E-step is the exact posterior over components and the M-step gradient is
+    exactly the gradient of the log-likelihood (maximum likelihood).
+
+    :param input_dim: dimension of x.
+    :param output_dim: dimension d of y.
+    :param hidden_sizes: units per hidden layer (all deterministic), e.g. ``(20, 15)``.
+    :param n_components: K, the number of mixture components.
+    :param activation: ``"sigmoid"``, ``"tanh"`` or ``"relu"``.
+    :param output_std: ``"predicted"`` (one std per component and dimension, a function of x,
+        log std clamped to [-7, 5]), ``"learned"`` (state-independent, shared by the
+        components) or a fixed float.
+    :param log_std_init: initial log std (the bias of the predicted log std, or the learned
+        parameter).
+    """
+
+    log_std: torch.Tensor
+
+    def __init__(
+        self,
+        input_dim: int,
+        output_dim: int,
+        hidden_sizes: Sequence[int],
+        n_components: int,
+        activation: str = "sigmoid",
+        output_std: float | str = PREDICTED,
+        log_std_init: float = 0.0,
+    ) -> None:
+        super().__init__(input_dim, output_dim)
+        self.hidden_sizes = tuple(check_positive_int(n, "hidden size") for n in hidden_sizes)
+        if len(self.hidden_sizes) == 0:
+            raise ValueError("hidden_sizes must be non-empty")
+        self.n_components = check_positive_int(n_components, "n_components")
+        self.activation = check_activation(activation)
+        if output_std != PREDICTED and isinstance(output_std, str) and output_std != LEARNED:
+            raise ValueError(
+                f"output_std must be 'predicted', 'learned' or a float > 0, got {output_std!r}"
+            )
+        self.output_std = output_std if output_std == PREDICTED else check_output_std(output_std)
+        self.log_std_init = float(log_std_init)
+        widths = (self.input_dim, *self.hidden_sizes)
+        self.layers = nn.ModuleList(
+            HybridLayer(n_in, n_out, 0, activation)
+            for n_in, n_out in itertools.pairwise(widths)
+        )
+        k, d = self.n_components, self.output_dim
+        self.logits = nn.Linear(widths[-1], k)
+        self.means = nn.Linear(widths[-1], k * d)
+        if self.output_std == PREDICTED:
+            self.log_stds = nn.Linear(widths[-1], k * d)
+            nn.init.constant_(self.log_stds.bias, self.log_std_init)
+        elif self.output_std == LEARNED:
+            self.log_std = nn.Parameter(torch.full((d,), self.log_std_init))
+        else:
+            self.register_buffer("log_std", torch.full((d,), math.log(self.output_std)))
+
+    def _components(
+        self, inputs: torch.Tensor, n_samples: int | None, generator: torch.Generator | None
+    ) -> Components:
+        """All K components (``n_samples`` is ignored: enumeration is always exact here)."""
+        hidden = inputs
+        for layer in self.layers:
+            hidden = layer(hidden)[0]
+        batch, k, d = inputs.shape[0], self.n_components, self.output_dim
+        log_prior = torch.log_softmax(self.logits(hidden), dim=-1).transpose(0, 1)
+        means = self.means(hidden).reshape(batch, k, d).transpose(0, 1)
+        if self.output_std == PREDICTED:
+            raw = self.log_stds(hidden).reshape(batch, k, d).transpose(0, 1)
+            log_std = raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        else:
+            log_std = self.log_std
+        return Components(means, log_std, log_prior, exhaustive=True)

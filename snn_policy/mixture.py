@@ -1,0 +1,178 @@
+"""Base class of the networks that model p(y|x) as a Gaussian mixture over hidden configurations.
+
+Subclasses (:class:`~snn_policy.SNN`, :class:`~snn_policy.MDN`) only say how to produce the
+:class:`~snn_policy.components.Components` of a batch; likelihoods, exact mixtures, sampling and
+the most probable prediction are shared here, all batched over inputs and samples.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import torch
+from torch import nn
+
+from snn_policy.checks import ArrayLike, as_tensor, check_positive_int
+from snn_policy.components import Components, chunked_log_marginal
+from snn_policy.gaussian import precision_factor
+from snn_policy.normalization import InputNormalizer
+
+
+class ConditionalGaussianMixture(nn.Module, ABC):
+    """p(y|x) = sum_h p(h|x) N(y; mu(x, h), diag(std(x, h))^2), with input normalization.
+
+    :param input_dim: dimension of x.
+    :param output_dim: dimension d of y.
+    """
+
+    def __init__(self, input_dim: int, output_dim: int) -> None:
+        super().__init__()
+        self.input_dim = check_positive_int(input_dim, "input_dim")
+        self.output_dim = check_positive_int(output_dim, "output_dim")
+        self.input_normalizer = InputNormalizer(self.input_dim)
+
+    @property
+    def input_shape(self) -> tuple[int, ...]:
+        """Shape of one input row, ``(input_dim,)``."""
+        return (self.input_dim,)
+
+    @abstractmethod
+    def _components(
+        self, inputs: torch.Tensor, n_samples: int | None, generator: torch.Generator | None
+    ) -> Components:
+        """Components for already normalized ``inputs`` of shape ``(B, input_dim)``."""
+
+    def components(
+        self,
+        inputs: ArrayLike,
+        n_samples: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> Components:
+        """Hidden configurations for a batch: all of them, or samples from p(h|x).
+
+        :param inputs: raw (unnormalized) inputs, shape ``(B, input_dim)``.
+        :param n_samples: None for every configuration (exact), else the number of samples
+            M drawn from p(h|x) (models whose configurations are few may enumerate anyway and
+            say so with ``exhaustive=True``).
+        :param generator: source of the random draws (default: torch's global generator).
+        :return: the :class:`~snn_policy.components.Components`, S configurations.
+        """
+        if n_samples is not None:
+            check_positive_int(n_samples, "n_samples")
+        return self._components(self.input_normalizer(self._inputs(inputs)), n_samples, generator)
+
+    def log_likelihood(
+        self,
+        inputs: ArrayLike,
+        targets: ArrayLike,
+        n_samples: int | None = 100,
+        target_precisions: ArrayLike | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """log p(y|x) per point, in nats (units of y as given).
+
+        With ``n_samples=M``: the importance estimate log (1/M) sum_m p(y|h_m, x), h_m ~ p(h|x)
+        (biased low for finite M, consistent as M grows). With ``n_samples=None``: exact, by
+        enumerating every configuration. Rows are processed in chunks to bound memory.
+
+        :param inputs: shape ``(N, input_dim)``.
+        :param targets: shape ``(N, output_dim)``.
+        :param n_samples: M, or None for the exact value.
+        :param target_precisions: per-sample precisions replacing the model's std:
+            ``(N, d, d)`` or ``(N, d)`` (see :func:`~snn_policy.gaussian.precision_factor`).
+        :param generator: source of the samples.
+        :return: shape ``(N,)``.
+        """
+        x = self._inputs(inputs)
+        y = self._targets(targets, x.shape[0])
+        factor = None
+        if target_precisions is not None:
+            factor = precision_factor(
+                target_precisions, y.shape[0], self.output_dim, y.dtype, y.device
+            )
+        return chunked_log_marginal(
+            lambda chunk: self.components(chunk, n_samples, generator), x, y, factor
+        )
+
+    def mixture(self, inputs: ArrayLike) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The exact Gaussian mixture p(y|x) over all K configurations.
+
+        :param inputs: shape ``(B, input_dim)``.
+        :return: ``(log_weights, means, std)``: log p(h_k|x) ``(B, K)`` (logsumexp over K is 0),
+            component means ``(B, K, d)`` and standard deviations ``(B, K, d)``.
+        """
+        comps = self.components(inputs, None)
+        shape = comps.means.shape
+        std = torch.exp(torch.broadcast_to(comps.log_std, shape))
+        return (
+            comps.log_prior.transpose(0, 1),
+            comps.means.transpose(0, 1),
+            std.transpose(0, 1),
+        )
+
+    def sample(
+        self,
+        inputs: ArrayLike,
+        n: int = 1,
+        generator: torch.Generator | None = None,
+        noise: bool = True,
+    ) -> torch.Tensor:
+        """Draw y ~ p(y|x): first a hidden configuration h ~ p(h|x), then the Gaussian.
+
+        :param inputs: shape ``(B, input_dim)``.
+        :param n: samples per input.
+        :param generator: source of the random draws.
+        :param noise: if False, return the mean of each sampled configuration (the chosen
+            mode) without the Gaussian output noise.
+        :return: shape ``(n, B, output_dim)``.
+        """
+        check_positive_int(n, "n")
+        comps = self.components(inputs, n, generator)
+        means = comps.means
+        log_std = torch.broadcast_to(comps.log_std, means.shape)
+        if comps.exhaustive:
+            probs = comps.log_prior.transpose(0, 1).exp()
+            index = torch.multinomial(probs, n, replacement=True, generator=generator)
+            index = index.transpose(0, 1)[..., None].expand(n, *means.shape[1:])
+            means = torch.gather(means, 0, index)
+            log_std = torch.gather(log_std, 0, index)
+        if not noise:
+            return means
+        eps = torch.randn(
+            means.shape, generator=generator, dtype=means.dtype, device=means.device
+        )
+        return means + eps * torch.exp(log_std)
+
+    def mode(self, inputs: ArrayLike) -> torch.Tensor:
+        """Mean of the most probable hidden configuration argmax_h p(h|x).
+
+        :param inputs: shape ``(B, input_dim)``.
+        :return: shape ``(B, output_dim)``.
+        """
+        comps = self.components(inputs, None)
+        best = comps.log_prior.argmax(dim=0)
+        index = best[None, :, None].expand(1, *comps.means.shape[1:])
+        return torch.gather(comps.means, 0, index)[0]
+
+    def forward(self, inputs: ArrayLike) -> torch.Tensor:
+        """The deterministic prediction :meth:`mode`, shape ``(B, output_dim)``."""
+        return self.mode(inputs)
+
+    def set_input_normalization(self, mean: ArrayLike, std: ArrayLike) -> None:
+        """Normalize inputs as (x - mean) / std from now on (saved in the state dict).
+
+        :param mean: shape ``(input_dim,)``. :param std: shape ``(input_dim,)``.
+        """
+        self.input_normalizer.set_statistics(mean, std)
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """All parameters of the network (the EM trainer fits them all)."""
+        return list(self.parameters())
+
+    def _inputs(self, inputs: ArrayLike) -> torch.Tensor:
+        ref = self.input_normalizer.mean
+        return as_tensor(inputs, "inputs", (self.input_dim,), ref.dtype, ref.device)
+
+    def _targets(self, targets: ArrayLike, n_rows: int) -> torch.Tensor:
+        ref = self.input_normalizer.mean
+        return as_tensor(targets, "targets", (self.output_dim,), ref.dtype, ref.device, n_rows)

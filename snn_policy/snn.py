@@ -1,0 +1,198 @@
+"""Hybrid stochastic feed-forward networks (SNN): the paper's Section 3.1."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from snn_policy.checks import check_positive_int
+from snn_policy.components import Components
+from snn_policy.layers import HybridLayer, check_activation
+from snn_policy.mixture import ConditionalGaussianMixture
+
+LEARNED = "learned"
+
+
+def check_output_std(output_std: float | str) -> float | str:
+    """Return ``"learned"`` or a positive finite float, else raise ``ValueError``."""
+    if output_std == LEARNED:
+        return LEARNED
+    if isinstance(output_std, str) or not math.isfinite(float(output_std)) or output_std <= 0:
+        raise ValueError(f"output_std must be 'learned' or a float > 0, got {output_std!r}")
+    return float(output_std)
+
+
+class SNN(ConditionalGaussianMixture):
+    """Feed-forward network with Bernoulli hidden units and a Gaussian output.
+
+    Hidden layer l has ``hidden_sizes[l]`` units; the first ``stochastic_sizes[l]`` of them are
+    Bernoulli(sigmoid(W h + b)), the rest ``activation(W h + b)``. A linear layer maps the last
+    hidden layer to the mean of p(y|x, h) = N(mu(x, h), diag(std)^2), so p(y|x) is a mixture of
+    up to 2^k Gaussians, k = sum(stochastic_sizes). Several stochastic layers are allowed: the
+    firing probabilities of a later layer then depend on the states sampled before it, and
+    log p(h|x) is the sum of the layers' Bernoulli log-probabilities.
+
+    Stochastic units are numbered in layer order; configuration c of the exact enumeration sets
+    unit j to bit j of c. Samples are a leading tensor dimension throughout; layers before the
+    first stochastic layer are computed once per input.
+
+    :param input_dim: dimension of x.
+    :param output_dim: dimension d of y.
+    :param hidden_sizes: units per hidden layer, e.g. ``(20, 15)``.
+    :param stochastic_sizes: Bernoulli units per hidden layer (same length), e.g. ``(0, 2)``.
+    :param activation: ``"sigmoid"`` (the paper), ``"tanh"`` or ``"relu"``, for the
+        deterministic units.
+    :param output_std: a float (fixed std of every output dimension, in y units) or
+        ``"learned"`` (one state-independent std per output dimension, a parameter). Data with
+        per-sample precisions (``target_precisions``) replaces it in the likelihood.
+    :param log_std_init: initial log std when ``output_std="learned"``.
+    :param max_enumeration_units: largest k for which exact enumeration (2^k configurations)
+        is allowed; beyond it, exact methods raise ``ValueError``.
+    """
+
+    log_std: torch.Tensor
+
+    def __init__(
+        self,
+        input_dim: int,
+        output_dim: int,
+        hidden_sizes: Sequence[int],
+        stochastic_sizes: Sequence[int],
+        activation: str = "sigmoid",
+        output_std: float | str = LEARNED,
+        log_std_init: float = 0.0,
+        max_enumeration_units: int = 12,
+    ) -> None:
+        super().__init__(input_dim, output_dim)
+        self.hidden_sizes = tuple(check_positive_int(n, "hidden size") for n in hidden_sizes)
+        self.stochastic_sizes = tuple(
+            check_positive_int(s, "stochastic size", minimum=0) for s in stochastic_sizes
+        )
+        if len(self.hidden_sizes) == 0 or len(self.hidden_sizes) != len(self.stochastic_sizes):
+            raise ValueError(
+                "hidden_sizes and stochastic_sizes must be non-empty and of equal length, got "
+                f"{self.hidden_sizes} and {self.stochastic_sizes}"
+            )
+        self.activation = check_activation(activation)
+        self.output_std = check_output_std(output_std)
+        self.log_std_init = float(log_std_init)
+        self.max_enumeration_units = check_positive_int(
+            max_enumeration_units, "max_enumeration_units", minimum=0
+        )
+        widths = (self.input_dim, *self.hidden_sizes)
+        self.layers = nn.ModuleList(
+            HybridLayer(n_in, n_out, s, activation)
+            for n_in, n_out, s in zip(widths[:-1], widths[1:], self.stochastic_sizes, strict=True)
+        )
+        self.output = nn.Linear(widths[-1], self.output_dim)
+        if self.output_std == LEARNED:
+            self.log_std = nn.Parameter(torch.full((self.output_dim,), self.log_std_init))
+        else:
+            self.register_buffer("log_std", torch.full((self.output_dim,), math.log(output_std)))
+
+    @property
+    def n_stochastic(self) -> int:
+        """k, the total number of Bernoulli units."""
+        return sum(self.stochastic_sizes)
+
+    @property
+    def can_enumerate(self) -> bool:
+        """Whether the 2^k configurations may be enumerated (k <= max_enumeration_units)."""
+        return self.n_stochastic <= self.max_enumeration_units
+
+    def configurations(self) -> torch.Tensor:
+        """All 2^k states of the stochastic units, shape ``(2^k, k)``, row c = bits of c.
+
+        :raises ValueError: if k exceeds ``max_enumeration_units``.
+        """
+        k = self.n_stochastic
+        if not self.can_enumerate:
+            raise ValueError(
+                f"exact enumeration of the {k} stochastic units needs 2^{k} configurations, "
+                f"above the limit max_enumeration_units={self.max_enumeration_units}; use an "
+                "importance estimate (n_samples=M) or a larger max_enumeration_units"
+            )
+        ref = self.log_std
+        codes = torch.arange(2**k, device=ref.device)[:, None]
+        bits = torch.arange(k, device=ref.device)
+        return ((codes >> bits) & 1).to(ref.dtype)
+
+    def components_from_uniforms(
+        self, inputs: torch.Tensor, uniforms: torch.Tensor
+    ) -> Components:
+        """Sampled configurations h_m = [u_m < p(h|x)] from given uniforms (common random numbers).
+
+        Unit j of a layer fires when its uniform is below its firing probability, so fixed
+        uniforms make the samples a deterministic function of the parameters.
+
+        :param inputs: raw inputs, shape ``(B, input_dim)``.
+        :param uniforms: shape ``(M, B, k)`` or ``(M, 1, k)`` (shared by all inputs), in [0, 1).
+        :return: M sampled (not exhaustive) components.
+        """
+        x = self.input_normalizer(self._inputs(inputs))
+        means, log_prior = self._propagate(x, uniforms=uniforms)
+        return Components(means, self.log_std, log_prior, exhaustive=self.n_stochastic == 0)
+
+    def mode(self, inputs: torch.Tensor) -> torch.Tensor:
+        """Mean of the most probable configuration, shape ``(B, output_dim)``.
+
+        Exact (by enumeration) when k <= ``max_enumeration_units``; otherwise each stochastic
+        unit takes its more probable state in turn, layer by layer, which is exact for a single
+        stochastic layer (its units are independent given x) and greedy for several.
+
+        :param inputs: shape ``(B, input_dim)``.
+        """
+        if self.can_enumerate:
+            return super().mode(inputs)
+        x = self.input_normalizer(self._inputs(inputs))
+        half = torch.full((1, 1, self.n_stochastic), 0.5, dtype=x.dtype, device=x.device)
+        return self._propagate(x, uniforms=half)[0][0]
+
+    def _components(
+        self, inputs: torch.Tensor, n_samples: int | None, generator: torch.Generator | None
+    ) -> Components:
+        k = self.n_stochastic
+        if k == 0:
+            means, log_prior = self._propagate(inputs)
+            return Components(means, self.log_std, log_prior, exhaustive=True)
+        if n_samples is None:
+            values = self.configurations()[:, None, :]
+            means, log_prior = self._propagate(inputs, values=values)
+            return Components(means, self.log_std, log_prior, exhaustive=True)
+        uniforms = torch.rand(
+            (n_samples, inputs.shape[0], k),
+            generator=generator,
+            dtype=inputs.dtype,
+            device=inputs.device,
+        )
+        means, log_prior = self._propagate(inputs, uniforms=uniforms)
+        return Components(means, self.log_std, log_prior, exhaustive=False)
+
+    def _propagate(
+        self,
+        inputs: torch.Tensor,
+        values: torch.Tensor | None = None,
+        uniforms: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Means ``(S, B, d)`` and log p(h|x) ``(S, B)`` for given or uniform-driven states.
+
+        ``values`` / ``uniforms`` have shape ``(S, B or 1, k)``; with k = 0, S = 1.
+        """
+        source = values if values is not None else uniforms
+        out, log_prior, start = inputs, inputs.new_zeros(()), 0
+        for layer in self.layers:
+            s = layer.n_stochastic
+            part = None if s == 0 or source is None else source[..., start : start + s]
+            start += s
+            if values is not None:
+                out, log_prob = layer(out, values=part)
+            else:
+                out, log_prob = layer(out, uniforms=part)
+            log_prior = log_prior + log_prob
+        means = self.output(out)
+        if self.n_stochastic == 0:
+            return means[None], log_prior[None]
+        return means, log_prior
