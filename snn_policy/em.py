@@ -220,50 +220,27 @@ class EMTrainer:
         history = TrainingHistory(seed=seed)
         generator = torch.Generator(device=self.device).manual_seed(seed)
         optimizer = self._optimizer(em.trainable_parameters())
-        best_value, best_state, since_best = -float("inf"), None, 0
-        n = x.shape[0]
+        best_value, best_state = -float("inf"), None
         bar = tqdm(range(1, epochs + 1), desc=f"EM {type(model).__name__}", disable=not progress)
         for epoch in bar:
             model.train()
             start = time.perf_counter()
-            order = torch.randperm(n, generator=generator, device=self.device)
-            total_objective = total_log_likelihood = 0.0
-            for first in range(0, n, self.batch_size):
-                index = order[first : first + self.batch_size]
-                batch_factor = None if factor is None else factor[index]
-                result = self._batch_objective(em, x[index], y[index], batch_factor, generator)
-                loss = -result.surrogate.mean()
-                if not torch.isfinite(loss):
-                    raise FloatingPointError(
-                        f"non-finite EM objective at epoch {epoch}; lower lr or check the data"
-                    )
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if self.max_grad_norm is not None:
-                    params = [p for g in optimizer.param_groups for p in g["params"]]
-                    nn.utils.clip_grad_norm_(params, self.max_grad_norm)
-                optimizer.step()
-                total_objective += float(result.surrogate.detach().sum())
-                total_log_likelihood += float(result.log_likelihood.sum())
+            objective, log_likelihood = self._epoch(em, optimizer, x, y, factor, generator)
             history.epoch_seconds.append(time.perf_counter() - start)
-            history.objective.append(total_objective / n)
-            history.train_log_likelihood.append(total_log_likelihood / n)
-            postfix = {"train_ll": f"{history.train_log_likelihood[-1]:.3f}"}
+            history.objective.append(objective)
+            history.train_log_likelihood.append(log_likelihood)
+            postfix = {"train_ll": f"{log_likelihood:.3f}"}
             if val is not None:
                 value = self._mean_log_likelihood(em, model, *val, seed=seed)
                 history.validation_log_likelihood.append(value)
                 postfix["val_ll"] = f"{value:.3f}"
-                if early_stopping is not None:
-                    if value > best_value:
-                        best_value, since_best = value, 0
-                        best_state = copy.deepcopy(model.state_dict())
-                        history.best_epoch = epoch
-                    else:
-                        since_best += 1
+                if early_stopping is not None and value > best_value:
+                    best_value, best_state = value, copy.deepcopy(model.state_dict())
+                    history.best_epoch = epoch
             bar.set_postfix(postfix)
             if callback is not None:
                 callback(epoch, history)
-            if early_stopping is not None and since_best >= early_stopping:
+            if early_stopping is not None and epoch - (history.best_epoch or 0) >= early_stopping:
                 history.stopped_early = True
                 break
         bar.close()
@@ -271,6 +248,41 @@ class EMTrainer:
             model.load_state_dict(best_state)
         model.eval()
         return history
+
+    def _epoch(
+        self,
+        em: EMModel,
+        optimizer: torch.optim.Optimizer,
+        x: torch.Tensor,
+        y: torch.Tensor,
+        factor: torch.Tensor | None,
+        generator: torch.Generator,
+    ) -> tuple[float, float]:
+        """One pass of E- and M-steps over shuffled minibatches.
+
+        :return: the mean surrogate and the mean log-likelihood estimate per data point.
+        """
+        n = x.shape[0]
+        params = [p for group in optimizer.param_groups for p in group["params"]]
+        order = torch.randperm(n, generator=generator, device=x.device)
+        total_objective = total_log_likelihood = 0.0
+        for first in range(0, n, self.batch_size):
+            index = order[first : first + self.batch_size]
+            batch_factor = None if factor is None else factor[index]
+            result = self._batch_objective(em, x[index], y[index], batch_factor, generator)
+            loss = -result.surrogate.mean()
+            if not torch.isfinite(loss):
+                raise FloatingPointError(
+                    "non-finite EM objective; lower the learning rate or check the data"
+                )
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if self.max_grad_norm is not None:
+                nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+            optimizer.step()
+            total_objective += float(result.surrogate.detach().sum())
+            total_log_likelihood += float(result.log_likelihood.sum())
+        return total_objective / n, total_log_likelihood / n
 
     def _batch_objective(
         self,
