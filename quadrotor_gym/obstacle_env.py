@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+import sys
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
@@ -15,8 +17,9 @@ from quadrotor_gym.dynamics import STATE_DIM, QuadrotorDynamics
 from quadrotor_gym.params import IRIS, QuadrotorParams
 
 PHYSICS_HZ = 240
-# Collision filter groups: laser rays test the world group only, never the vehicle itself.
-_WORLD_GROUP, _VEHICLE_GROUP = 0b01, 0b10
+# Collision filter groups (explicit: PyBullet puts static bodies in group 2 by default). The
+# vehicle collides with the world; laser rays test the world group only, never the vehicle.
+_WORLD_GROUP, _VEHICLE_GROUP = 0b0100, 0b1000
 OBSTACLE_HEIGHT = 8.0  # m: well above max_altitude, so the cylinder cannot be overflown
 
 
@@ -213,6 +216,10 @@ class QuadrotorObstacleEnv(gym.Env):
     # -- world ---------------------------------------------------------------------------
 
     def _build_world(self) -> None:
+        if self.render_mode == "human" and sys.platform.startswith("linux"):
+            if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+                # PyBullet's GUI would end the whole process without a display.
+                raise RuntimeError("render_mode='human' needs a display; use 'rgb_array'")
         mode = pb.GUI if self.render_mode == "human" else pb.DIRECT
         self._client = pb.connect(mode)
         if self._client < 0:
@@ -233,6 +240,7 @@ class QuadrotorObstacleEnv(gym.Env):
         self._ground = pb.createMultiBody(
             0, ground_shape, ground_visual, basePosition=[0, 0, 0], physicsClientId=cid
         )
+        pb.setCollisionFilterGroupMask(self._ground, -1, _WORLD_GROUP, -1, physicsClientId=cid)
         self._obstacle_ids = []
         for x, y, radius in self.obstacles:
             shape = pb.createCollisionShape(
@@ -242,11 +250,11 @@ class QuadrotorObstacleEnv(gym.Env):
                 pb.GEOM_CYLINDER, radius=radius, length=OBSTACLE_HEIGHT,
                 rgbaColor=[0.8, 0.3, 0.2, 1], physicsClientId=cid,
             )
-            self._obstacle_ids.append(
-                pb.createMultiBody(
-                    0, shape, visual, basePosition=[x, y, OBSTACLE_HEIGHT / 2], physicsClientId=cid
-                )
+            body = pb.createMultiBody(
+                0, shape, visual, basePosition=[x, y, OBSTACLE_HEIGHT / 2], physicsClientId=cid
             )
+            pb.setCollisionFilterGroupMask(body, -1, _WORLD_GROUP, -1, physicsClientId=cid)
+            self._obstacle_ids.append(body)
         p = self.params
         body_shape = pb.createCollisionShape(
             pb.GEOM_CYLINDER, radius=p.collision_radius, height=p.collision_height,
@@ -260,7 +268,8 @@ class QuadrotorObstacleEnv(gym.Env):
             p.mass, body_shape, body_visual, basePosition=[0, 0, self.cruise_altitude],
             physicsClientId=cid,
         )
-        pb.setCollisionFilterGroupMask(self._drone, -1, _VEHICLE_GROUP, -1, physicsClientId=cid)
+        pb.setCollisionFilterGroupMask(self._drone, -1, _VEHICLE_GROUP, _WORLD_GROUP,
+                                       physicsClientId=cid)
         pb.changeDynamics(
             self._drone, -1, localInertiaDiagonal=list(p.inertia), linearDamping=0.0,
             angularDamping=0.0, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,

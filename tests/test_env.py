@@ -1,0 +1,336 @@
+"""QuadrotorObstacle-v0 against gymnasium's and SB3's checkers, geometry and physics truths."""
+
+import os
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from gymnasium.utils.passive_env_checker import env_render_passive_checker
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import quadrotor_gym
+from quadrotor_gym import QuadrotorObstacleEnv
+
+
+def level_state(x=0.0, y=0.0, z=1.5, vx=0.0, vy=0.0, yaw=0.0) -> np.ndarray:
+    state = np.zeros(12)
+    state[[0, 1, 2, 5, 6, 7]] = [x, y, z, yaw, vx, vy]
+    return state
+
+
+def fly(env, state, action=None, max_steps=300):
+    """Reset to ``state`` and hold ``action`` (default hover) until the episode ends."""
+    env.reset(options={"initial_state": state})
+    action = env.unwrapped.dynamics.hover_action if action is None else action
+    for step in range(max_steps):
+        _, reward, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return step + 1, reward, terminated, truncated, info
+    return max_steps, reward, terminated, truncated, info
+
+
+@pytest.fixture
+def env():
+    env = QuadrotorObstacleEnv()
+    yield env
+    env.close()
+
+
+def test_gymnasium_checker_passes_without_warnings():
+    env = gym.make("QuadrotorObstacle-v0", render_mode="rgb_array", render_size=(64, 48))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # The render check would also open render_mode="human", which needs a display.
+        gym_check_env(env.unwrapped, skip_render_check=True)
+        env_render_passive_checker(env.unwrapped)
+    env.close()
+
+
+@pytest.mark.skipif(bool(os.environ.get("DISPLAY")), reason="a display is available")
+def test_human_mode_without_display_raises_instead_of_exiting():
+    with pytest.raises(RuntimeError, match="display"):
+        QuadrotorObstacleEnv(render_mode="human")
+
+
+@pytest.mark.parametrize("obs_mode", ["full", "laser"])
+def test_sb3_checker_passes_without_warnings(obs_mode):
+    env = QuadrotorObstacleEnv(obs_mode=obs_mode)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_check_env(env, warn=True)
+    env.close()
+
+
+def test_registered_and_makeable_without_import():
+    code = (
+        "import gymnasium as gym\n"
+        "env = gym.make('quadrotor_gym:QuadrotorObstacle-v0')\n"
+        "print(env.spec.max_episode_steps, env.observation_space.shape)\n"
+        "env.close()\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split()[-2:] == ["300", "(50,)"]
+    env = gym.make("QuadrotorObstacle-v0", obs_mode="laser")
+    assert env.observation_space.shape == (40,)
+    assert env.spec.max_episode_steps == quadrotor_gym.MAX_EPISODE_STEPS
+    env.close()
+
+
+def test_seeded_determinism_over_200_steps():
+    envs = [gym.make("QuadrotorObstacle-v0") for _ in range(2)]
+    rngs = [np.random.default_rng(7) for _ in range(2)]
+    first = [e.reset(seed=123)[0] for e in envs]
+    np.testing.assert_array_equal(first[0], first[1])
+    hover = envs[0].unwrapped.dynamics.hover_action
+    for _ in range(200):
+        results = []
+        for e, rng in zip(envs, rngs, strict=True):
+            obs, reward, terminated, truncated, _ = e.step(hover + rng.uniform(-0.05, 0.05, 4))
+            if terminated or truncated:
+                obs, _ = e.reset()
+            results.append((obs, reward))
+        np.testing.assert_array_equal(results[0][0], results[1][0])
+        assert results[0][1] == results[1][1]
+    other = gym.make("QuadrotorObstacle-v0")
+    assert not np.array_equal(other.reset(seed=124)[0], first[0])
+    for e in [*envs, other]:
+        e.close()
+
+
+def ray_circle_distances(x, y, yaw, angles, obstacles, max_range):
+    """Analytic first hit of each horizontal beam with the circles; also flags beams that
+    graze a circle (within 2 cm of tangency) or end within 2 cm of a surface."""
+    distances = np.full(len(angles), max_range)
+    ambiguous = np.zeros(len(angles), dtype=bool)
+    for i, angle in enumerate(angles):
+        dx, dy = np.cos(yaw + angle), np.sin(yaw + angle)
+        for ox, oy, radius in obstacles:
+            fx, fy = x - ox, y - oy
+            b = fx * dx + fy * dy
+            if b < 0 and abs(abs(fx * dy - fy * dx) - radius) < 0.02:
+                ambiguous[i] = True
+            disc = b * b - (fx * fx + fy * fy - radius * radius)
+            if disc >= 0:
+                t = -b - np.sqrt(disc)
+                if 0 <= t <= max_range:
+                    distances[i] = min(distances[i], t)
+                    ambiguous[i] |= abs(t - max_range) < 0.02
+    return distances, ambiguous
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{}, {"obstacles": [(3.5, 0.0, 0.5), (5.0, 1.5, 0.3)], "n_beams": 25, "laser_fov": 2 * np.pi}],
+)
+def test_laser_matches_analytic_ray_circle_intersection(kwargs):
+    env = QuadrotorObstacleEnv(**kwargs)
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(150):
+        state = level_state(rng.uniform(-1, 6), rng.uniform(-2, 2), rng.uniform(0.5, 2.5),
+                            yaw=rng.uniform(-np.pi, np.pi))
+        state[3:5] = rng.uniform(-0.3, 0.3, 2)  # beams stay horizontal when the body tilts
+        x, y = state[0], state[1]
+        if any(np.hypot(x - ox, y - oy) < r + 0.4 for ox, oy, r in env.obstacles):
+            continue
+        _, info = env.reset(options={"initial_state": state})
+        truth, ambiguous = ray_circle_distances(
+            x, y, state[5], env.laser_angles, env.obstacles, env.laser_range
+        )
+        # Bullet's GJK ray cast against a cylinder is accurate to a few millimetres.
+        np.testing.assert_allclose(info["laser"][~ambiguous], truth[~ambiguous], atol=5e-3)
+        checked += int(np.sum(truth[~ambiguous] < env.laser_range))
+    assert checked > 200  # many beams really hit something
+    env.close()
+
+
+def test_laser_geometry_attributes(env):
+    assert env.laser_angles.shape == (40,)
+    assert env.laser_angles[0] == pytest.approx(-np.pi / 2)
+    assert env.laser_angles[-1] == pytest.approx(np.pi / 2)
+    _, info = env.reset(options={"initial_state": level_state(yaw=np.pi / 2)})
+    # Heading +y: the cylinder at (3.5, 0) is to the right, i.e. the most negative angles.
+    right = info["laser"][:3]
+    assert right.min() == pytest.approx(3.0, abs=5e-3)
+    assert np.all(info["laser"][20:] == env.laser_range)
+
+
+def test_observation_layout(env):
+    state = level_state(y=0.2, z=1.7, vx=1.0, yaw=0.3)
+    state[3:5] = [0.05, -0.1]
+    state[9:12] = [0.1, 0.2, -0.3]
+    obs, info = env.reset(options={"initial_state": state})
+    assert obs.dtype == np.float32 and obs.shape == (50,)
+    np.testing.assert_allclose(obs[:40], info["laser"] / env.laser_range, rtol=1e-6)
+    np.testing.assert_allclose(obs[40:43], state[3:6], atol=1e-6)
+    R = quadrotor_gym.dynamics.rotation_matrix(state[3:6])
+    np.testing.assert_allclose(obs[43:46], R.T @ state[6:9], atol=1e-6)
+    np.testing.assert_allclose(obs[46:49], state[9:12], atol=1e-6)
+    assert obs[49] == pytest.approx(1.7)
+    np.testing.assert_allclose(info["state"], state, atol=1e-12)
+    np.testing.assert_allclose(info["position"], state[0:3])
+    assert info["quaternion"].shape == (4,)
+
+
+def test_hover_thrust_holds_altitude(env):
+    _, _, terminated, truncated, info = fly(env, level_state(), max_steps=90)
+    assert not terminated and not truncated
+    np.testing.assert_allclose(info["position"], [0, 0, 1.5], atol=1e-6)
+    np.testing.assert_allclose(info["velocity"], 0, atol=1e-6)
+
+
+def test_flying_into_the_cylinder_crashes(env):
+    steps, reward, terminated, truncated, info = fly(env, level_state(vx=3.0))
+    assert terminated and not truncated
+    assert info["crashed"] and info["crash_reason"] == "obstacle" and not info["success"]
+    # Contact when the propeller envelope touches the surface at x = 3.0.
+    assert info["position"][0] == pytest.approx(3.0 - env.params.collision_radius, abs=0.12)
+    assert reward < -env.crash_penalty + 1
+    assert info["side"] is None
+
+
+@pytest.mark.parametrize(("y", "side"), [(1.5, "left"), (-1.5, "right")])
+def test_passing_the_cylinder_succeeds_on_the_right_side(env, y, side):
+    steps, reward, terminated, truncated, info = fly(env, level_state(y=y, vx=2.0))
+    assert terminated and info["success"] and not info["crashed"]
+    assert info["side"] == side
+    assert info["position"][0] >= env.goal_x
+    assert steps == int(np.ceil(env.goal_x / 2.0 * env.control_hz))
+
+
+def test_other_crashes_terminate(env):
+    falling = level_state(z=0.4)
+    falling[8] = -2.0
+    assert fly(env, falling)[4]["crash_reason"] == "ground"
+    climbing = level_state(z=2.8)
+    climbing[8] = 2.0
+    assert fly(env, climbing)[4]["crash_reason"] == "altitude"
+    assert fly(env, level_state(y=2.8, vy=2.0))[4]["crash_reason"] == "out_of_bounds"
+    spinning = level_state()
+    spinning[9] = 8.0  # roll rate
+    assert fly(env, spinning)[4]["crash_reason"] == "flip"
+
+
+def test_time_limit_truncates():
+    env = gym.make("QuadrotorObstacle-v0", start_velocity=0.0)
+    env.reset(seed=0)
+    hover = env.unwrapped.dynamics.hover_action
+    for step in range(300):
+        _, _, terminated, truncated, info = env.step(hover)
+        assert not terminated
+    assert truncated and not info["crashed"]
+    env.close()
+
+
+def test_reward_terms(env):
+    env.reset(options={"initial_state": level_state(vx=1.5)})
+    hover = env.dynamics.hover_action
+    _, reward, *_ = env.step(hover)
+    assert reward == pytest.approx(1.5 / env.control_hz, rel=1e-6)
+    env.reset(options={"initial_state": level_state(vx=1.5)})
+    _, reward_busy, *_ = env.step(hover + np.array([0.2, -0.2, 0.2, -0.2]))
+    assert reward_busy < reward
+
+
+def test_two_envs_in_one_process_do_not_interfere():
+    rng = np.random.default_rng(9)
+    actions = QuadrotorObstacleEnv().dynamics.hover_action + rng.uniform(-0.05, 0.05, (60, 4))
+    alone = QuadrotorObstacleEnv()
+    alone.reset(seed=1)
+    reference = [alone.step(a)[0] for a in actions]
+    alone.close()
+    a, b = QuadrotorObstacleEnv(), QuadrotorObstacleEnv(obstacle_radius=0.8)
+    a.reset(seed=1)
+    b.reset(seed=2)
+    for i, action in enumerate(actions):
+        b.step(-action)
+        np.testing.assert_array_equal(a.step(action)[0], reference[i])
+    a.close()
+    b.close()
+
+
+def test_vector_env_in_subprocesses_matches_in_process():
+    actions = np.tile(QuadrotorObstacleEnv().dynamics.hover_action, (2, 1)).astype(np.float32)
+    vec = gym.vector.AsyncVectorEnv([lambda: gym.make("QuadrotorObstacle-v0")] * 2)
+    obs, _ = vec.reset(seed=[3, 4])
+    for _ in range(20):
+        obs, *_ = vec.step(actions)
+    vec.close()
+    for i, seed in enumerate([3, 4]):
+        env = gym.make("QuadrotorObstacle-v0")
+        env.reset(seed=seed)
+        for _ in range(20):
+            single = env.step(actions[i])[0]
+        np.testing.assert_array_equal(obs[i], single)
+        env.close()
+
+
+def test_rgb_array_render():
+    for camera in ["chase", "top"]:
+        env = QuadrotorObstacleEnv(render_mode="rgb_array", camera=camera, render_size=(80, 60))
+        env.reset(seed=0)
+        frame = env.render()
+        assert frame.shape == (60, 80, 3) and frame.dtype == np.uint8
+        assert frame.std() > 5  # not a blank image
+        env.close()
+    assert QuadrotorObstacleEnv().render() is None
+
+
+def test_close_is_idempotent():
+    env = QuadrotorObstacleEnv()
+    env.close()
+    env.close()
+
+
+def test_bad_actions_raise(env):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([0.0, np.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([0.0, np.inf, 0.0, 0.0]))
+    # Out-of-range actions are clipped, not rejected.
+    _, _, _, _, clipped = env.step(np.full(4, 5.0))
+    env.reset(seed=0)
+    _, _, _, _, full = env.step(np.ones(4))
+    np.testing.assert_allclose(clipped["state"], full["state"])
+
+
+def test_bad_reset_options_raise(env):
+    with pytest.raises(ValueError, match="initial_state"):
+        env.reset(options={"initial_state": np.zeros(11)})
+    with pytest.raises(ValueError, match="initial_state"):
+        env.reset(options={"initial_state": np.full(12, np.nan)})
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"start": 1})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"obs_mode": "camera"}, "obs_mode"),
+        ({"render_mode": "video"}, "render_mode"),
+        ({"camera": "side"}, "camera"),
+        ({"control_hz": 7}, "control_hz"),
+        ({"n_beams": 0}, "n_beams"),
+        ({"obstacles": [(3.0, 0.0, -1.0)]}, "obstacles"),
+    ],
+)
+def test_bad_constructor_arguments_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        QuadrotorObstacleEnv(**kwargs)
+
+
+def test_configurable_scene():
+    env = QuadrotorObstacleEnv(n_obstacles=2, obstacle_distance=3.0, obstacle_radius=0.4,
+                               obstacle_spacing=2.5, control_hz=60, n_beams=16)
+    assert env.obstacles == [(3.0, 0.0, 0.4), (5.5, 0.0, 0.4)]
+    assert env.goal_x == pytest.approx(9.0)
+    assert env.dynamics.dt == pytest.approx(1 / 60) and env.dynamics.substeps == 4
+    assert env.observation_space.shape == (26,)
+    env.close()
