@@ -32,6 +32,8 @@ PyBullet's default damping.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from quadrotor_gym.params import IRIS, QuadrotorParams
@@ -140,6 +142,9 @@ class QuadrotorDynamics:
         self._inertia = np.asarray(params.inertia, dtype=float)
         self._mixer = params.mixer
         self._half_max_thrust = 0.5 * params.max_thrust
+        jx, jy, jz = params.inertia
+        # Gyroscopic angular acceleration -(w x I w) / I = (kx q r, ky r p, kz p q).
+        self._gyro = ((jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz)
 
     @property
     def hover_action(self) -> np.ndarray:
@@ -154,9 +159,15 @@ class QuadrotorDynamics:
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """States (..., 12) one control period after states (..., 12) under actions (..., 4)."""
         x, u = self._check(x, u)
+        if x.ndim == 1 and u.ndim == 1:
+            return np.array(self._step_single(x.tolist(), u.tolist()))
         thrust = self.thrusts(u)
+        thrust_accel = thrust.sum(axis=-1) / self.params.mass
+        rotor_alpha = thrust @ (self._mixer / self._inertia[:, None]).T
+        batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x = np.array(np.broadcast_to(x, (*batch, STATE_DIM)))
         for _ in range(self.substeps):
-            x = self._substep(x, thrust)
+            self._substep(x, thrust_accel, rotor_alpha)
         return x
 
     def linearize(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -210,14 +221,55 @@ class QuadrotorDynamics:
             [omega[..., 0] + tp * a, cr * omega[..., 1] - sr * omega[..., 2], a / cp], axis=-1
         )
 
-    def _substep(self, x: np.ndarray, thrust: np.ndarray) -> np.ndarray:
-        h = self.physics_dt
-        acc, alpha, _ = self._accelerations(x, thrust)
-        v = x[..., 6:9] + h * acc
-        omega = x[..., 9:12] + h * alpha
-        p = x[..., 0:3] + h * v
-        euler = x[..., 3:6] + h * self._euler_rates(x[..., 3:6], omega)
-        return np.concatenate([p, euler, v, omega], axis=-1)
+    def _substep(self, x: np.ndarray, thrust_accel: np.ndarray, rotor_alpha: np.ndarray) -> None:
+        """One physics step on states ``x`` (..., 12), in place.
+
+        Args:
+            thrust_accel: (...,) total thrust over mass, m/s^2.
+            rotor_alpha: (..., 3) angular acceleration from the rotor torques, rad/s^2.
+        """
+        h, (kx, ky, kz) = self.physics_dt, self._gyro
+        s, c = np.sin(x[..., 3:6]), np.cos(x[..., 3:6])
+        sr, sp, sy, cr, cp, cy = s[..., 0], s[..., 1], s[..., 2], c[..., 0], c[..., 1], c[..., 2]
+        sp_cr = sp * cr
+        x[..., 6] += h * thrust_accel * (cy * sp_cr + sy * sr)
+        x[..., 7] += h * thrust_accel * (sy * sp_cr - cy * sr)
+        x[..., 8] += h * (thrust_accel * cp * cr - self.params.gravity)
+        p, q, r = x[..., 9].copy(), x[..., 10].copy(), x[..., 11].copy()
+        x[..., 9] += h * (rotor_alpha[..., 0] + kx * q * r)
+        x[..., 10] += h * (rotor_alpha[..., 1] + ky * r * p)
+        x[..., 11] += h * (rotor_alpha[..., 2] + kz * p * q)
+        x[..., 0:3] += h * x[..., 6:9]
+        p, q, r = x[..., 9], x[..., 10], x[..., 11]
+        a = sr * q + cr * r
+        x[..., 3] += h * (p + sp / cp * a)
+        x[..., 4] += h * (cr * q - sr * r)
+        x[..., 5] += h * a / cp
+
+    def _step_single(self, x: list[float], u: list[float]) -> list[float]:
+        """`step` for one state on Python floats: the same arithmetic as `_substep`, about 30x
+        faster than numpy for a single 12-vector (iLQG's forward passes call it T times)."""
+        h, g, (kx, ky, kz) = self.physics_dt, self.params.gravity, self._gyro
+        thrust = [(min(1.0, max(-1.0, v)) + 1.0) * self._half_max_thrust for v in u]
+        accel = sum(thrust) / self.params.mass
+        ax, ay, az = (sum(m * t for m, t in zip(row, thrust, strict=True)) / j
+                      for row, j in zip(self._mixer.tolist(), self._inertia.tolist(), strict=True))
+        px, py, pz, roll, pitch, yaw, vx, vy, vz, p, q, r = x
+        for _ in range(self.substeps):
+            sr, cr = math.sin(roll), math.cos(roll)
+            sp, cp = math.sin(pitch), math.cos(pitch)
+            sy, cy = math.sin(yaw), math.cos(yaw)
+            sp_cr = sp * cr
+            vx += h * accel * (cy * sp_cr + sy * sr)
+            vy += h * accel * (sy * sp_cr - cy * sr)
+            vz += h * (accel * cp * cr - g)
+            p, q, r = p + h * (ax + kx * q * r), q + h * (ay + ky * r * p), r + h * (az + kz * p * q)
+            px, py, pz = px + h * vx, py + h * vy, pz + h * vz
+            a = sr * q + cr * r
+            roll += h * (p + sp / cp * a)
+            pitch += h * (cr * q - sr * r)
+            yaw += h * a / cp
+        return [px, py, pz, roll, pitch, yaw, vx, vy, vz, p, q, r]
 
     def _substep_jacobian(self, x: np.ndarray, thrust: np.ndarray):
         """One physics step: its state Jacobian (..., 12, 12), thrust Jacobian (..., 12, 4),
