@@ -182,7 +182,8 @@ class EMTrainer:
         :param targets: shape ``(N, output_dim)`` (outputs, or actions).
         :param target_precisions: per-sample precisions replacing the model's output std in
             the likelihood: ``(N, d, d)`` symmetric positive definite (e.g. the inverse iLQG
-            control covariances) or ``(N, d)`` diagonal.
+            control covariances) or ``(N, d)`` diagonal. The model's own learned std is then
+            not in the objective and keeps its value.
         :param epochs: passes over the data.
         :param validation: ``(inputs, targets)`` or ``(inputs, targets, target_precisions)``
             held out; its mean log-likelihood is recorded after each epoch.

@@ -43,7 +43,9 @@ class SNNPolicy(ActorCriticPolicy):
     trainer can set from demonstrations), then the SNN gives the action distribution
     :class:`~snn_policy.SNNDistribution`, a Gaussian mixture over the stochastic units'
     configurations. The value function is a separate MLP (``net_arch``) on the same features,
-    as in SB3. Used exactly like SB3's policies::
+    as in SB3 (the SNN's own input normalizer stays the identity: the policy normalizes in its
+    features extractor, so that the critic sees normalized observations too). Used exactly like
+    SB3's policies::
 
         PPO(SNNPolicy, env, policy_kwargs=dict(hidden_sizes=(20, 15), stochastic_sizes=(0, 2)))
 
@@ -161,6 +163,11 @@ class SNNPolicy(ActorCriticPolicy):
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
+
+    @property
+    def log_std(self) -> torch.Tensor:
+        """The SNN's state-independent output log std, shape ``(action_dim,)`` (PPO/A2C log it)."""
+        return self.snn.log_std
 
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> SNNDistribution:
         """The SNN's action distribution for actor latents ``(B, features_dim)``."""

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from snn_policy.checks import check_positive_int
+from snn_policy.checks import ArrayLike, check_positive_int
 from snn_policy.components import Components
 from snn_policy.layers import HybridLayer, check_activation
 from snn_policy.mixture import ConditionalGaussianMixture
@@ -34,6 +34,11 @@ class SNN(ConditionalGaussianMixture):
     up to 2^k Gaussians, k = sum(stochastic_sizes). Several stochastic layers are allowed: the
     firing probabilities of a later layer then depend on the states sampled before it, and
     log p(h|x) is the sum of the layers' Bernoulli log-probabilities.
+
+    Architecture note: stochastic units in the last hidden layer reach the mean only through the
+    linear output, so the configurations' means are f(x) + sum_j w_j h_j, additive offsets of
+    one curve; a deterministic layer after the stochastic units lets each configuration shape its
+    own curve (the synthetic example uses hidden (32, 36, 32) with stochastic (0, 4, 0)).
 
     Stochastic units are numbered in layer order; configuration c of the exact enumeration sets
     unit j to bit j of c. Samples are a leading tensor dimension throughout; layers before the
@@ -120,9 +125,7 @@ class SNN(ConditionalGaussianMixture):
         bits = torch.arange(k, device=ref.device)
         return ((codes >> bits) & 1).to(ref.dtype)
 
-    def components_from_uniforms(
-        self, inputs: torch.Tensor, uniforms: torch.Tensor
-    ) -> Components:
+    def components_from_uniforms(self, inputs: ArrayLike, uniforms: torch.Tensor) -> Components:
         """Sampled configurations h_m = [u_m < p(h|x)] from given uniforms (common random numbers).
 
         Unit j of a layer fires when its uniform is below its firing probability, so fixed
@@ -136,7 +139,7 @@ class SNN(ConditionalGaussianMixture):
         means, log_prior = self._propagate(x, uniforms=uniforms)
         return Components(means, self.log_std, log_prior, exhaustive=self.n_stochastic == 0)
 
-    def mode(self, inputs: torch.Tensor) -> torch.Tensor:
+    def mode(self, inputs: ArrayLike) -> torch.Tensor:
         """Mean of the most probable configuration, shape ``(B, output_dim)``.
 
         Exact (by enumeration) when k <= ``max_enumeration_units``; otherwise each stochastic
