@@ -1,0 +1,201 @@
+"""Evaluate a policy in QuadrotorObstacle-v0 from given initial states, and score the rollouts.
+
+Rollouts run in lockstep: one env (one PyBullet client) per initial state, one batched policy
+call per control step for every env still flying. The metrics are those of the paper's Table 1
+and the ones a reviewer asks for today: crash, left, right and success rates, the normalized
+side entropy over successful rollouts, time to goal, and lateral oscillation before the
+obstacle, each with a 95% interval over rollouts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from quadrotor_gym import QuadrotorObstacleEnv
+
+# Lateral speed below which the sign of v_y is not counted (m/s): hover noise is not a swerve.
+OSCILLATION_DEADBAND = 0.05
+
+
+class BatchActor(Protocol):
+    """What evaluation needs from a policy: batched actions, and a reset for recurrent state."""
+
+    def reset(self, n_envs: int) -> None:
+        """Start ``n_envs`` new episodes (recurrent policies clear their state)."""
+
+    def act(self, observations: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """Actions (n_envs, 4) for observations (n_envs, obs_dim); rows where ``active``
+        (n_envs,) is False belong to finished episodes and are ignored."""
+
+
+@dataclass
+class Rollout:
+    """One test episode: outcome and the path the vehicle flew."""
+
+    condition: int
+    success: bool
+    crash_reason: str | None
+    side: str | None
+    steps: int
+    time_to_goal: float | None  # s, successful rollouts only
+    oscillation: int  # sign changes of v_y (beyond the deadband) before the first obstacle
+    positions: np.ndarray  # (steps + 1, 3) m
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["positions"] = self.positions.round(4).tolist()
+        return out
+
+
+def count_sign_changes(values: np.ndarray, deadband: float = OSCILLATION_DEADBAND) -> int:
+    """Sign changes in ``values`` (T,), ignoring entries with ``|v| <= deadband``."""
+    signs = np.sign(values[np.abs(values) > deadband])
+    return int(np.count_nonzero(signs[1:] != signs[:-1]))
+
+
+def run_rollouts(
+    actor: BatchActor,
+    initial_states: np.ndarray,
+    env_kwargs: dict[str, Any] | None = None,
+    max_steps: int = 300,
+    progress: bool = False,
+    desc: str = "evaluate",
+) -> list[Rollout]:
+    """Fly ``actor`` from each of ``initial_states`` (n, 12) until success, crash or
+    ``max_steps``; the policy's own randomness is its business (seed it before calling)."""
+    initial_states = np.asarray(initial_states, dtype=float)
+    if initial_states.ndim != 2 or initial_states.shape[1] != 12:
+        raise ValueError(f"initial_states must have shape (n, 12), got {initial_states.shape}")
+    n = len(initial_states)
+    envs = [QuadrotorObstacleEnv(**(env_kwargs or {})) for _ in range(n)]
+    try:
+        observations, paths, lateral, infos = [], [], [], []
+        for env, x0 in zip(envs, initial_states, strict=True):
+            obs, info = env.reset(options={"initial_state": x0})
+            observations.append(obs)
+            paths.append([info["position"]])
+            lateral.append([info["velocity"][1]])
+            infos.append(info)
+        observations = np.stack(observations)
+        active = np.ones(n, dtype=bool)
+        steps = np.zeros(n, dtype=int)
+        actor.reset(n)
+        bar = tqdm(total=max_steps, desc=desc, disable=not progress, leave=False)
+        for _ in range(max_steps):
+            actions = np.asarray(actor.act(observations, active), dtype=np.float32)
+            for i in np.flatnonzero(active):
+                obs, _, terminated, _, info = envs[i].step(np.clip(actions[i], -1, 1))
+                observations[i] = obs
+                paths[i].append(info["position"])
+                lateral[i].append(info["velocity"][1])
+                infos[i] = info
+                steps[i] += 1
+                active[i] = not terminated
+            bar.update()
+            if not active.any():
+                break
+        bar.close()
+        first_obstacle_x = envs[0].obstacles[0][0] if envs[0].obstacles else math.inf
+        control_hz = envs[0].control_hz
+    finally:
+        for env in envs:
+            env.close()
+
+    rollouts = []
+    for i in range(n):
+        path = np.array(paths[i])
+        before = path[:, 0] < first_obstacle_x
+        info = infos[i]
+        rollouts.append(
+            Rollout(
+                condition=i,
+                success=bool(info["success"]),
+                crash_reason=info["crash_reason"],
+                side=info["side"],
+                steps=int(steps[i]),
+                time_to_goal=steps[i] / control_hz if info["success"] else None,
+                oscillation=count_sign_changes(np.array(lateral[i])[before]),
+                positions=path,
+            )
+        )
+    return rollouts
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a binomial rate."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def mean_interval(values: Sequence[float], z: float = 1.96) -> tuple[float, float, float]:
+    """Mean and its normal-approximation 95% interval; NaNs when empty."""
+    values = np.asarray(values, dtype=float)
+    if len(values) == 0:
+        return (math.nan, math.nan, math.nan)
+    mean = float(values.mean())
+    half = z * float(values.std(ddof=1)) / math.sqrt(len(values)) if len(values) > 1 else 0.0
+    return (mean, mean - half, mean + half)
+
+
+def side_entropy(sides: Sequence[str]) -> float:
+    """Normalized entropy of left/right choices, ``-sum p log p / log 2``; NaN when empty."""
+    if len(sides) == 0:
+        return math.nan
+    p = np.array([sides.count("left"), sides.count("right")], dtype=float) / len(sides)
+    p = p[p > 0]
+    return float(-(p * np.log(p)).sum() / math.log(2))
+
+
+def summarize(rollouts: Sequence[Rollout], bootstrap: int = 1000, seed: int = 0) -> dict:
+    """Table-1 metrics of ``rollouts``, rates as fractions of all rollouts, with 95% intervals.
+
+    The side entropy is computed over successful rollouts; its interval is a percentile
+    bootstrap over those rollouts (``bootstrap`` resamples, seeded).
+    """
+    n = len(rollouts)
+    if n == 0:
+        raise ValueError("no rollouts to summarize")
+    counts = {
+        "crash": sum(not r.success and r.crash_reason is not None for r in rollouts),
+        "left": sum(r.side == "left" for r in rollouts),
+        "right": sum(r.side == "right" for r in rollouts),
+        "success": sum(r.success for r in rollouts),
+    }
+    summary: dict[str, Any] = {"n_rollouts": n}
+    for name, count in counts.items():
+        summary[f"{name}_rate"] = count / n
+        summary[f"{name}_rate_ci"] = wilson_interval(count, n)
+    summary["timeout_rate"] = (n - counts["crash"] - counts["success"]) / n
+    successful_sides = [r.side for r in rollouts if r.success and r.side is not None]
+    summary["side_entropy"] = side_entropy(successful_sides)
+    if successful_sides:
+        rng = np.random.default_rng(seed)
+        draws = rng.integers(0, len(successful_sides), (bootstrap, len(successful_sides)))
+        left = np.array([s == "left" for s in successful_sides])[draws].mean(axis=1)
+        p = np.stack([left, 1 - left])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            h = -np.nansum(np.where(p > 0, p * np.log(p), 0.0), axis=0) / math.log(2)
+        summary["side_entropy_ci"] = tuple(np.percentile(h, [2.5, 97.5]).tolist())
+    else:
+        summary["side_entropy_ci"] = (math.nan, math.nan)
+    times = [r.time_to_goal for r in rollouts if r.success]
+    summary["time_to_goal"], *ci = mean_interval(times)
+    summary["time_to_goal_ci"] = tuple(ci)
+    summary["oscillation"], *ci = mean_interval([r.oscillation for r in rollouts])
+    summary["oscillation_ci"] = tuple(ci)
+    crash_reasons: dict[str, int] = {}
+    for r in rollouts:
+        if r.crash_reason is not None:
+            crash_reasons[r.crash_reason] = crash_reasons.get(r.crash_reason, 0) + 1
+    summary["crash_reasons"] = crash_reasons
+    return summary

@@ -1,0 +1,98 @@
+"""Rollout evaluation and Table-1 metrics."""
+
+import math
+
+import numpy as np
+import pytest
+
+from quadrotor_gym import QuadrotorDynamics
+from snnpc.evaluation import (
+    Rollout,
+    count_sign_changes,
+    run_rollouts,
+    side_entropy,
+    summarize,
+    wilson_interval,
+)
+
+
+class ConstantActor:
+    """Hover thrust for everyone; records which rows were asked for."""
+
+    def __init__(self):
+        self.hover = QuadrotorDynamics().hover_action
+        self.resets = []
+
+    def reset(self, n_envs):
+        self.resets.append(n_envs)
+
+    def act(self, observations, active):
+        return np.tile(self.hover, (len(observations), 1))
+
+
+def start(y, vx=2.0, vy=0.0):
+    x0 = np.zeros(12)
+    x0[[1, 2, 6, 7]] = [y, 1.5, vx, vy]
+    return x0
+
+
+def test_run_rollouts_outcomes_match_the_geometry():
+    actor = ConstantActor()
+    rollouts = run_rollouts(actor, np.stack([start(1.5), start(-1.5), start(0.0)]))
+    assert actor.resets == [3]
+    left, right, crash = rollouts
+    assert left.success and left.side == "left"
+    assert left.time_to_goal == pytest.approx(3.5, abs=0.05)
+    assert right.success and right.side == "right"
+    assert not crash.success and crash.crash_reason == "obstacle" and crash.time_to_goal is None
+    assert crash.steps < left.steps
+    assert left.positions.shape == (left.steps + 1, 3)
+    assert left.oscillation == 0
+
+
+def test_run_rollouts_rejects_bad_states():
+    with pytest.raises(ValueError, match="initial_states"):
+        run_rollouts(ConstantActor(), np.zeros((2, 11)))
+
+
+def test_count_sign_changes():
+    assert count_sign_changes(np.array([0.1, 0.2, -0.1, -0.3, 0.2])) == 2
+    assert count_sign_changes(np.array([0.1, 0.01, -0.01, 0.2])) == 0  # deadband
+    assert count_sign_changes(np.array([])) == 0
+
+
+def test_wilson_interval_known_values():
+    low, high = wilson_interval(5, 10)
+    assert low == pytest.approx(0.2366, abs=1e-4) and high == pytest.approx(0.7634, abs=1e-4)
+    assert wilson_interval(0, 20)[0] == 0.0
+    assert all(math.isnan(v) for v in wilson_interval(0, 0))
+
+
+def test_side_entropy():
+    assert side_entropy(["left", "right"]) == pytest.approx(1.0)
+    assert side_entropy(["left"] * 4) == 0.0
+    p = 0.25
+    assert side_entropy(["left", "right", "right", "right"]) == pytest.approx(
+        -(p * math.log(p) + (1 - p) * math.log(1 - p)) / math.log(2)
+    )
+    assert math.isnan(side_entropy([]))
+
+
+def test_summarize_rates_are_fractions_of_all_rollouts():
+    def r(success, reason, side, osc=0):
+        time = 1.0 if success else None
+        return Rollout(0, success, reason, side, 10, time, osc, np.zeros((11, 3)))
+
+    rollouts = [r(True, None, "left", 2), r(True, None, "right"), r(True, None, "left"),
+                r(False, "obstacle", None, 4), r(False, None, "left")]
+    s = summarize(rollouts)
+    assert s["n_rollouts"] == 5
+    assert s["crash_rate"] == 0.2 and s["success_rate"] == 0.6 and s["timeout_rate"] == 0.2
+    assert s["left_rate"] == 0.6 and s["right_rate"] == 0.2
+    assert s["side_entropy"] == pytest.approx(side_entropy(["left", "right", "left"]))
+    assert s["oscillation"] == pytest.approx(6 / 5)
+    assert s["crash_reasons"] == {"obstacle": 1}
+    low, high = s["side_entropy_ci"]
+    assert 0 <= low <= s["side_entropy"] <= high <= 1
+    with pytest.raises(ValueError):
+        summarize([])
