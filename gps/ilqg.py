@@ -3,8 +3,10 @@
 Each iteration linearizes the dynamics and expands the cost along the whole current trajectory in
 one vectorized call each, runs a Riccati-like backward pass with Levenberg-Marquardt
 regularization of the value Hessian (``Quu = luu + fu' (Vxx + mu I) fu``, ``Qux`` alike), and a
-line search that rolls all step sizes out at once as one batch through ``dynamics.step``. Second
-derivatives of the dynamics are dropped (the iLQG / Gauss-Newton variant of DDP).
+backtracking line search that rolls the closed-loop candidates out one at a time, from the full
+step down, through single-state ``dynamics.step`` calls (the full step is accepted in most
+iterations, so an iteration usually costs one rollout). Second derivatives of the dynamics are
+dropped (the iLQG / Gauss-Newton variant of DDP).
 
 The result is a locally optimal nominal trajectory and the linear-Gaussian controller around it,
 in the convention of the Berkeley GPS code: ``u_t = K_t x_t + k_t + e_t``,
@@ -80,7 +82,7 @@ class ILQGResult:
             ``control_cov`` (0 when ``Quu`` is positive definite at the final trajectory).
         temperature: the covariance scale used.
         timings: wall-clock seconds spent in ``"derivatives"`` (``dynamics.linearize`` and
-            ``cost.derivatives``), ``"backward_pass"``, ``"line_search"`` (batched rollouts
+            ``cost.derivatives``), ``"backward_pass"``, ``"line_search"`` (candidate rollouts
             and their costs, plus the initial rollout) and ``"total"``.
     """
 
@@ -250,53 +252,63 @@ def _open_loop_rollout(dynamics: Dynamics, x0: np.ndarray, U: np.ndarray) -> np.
     return X
 
 
-def _line_search_rollouts(dynamics: Dynamics, X: np.ndarray, U: np.ndarray,
-                          backward: _BackwardPass, alphas: np.ndarray
-                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closed-loop rollouts ``u = U_t + alpha kd_t + K_t (x - X_t)`` for all alphas at once.
+def _closed_loop_rollout(dynamics: Dynamics, X: np.ndarray, U: np.ndarray,
+                         backward: _BackwardPass, alpha: float
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The candidate ``u = U_t + alpha kd_t + K_t (x - X_t)`` rolled out from ``X[0]``.
 
-    Returns states ``(a, T + 1, n)``, actions ``(a, T, m)`` and which candidates stayed finite
-    ``(a,)``; a candidate is dropped from the batch as soon as its state is non-finite.
+    Single-state ``dynamics.step`` calls (``x (n,)``, ``u (m,)``). Returns states ``(T + 1, n)``
+    and actions ``(T, m)``, or ``None`` as soon as a state is non-finite.
     """
-    horizon = U.shape[0]
-    n_alphas = alphas.shape[0]
     K = backward.K
-    offsets = (U - np.einsum("tmn,tn->tm", K, X[:-1]))[None] + alphas[:, None, None] * backward.kd
-    Xs = np.empty((n_alphas, horizon + 1, X.shape[1]))
-    Us = np.empty((n_alphas, horizon, U.shape[1]))
-    Xs[:, 0] = X[0]
-    alive = np.ones(n_alphas, dtype=bool)
+    offsets = U - np.einsum("tmn,tn->tm", K, X[:-1]) + alpha * backward.kd
+    Xc = np.empty_like(X)
+    Uc = np.empty_like(U)
+    Xc[0] = X[0]
     with np.errstate(all="ignore"):
-        for t in range(horizon):
-            x = Xs[:, t]
-            Us[:, t] = u = offsets[:, t] + x @ K[t].T
-            if alive.all():
-                Xs[:, t + 1] = _step_checked(dynamics, x, u)
-            else:
-                Xs[:, t + 1] = np.nan
-                Xs[alive, t + 1] = _step_checked(dynamics, x[alive], u[alive])
-            if not np.isfinite(Xs[:, t + 1]).all():
-                alive &= np.isfinite(Xs[:, t + 1]).all(axis=1)
-                if not alive.any():
-                    break
-    return Xs, Us, alive
+        for t in range(U.shape[0]):
+            Uc[t] = K[t] @ Xc[t] + offsets[t]
+            Xc[t + 1] = _step_checked(dynamics, Xc[t], Uc[t])
+            if not np.isfinite(Xc[t + 1]).all():
+                return None
+    return Xc, Uc
 
 
-def _evaluate_candidates(cost: Cost, Xs: np.ndarray, Us: np.ndarray, alive: np.ndarray
-                         ) -> np.ndarray:
-    """Total cost of each candidate, ``inf`` for non-finite ones."""
-    costs = np.full(alive.shape[0], np.inf)
-    if not alive.any():
-        return costs
+def _candidate_cost(cost: Cost, Xc: np.ndarray, Uc: np.ndarray) -> float:
+    """Total cost of one candidate, evaluated as a batch of one (``inf`` if not finite)."""
     with np.errstate(all="ignore"):
-        values = np.asarray(cost.evaluate(Xs, Us) if alive.all()
-                            else cost.evaluate(Xs[alive], Us[alive]), dtype=float)
-    if values.shape != (int(alive.sum()),):
-        raise ValueError(f"cost.evaluate returned shape {values.shape} for a batch of "
-                         f"{int(alive.sum())} trajectories: it must accept leading batch "
-                         f"dimensions and return one total per trajectory")
-    costs[alive] = np.where(np.isfinite(values), values, np.inf)
-    return costs
+        values = np.asarray(cost.evaluate(Xc[None], Uc[None]), dtype=float)
+    if values.shape != (1,):
+        raise ValueError(f"cost.evaluate returned shape {values.shape} for a batch of 1 "
+                         f"trajectory: it must accept leading batch dimensions and return one "
+                         f"total per trajectory")
+    return float(values[0]) if np.isfinite(values[0]) else np.inf
+
+
+def _line_search(dynamics: Dynamics, cost: Cost, X: np.ndarray, U: np.ndarray,
+                 backward: _BackwardPass, alphas: np.ndarray, J: float, z_min: float
+                 ) -> tuple[float, np.ndarray, np.ndarray, float, float] | None:
+    """The largest accepted step: ``(alpha, X, U, cost, expected_reduction)`` or ``None``.
+
+    Step sizes are tried one at a time from the largest (``alphas`` is sorted descending) and
+    the first one accepted is taken, which is the largest accepted one. The full step is
+    accepted in most iterations, so this usually costs a single rollout on the single-state
+    path of ``dynamics.step``; on the quadrotor model that path is ~20x cheaper per state than
+    a batched call, so even when all 11 default step sizes are needed, one at a time costs less
+    than one batch of 11.
+    """
+    for alpha in alphas:
+        candidate = _closed_loop_rollout(dynamics, X, U, backward, float(alpha))
+        if candidate is None:
+            continue
+        value = _candidate_cost(cost, *candidate)
+        if not np.isfinite(value):
+            continue
+        expected = -(alpha * backward.dV[0] + alpha**2 * backward.dV[1])
+        actual = J - value
+        if (actual / expected > z_min) if expected > 0 else (actual > 0):
+            return float(alpha), candidate[0], candidate[1], value, float(expected)
+    return None
 
 
 def _final_backward_pass(expansion: _Expansion, mu_min: float, mu_max: float, factor: float
@@ -348,7 +360,8 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
 
     Args:
         dynamics: a :class:`gps.Dynamics` (``step`` and ``linearize``, batched).
-        cost: a :class:`gps.Cost` (``evaluate`` batched over candidates, ``derivatives``).
+        cost: a :class:`gps.Cost` (``evaluate``, called with a batch of one candidate;
+            ``derivatives``).
         x0: initial state, shape ``(n,)``.
         U_init: initial nominal actions, shape ``(T, m)``, ``T >= 1``; their rollout must be
             finite. The solution is local: the initial guess picks the basin (e.g. the side on
@@ -364,7 +377,8 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
         mu_max: the solve stops (``converged=False``) when ``mu`` would exceed this.
         mu_factor: base of the regularization schedule (Tassa et al. use 1.6).
         alphas: line-search step sizes, tried from the largest; default
-            ``10 ** linspace(0, -3, 11)``. All are rolled out as one batch.
+            ``10 ** linspace(0, -3, 11)``. They are rolled out one at a time, largest first,
+            until one is accepted.
         z_min: a step is accepted when actual / expected reduction > ``z_min`` (and the
             rollout and its cost are finite); the largest accepted step is taken.
         temperature: ``control_cov = temperature * inv(Quu)``.
@@ -446,25 +460,17 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
             converged, reason = True, f"gradient norm {gradient:.3g} below tol_grad={tol_grad:g}"
         else:
             tic = time.perf_counter()
-            Xs, Us, alive = _line_search_rollouts(dynamics, X, U, backward, alphas)
-            costs = _evaluate_candidates(cost, Xs, Us, alive)
+            found = _line_search(dynamics, cost, X, U, backward, alphas, J, z_min)
             timings["line_search"] += time.perf_counter() - tic
-            expected_all = -(alphas * backward.dV[0] + alphas**2 * backward.dV[1])
-            actual_all = J - costs
-            with np.errstate(all="ignore"):
-                ok = np.isfinite(costs) & np.where(
-                    expected_all > 0, actual_all / expected_all > z_min, actual_all > 0)
-            if ok.any():
-                best = int(np.argmax(ok))
-                accepted, alpha = True, float(alphas[best])
-                reduction, expected = float(actual_all[best]), float(expected_all[best])
-                X, U = Xs[best].copy(), Us[best].copy()
+            if found is not None:
+                alpha, X, U, J_new, expected = found
+                accepted, reduction = True, J - J_new
                 expansion = None
                 schedule.decrease()
                 if reduction < tol_fun * abs(J):
                     converged = True
                     reason = f"relative cost change below tol_fun={tol_fun:g}"
-                J = float(costs[best])
+                J = J_new
                 cost_history.append(J)
             elif mu_used < MU_CONVERGED and full_step_expected < tol_fun * abs(J):
                 converged = True

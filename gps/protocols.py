@@ -46,9 +46,9 @@ class Dynamics(Protocol):
             u: actions, shape ``(..., m)`` with the same leading dimensions as ``x``.
 
         Returns:
-            Next states, shape ``(..., n)``. The solver calls this with a leading batch of
-            line-search candidates, shape ``(n_alphas, n)``; rows whose state has become
-            non-finite are never passed in again.
+            Next states, shape ``(..., n)``. The solver's rollouts call this with single
+            states ``(n,)`` and actions ``(m,)``, so a fast unbatched path pays off; a rollout
+            stops at the first non-finite state, which is never passed in again.
         """
         ...
 
@@ -135,8 +135,8 @@ class Cost(Protocol):
 
         Returns:
             Total costs, shape ``(...)`` (a float for a single trajectory). The solver's line
-            search evaluates all candidate step sizes at once with a leading dimension of
-            ``n_alphas``.
+            search evaluates each candidate as a batch of one, ``X (1, T + 1, n)``, and expects
+            shape ``(1,)`` back.
         """
         ...
 
