@@ -12,6 +12,7 @@ import sys
 # subcommand name -> (module, one-line help)
 SUBCOMMANDS = {
     "demos": ("snnpc.demos", "collect iLQG demonstrations in the PyBullet env"),
+    "reproduce": ("snnpc.reproduce", "reproduce the paper's Table 1 end to end"),
 }
 
 

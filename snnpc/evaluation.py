@@ -26,8 +26,9 @@ OSCILLATION_DEADBAND = 0.05
 class BatchActor(Protocol):
     """What evaluation needs from a policy: batched actions, and a reset for recurrent state."""
 
-    def reset(self, n_envs: int) -> None:
-        """Start ``n_envs`` new episodes (recurrent policies clear their state)."""
+    def reset(self, episode_ids: Sequence[int]) -> None:
+        """Start one new episode per env, identified by ``episode_ids`` (the actor may seed its
+        draws by them); recurrent policies clear their state."""
 
     def act(self, observations: np.ndarray, active: np.ndarray) -> np.ndarray:
         """Actions (n_envs, 4) for observations (n_envs, obs_dim); rows where ``active``
@@ -38,7 +39,7 @@ class BatchActor(Protocol):
 class Rollout:
     """One test episode: outcome and the path the vehicle flew."""
 
-    condition: int
+    condition: int  # episode id: the index of its initial state in the test set
     success: bool
     crash_reason: str | None
     side: str | None
@@ -64,15 +65,20 @@ def run_rollouts(
     initial_states: np.ndarray,
     env_kwargs: dict[str, Any] | None = None,
     max_steps: int = 300,
+    episode_ids: Sequence[int] | None = None,
     progress: bool = False,
     desc: str = "evaluate",
 ) -> list[Rollout]:
     """Fly ``actor`` from each of ``initial_states`` (n, 12) until success, crash or
-    ``max_steps``; the policy's own randomness is its business (seed it before calling)."""
+    ``max_steps``. ``episode_ids`` (default 0..n-1) name the rollouts; the actor seeds its
+    own draws from them."""
     initial_states = np.asarray(initial_states, dtype=float)
     if initial_states.ndim != 2 or initial_states.shape[1] != 12:
         raise ValueError(f"initial_states must have shape (n, 12), got {initial_states.shape}")
     n = len(initial_states)
+    episode_ids = list(range(n)) if episode_ids is None else [int(i) for i in episode_ids]
+    if len(episode_ids) != n:
+        raise ValueError(f"need {n} episode_ids, got {len(episode_ids)}")
     envs = [QuadrotorObstacleEnv(**(env_kwargs or {})) for _ in range(n)]
     try:
         observations, paths, lateral, infos = [], [], [], []
@@ -85,7 +91,7 @@ def run_rollouts(
         observations = np.stack(observations)
         active = np.ones(n, dtype=bool)
         steps = np.zeros(n, dtype=int)
-        actor.reset(n)
+        actor.reset(episode_ids)
         bar = tqdm(total=max_steps, desc=desc, disable=not progress, leave=False)
         for _ in range(max_steps):
             actions = np.asarray(actor.act(observations, active), dtype=np.float32)
@@ -114,7 +120,7 @@ def run_rollouts(
         info = infos[i]
         rollouts.append(
             Rollout(
-                condition=i,
+                condition=episode_ids[i],
                 success=bool(info["success"]),
                 crash_reason=info["crash_reason"],
                 side=info["side"],

@@ -23,8 +23,8 @@ class ConstantActor:
         self.hover = QuadrotorDynamics().hover_action
         self.resets = []
 
-    def reset(self, n_envs):
-        self.resets.append(n_envs)
+    def reset(self, episode_ids):
+        self.resets.append(list(episode_ids))
 
     def act(self, observations, active):
         return np.tile(self.hover, (len(observations), 1))
@@ -38,8 +38,10 @@ def start(y, vx=2.0, vy=0.0):
 
 def test_run_rollouts_outcomes_match_the_geometry():
     actor = ConstantActor()
-    rollouts = run_rollouts(actor, np.stack([start(1.5), start(-1.5), start(0.0)]))
-    assert actor.resets == [3]
+    rollouts = run_rollouts(actor, np.stack([start(1.5), start(-1.5), start(0.0)]),
+                            episode_ids=[7, 8, 9])
+    assert actor.resets == [[7, 8, 9]]
+    assert [r.condition for r in rollouts] == [7, 8, 9]
     left, right, crash = rollouts
     assert left.success and left.side == "left"
     assert left.time_to_goal == pytest.approx(3.5, abs=0.05)

@@ -1,0 +1,77 @@
+"""Batched actors (`snnpc.evaluation.BatchActor`) for the trained models.
+
+- `MeanActor`: an SB3 policy acting with its mean (``predict(deterministic=True)``): how the
+  paper flies the deterministic MLP.
+- `ComponentActor`: a Gaussian-mixture model (the SNN's configurations, the MDN's components)
+  that draws a fresh configuration at every step and acts with that configuration's mean: how
+  the paper flies the feed-forward SNN. Its draws come from a seeded torch generator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from snn_policy import SNNPolicy
+from snn_policy.mixture import ConditionalGaussianMixture
+
+
+class MeanActor:
+    """Acts with an SB3 policy's deterministic action."""
+
+    def __init__(self, policy: ActorCriticPolicy) -> None:
+        self.policy = policy.eval()
+
+    def reset(self, episode_ids: Sequence[int]) -> None:
+        """Feed-forward and deterministic: nothing to reset."""
+
+    def act(self, observations: np.ndarray, active: np.ndarray) -> np.ndarray:
+        actions, _ = self.policy.predict(observations, deterministic=True)
+        return actions
+
+
+class ComponentActor:
+    """Draws a mixture configuration per env and step; acts with its mean.
+
+    The configuration is drawn exactly from the enumerated mixture weights p(h|x) by inverse
+    CDF, with one uniform per env and step from a generator seeded by ``(seed, episode id)``:
+    a rollout's draws do not depend on which other rollouts run beside it.
+
+    Args:
+        mixture: the mixture model (an `SNN` or `MDN`), or None to use ``policy.snn``.
+        policy: an `SNNPolicy` whose features extractor feeds its SNN; None for bare networks,
+            which take the observations directly.
+        seed: seed of the configuration draws.
+    """
+
+    def __init__(
+        self,
+        mixture: ConditionalGaussianMixture | None = None,
+        policy: SNNPolicy | None = None,
+        seed: int = 0,
+    ) -> None:
+        if (mixture is None) == (policy is None):
+            raise ValueError("give exactly one of mixture or policy")
+        self.policy = policy.eval() if policy is not None else None
+        self.mixture = (mixture if mixture is not None else policy.snn).eval()
+        self.seed = seed
+        self._rngs: list[np.random.Generator] = []
+
+    def reset(self, episode_ids: Sequence[int]) -> None:
+        self._rngs = [np.random.default_rng([self.seed, int(i)]) for i in episode_ids]
+
+    @torch.no_grad()
+    def act(self, observations: np.ndarray, active: np.ndarray) -> np.ndarray:
+        inputs = torch.as_tensor(observations, dtype=torch.float32)
+        if self.policy is not None:
+            features = self.policy.extract_features(inputs, self.policy.pi_features_extractor)
+            inputs = self.policy.mlp_extractor.forward_actor(features)
+        log_weights, means, _ = self.mixture.mixture(inputs)
+        cdf = torch.softmax(log_weights, dim=-1).cumsum(dim=-1).numpy()
+        uniforms = np.array([rng.random() if on else 0.0
+                             for rng, on in zip(self._rngs, active, strict=True)])
+        index = np.minimum((cdf < uniforms[:, None]).sum(axis=1), cdf.shape[1] - 1)
+        return means.numpy()[np.arange(len(index)), index]

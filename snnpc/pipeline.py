@@ -1,0 +1,340 @@
+"""The paper's Section 4.3 experiment, end to end: demonstrations -> EM training -> evaluation.
+
+1. Demonstrations: iLQG controllers from ``n_conditions`` initial states, each rolled out
+   ``n_rollouts`` times in PyBullet (`gps.collect_demonstrations`), cached in the run folder.
+2. Training, every model by the same `snn_policy.EMTrainer` on the same transitions (controller
+   mean actions as targets, the inverse control covariances as per-sample precisions):
+   MLP (SB3's ``ActorCriticPolicy``, the paper's deterministic network), SNN (`SNNPolicy` with
+   Bernoulli units, checkpoints at 5, 10 and 15 epochs as in Table 1) and MDN (mixture density
+   network, maximum likelihood).
+3. Evaluation in PyBullet from fresh test conditions (`snnpc.evaluation`): the MLP acts with
+   its mean; the stochastic models draw their configuration at every step and act with its
+   mean.
+4. ``n_seeds`` repetitions of training and evaluation with their own seeds (shuffles, initial
+   weights, configuration draws), reported as mean and std over seeds.
+
+Every random draw flows from ``Settings.seed`` through `numpy.random.SeedSequence`. Every stage
+writes its outputs into the run folder atomically and is skipped when they are already there,
+so an interrupted run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.utils import ConstantSchedule
+from torch import nn
+from tqdm.auto import tqdm
+
+import gps
+import quadrotor_gym  # noqa: F401  (registers the env)
+from snn_policy import MDN, EMTrainer, NormalizedFlattenExtractor, SNNPolicy
+from snnpc.actors import ComponentActor, MeanActor
+from snnpc.evaluation import Rollout, run_rollouts, summarize
+from snnpc.runfolder import open_run_folder, write_atomic, write_json_atomic
+
+ENV_ID = "QuadrotorObstacle-v0"
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Everything that defines a run (saved as the run folder's ``settings.json``).
+
+    Args:
+        seed: base seed of every random draw.
+        n_seeds: training/evaluation repetitions.
+        n_conditions, n_rollouts: demonstrations (the paper: 15 x 5).
+        obs_mode: the env's observation, ``"full"`` (laser + proprioception) or ``"laser"``.
+        hidden_sizes: hidden layers of every network (the paper: 20, 15).
+        snn_stochastic_sizes: Bernoulli units per hidden layer of the SNN (two units).
+        mdn_components: mixture components of the MDN.
+        n_samples: importance samples M of the SNN's E-step.
+        epochs: training epochs (the paper: 15).
+        checkpoints: SNN epochs evaluated (Table 1: 5, 10, 15).
+        lr, weight_decay, batch_size: Adam step, decoupled weight decay, minibatch size.
+        test_rollouts: evaluation rollouts per method and seed.
+        max_steps: evaluation episode limit in control steps.
+    """
+
+    seed: int = 0
+    n_seeds: int = 1
+    n_conditions: int = 15
+    n_rollouts: int = 5
+    obs_mode: str = "full"
+    hidden_sizes: tuple[int, ...] = (20, 15)
+    snn_stochastic_sizes: tuple[int, ...] = (2, 0)
+    mdn_components: int = 4
+    n_samples: int = 30
+    epochs: int = 15
+    checkpoints: tuple[int, ...] = (5, 10, 15)
+    lr: float = 3e-3
+    weight_decay: float = 5e-3
+    batch_size: int = 100
+    test_rollouts: int = 150
+    max_steps: int = 300
+
+    @classmethod
+    def quick(cls, **overrides: Any) -> Settings:
+        """A minutes-long smoke run: few demonstrations, epochs and test rollouts."""
+        small = dict(n_conditions=2, n_rollouts=2, epochs=3, checkpoints=(1, 3), test_rollouts=4,
+                     max_steps=150)
+        return cls(**{**small, **overrides})
+
+    def __post_init__(self) -> None:
+        if self.obs_mode not in ("full", "laser"):
+            raise ValueError(f"unknown obs_mode {self.obs_mode!r}: expected 'full' or 'laser'")
+        if self.epochs not in self.checkpoints or any(
+            not 1 <= c <= self.epochs for c in self.checkpoints
+        ):
+            raise ValueError(f"checkpoints {self.checkpoints} must lie in 1..epochs and "
+                             f"include epochs={self.epochs}")
+        if len(self.snn_stochastic_sizes) != len(self.hidden_sizes):
+            raise ValueError("snn_stochastic_sizes needs one entry per hidden layer")
+        for name in ("n_seeds", "n_conditions", "n_rollouts", "test_rollouts", "epochs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @property
+    def method_names(self) -> list[str]:
+        """Table rows: ``MLP``, ``SNN(e)`` per checkpoint, ``MDN``."""
+        return ["MLP", *[f"SNN({c})" for c in self.checkpoints], "MDN"]
+
+
+@dataclass(frozen=True)
+class Seeds:
+    """Integer seeds of each stage, all spawned from the base seed."""
+
+    demonstrations: int
+    test_conditions: int
+    training: tuple[int, ...]
+    evaluation: tuple[int, ...]
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> Seeds:
+        root = np.random.SeedSequence(settings.seed)
+        demos, test, *per_seed = root.spawn(2 + settings.n_seeds)
+        pairs = [s.spawn(2) for s in per_seed]
+
+        def value(s: np.random.SeedSequence) -> int:
+            return int(s.generate_state(1)[0])
+
+        return cls(value(demos), value(test), tuple(value(t) for t, _ in pairs),
+                   tuple(value(e) for _, e in pairs))
+
+
+# -- stage 1: demonstrations -------------------------------------------------------------------
+
+
+def demonstrations(settings: Settings, run: Path, seeds: Seeds, workers: int = 1):
+    """The cached demonstrations of the run, collected on first use."""
+    path = run / "demos.npz"
+    if path.exists():
+        return gps.DemoDataset.load(path)
+    dataset = gps.collect_demonstrations(
+        ENV_ID, n_conditions=settings.n_conditions, n_rollouts=settings.n_rollouts,
+        seed=seeds.demonstrations, n_workers=workers, obs_mode=settings.obs_mode,
+    )
+    dataset.save(path)
+    return dataset
+
+
+# -- stage 2: training ---------------------------------------------------------------------------
+
+
+def _spaces(settings: Settings) -> tuple[gym.Space, gym.Space]:
+    env = gym.make(ENV_ID, obs_mode=settings.obs_mode)
+    spaces = env.observation_space, env.action_space
+    env.close()
+    return spaces
+
+
+def build_models(settings: Settings, seed: int) -> dict[str, nn.Module]:
+    """Untrained MLP, SNN and MDN, initialized from ``seed``."""
+    observation_space, action_space = _spaces(settings)
+    schedule = ConstantSchedule(0.0)  # no RL here; PPO fine-tuning sets its own
+    torch.manual_seed(seed)
+    mlp = ActorCriticPolicy(
+        observation_space, action_space, schedule,
+        net_arch=dict(pi=list(settings.hidden_sizes), vf=[64, 64]), activation_fn=nn.Sigmoid,
+        features_extractor_class=NormalizedFlattenExtractor,
+    )
+    snn = SNNPolicy(
+        observation_space, action_space, schedule, hidden_sizes=settings.hidden_sizes,
+        stochastic_sizes=settings.snn_stochastic_sizes, activation="sigmoid",
+    )
+    mdn = MDN(
+        int(np.prod(observation_space.shape)), int(np.prod(action_space.shape)),
+        settings.hidden_sizes, settings.mdn_components, activation="sigmoid",
+    )
+    return {"MLP": mlp, "SNN": snn, "MDN": mdn}
+
+
+def save_model(model: nn.Module, path: Path) -> None:
+    """Save atomically: SB3 policies with their own ``save``, the MDN as kwargs + weights."""
+    if isinstance(model, ActorCriticPolicy):
+        write_atomic(path, lambda tmp: model.save(str(tmp)))
+    else:
+        kwargs = dict(input_dim=model.input_dim, output_dim=model.output_dim,
+                      hidden_sizes=model.hidden_sizes, n_components=model.n_components,
+                      activation=model.activation)
+        state = {"kwargs": kwargs, "state_dict": model.state_dict()}
+        write_atomic(path, lambda tmp: torch.save(state, tmp))
+
+
+def load_model(name: str, path: Path) -> nn.Module:
+    if name == "MLP":
+        return ActorCriticPolicy.load(str(path), device="cpu")
+    if name.startswith("SNN"):
+        return SNNPolicy.load(str(path), device="cpu")
+    saved = torch.load(path, map_location="cpu", weights_only=False)
+    model = MDN(**saved["kwargs"])
+    model.load_state_dict(saved["state_dict"])
+    return model
+
+
+def train(settings: Settings, run: Path, dataset, seed_index: int, seeds: Seeds,
+          progress: bool = True) -> dict[str, Any]:
+    """Train (or load) every model of one seed; returns ``{name: model}`` per table row and
+    the training histories."""
+    folder = run / "models" / f"seed{seed_index}"
+    names = settings.method_names
+    paths = {name: folder / f"{name}.pt" for name in names}
+    histories_path = folder / "histories.json"
+    if all(p.exists() for p in paths.values()) and histories_path.exists():
+        return {"models": {n: load_model(n, p) for n, p in paths.items()},
+                "histories": json.loads(histories_path.read_text())}
+
+    data = dataset.transitions()
+    inputs, targets = data["observations"], data["action_means"]
+    precisions = data["action_precisions"]
+    seed = seeds.training[seed_index]
+    trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
+                        weight_decay=settings.weight_decay, batch_size=settings.batch_size,
+                        seed=seed)
+    models, histories = {}, {}
+    for kind, model in build_models(settings, seed).items():
+        snapshots: dict[int, nn.Module] = {}
+
+        def keep(epoch: int, history, kind=kind, model=model, snapshots=snapshots) -> None:
+            if kind == "SNN" and epoch in settings.checkpoints:
+                snapshots[epoch] = copy.deepcopy(model)
+
+        start = time.perf_counter()
+        history = trainer.fit(model, inputs, targets, target_precisions=precisions,
+                              epochs=settings.epochs, normalize_inputs=True, progress=progress,
+                              callback=keep)
+        record = history.to_dict()
+        record["seconds"] = time.perf_counter() - start
+        histories[kind] = record
+        if kind == "SNN":
+            models.update({f"SNN({e})": m.eval() for e, m in snapshots.items()})
+        else:
+            models[kind] = model.eval()
+    for name, model in models.items():
+        save_model(model, paths[name])
+    write_json_atomic(histories_path, histories)
+    return {"models": models, "histories": histories}
+
+
+# -- stage 3: evaluation ---------------------------------------------------------------------------
+
+
+def make_actor(name: str, model: nn.Module, seed: int):
+    if name == "MLP":
+        return MeanActor(model)
+    if name.startswith("SNN"):
+        return ComponentActor(policy=model, seed=seed)
+    return ComponentActor(mixture=model, seed=seed)
+
+
+def _rollout_chunk(args: tuple) -> list[Rollout]:
+    actor, states, ids, env_kwargs, max_steps = args
+    torch.set_num_threads(1)
+    return run_rollouts(actor, states, env_kwargs, max_steps, episode_ids=ids)
+
+
+def evaluate(settings: Settings, actor, test_states: np.ndarray, workers: int = 1,
+             desc: str = "evaluate") -> list[Rollout]:
+    """Rollouts of ``actor`` from every test state, split over ``workers`` processes; the
+    result does not depend on the worker count."""
+    env_kwargs = {"obs_mode": settings.obs_mode}
+    ids = np.arange(len(test_states))
+    chunks = [c for c in np.array_split(ids, workers) if len(c)]
+    jobs = [(actor, test_states[c], c.tolist(), env_kwargs, settings.max_steps) for c in chunks]
+    if workers == 1:
+        return run_rollouts(actor, test_states, env_kwargs, settings.max_steps,
+                            episode_ids=ids.tolist(), desc=desc)
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return [r for chunk in pool.map(_rollout_chunk, jobs) for r in chunk]
+
+
+def test_conditions(settings: Settings, seeds: Seeds) -> np.ndarray:
+    """Fresh initial states, drawn like the training conditions with a disjoint seed."""
+    env = gym.make(ENV_ID, obs_mode=settings.obs_mode)
+    states = gps.sample_conditions(env.unwrapped, settings.test_rollouts, seeds.test_conditions)
+    env.close()
+    return np.asarray(states)
+
+
+def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
+                  test_states: np.ndarray, seed_index: int, seeds: Seeds, workers: int = 1,
+                  progress: bool = True) -> dict[str, dict[str, Any]]:
+    """Evaluate (or load the cached evaluation of) every model of one seed."""
+    folder = run / "evaluation" / f"seed{seed_index}"
+    results = {}
+    for name in tqdm(settings.method_names, desc=f"evaluate seed {seed_index}",
+                     disable=not progress):
+        path = folder / f"{name}.json"
+        if path.exists():
+            results[name] = json.loads(path.read_text())
+            continue
+        actor = make_actor(name, models[name], seeds.evaluation[seed_index])
+        rollouts = evaluate(settings, actor, test_states, workers)
+        results[name] = {"summary": summarize(rollouts),
+                         "rollouts": [r.to_dict() for r in rollouts]}
+        write_json_atomic(path, results[name])
+    return results
+
+
+# -- the whole run ---------------------------------------------------------------------------------
+
+
+def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = False,
+              progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) the experiment in the folder ``out``; returns the results dict that is
+    also written to ``out/results.json`` (with ``table1.md`` and the figures)."""
+    from snnpc.report import write_report  # matplotlib only when reporting
+
+    torch.set_num_threads(1)
+    run = open_run_folder(out, settings.to_dict(), force=force)
+    seeds = Seeds.from_settings(settings)
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    dataset = demonstrations(settings, run, seeds, workers)
+    timings["demonstrations"] = time.perf_counter() - start
+    states = test_conditions(settings, seeds)
+    per_seed, histories = [], []
+    for r in range(settings.n_seeds):
+        start = time.perf_counter()
+        trained = train(settings, run, dataset, r, seeds, progress)
+        timings[f"training_seed{r}"] = time.perf_counter() - start
+        start = time.perf_counter()
+        per_seed.append(evaluate_seed(settings, run, trained["models"], states, r, seeds,
+                                      workers, progress))
+        timings[f"evaluation_seed{r}"] = time.perf_counter() - start
+        histories.append(trained["histories"])
+    return write_report(run, ENV_ID, settings, seeds, dataset, per_seed, histories, timings)

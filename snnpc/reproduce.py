@@ -1,0 +1,55 @@
+"""Reproduce the paper's Table 1: iLQG demonstrations, EM training of MLP, SNN and MDN
+policies, and evaluation in PyBullet, in one run folder (resumable, never overwritten without
+--force)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from snnpc.pipeline import Settings, reproduce
+from snnpc.runfolder import RunFolderError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="run folder")
+    parser.add_argument("--seed", type=int, default=0, help="base seed of every random draw")
+    parser.add_argument("--seeds", type=int, default=1, help="training/evaluation repetitions")
+    parser.add_argument("--workers", type=int, default=1, help="processes for demos and rollouts")
+    parser.add_argument("--quick", action="store_true", help="minutes-long smoke run")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing run folder")
+    parser.add_argument("--obs-mode", choices=["full", "laser"], default="full",
+                        help="env observation the policies see")
+    parser.add_argument("--conditions", type=int, help="demonstration conditions (15)")
+    parser.add_argument("--rollouts", type=int, help="rollouts per condition (5)")
+    parser.add_argument("--test-rollouts", type=int, help="test rollouts per method (150)")
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode}
+    for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
+                       ("test_rollouts", args.test_rollouts)):
+        if value is not None:
+            overrides[key] = value
+    try:
+        settings = Settings.quick(**overrides) if args.quick else Settings(**overrides)
+    except ValueError as error:
+        print(f"snnpc reproduce: {error}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    try:
+        results = reproduce(settings, args.out, workers=args.workers, force=args.force,
+                            progress=not args.no_progress)
+    except RunFolderError as error:
+        print(f"snnpc reproduce: {error}", file=sys.stderr)
+        return 2
+    print((args.out / "table1.md").read_text())
+    demos = results["demonstrations"]
+    print(f"demonstrations: {demos['n_trajectories']} trajectories, crash rate "
+          f"{100 * demos['crash_rate']:.1f}%, left {100 * demos['left_fraction']:.0f}% / right "
+          f"{100 * demos['right_fraction']:.0f}%")
+    print(f"done in {time.perf_counter() - start:.0f} s; outputs in {args.out}")
+    return 0
