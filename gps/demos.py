@@ -1,0 +1,487 @@
+"""iLQG demonstrations on ``QuadrotorObstacle-v0``: initial conditions, two-mode solves and
+rollouts in PyBullet (the trajectory-optimization phase of guided policy search).
+
+For each initial state, iLQG on the analytic model (``env.unwrapped.dynamics``) with the
+:class:`gps.costs.ObstacleAvoidanceCost` gives a time-varying linear-Gaussian controller; each
+controller is then rolled out in the PyBullet env itself, never in the model.
+
+**Both modes.** A local solver finds the optimum of whichever homotopy class its initial guess
+lies in, and from straight in front of the cylinder both classes are about equally good. A
+solve for one side (:func:`solve_condition`) therefore runs twice. The guided solve, from hover,
+has the cylinders replaced by a :class:`gps.costs.LateralGuidance` waypoint beside the first one
+(``y = y_obstacle +/- offset``, weighted in a Gaussian window around the time the vehicle should
+pass it): a smooth problem whose solution swerves to the chosen side. The final solve starts
+from that solution with the true cost (cylinders, no waypoint); the cylinder's barrier keeps it
+in the class the guided solve chose. (Keeping the barrier in the guided solve does not work: a
+start aimed at the cylinder is pushed to its nearer side whatever the waypoint says.)
+By default every condition is solved on both sides and its rollouts alternate between them, so
+the demonstrations contain opposite actions from the same initial state: the data is
+one-to-many (the paper's Figure 4) and balanced.
+
+**Rollouts.** Rollout noise is the controller's own: ``u_t = K_t x_t + k_t + e_t``, ``e_t ~
+N(0, Sigma_t)``, ``Sigma_t = temperature * inv(Quu_t)`` (:class:`DemoSettings`), clipped to the
+action space ``[-1, 1]``; ``x_t`` is the simulator's state. The controller covers ``horizon``
+steps, chosen so that the goal line is crossed well before (about 130 of 150 steps at the default
+cruise speed); an episode that outlives it keeps the last step's gains, offsets and covariance.
+Episodes end as the env ends them (goal, crash, or the registered time limit).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
+from gps.controller import LinearGaussianController
+from gps.costs import LateralGuidance, ObstacleAvoidanceCost, ObstacleCostWeights
+from gps.dataset import DemoDataset
+from gps.ilqg import ILQGResult, ilqg
+
+SIDES = ("left", "right")
+PLANS = ("left", "right", "both", "natural")
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    """How a condition is solved and its controller rolled out (saved in dataset metadata).
+
+    Attributes:
+        horizon: ``T``, controller steps (at 30 Hz, 150 steps = 5 s; the goal 7 m ahead is
+            reached after about 130).
+        cruise_speed: forward speed target of the cost, m/s.
+        margin: clearance beyond cylinder plus vehicle radius that the cost asks for, m.
+        weights: cost term weights.
+        temperature: ``Sigma_t = temperature * inv(Quu_t)``: the rollout noise and the
+            covariance recorded as supervised target. At 1e-2 the noise standard deviation is
+            about 0.08 per rotor action (the action range is [-1, 1], hover is 0.04).
+        guidance_offset: lateral distance of the guidance waypoint from the first cylinder's
+            axis, m; ``None``: the cost's clearance (cylinder + vehicle radius + margin).
+        guidance_delay: the waypoint is passed at ``(x_obstacle - x0) / cruise_speed +
+            guidance_delay`` seconds (the delay accounts for accelerating from the start).
+        guidance_width: standard deviation of the waypoint's time window, s.
+        guided_tol_fun: ``tol_fun`` of the guided solve (it only has to pick the side).
+        max_iter: iteration limit of each solve.
+        tol_fun: ``tol_fun`` of the final solve.
+        tol_grad: ``tol_grad`` of both solves.
+    """
+
+    horizon: int = 150
+    cruise_speed: float = 1.8
+    margin: float = 0.3
+    weights: ObstacleCostWeights = field(default_factory=ObstacleCostWeights)
+    temperature: float = 1e-2
+    guidance_offset: float | None = None
+    guidance_delay: float = 0.35
+    guidance_width: float = 0.6
+    guided_tol_fun: float = 1e-3
+    max_iter: int = 100
+    tol_fun: float = 1e-7
+    tol_grad: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or (
+                self.horizon < 1):
+            raise ValueError(f"horizon must be a positive integer, got {self.horizon!r}")
+        if not isinstance(self.weights, ObstacleCostWeights):
+            raise ValueError(f"weights must be ObstacleCostWeights, got {self.weights!r}")
+        for name in ("cruise_speed", "temperature", "guidance_width"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be a positive finite number, got "
+                                 f"{getattr(self, name)!r}")
+        if self.guidance_offset is not None and not (
+                np.isfinite(self.guidance_offset) and self.guidance_offset > 0):
+            raise ValueError(f"guidance_offset must be positive or None, got "
+                             f"{self.guidance_offset!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class DemoSolution:
+    """One condition solved for one side.
+
+    Attributes:
+        x0: initial state, shape ``(12,)``.
+        side: the side asked for (``"left"``: +y, ``"right"``, or ``None``: unguided).
+        nominal_side: the side on which the nominal trajectory passes the first cylinder in
+            the model (``None`` if it never reaches it).
+        result: the final (unguided) iLQG solve; its controller is the demonstrator.
+        guided: the guided first solve, without cylinders (``None`` when ``side`` is ``None``).
+        solve_time: seconds for both solves.
+    """
+
+    x0: np.ndarray
+    side: str | None
+    nominal_side: str | None
+    result: ILQGResult
+    guided: ILQGResult | None
+    solve_time: float
+
+    def controller(self) -> LinearGaussianController:
+        """The demonstrating linear-Gaussian controller."""
+        return self.result.controller()
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-friendly figures of the solve (for dataset metadata)."""
+        return {"side": self.side, "nominal_side": self.nominal_side,
+                "cost": self.result.cost, "converged": self.result.converged,
+                "reason": self.result.reason, "iterations": self.result.iterations,
+                "guided_iterations": None if self.guided is None else self.guided.iterations,
+                "solve_time": self.solve_time,
+                "timings": _add_timings(self.result.timings,
+                                        None if self.guided is None else self.guided.timings)}
+
+
+def _add_timings(a: dict[str, float], b: dict[str, float] | None) -> dict[str, float]:
+    return dict(a) if b is None else {key: a[key] + b[key] for key in a}
+
+
+def obstacle_cost(env: gym.Env, settings: DemoSettings | None = None) -> ObstacleAvoidanceCost:
+    """The (unguided) demonstration cost for ``env``'s scene, vehicle and cruise altitude."""
+    settings = DemoSettings() if settings is None else settings
+    scene = env.unwrapped
+    return ObstacleAvoidanceCost(scene.obstacles, scene.params.collision_radius,
+                                 scene.dynamics.hover_action, cruise_speed=settings.cruise_speed,
+                                 altitude=scene.cruise_altitude, weights=settings.weights,
+                                 margin=settings.margin)
+
+
+def sample_conditions(env: gym.Env, n: int, seed: int | None) -> np.ndarray:
+    """``n`` initial states from ``env``'s own reset distribution, shape ``(n, 12)``.
+
+    For ``QuadrotorObstacle-v0`` that is ``x = 0``, ``|y| <= start_offset`` (0.3 m), cruise
+    altitude, level, small random velocity: roughly in front of the cylinder, as in the paper.
+    The env is reset ``n`` times (the first time with ``seed``), so its episode state is lost.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    states = []
+    for i in range(int(n)):
+        _, info = env.reset(seed=seed if i == 0 else None)
+        states.append(np.asarray(info["state"], dtype=float))
+    return np.stack(states)
+
+
+def _passing_side(X: np.ndarray, obstacle: tuple[float, float, float]) -> str | None:
+    """Side of the first state at or past the cylinder's x, as the env defines it."""
+    crossed = np.flatnonzero(X[:, 0] >= obstacle[0])
+    if crossed.size == 0:
+        return None
+    return "left" if X[crossed[0], 1] >= obstacle[1] else "right"
+
+
+def solve_condition(env: gym.Env, x0: np.ndarray, side: str | None,
+                    settings: DemoSettings | None = None) -> DemoSolution:
+    """iLQG from ``x0`` for passing the first cylinder on ``side`` (see the module docstring).
+
+    Args:
+        env: a ``QuadrotorObstacle-v0`` env (its model, scene and vehicle are used, it is not
+            stepped).
+        x0: initial state, shape ``(12,)``.
+        side: ``"left"`` (+y), ``"right"`` (-y), or ``None`` for one unguided solve from hover
+            (the initial guess then picks the side; from a start exactly on the cylinder's
+            axis it may not avoid it).
+        settings: solver settings.
+
+    Returns:
+        A :class:`DemoSolution`; check ``nominal_side`` against ``side``.
+    """
+    settings = DemoSettings() if settings is None else settings
+    if side not in (*SIDES, None):
+        raise ValueError(f"side must be 'left', 'right' or None, got {side!r}")
+    scene = env.unwrapped
+    if side is not None and not scene.obstacles:
+        raise ValueError("a side needs an obstacle to pass: this env has none")
+    dynamics = scene.dynamics
+    x0 = np.asarray(x0, dtype=float)
+    if x0.shape != (dynamics.state_dim,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 must be a finite state of shape ({dynamics.state_dim},), got "
+                         f"{x0.shape}")
+    cost = obstacle_cost(env, settings)
+    start = time.perf_counter()
+    U = np.tile(dynamics.hover_action, (settings.horizon, 1))
+    guided = None
+    if side is not None:
+        ox, oy, _ = scene.obstacles[0]
+        offset = (float(cost.clearance[0]) if settings.guidance_offset is None
+                  else settings.guidance_offset)
+        guidance = LateralGuidance.around(
+            y=oy + (offset if side == "left" else -offset), horizon=settings.horizon,
+            dt=dynamics.dt, time=(ox - x0[0]) / settings.cruise_speed + settings.guidance_delay,
+            width=settings.guidance_width)
+        guided = ilqg(dynamics, cost.replace(obstacles=[], guidance=guidance), x0, U,
+                      max_iter=settings.max_iter, tol_fun=settings.guided_tol_fun,
+                      tol_grad=settings.tol_grad, temperature=settings.temperature)
+        U = guided.U
+    result = ilqg(dynamics, cost, x0, U, max_iter=settings.max_iter, tol_fun=settings.tol_fun,
+                  tol_grad=settings.tol_grad, temperature=settings.temperature)
+    nominal = _passing_side(result.X, scene.obstacles[0]) if scene.obstacles else None
+    return DemoSolution(x0=x0, side=side, nominal_side=nominal, result=result, guided=guided,
+                        solve_time=time.perf_counter() - start)
+
+
+@dataclass(frozen=True, eq=False)
+class Rollout:
+    """One episode of a controller in the env; ``T_i`` steps.
+
+    Attributes:
+        observations: ``(T_i, obs_dim)`` the env's observation at each step.
+        actions: ``(T_i, 4)`` executed (noisy, clipped) actions.
+        action_means: ``(T_i, 4)`` the controller's mean ``K_t x_t + k_t`` (not clipped).
+        action_covariances: ``(T_i, 4, 4)`` the controller's ``Sigma_t``.
+        states: ``(T_i + 1, 12)`` simulator states, including the one after the last step.
+        success: whether the goal line was crossed.
+        side: the env's ``info["side"]`` at the end.
+        crash_reason: the env's ``info["crash_reason"]`` (``None``: no crash).
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    action_means: np.ndarray
+    action_covariances: np.ndarray
+    states: np.ndarray
+    success: bool
+    side: str | None
+    crash_reason: str | None
+
+
+def rollout_controller(env: gym.Env, controller: LinearGaussianController, x0: np.ndarray,
+                       rng: np.random.Generator) -> Rollout:
+    """Run ``controller`` in ``env`` from state ``x0`` until the episode ends.
+
+    The action at step ``t`` is ``clip(K_s x_t + k_s + e_t, -1, 1)`` with ``s = min(t, T - 1)``
+    and ``e_t ~ N(0, Sigma_s)`` drawn from ``rng``; ``x_t`` is ``info["state"]``.
+    """
+    low, high = env.action_space.low.astype(float), env.action_space.high.astype(float)
+    observation, info = env.reset(options={"initial_state": np.asarray(x0, dtype=float)})
+    observations, actions, means, covariances = [], [], [], []
+    states = [info["state"]]
+    last = controller.horizon - 1
+    while True:
+        step = min(len(actions), last)
+        mean = controller.mean(step, states[-1])
+        action = np.clip(mean + controller.chol[step] @ rng.standard_normal(mean.shape[0]),
+                         low, high)
+        observations.append(np.asarray(observation, dtype=float))
+        actions.append(action)
+        means.append(mean)
+        covariances.append(controller.covariance[step])
+        observation, _, terminated, truncated, info = env.step(action)
+        states.append(info["state"])
+        if terminated or truncated:
+            break
+    return Rollout(observations=np.array(observations), actions=np.array(actions),
+                   action_means=np.array(means), action_covariances=np.array(covariances),
+                   states=np.array(states), success=bool(info["success"]), side=info["side"],
+                   crash_reason=info["crash_reason"])
+
+
+@dataclass(frozen=True, eq=False)
+class _ConditionTask:
+    """Everything a worker process needs for one condition (picklable)."""
+
+    condition_id: int
+    x0: np.ndarray
+    plan: str
+    first_side: str
+    n_rollouts: int
+    seed: np.random.SeedSequence
+    env_id: str
+    env_kwargs: dict[str, Any]
+    settings: DemoSettings
+
+
+@dataclass(frozen=True, eq=False)
+class _ConditionOutcome:
+    condition_id: int
+    solutions: dict[str, dict[str, Any]]
+    planned_sides: list[str]
+    rollouts: list[Rollout]
+    solve_time: float
+    rollout_time: float
+
+
+def _rollout_sides(task: _ConditionTask, solutions: dict[str, DemoSolution]) -> list[str]:
+    """The planned side of each rollout of a condition."""
+    if task.plan in SIDES:
+        return [task.plan] * task.n_rollouts
+    if task.plan == "natural":
+        best = min(solutions, key=lambda side: solutions[side].result.cost)
+        return [best] * task.n_rollouts
+    other = SIDES[1 - SIDES.index(task.first_side)]
+    return [task.first_side if j % 2 == 0 else other for j in range(task.n_rollouts)]
+
+
+def _demonstrate_condition(task: _ConditionTask) -> _ConditionOutcome:
+    """Solve one condition (one or both sides) and roll its controllers out in a fresh env."""
+    env = gym.make(task.env_id, **task.env_kwargs)
+    try:
+        start = time.perf_counter()
+        sides = [task.plan] if task.plan in SIDES else list(SIDES)
+        solutions = {side: solve_condition(env, task.x0, side, task.settings) for side in sides}
+        solved = time.perf_counter()
+        planned = _rollout_sides(task, solutions)
+        controllers = {side: solution.controller() for side, solution in solutions.items()}
+        rng = np.random.default_rng(task.seed)
+        rollouts = [rollout_controller(env, controllers[side], task.x0, rng) for side in planned]
+        return _ConditionOutcome(
+            condition_id=task.condition_id,
+            solutions={side: solution.summary() for side, solution in solutions.items()},
+            planned_sides=planned, rollouts=rollouts, solve_time=solved - start,
+            rollout_time=time.perf_counter() - solved)
+    finally:
+        env.close()
+
+
+def _condition_plans(sides: str | Sequence[str], n_conditions: int) -> list[str]:
+    if isinstance(sides, str):
+        if sides not in ("both", "natural"):
+            raise ValueError(f"sides must be 'both', 'natural' or a sequence of per-condition "
+                             f"{PLANS}, got {sides!r}")
+        return [sides] * n_conditions
+    plans = list(sides)
+    if len(plans) != n_conditions or any(plan not in PLANS for plan in plans):
+        raise ValueError(f"a sides sequence needs one of {PLANS} per condition "
+                         f"({n_conditions}), got {plans!r}")
+    return plans
+
+
+def _jsonable(value: Any) -> Any:
+    """``value`` if JSON can hold it, else its ``repr`` (e.g. a QuadrotorParams)."""
+    if isinstance(value, dict):
+        return {str(key): _jsonable(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(item) for item in value]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, np.generic | np.ndarray):
+        return value.tolist()
+    return repr(value)
+
+
+def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: int = 15,
+                           n_rollouts: int = 5, seed: int = 0, n_workers: int = 1,
+                           executor: Executor | None = None, progress: bool = True,
+                           settings: DemoSettings | None = None,
+                           sides: str | Sequence[str] = "both", **env_kwargs: Any
+                           ) -> DemoDataset:
+    """iLQG demonstrations rolled out in the PyBullet env.
+
+    Args:
+        env_id: a registered id of ``QuadrotorObstacleEnv``.
+        n_conditions: number of initial states, drawn by :func:`sample_conditions`.
+        n_rollouts: rollouts per condition.
+        seed: base seed. ``np.random.SeedSequence(seed).spawn(n_conditions + 1)`` gives the
+            conditions' seed (child 0) and each condition's rollout-noise seed, so the dataset
+            is identical for any worker count or executor.
+        n_workers: worker processes (``ProcessPoolExecutor``); 1 runs in this process.
+        executor: any ``concurrent.futures.Executor`` (a Dask or Ray pool, ...) to run the
+            conditions on instead; then ``n_workers`` must stay 1.
+        progress: show a tqdm progress bar over conditions.
+        settings: solver and rollout settings.
+        sides: ``"both"`` (default): every condition is solved on both sides and its rollouts
+            alternate left/right, starting left on even and right on odd conditions (balanced
+            to within one trajectory per condition, one-to-many from every initial state);
+            ``"natural"``: one side per condition, the one of lower cost (as iLQG alone would
+            choose, like the paper; balance not guaranteed); or a sequence with one of
+            ``"left"``, ``"right"``, ``"both"``, ``"natural"`` per condition.
+        **env_kwargs: passed to ``gym.make`` (e.g. ``obs_mode="laser"``); the observations
+            recorded are the env's for these kwargs.
+
+    Returns:
+        A :class:`gps.DemoDataset`, trajectories ordered by condition, then rollout. Per
+        trajectory: ``condition_ids``, ``sides`` (where it actually passed, from the env),
+        ``success`` and crash reason. ``metadata`` holds the env id and kwargs, the scene,
+        seeds, initial states, settings and cost, per-condition solve results (cost, iterations,
+        convergence, nominal side, timings), the planned side of each trajectory and
+        wall-clock timings (the only entries that differ between runs).
+    """
+    for name, value in (("n_conditions", n_conditions), ("n_rollouts", n_rollouts),
+                        ("n_workers", n_workers)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if executor is not None and n_workers != 1:
+        raise ValueError("pass either n_workers > 1 or an executor, not both")
+    if executor is not None and not isinstance(executor, Executor):
+        raise ValueError(f"executor must be a concurrent.futures.Executor, got {executor!r}")
+    settings = DemoSettings() if settings is None else settings
+    plans = _condition_plans(sides, n_conditions)
+    start = time.perf_counter()
+    condition_seed, *rollout_seeds = np.random.SeedSequence(seed).spawn(n_conditions + 1)
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        if not env.unwrapped.obstacles and any(plan != "natural" for plan in plans):
+            raise ValueError(f"{env_id} with {env_kwargs} has no obstacle to pass on a side")
+        conditions = sample_conditions(env, n_conditions, int(condition_seed.generate_state(1)[0]))
+        cost = obstacle_cost(env, settings)
+        scene = {"obstacles": [list(o) for o in env.unwrapped.obstacles],
+                 "goal_x": env.unwrapped.goal_x,
+                 "vehicle_radius": env.unwrapped.params.collision_radius}
+    finally:
+        env.close()
+    tasks = [_ConditionTask(condition_id=i, x0=conditions[i], plan=plans[i],
+                            first_side=SIDES[i % 2], n_rollouts=n_rollouts,
+                            seed=rollout_seeds[i], env_id=env_id, env_kwargs=dict(env_kwargs),
+                            settings=settings) for i in range(n_conditions)]
+    outcomes = _run_tasks(tasks, n_workers, executor, progress)
+
+    trajectories: dict[str, list[Any]] = {key: [] for key in (
+        "observations", "actions", "action_means", "action_covariances", "states")}
+    condition_ids, success, passed, crashes, planned = [], [], [], [], []
+    for outcome in outcomes:
+        for side, rollout in zip(outcome.planned_sides, outcome.rollouts, strict=True):
+            for key, values in trajectories.items():
+                values.append(getattr(rollout, key))
+            condition_ids.append(outcome.condition_id)
+            success.append(rollout.success)
+            passed.append(rollout.side)
+            crashes.append(rollout.crash_reason)
+            planned.append(side)
+    metadata = {
+        "generator": "gps.collect_demonstrations",
+        "env_id": env_id, "env_kwargs": _jsonable(env_kwargs), "scene": scene,
+        "seed": int(seed), "n_conditions": n_conditions, "n_rollouts": n_rollouts,
+        "sides": plans, "planned_sides": planned, "initial_states": conditions,
+        "seeding": "np.random.SeedSequence(seed).spawn(n_conditions + 1): child 0 draws the "
+                   "conditions, child 1 + i the rollout noise of condition i",
+        "settings": _jsonable(asdict(settings)), "cost": cost.config(),
+        "solutions": [outcome.solutions for outcome in outcomes],
+        "timings": {"total": time.perf_counter() - start,
+                    "solve": [outcome.solve_time for outcome in outcomes],
+                    "rollout": [outcome.rollout_time for outcome in outcomes],
+                    "n_workers": n_workers if executor is None else type(executor).__name__},
+    }
+    return DemoDataset(**trajectories, condition_ids=condition_ids, success=success,
+                       sides=passed, crash_reasons=crashes, metadata=metadata)
+
+
+def _run_tasks(tasks: list[_ConditionTask], n_workers: int, executor: Executor | None,
+               progress: bool) -> list[_ConditionOutcome]:
+    """Outcomes in condition order, run here, on ``executor`` or on a process pool."""
+    bar = tqdm(total=len(tasks), desc="demonstrations", unit="condition", disable=not progress)
+    try:
+        if executor is None and n_workers == 1:
+            outcomes = []
+            for task in tasks:
+                outcomes.append(_demonstrate_condition(task))
+                bar.update()
+            return outcomes
+        pool = executor if executor is not None else ProcessPoolExecutor(
+            max_workers=min(n_workers, len(tasks)))
+        try:
+            futures = [pool.submit(_demonstrate_condition, task) for task in tasks]
+            for _ in as_completed(futures):
+                bar.update()
+            return [future.result() for future in futures]
+        finally:
+            if executor is None:
+                pool.shutdown(cancel_futures=True)
+    finally:
+        bar.close()

@@ -1,0 +1,141 @@
+"""The guided policy search loop: trajectory optimization, then supervised learning.
+
+Guided policy search (Levine & Abbeel 2014) splits policy search into two easy phases. The
+trajectory phase computes a locally optimal linear-Gaussian controller per initial condition and
+samples demonstrations from it; the supervised phase fits one global policy to all of them.
+The paper (Section 2.1) runs a single iteration, which is the default here.
+
+Multi-iteration GPS alternates the phases, and each later trajectory phase is constrained to
+stay near the current policy, ``KL(p_i || pi_theta) <= epsilon`` (so the policy can follow the
+controllers and the controllers visit the states the policy reaches). That is why a trajectory
+phase receives the iteration index and the current policy: a KL-constrained phase adds the
+policy's log-likelihood to the iLQG cost (a quadratic term per step for a Gaussian policy
+linearized along the trajectory) and reads its dual step size from the previous iteration.
+The built-in phase, :class:`DemonstrationPhase`, does not use the policy, so it only supports
+one iteration; pass a policy-aware ``trajectory_phase`` for more.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+from gps.dataset import DemoDataset
+
+PolicyT = TypeVar("PolicyT")
+
+#: ``(iteration, policy or None) -> DemoDataset``: the trajectory-optimization phase.
+TrajectoryPhase = Callable[[int, Any], DemoDataset]
+#: ``dataset -> policy``: the supervised phase (e.g. an EM trainer's ``fit``).
+SupervisedPhase = Callable[[DemoDataset], PolicyT]
+
+
+class DemonstrationPhase:
+    """The one-iteration trajectory phase: :func:`gps.collect_demonstrations` with fixed
+    arguments (the policy is not used).
+
+    Args:
+        **collect_kwargs: arguments of :func:`gps.collect_demonstrations` (env id, number of
+            conditions and rollouts, seed, workers, settings, env kwargs, ...).
+    """
+
+    policy_aware = False
+
+    def __init__(self, **collect_kwargs: Any) -> None:
+        self.collect_kwargs = collect_kwargs
+
+    def __call__(self, iteration: int, policy: Any) -> DemoDataset:
+        from gps.demos import collect_demonstrations  # the quadrotor-specific part
+
+        return collect_demonstrations(**self.collect_kwargs)
+
+    def __repr__(self) -> str:
+        return f"DemonstrationPhase({self.collect_kwargs!r})"
+
+
+@dataclass(frozen=True, eq=False)
+class GPSResult(Generic[PolicyT]):
+    """What :meth:`GuidedPolicySearch.run` produced.
+
+    Attributes:
+        policy: the policy of the last iteration.
+        policies: the policy of every iteration.
+        datasets: the demonstrations of every iteration.
+        timings: per iteration, seconds of the ``"trajectory"`` and ``"supervised"`` phases.
+    """
+
+    policy: PolicyT
+    policies: tuple[PolicyT, ...]
+    datasets: tuple[DemoDataset, ...]
+    timings: tuple[dict[str, float], ...]
+
+
+class GuidedPolicySearch(Generic[PolicyT]):
+    """Alternate a trajectory phase and a supervised phase for ``n_iterations``.
+
+    Iteration ``i`` calls ``trajectory_phase(i, policy)`` (``policy`` is ``None`` at ``i = 0``,
+    then the previous iteration's) and fits ``policy = supervised(dataset)`` on that
+    iteration's demonstrations.
+
+    Args:
+        supervised: the supervised phase, ``fit(dataset) -> policy`` (for a trainer object,
+            pass its bound ``fit`` method).
+        trajectory_phase: ``(iteration, policy) -> DemoDataset``; default
+            ``DemonstrationPhase(**collect_kwargs)``.
+        n_iterations: GPS iterations (1, as in the paper). More than one needs a
+            ``trajectory_phase`` with ``policy_aware = True`` (one that constrains the
+            controllers to the current policy, see the module docstring).
+        **collect_kwargs: arguments of :func:`gps.collect_demonstrations` for the default
+            trajectory phase.
+    """
+
+    def __init__(self, supervised: SupervisedPhase, trajectory_phase: TrajectoryPhase | None = None,
+                 n_iterations: int = 1, **collect_kwargs: Any) -> None:
+        if not callable(supervised):
+            raise ValueError(f"supervised must be callable (dataset -> policy), got "
+                             f"{supervised!r}")
+        if trajectory_phase is not None and collect_kwargs:
+            raise ValueError(f"collect arguments {sorted(collect_kwargs)} only apply to the "
+                             f"default trajectory phase, not to {trajectory_phase!r}")
+        if trajectory_phase is None:
+            trajectory_phase = DemonstrationPhase(**collect_kwargs)
+        if not callable(trajectory_phase):
+            raise ValueError(f"trajectory_phase must be callable (iteration, policy) -> "
+                             f"DemoDataset, got {trajectory_phase!r}")
+        if isinstance(n_iterations, bool) or not isinstance(n_iterations, int) or (
+                n_iterations < 1):
+            raise ValueError(f"n_iterations must be a positive integer, got {n_iterations!r}")
+        if n_iterations > 1 and not getattr(trajectory_phase, "policy_aware", False):
+            raise ValueError(
+                f"n_iterations={n_iterations} needs a policy-aware trajectory phase (attribute "
+                f"policy_aware = True, e.g. iLQG with a KL constraint to the current policy); "
+                f"{trajectory_phase!r} ignores the policy, so later iterations would repeat "
+                f"the first")
+        self.supervised = supervised
+        self.trajectory_phase = trajectory_phase
+        self.n_iterations = n_iterations
+
+    def run(self) -> GPSResult[PolicyT]:
+        """Run all iterations; see the class docstring."""
+        policy: PolicyT | None = None
+        policies, datasets, timings = [], [], []
+        for iteration in range(self.n_iterations):
+            start = time.perf_counter()
+            dataset = self.trajectory_phase(iteration, policy)
+            if not isinstance(dataset, DemoDataset):
+                raise TypeError(f"the trajectory phase must return a gps.DemoDataset, got "
+                                f"{type(dataset).__name__}")
+            middle = time.perf_counter()
+            policy = self.supervised(dataset)
+            timings.append({"trajectory": middle - start,
+                            "supervised": time.perf_counter() - middle})
+            policies.append(policy)
+            datasets.append(dataset)
+        return GPSResult(policy=policies[-1], policies=tuple(policies), datasets=tuple(datasets),
+                         timings=tuple(timings))
+
+    def __repr__(self) -> str:
+        return (f"GuidedPolicySearch(supervised={self.supervised!r}, trajectory_phase="
+                f"{self.trajectory_phase!r}, n_iterations={self.n_iterations})")
