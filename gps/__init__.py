@@ -21,7 +21,8 @@ from gps.protocols import Cost, CostDerivatives, Dynamics
 from gps.quadratic_cost import QuadraticCost
 
 _DEMO_NAMES = ("DemoSettings", "DemoSolution", "Rollout", "collect_demonstrations",
-               "obstacle_cost", "rollout_controller", "sample_conditions", "solve_condition")
+               "demonstration_summary", "obstacle_cost", "rollout_controller",
+               "sample_conditions", "solve_condition", "speed_reference")
 
 __all__ = [
     "MU_CONVERGED",
@@ -45,12 +46,14 @@ __all__ = [
     "QuadraticCost",
     "Rollout",
     "collect_demonstrations",
+    "demonstration_summary",
     "finite_difference_linearize",
     "ilqg",
     "obstacle_cost",
     "rollout_controller",
     "sample_conditions",
     "solve_condition",
+    "speed_reference",
 ]
 
 

@@ -6,14 +6,15 @@ state layout is fixed below and the scene is passed in.
 
 Per step ``t < T`` (the terminal step ``T`` has the same state terms and no action terms)::
 
-    l_t = 0.5 w_speed (vx - cruise_speed)^2 + 0.5 w_lateral_velocity vy^2
+    l_t = 0.5 w_speed (vx - v_t)^2 + 0.5 w_lateral_velocity vy^2
         + 0.5 w_altitude (z - altitude)^2 + 0.5 w_vertical_velocity vz^2
         + 0.5 w_attitude (roll^2 + pitch^2) + 0.5 w_yaw yaw^2 + 0.5 w_body_rates |omega|^2
         + 0.5 w_control |u - u_hover|^2 + w_control_limit sum_i [h(u_i - b) + h(-u_i - b)]
         + w_obstacle sum_j h(R_j - rho_j)
         + 0.5 w_guidance g_t (y - y_guide)^2                  (optional, see LateralGuidance)
 
-with ``rho_j`` the horizontal distance from the vehicle's centre to cylinder ``j``'s axis,
+with ``v_t`` the forward-speed reference (``cruise_speed``, constant or per step), ``rho_j`` the
+horizontal distance from the vehicle's centre to cylinder ``j``'s axis,
 ``R_j = radius_j + vehicle_radius + margin`` the clearance wanted, ``b`` = ``limit_start`` and
 ``h(s) = 0.5 (width softplus(s / width))^2`` a smooth squared hinge (about ``0.5 max(s, 0)^2``,
 smoothed over ``width``). Every term is convex in its argument; the only non-convexity is the
@@ -48,7 +49,7 @@ class ObstacleCostWeights:
     """Weights of the terms of :class:`ObstacleAvoidanceCost` (all >= 0, ``control`` > 0).
 
     Attributes:
-        speed: on ``(vx - cruise_speed)^2``, per (m/s)^2.
+        speed: on ``(vx - v_t)^2``, per (m/s)^2.
         lateral_velocity: on ``vy^2``.
         altitude: on ``(z - altitude)^2``, per m^2.
         vertical_velocity: on ``vz^2``.
@@ -138,7 +139,8 @@ class ObstacleAvoidanceCost:
             ``unwrapped.obstacles``); may be empty.
         vehicle_radius: horizontal radius of the vehicle, m (``params.collision_radius``).
         hover_action: the action that balances gravity, shape ``(4,)``.
-        cruise_speed: forward speed target, m/s.
+        cruise_speed: forward speed reference ``v_t`` in m/s: a number, or one per step,
+            shape ``(T + 1,)`` (e.g. a ramp up from rest; fixes the horizon).
         altitude: altitude target, m.
         weights: term weights.
         margin: extra clearance on top of obstacle and vehicle radius, m.
@@ -152,7 +154,8 @@ class ObstacleAvoidanceCost:
     action_dim = ACTION_DIM
 
     def __init__(self, obstacles: Sequence[Sequence[float]], vehicle_radius: float,
-                 hover_action: np.ndarray, cruise_speed: float = 1.8, altitude: float = 1.5,
+                 hover_action: np.ndarray, cruise_speed: float | np.ndarray = 2.0,
+                 altitude: float = 1.5,
                  weights: ObstacleCostWeights | None = None, margin: float = 0.3,
                  obstacle_width: float = 0.1, limit_start: float = 0.8,
                  limit_width: float = 0.05, guidance: LateralGuidance | None = None) -> None:
@@ -172,15 +175,18 @@ class ObstacleAvoidanceCost:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if not (0 < limit_start < 1):
             raise ValueError(f"limit_start must be in (0, 1), got {limit_start!r}")
-        for name, value in (("cruise_speed", cruise_speed), ("altitude", altitude)):
-            if not np.isfinite(value):
-                raise ValueError(f"{name} must be finite, got {value!r}")
+        if not np.isfinite(altitude):
+            raise ValueError(f"altitude must be finite, got {altitude!r}")
+        speed = finite_array(cruise_speed, "cruise_speed")
+        if speed.ndim > 1 or (speed.ndim == 1 and speed.shape[0] < 2):
+            raise ValueError(f"cruise_speed must be a number or one per step (T + 1,), got shape "
+                             f"{speed.shape}")
         if guidance is not None and not isinstance(guidance, LateralGuidance):
             raise ValueError(f"guidance must be a LateralGuidance or None, got {guidance!r}")
         self.obstacles = scene
         self.vehicle_radius = float(vehicle_radius)
         self.hover_action = finite_array(hover_action, "hover_action", (ACTION_DIM,))
-        self.cruise_speed = float(cruise_speed)
+        self.cruise_speed = float(speed) if speed.ndim == 0 else speed
         self.altitude = float(altitude)
         self.weights = ObstacleCostWeights() if weights is None else weights
         self.margin = float(margin)
@@ -198,7 +204,12 @@ class ObstacleAvoidanceCost:
                               (PITCH, w.attitude), (YAW, w.yaw)):
             self._state_diag[index] = weight
         self._state_diag[BODY_RATES] = w.body_rates
-        self._state_target[VX], self._state_target[PZ] = self.cruise_speed, self.altitude
+        self._state_target[PZ] = self.altitude
+        if speed.ndim == 0:
+            self._state_target[VX] = speed
+        else:  # one target row per step
+            self._state_target = np.tile(self._state_target, (speed.shape[0], 1))
+            self._state_target[:, VX] = speed
 
     def replace(self, **changes: Any) -> ObstacleAvoidanceCost:
         """A copy with some constructor arguments changed, e.g. ``replace(obstacles=[],
@@ -217,7 +228,8 @@ class ObstacleAvoidanceCost:
         """JSON-friendly description (weights and scene), for dataset metadata."""
         return {"weights": asdict(self.weights), "obstacles": self.obstacles.tolist(),
                 "vehicle_radius": self.vehicle_radius, "hover_action": self.hover_action.tolist(),
-                "cruise_speed": self.cruise_speed, "altitude": self.altitude,
+                "cruise_speed": np.asarray(self.cruise_speed).tolist(),
+                "altitude": self.altitude,
                 "margin": self.margin, "obstacle_width": self.obstacle_width,
                 "limit_start": self.limit_start, "limit_width": self.limit_width,
                 "guidance": None if self.guidance is None else {
@@ -236,6 +248,9 @@ class ObstacleAvoidanceCost:
         if self.guidance is not None and self.guidance.weights.shape[0] != X.shape[-2]:
             raise ValueError(f"X has {X.shape[-2]} steps but the guidance has "
                              f"{self.guidance.weights.shape[0]} (T + 1)")
+        if self._state_target.ndim == 2 and self._state_target.shape[0] != X.shape[-2]:
+            raise ValueError(f"X has {X.shape[-2]} steps but cruise_speed has "
+                             f"{self._state_target.shape[0]} (T + 1)")
         return X, U
 
     def _obstacle_terms(self, X: np.ndarray):
@@ -311,6 +326,7 @@ class ObstacleAvoidanceCost:
         return np.max(self.clearance - np.sqrt(np.sum(offset**2, axis=-1)), axis=-1)
 
     def __repr__(self) -> str:
+        speed = np.max(self.cruise_speed)
         return (f"ObstacleAvoidanceCost({self.obstacles.shape[0]} obstacles, cruise_speed="
-                f"{self.cruise_speed}, altitude={self.altitude}, guidance="
+                f"{speed:g}, altitude={self.altitude}, guidance="
                 f"{self.guidance is not None})")

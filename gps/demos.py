@@ -43,6 +43,7 @@ from gps.controller import LinearGaussianController
 from gps.costs import LateralGuidance, ObstacleAvoidanceCost, ObstacleCostWeights
 from gps.dataset import DemoDataset
 from gps.ilqg import ILQGResult, ilqg
+from gps.protocols import Dynamics
 
 SIDES = ("left", "right")
 PLANS = ("left", "right", "both", "natural")
@@ -55,16 +56,21 @@ class DemoSettings:
     Attributes:
         horizon: ``T``, controller steps (at 30 Hz, 150 steps = 5 s; the goal 7 m ahead is
             reached after about 130).
-        cruise_speed: forward speed target of the cost, m/s.
+        cruise_speed: forward speed the cost asks for after the ramp, m/s.
+        speed_ramp: the speed reference rises from 0 to ``cruise_speed`` along a smoothstep
+            over this many seconds (0: constant), so the vehicle accelerates gently instead
+            of kicking at the first step.
         margin: clearance beyond cylinder plus vehicle radius that the cost asks for, m.
         weights: cost term weights.
         temperature: ``Sigma_t = temperature * inv(Quu_t)``: the rollout noise and the
-            covariance recorded as supervised target. At 1e-2 the noise standard deviation is
-            about 0.08 per rotor action (the action range is [-1, 1], hover is 0.04).
+            covariance recorded as supervised target. At 5e-2 the noise standard deviation is
+            about 0.18 per rotor action (the action range is [-1, 1], hover is 0.04): visibly
+            different rollouts, none near the cylinder. Lower it for sharper supervised
+            precisions, raise it for more spread.
         guidance_offset: lateral distance of the guidance waypoint from the first cylinder's
             axis, m; ``None``: the cost's clearance (cylinder + vehicle radius + margin).
-        guidance_delay: the waypoint is passed at ``(x_obstacle - x0) / cruise_speed +
-            guidance_delay`` seconds (the delay accounts for accelerating from the start).
+        guidance_delay: the waypoint's window is centred this many seconds after the speed
+            reference would reach the first cylinder's x (the vehicle lags the reference).
         guidance_width: standard deviation of the waypoint's time window, s.
         guided_tol_fun: ``tol_fun`` of the guided solve (it only has to pick the side).
         max_iter: iteration limit of each solve.
@@ -73,10 +79,11 @@ class DemoSettings:
     """
 
     horizon: int = 150
-    cruise_speed: float = 1.8
+    cruise_speed: float = 2.0
+    speed_ramp: float = 1.5
     margin: float = 0.3
     weights: ObstacleCostWeights = field(default_factory=ObstacleCostWeights)
-    temperature: float = 1e-2
+    temperature: float = 5e-2
     guidance_offset: float | None = None
     guidance_delay: float = 0.35
     guidance_width: float = 0.6
@@ -95,6 +102,8 @@ class DemoSettings:
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be a positive finite number, got "
                                  f"{getattr(self, name)!r}")
+        if not (np.isfinite(self.speed_ramp) and self.speed_ramp >= 0):
+            raise ValueError(f"speed_ramp must be a finite number >= 0, got {self.speed_ramp!r}")
         if self.guidance_offset is not None and not (
                 np.isfinite(self.guidance_offset) and self.guidance_offset > 0):
             raise ValueError(f"guidance_offset must be positive or None, got "
@@ -141,14 +150,24 @@ def _add_timings(a: dict[str, float], b: dict[str, float] | None) -> dict[str, f
     return dict(a) if b is None else {key: a[key] + b[key] for key in a}
 
 
+def speed_reference(settings: DemoSettings, dt: float) -> np.ndarray:
+    """Forward-speed reference ``v_t`` for ``t = 0 .. T``, shape ``(T + 1,)``, m/s:
+    ``cruise_speed * smoothstep(t dt / speed_ramp)``."""
+    if settings.speed_ramp == 0:
+        return np.full(settings.horizon + 1, settings.cruise_speed)
+    z = np.clip(np.arange(settings.horizon + 1) * dt / settings.speed_ramp, 0.0, 1.0)
+    return settings.cruise_speed * z * z * (3.0 - 2.0 * z)
+
+
 def obstacle_cost(env: gym.Env, settings: DemoSettings | None = None) -> ObstacleAvoidanceCost:
-    """The (unguided) demonstration cost for ``env``'s scene, vehicle and cruise altitude."""
+    """The (unguided) demonstration cost for ``env``'s scene, vehicle and cruise altitude,
+    with the speed reference of :func:`speed_reference`."""
     settings = DemoSettings() if settings is None else settings
     scene = env.unwrapped
-    return ObstacleAvoidanceCost(scene.obstacles, scene.params.collision_radius,
-                                 scene.dynamics.hover_action, cruise_speed=settings.cruise_speed,
-                                 altitude=scene.cruise_altitude, weights=settings.weights,
-                                 margin=settings.margin)
+    return ObstacleAvoidanceCost(
+        scene.obstacles, scene.params.collision_radius, scene.dynamics.hover_action,
+        cruise_speed=speed_reference(settings, scene.dynamics.dt),
+        altitude=scene.cruise_altitude, weights=settings.weights, margin=settings.margin)
 
 
 def sample_conditions(env: gym.Env, n: int, seed: int | None) -> np.ndarray:
@@ -176,7 +195,8 @@ def _passing_side(X: np.ndarray, obstacle: tuple[float, float, float]) -> str | 
 
 
 def solve_condition(env: gym.Env, x0: np.ndarray, side: str | None,
-                    settings: DemoSettings | None = None) -> DemoSolution:
+                    settings: DemoSettings | None = None, dynamics: Dynamics | None = None
+                    ) -> DemoSolution:
     """iLQG from ``x0`` for passing the first cylinder on ``side`` (see the module docstring).
 
     Args:
@@ -187,6 +207,8 @@ def solve_condition(env: gym.Env, x0: np.ndarray, side: str | None,
             (the initial guess then picks the side; from a start exactly on the cylinder's
             axis it may not avoid it).
         settings: solver settings.
+        dynamics: the model iLQG optimizes with; default ``env.unwrapped.dynamics`` (e.g. a
+            :class:`gps.FiniteDifferenceDynamics` around it as a baseline).
 
     Returns:
         A :class:`DemoSolution`; check ``nominal_side`` against ``side``.
@@ -197,22 +219,24 @@ def solve_condition(env: gym.Env, x0: np.ndarray, side: str | None,
     scene = env.unwrapped
     if side is not None and not scene.obstacles:
         raise ValueError("a side needs an obstacle to pass: this env has none")
-    dynamics = scene.dynamics
+    dynamics = scene.dynamics if dynamics is None else dynamics
     x0 = np.asarray(x0, dtype=float)
     if x0.shape != (dynamics.state_dim,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0 must be a finite state of shape ({dynamics.state_dim},), got "
                          f"{x0.shape}")
     cost = obstacle_cost(env, settings)
     start = time.perf_counter()
-    U = np.tile(dynamics.hover_action, (settings.horizon, 1))
+    U = np.tile(scene.dynamics.hover_action, (settings.horizon, 1))
     guided = None
     if side is not None:
         ox, oy, _ = scene.obstacles[0]
         offset = (float(cost.clearance[0]) if settings.guidance_offset is None
                   else settings.guidance_offset)
+        travelled = np.concatenate([[0.0], np.cumsum(cost.cruise_speed[:-1]) * dynamics.dt])
+        arrival = int(min(np.searchsorted(travelled, ox - x0[0]), settings.horizon))
         guidance = LateralGuidance.around(
             y=oy + (offset if side == "left" else -offset), horizon=settings.horizon,
-            dt=dynamics.dt, time=(ox - x0[0]) / settings.cruise_speed + settings.guidance_delay,
+            dt=dynamics.dt, time=arrival * dynamics.dt + settings.guidance_delay,
             width=settings.guidance_width)
         guided = ilqg(dynamics, cost.replace(obstacles=[], guidance=guidance), x0, U,
                       max_iter=settings.max_iter, tol_fun=settings.guided_tol_fun,
@@ -485,3 +509,55 @@ def _run_tasks(tasks: list[_ConditionTask], n_workers: int, executor: Executor |
                 pool.shutdown(cancel_futures=True)
     finally:
         bar.close()
+
+
+def demonstration_summary(dataset: DemoDataset) -> dict[str, Any]:
+    """Headline figures of a dataset from :func:`collect_demonstrations`.
+
+    Returns:
+        ``n_trajectories``, ``n_conditions``, ``n_steps``; ``success_rate`` and
+        ``crash_rate`` (fractions of trajectories) and ``crash_reasons`` (counts);
+        ``left``, ``right``, ``no_side`` (counts) and ``left_fraction``, ``right_fraction``;
+        ``two_sided_conditions`` (conditions with successful trajectories on both sides);
+        ``side_mismatches`` (trajectories that passed on another side than planned); and when
+        the metadata has them, ``solve_time_mean`` / ``solve_time_max`` (s per condition, all
+        its sides), ``side_solve_time_mean`` / ``side_solve_time_max`` (s per condition and
+        side) and ``total_time`` (s).
+    """
+    count = len(dataset)
+    sides = list(dataset.sides)
+    crashes = [reason for reason in dataset.crash_reasons if reason is not None]
+    successful: dict[int, set[str]] = {}
+    for condition, side, ok in zip(dataset.condition_ids.tolist(), sides, dataset.success,
+                                   strict=True):
+        if ok and side is not None:
+            successful.setdefault(condition, set()).add(side)
+    summary: dict[str, Any] = {
+        "n_trajectories": count,
+        "n_conditions": len(set(dataset.condition_ids.tolist())),
+        "n_steps": dataset.num_transitions,
+        "success_rate": float(np.mean(dataset.success)),
+        "crash_rate": len(crashes) / count,
+        "crash_reasons": {reason: crashes.count(reason) for reason in sorted(set(crashes))},
+        "left": sides.count("left"), "right": sides.count("right"),
+        "no_side": sides.count(None),
+        "left_fraction": sides.count("left") / count,
+        "right_fraction": sides.count("right") / count,
+        "two_sided_conditions": sum(len(s) == 2 for s in successful.values()),
+    }
+    metadata = dataset.metadata
+    planned = metadata.get("planned_sides")
+    if isinstance(planned, list) and len(planned) == count:
+        summary["side_mismatches"] = sum(p != s for p, s in zip(planned, sides, strict=True))
+    timings = metadata.get("timings", {})
+    if timings.get("solve"):
+        summary["solve_time_mean"] = float(np.mean(timings["solve"]))
+        summary["solve_time_max"] = float(np.max(timings["solve"]))
+    side_times = [solution["solve_time"] for condition in metadata.get("solutions", [])
+                  for solution in condition.values()]
+    if side_times:
+        summary["side_solve_time_mean"] = float(np.mean(side_times))
+        summary["side_solve_time_max"] = float(np.max(side_times))
+    if "total" in timings:
+        summary["total_time"] = float(timings["total"])
+    return summary
