@@ -119,6 +119,44 @@ def test_double_integrator_matches_riccati_in_one_step():
     np.testing.assert_allclose(result.control_cov, np.linalg.inv(S), rtol=1e-8)
 
 
+class CountingDynamics(gps.LinearDynamics):
+    """Linear dynamics that record the shape of every state passed to ``step``."""
+
+    def __init__(self, A, B) -> None:
+        super().__init__(A, B)
+        self.step_shapes: list[tuple[int, ...]] = []
+
+    def step(self, x, u):
+        self.step_shapes.append(np.shape(x))
+        return super().step(x, u)
+
+
+def test_line_search_rolls_out_the_full_step_alone_and_stops_when_accepted():
+    base = double_integrator()
+    dynamics = CountingDynamics(base.A, base.B)
+    horizon = 25
+    cost = gps.QuadraticCost(np.eye(2), np.array([[0.1]]), np.eye(2))
+    result = gps.ilqg(dynamics, cost, np.array([1.0, 0.0]), np.zeros((horizon, 1)))
+    assert result.history[0].alpha == 1.0 and result.converged
+    # the initial rollout, then one candidate (alpha = 1, accepted); the second iteration
+    # converges on the gradient test without a line search. All calls are single states.
+    assert dynamics.step_shapes == [(2,)] * (2 * horizon)
+
+
+def test_rejected_full_step_falls_back_to_the_largest_accepted_smaller_one():
+    dynamics = NaNForLargeActions(double_integrator(), limit=3.0)
+    cost = gps.QuadraticCost(np.eye(2), np.array([[1e-3]]), 100 * np.eye(2))
+    x0, U = np.array([5.0, 0.0]), np.zeros((30, 1))
+    first = gps.ilqg(dynamics, cost, x0, U, max_iter=1).history[0]
+    assert first.accepted and first.alpha < 1.0
+    # each larger default step size, tried alone, is rejected; the chosen one alone is accepted
+    alphas = 10.0 ** np.linspace(0.0, -3.0, 11)
+    for larger in alphas[alphas > first.alpha * (1 + 1e-9)]:
+        assert not gps.ilqg(dynamics, cost, x0, U, max_iter=1, alphas=[larger]).history[0].accepted
+    alone = gps.ilqg(dynamics, cost, x0, U, max_iter=1, alphas=[first.alpha]).history[0]
+    assert alone.accepted and alone.cost == first.cost
+
+
 def test_unstable_system_with_targets_matches_dense_solution_and_riccati():
     dynamics = random_system()
     rng = np.random.default_rng(1)
