@@ -1,0 +1,312 @@
+"""iLQG demonstrations on QuadrotorObstacle-v0: conditions, both sides from one state, rollouts
+replayed in PyBullet, noise against the recorded covariance, identical results for any worker
+count, the GPS loop and the ``snnpc demos`` command."""
+
+from concurrent.futures import ProcessPoolExecutor
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gps
+import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
+from snnpc.cli import main
+
+ENV_ID = "QuadrotorObstacle-v0"
+STEP_ARRAYS = ("observations", "actions", "action_means", "action_covariances", "states")
+
+
+@pytest.fixture(scope="module")
+def env():
+    environment = gym.make(ENV_ID)
+    yield environment
+    environment.close()
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return gps.collect_demonstrations(n_conditions=2, n_rollouts=2, seed=7, progress=False)
+
+
+@pytest.fixture(scope="module")
+def axis_solutions(env):
+    """Both sides from a start exactly on the cylinder's axis, at rest."""
+    x0 = np.zeros(12)
+    x0[2] = env.unwrapped.cruise_altitude
+    return {side: gps.solve_condition(env, x0, side) for side in ("left", "right")}
+
+
+def without_timings(metadata):
+    metadata = {key: value for key, value in metadata.items() if key != "timings"}
+    metadata["solutions"] = [
+        {side: {k: v for k, v in solution.items() if k not in ("solve_time", "timings")}
+         for side, solution in condition.items()} for condition in metadata["solutions"]]
+    return metadata
+
+
+def assert_same_datasets(a, b):
+    assert len(a) == len(b)
+    for name in STEP_ARRAYS:
+        for x, y in zip(getattr(a, name), getattr(b, name), strict=True):
+            np.testing.assert_array_equal(x, y, err_msg=name)
+    np.testing.assert_array_equal(a.condition_ids, b.condition_ids)
+    np.testing.assert_array_equal(a.success, b.success)
+    assert a.sides == b.sides and a.crash_reasons == b.crash_reasons
+    assert without_timings(a.metadata) == without_timings(b.metadata)
+
+
+# ----------------------------------------------------------------------------- conditions
+def test_sample_conditions_follow_the_env_reset_distribution_and_seed(env):
+    states = gps.sample_conditions(env, 60, seed=3)
+    scene = env.unwrapped
+    assert states.shape == (60, 12)
+    np.testing.assert_array_equal(states[:, 0], 0.0)
+    np.testing.assert_allclose(states[:, 2], scene.cruise_altitude)
+    np.testing.assert_allclose(states[:, 3:6], 0.0, atol=1e-12)
+    np.testing.assert_allclose(states[:, 9:12], 0.0, atol=1e-12)
+    assert np.abs(states[:, 1]).max() <= scene.start_offset
+    assert np.abs(states[:, 6:9]).max() <= scene.start_velocity + 1e-9
+    assert states[:, 1].min() < -0.1 and states[:, 1].max() > 0.1  # both sides of the axis
+    np.testing.assert_array_equal(gps.sample_conditions(env, 60, seed=3), states)
+    assert not np.array_equal(gps.sample_conditions(env, 60, seed=4), states)
+    with pytest.raises(ValueError, match="n must be a positive integer"):
+        gps.sample_conditions(env, 0, seed=3)
+
+
+# --------------------------------------------------------------------------------- solves
+def test_one_state_is_solved_on_both_sides(env, axis_solutions):
+    scene = env.unwrapped
+    cost = gps.obstacle_cost(env)
+    ox, oy, _ = scene.obstacles[0]
+    lateral = {}
+    for side, solution in axis_solutions.items():
+        result = solution.result
+        assert solution.nominal_side == side and result.converged, result.reason
+        assert solution.guided is not None and solution.guided.converged
+        assert cost.clearance_violation(result.X).max() < 0.0  # outside radii + margin
+        assert result.X[:, 0].max() > scene.goal_x  # the goal is crossed before the horizon
+        assert np.abs(result.U).max() < 0.8  # off the clip
+        at_cylinder = int(np.flatnonzero(result.X[:, 0] >= ox)[0])
+        lateral[side] = result.X[at_cylinder, 1] - oy
+    # the scene is mirror-symmetric and the vehicle nearly so: the two passes mirror each other
+    assert lateral["left"] > 1.0 and lateral["right"] < -1.0
+    assert abs(lateral["left"] + lateral["right"]) < 0.1
+    summary = axis_solutions["left"].summary()
+    assert summary["nominal_side"] == "left" and summary["guided_iterations"] >= 1
+    with pytest.raises(ValueError, match="side must be"):
+        gps.solve_condition(env, np.zeros(12), "up")
+
+
+def test_finite_difference_dynamics_give_the_same_solve(env, axis_solutions):
+    reference = axis_solutions["right"]
+    naive = gps.solve_condition(env, reference.x0, "right",
+                                dynamics=gps.FiniteDifferenceDynamics(env.unwrapped.dynamics))
+    assert naive.nominal_side == "right"
+    np.testing.assert_allclose(naive.result.cost, reference.result.cost, rtol=1e-4)
+
+
+def test_rollout_holds_the_last_gains_past_the_horizon(env, axis_solutions):
+    full = axis_solutions["left"].controller()
+    short = gps.LinearGaussianController(full.K[:10], full.k[:10], full.covariance[:10])
+    rollout = gps.rollout_controller(env, short, axis_solutions["left"].x0,
+                                     np.random.default_rng(0))
+    steps = rollout.actions.shape[0]
+    assert steps > 20
+    np.testing.assert_array_equal(rollout.action_covariances[10:],
+                                  np.broadcast_to(full.covariance[9], (steps - 10, 4, 4)))
+    np.testing.assert_allclose(rollout.action_means[10:],
+                               rollout.states[10:steps] @ full.K[9].T + full.k[9])
+    np.testing.assert_allclose(rollout.action_means[:10],
+                               np.einsum("tmn,tn->tm", full.K[:10], rollout.states[:10])
+                               + full.k[:10])
+
+
+# ---------------------------------------------------------------------------- collection
+def test_dataset_shapes_sides_and_metadata(dataset):
+    assert len(dataset) == 4
+    np.testing.assert_array_equal(dataset.condition_ids, [0, 0, 1, 1])
+    assert dataset.sides == ("left", "right", "right", "left")  # alternating, from each state
+    assert dataset.success.all() and dataset.crash_reasons == (None,) * 4
+    for i in range(4):
+        steps = dataset.lengths[i]
+        assert 100 < steps < 150
+        assert dataset.observations[i].shape == (steps, 50)
+        assert dataset.actions[i].shape == dataset.action_means[i].shape == (steps, 4)
+        assert dataset.action_covariances[i].shape == (steps, 4, 4)
+        assert dataset.states[i].shape == (steps + 1, 12)
+        assert np.abs(dataset.actions[i]).max() <= 1.0
+        assert dataset.states[i][-1, 0] >= dataset.metadata["scene"]["goal_x"]
+    metadata = dataset.metadata
+    assert metadata["env_id"] == ENV_ID and metadata["env_kwargs"] == {}
+    assert metadata["seed"] == 7 and metadata["planned_sides"] == list(dataset.sides)
+    assert metadata["settings"]["temperature"] == gps.DemoSettings().temperature
+    assert metadata["cost"]["weights"]["obstacle"] == gps.ObstacleCostWeights().obstacle
+    assert [sorted(s) for s in metadata["solutions"]] == [["left", "right"]] * 2
+    for i, condition in enumerate(dataset.condition_ids):
+        np.testing.assert_allclose(dataset.states[i][0], metadata["initial_states"][condition],
+                                   atol=1e-12)
+    assert len(metadata["timings"]["solve"]) == 2 and metadata["timings"]["total"] > 0
+
+
+def test_recorded_rollouts_replay_exactly_in_pybullet(dataset):
+    environment = gym.make(ENV_ID)
+    try:
+        for i in (1, 2):
+            observation, info = environment.reset(
+                options={"initial_state": dataset.states[i][0]})
+            np.testing.assert_array_equal(observation, dataset.observations[i][0])
+            for t, action in enumerate(dataset.actions[i]):
+                observation, _, terminated, _, info = environment.step(action)
+                np.testing.assert_array_equal(info["state"], dataset.states[i][t + 1])
+                if t + 1 < dataset.lengths[i]:
+                    np.testing.assert_array_equal(observation, dataset.observations[i][t + 1])
+            assert terminated and info["success"] and info["side"] == dataset.sides[i]
+    finally:
+        environment.close()
+
+
+def test_executed_noise_follows_the_recorded_covariance(dataset):
+    data = dataset.transitions()
+    inside = np.abs(data["actions"]).max(axis=1) < 1.0  # clipped steps are not Gaussian
+    assert inside.mean() > 0.95
+    residual = (data["actions"] - data["action_means"])[inside]
+    chol = np.linalg.cholesky(data["action_covariances"][inside])
+    white = np.linalg.solve(chol, residual[..., None])[..., 0]
+    assert white.shape[0] > 400
+    np.testing.assert_allclose(white.mean(axis=0), 0.0, atol=0.15)
+    np.testing.assert_allclose((white**2).mean(axis=0), 1.0, atol=0.15)
+    assert np.sqrt(np.diagonal(data["action_covariances"], axis1=1, axis2=2)).mean() > 0.05
+
+
+def test_results_are_identical_for_any_worker_count(dataset):
+    assert_same_datasets(dataset, gps.collect_demonstrations(
+        n_conditions=2, n_rollouts=2, seed=7, n_workers=2, progress=False))
+    with ProcessPoolExecutor(max_workers=1) as executor:
+        assert_same_datasets(dataset, gps.collect_demonstrations(
+            n_conditions=2, n_rollouts=2, seed=7, executor=executor, progress=False))
+
+
+def test_explicit_and_natural_side_plans():
+    data = gps.collect_demonstrations(n_conditions=2, n_rollouts=1, seed=7, progress=False,
+                                      sides=["right", "natural"])
+    solutions = data.metadata["solutions"]
+    assert sorted(solutions[0]) == ["right"] and sorted(solutions[1]) == ["left", "right"]
+    cheaper = min(solutions[1], key=lambda side: solutions[1][side]["cost"])
+    assert data.metadata["planned_sides"] == ["right", cheaper]
+    assert data.sides == ("right", cheaper) and data.success.all()
+
+
+def test_summary(dataset):
+    summary = gps.demonstration_summary(dataset)
+    assert summary["n_trajectories"] == 4 and summary["n_conditions"] == 2
+    assert summary["crash_rate"] == 0.0 and summary["success_rate"] == 1.0
+    assert summary["left_fraction"] == summary["right_fraction"] == 0.5
+    assert summary["two_sided_conditions"] == 2 and summary["side_mismatches"] == 0
+    assert 0 < summary["side_solve_time_mean"] <= summary["solve_time_mean"]
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"sides": "sideways"}, "sides must be"),
+    ({"sides": ["left"]}, "one of"),
+    ({"n_workers": 0}, "n_workers"),
+    ({"n_conditions": 2.5}, "n_conditions"),
+    ({"seed": -1}, "seed"),
+    ({"n_workers": 2, "executor": ProcessPoolExecutor}, "either"),
+    ({"executor": 3}, "Executor"),
+    ({"n_obstacles": 0}, "no obstacle"),
+])
+def test_bad_collection_arguments_are_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gps.collect_demonstrations(**{"n_conditions": 2, "progress": False, **kwargs})
+
+
+def test_bad_settings_are_named():
+    with pytest.raises(ValueError, match="horizon"):
+        gps.DemoSettings(horizon=0)
+    with pytest.raises(ValueError, match="temperature"):
+        gps.DemoSettings(temperature=0.0)
+    with pytest.raises(ValueError, match="speed_ramp"):
+        gps.DemoSettings(speed_ramp=-1.0)
+
+
+# ------------------------------------------------------------------------ guided policy search
+class LinearPolicy:
+    """A real supervised phase: least squares from observations (plus a bias) to the
+    controller's mean actions."""
+
+    def __init__(self) -> None:
+        self.datasets = []
+
+    def fit(self, data: gps.DemoDataset) -> np.ndarray:
+        self.datasets.append(data)
+        flat = data.transitions()
+        inputs = np.hstack([flat["observations"], np.ones((flat["observations"].shape[0], 1))])
+        return np.linalg.lstsq(inputs, flat["action_means"], rcond=None)[0]
+
+
+def test_one_gps_iteration_with_the_default_phase():
+    learner = LinearPolicy()
+    search = gps.GuidedPolicySearch(learner.fit, n_conditions=1, n_rollouts=2, seed=2,
+                                    progress=False)
+    result = search.run()
+    assert len(result.datasets) == len(result.policies) == 1
+    assert learner.datasets == [result.datasets[0]] and len(result.datasets[0]) == 2
+    assert result.policy.shape == (51, 4)
+    assert set(result.timings[0]) == {"trajectory", "supervised"}
+
+
+class ReplayingPhase:
+    """A policy-aware trajectory phase over recorded demonstrations (records its calls)."""
+
+    policy_aware = True
+
+    def __init__(self, data: gps.DemoDataset) -> None:
+        self.data, self.calls = data, []
+
+    def __call__(self, iteration, policy):
+        self.calls.append((iteration, policy))
+        return self.data.subset([iteration % len(self.data)])
+
+
+def test_iterations_pass_each_policy_to_the_next_trajectory_phase(dataset):
+    phase = ReplayingPhase(dataset)
+    result = gps.GuidedPolicySearch(LinearPolicy().fit, trajectory_phase=phase,
+                                    n_iterations=3).run()
+    assert [iteration for iteration, _ in phase.calls] == [0, 1, 2]
+    assert phase.calls[0][1] is None
+    assert phase.calls[1][1] is result.policies[0] and phase.calls[2][1] is result.policies[1]
+    assert result.policy is result.policies[2]
+    with pytest.raises(ValueError, match="policy-aware"):
+        gps.GuidedPolicySearch(LinearPolicy().fit, n_iterations=2)
+    with pytest.raises(ValueError, match="only apply to the default"):
+        gps.GuidedPolicySearch(LinearPolicy().fit, trajectory_phase=phase, n_conditions=3)
+    with pytest.raises(ValueError, match="supervised must be callable"):
+        gps.GuidedPolicySearch(None)
+    with pytest.raises(TypeError, match="DemoDataset"):
+        gps.GuidedPolicySearch(LinearPolicy().fit, trajectory_phase=lambda i, p: None).run()
+
+
+# ------------------------------------------------------------------------------------- CLI
+def test_cli_saves_dataset_and_plot_and_refuses_to_overwrite(tmp_path, capsys):
+    out = tmp_path / "demos" / "run.npz"
+    arguments = ["demos", "--conditions", "1", "--rollouts", "2", "--seed", "5", "--out", str(out)]
+    assert main(arguments) == 0
+    printed = capsys.readouterr().out
+    assert "crash rate:   0.0%" in printed and "side balance" in printed
+    plot = out.with_suffix(".png")
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    loaded = gps.DemoDataset.load(out)
+    assert len(loaded) == 2 and set(loaded.sides) == {"left", "right"}
+    assert loaded.metadata["seed"] == 5 and loaded.metadata["env_kwargs"] == {"obs_mode": "full"}
+
+    content = out.read_bytes()
+    assert main(arguments) == 1
+    assert "--force" in capsys.readouterr().err
+    assert out.read_bytes() == content
+
+    assert main([*arguments, "--force", "--obs-mode", "laser"]) == 0
+    reloaded = gps.DemoDataset.load(out)
+    assert reloaded.obs_dim == 40
+    for a, b in zip(reloaded.observations, loaded.observations, strict=True):
+        np.testing.assert_array_equal(a, b[:, :40])  # the same flights, laser part only
+    assert main(["demos", "--out", str(tmp_path / "x.png"), "--conditions", "1"]) == 2
