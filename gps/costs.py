@@ -51,6 +51,8 @@ class ObstacleCostWeights:
     Attributes:
         speed: on ``(vx - v_t)^2``, per (m/s)^2.
         lateral_velocity: on ``vy^2``.
+        lateral_position: on ``y^2``: keep to the flight line ``y = 0``, leaving it only to
+            pass a cylinder (0: the side is held once chosen).
         altitude: on ``(z - altitude)^2``, per m^2.
         vertical_velocity: on ``vz^2``.
         attitude: on ``roll^2 + pitch^2``, per rad^2.
@@ -64,6 +66,7 @@ class ObstacleCostWeights:
 
     speed: float = 1.0
     lateral_velocity: float = 0.5
+    lateral_position: float = 0.0
     altitude: float = 5.0
     vertical_velocity: float = 0.5
     attitude: float = 1.0
@@ -199,7 +202,8 @@ class ObstacleAvoidanceCost:
         # The quadratic state terms: 0.5 sum_i diag_i (x_i - target_i)^2.
         self._state_diag = np.zeros(STATE_DIM)
         self._state_target = np.zeros(STATE_DIM)
-        for index, weight in ((VX, w.speed), (VY, w.lateral_velocity), (PZ, w.altitude),
+        for index, weight in ((VX, w.speed), (VY, w.lateral_velocity),
+                              (PY, w.lateral_position), (PZ, w.altitude),
                               (VZ, w.vertical_velocity), (ROLL, w.attitude),
                               (PITCH, w.attitude), (YAW, w.yaw)):
             self._state_diag[index] = weight

@@ -55,6 +55,15 @@ class Settings:
         seed: base seed of every random draw.
         n_seeds: training/evaluation repetitions.
         n_conditions, n_rollouts: demonstrations (the paper: 15 x 5).
+        demo_temperature: iLQG controller covariance scale, ``Sigma = T inv(Quu)``: the
+            demonstrations' action noise and the targets' precisions.
+        demo_lateral_weight: iLQG cost weight on the lateral offset from the flight line
+            ``y = 0``: the demonstrations swerve around the cylinder and come back to the
+            line, as in the paper's Figure 4 (0: they hold their side once chosen).
+        precision_scale: factor on the targets' precisions in the likelihood, i.e. the
+            targets' covariance is that of temperature ``demo_temperature / precision_scale``:
+            the rollouts explore at 5e-2 (state coverage) while the SNN's E-step sees sharp
+            modes. Scale-free for the MLP's weighted least squares.
         obs_mode: the env's observation, ``"full"`` (laser + proprioception) or ``"laser"``.
         hidden_sizes: hidden layers of every network (the paper: 20, 15).
         snn_stochastic_sizes: Bernoulli units per hidden layer of the SNN (two units).
@@ -71,6 +80,9 @@ class Settings:
     n_seeds: int = 1
     n_conditions: int = 15
     n_rollouts: int = 5
+    demo_temperature: float = 5e-2
+    demo_lateral_weight: float = 0.0
+    precision_scale: float = 10.0
     obs_mode: str = "full"
     hidden_sizes: tuple[int, ...] = (20, 15)
     snn_stochastic_sizes: tuple[int, ...] = (2, 0)
@@ -78,7 +90,7 @@ class Settings:
     n_samples: int = 30
     epochs: int = 15
     checkpoints: tuple[int, ...] = (5, 10, 15)
-    lr: float = 3e-3
+    lr: float = 1e-2
     weight_decay: float = 5e-3
     batch_size: int = 100
     test_rollouts: int = 150
@@ -139,14 +151,20 @@ class Seeds:
 # -- stage 1: demonstrations -------------------------------------------------------------------
 
 
-def demonstrations(settings: Settings, run: Path, seeds: Seeds, workers: int = 1):
+def demonstrations(settings: Settings, run: Path, seeds: Seeds, workers: int = 1,
+                   progress: bool = True):
     """The cached demonstrations of the run, collected on first use."""
     path = run / "demos.npz"
     if path.exists():
         return gps.DemoDataset.load(path)
     dataset = gps.collect_demonstrations(
         ENV_ID, n_conditions=settings.n_conditions, n_rollouts=settings.n_rollouts,
-        seed=seeds.demonstrations, n_workers=workers, obs_mode=settings.obs_mode,
+        seed=seeds.demonstrations, n_workers=workers, progress=progress,
+        settings=gps.DemoSettings(
+            temperature=settings.demo_temperature,
+            weights=gps.ObstacleCostWeights(lateral_position=settings.demo_lateral_weight),
+        ),
+        obs_mode=settings.obs_mode,
     )
     dataset.save(path)
     return dataset
@@ -220,7 +238,7 @@ def train(settings: Settings, run: Path, dataset, seed_index: int, seeds: Seeds,
 
     data = dataset.transitions()
     inputs, targets = data["observations"], data["action_means"]
-    precisions = data["action_precisions"]
+    precisions = data["action_precisions"] * settings.precision_scale
     seed = seeds.training[seed_index]
     trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
                         weight_decay=settings.weight_decay, batch_size=settings.batch_size,
@@ -324,7 +342,7 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
     seeds = Seeds.from_settings(settings)
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    dataset = demonstrations(settings, run, seeds, workers)
+    dataset = demonstrations(settings, run, seeds, workers, progress)
     timings["demonstrations"] = time.perf_counter() - start
     states = test_conditions(settings, seeds)
     per_seed, histories = [], []
