@@ -17,10 +17,11 @@ TERMS = list(asdict(ObstacleCostWeights()))
 
 
 def only(term: str) -> ObstacleCostWeights:
-    """Weights with one term at its default value (``control`` stays tiny but > 0)."""
+    """Weights with one term at its default value, or 1 where that is 0 (``control`` stays
+    tiny but > 0)."""
     zero = {name: 0.0 for name in TERMS}
     zero["control"] = 1e-9
-    return ObstacleCostWeights(**{**zero, term: getattr(ObstacleCostWeights(), term)})
+    return ObstacleCostWeights(**{**zero, term: getattr(ObstacleCostWeights(), term) or 1.0})
 
 
 def make_cost(weights: ObstacleCostWeights, **kwargs) -> ObstacleAvoidanceCost:
