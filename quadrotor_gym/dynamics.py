@@ -263,7 +263,8 @@ class QuadrotorDynamics:
             vx += h * accel * (cy * sp_cr + sy * sr)
             vy += h * accel * (sy * sp_cr - cy * sr)
             vz += h * (accel * cp * cr - g)
-            p, q, r = p + h * (ax + kx * q * r), q + h * (ay + ky * r * p), r + h * (az + kz * p * q)
+            p, q, r = (p + h * (ax + kx * q * r), q + h * (ay + ky * r * p),
+                       r + h * (az + kz * p * q))
             px, py, pz = px + h * vx, py + h * vy, pz + h * vz
             a = sr * q + cr * r
             roll += h * (p + sp / cp * a)

@@ -457,7 +457,8 @@ class QuadrotorObstacleEnv(gym.Env):
         state = self._state_list
         if self.obs_mode == "full":
             proprio = [*state[3:6], *self._body_velocity, *state[9:12], state[2]]
-            values += [min(hi, max(lo, v)) for v, lo, hi in zip(proprio, *self._proprio_bounds, strict=True)]
+            low, high = self._proprio_bounds
+            values += [min(hi, max(lo, v)) for v, lo, hi in zip(proprio, low, high, strict=True)]
         info = {
             "position": np.array(state[0:3]),
             "quaternion": np.array(self._quaternion),

@@ -9,7 +9,6 @@ import sys
 import time
 from pathlib import Path
 
-from snnpc.pipeline import Settings, reproduce
 from snnpc.runfolder import RunFolderError
 
 
@@ -29,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from snnpc.pipeline import Settings, reproduce  # torch and PyBullet only when running
+
     overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode}
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
                        ("test_rollouts", args.test_rollouts)):

@@ -184,7 +184,7 @@ def test_hover_thrust_holds_altitude(env):
 
 
 def test_flying_into_the_cylinder_crashes(env):
-    steps, reward, terminated, truncated, info = fly(env, level_state(vx=3.0))
+    _steps, reward, terminated, truncated, info = fly(env, level_state(vx=3.0))
     assert terminated and not truncated
     assert info["crashed"] and info["crash_reason"] == "obstacle" and not info["success"]
     # Contact when the propeller envelope touches the surface at x = 3.0.
@@ -195,7 +195,7 @@ def test_flying_into_the_cylinder_crashes(env):
 
 @pytest.mark.parametrize(("y", "side"), [(1.5, "left"), (-1.5, "right")])
 def test_passing_the_cylinder_succeeds_on_the_right_side(env, y, side):
-    steps, reward, terminated, truncated, info = fly(env, level_state(y=y, vx=2.0))
+    steps, _reward, terminated, _truncated, info = fly(env, level_state(y=y, vx=2.0))
     assert terminated and info["success"] and not info["crashed"]
     assert info["side"] == side
     assert info["position"][0] >= env.goal_x
@@ -219,7 +219,7 @@ def test_time_limit_truncates():
     env = gym.make("QuadrotorObstacle-v0", start_velocity=0.0)
     env.reset(seed=0)
     hover = env.unwrapped.dynamics.hover_action
-    for step in range(300):
+    for _step in range(300):
         _, _, terminated, truncated, info = env.step(hover)
         assert not terminated
     assert truncated and not info["crashed"]

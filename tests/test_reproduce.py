@@ -1,0 +1,83 @@
+"""`snnpc reproduce --quick` end to end: output structure, resume, refusal to overwrite."""
+
+import json
+
+import pytest
+
+from snnpc.cli import main
+
+METHODS = ["MLP", "SNN(1)", "SNN(3)", "MDN"]
+REQUIRED = ["crash_rate", "left_rate", "right_rate", "success_rate", "side_entropy",
+            "oscillation", "n_rollouts"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "quick"
+    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+def test_outputs_exist(run):
+    for name in ["settings.json", "demos.npz", "results.json", "table1.md", "trajectories.png",
+                 "training_curves.png"]:
+        assert (run / name).stat().st_size > 0, name
+    for method in METHODS:
+        assert (run / "models" / "seed0" / f"{method}.pt").exists()
+        assert (run / "evaluation" / "seed0" / f"{method}.json").exists()
+    assert not list(run.rglob("*.tmp"))
+
+
+def test_results_schema(run):
+    results = json.loads((run / "results.json").read_text())
+    assert set(results["methods"]) == set(METHODS)
+    for method, row in results["methods"].items():
+        for key in REQUIRED:
+            assert key in row, (method, key)
+        assert row["n_rollouts"] == results["settings"]["test_rollouts"]
+        for key in ["crash_rate", "left_rate", "right_rate", "success_rate"]:
+            assert 0.0 <= row[key] <= 1.0
+        assert row["crash_rate"] + row["success_rate"] <= 1.0 + 1e-12
+        assert row["left_rate"] + row["right_rate"] <= 1.0 + 1e-12
+    assert results["settings"]["seed"] == 0
+    assert {"torch", "gymnasium", "stable-baselines3", "pybullet"} <= set(results["versions"])
+    assert results["demonstrations"]["n_trajectories"] == 4
+    table = (run / "table1.md").read_text()
+    for method in METHODS:
+        assert f"| {method} |" in table
+    assert "paper %crash" in table
+
+
+def test_rerun_resumes_without_recomputing(run, capsys):
+    stamps = {p: p.stat().st_mtime_ns for p in run.rglob("*") if p.suffix in {".pt", ".npz"}}
+    rollouts = (run / "evaluation" / "seed0" / "MLP.json").read_text()
+    assert main(["reproduce", "--quick", "--out", str(run), "--no-progress"]) == 0
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    assert (run / "evaluation" / "seed0" / "MLP.json").read_text() == rollouts
+
+
+def test_other_settings_are_refused(run, capsys):
+    assert main(["reproduce", "--quick", "--seed", "5", "--out", str(run), "--no-progress"]) == 2
+    assert "other settings (seed)" in capsys.readouterr().err
+    assert json.loads((run / "settings.json").read_text())["seed"] == 0
+
+
+def test_bad_option_is_a_clear_error(tmp_path, capsys):
+    assert main(["reproduce", "--quick", "--test-rollouts", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "test_rollouts must be >= 1" in capsys.readouterr().err
+
+
+def test_evaluation_does_not_depend_on_the_worker_count(run):
+    from snnpc import pipeline
+
+    settings = pipeline.Settings.quick(max_steps=30)
+    seeds = pipeline.Seeds.from_settings(settings)
+    states = pipeline.test_conditions(settings, seeds)
+    model = pipeline.load_model("SNN(3)", run / "models" / "seed0" / "SNN(3).pt")
+    results = [
+        [r.to_dict() for r in pipeline.evaluate(
+            settings, pipeline.make_actor("SNN(3)", model, seed=7), states, workers=w)]
+        for w in (1, 2)
+    ]
+    assert results[0] == results[1]
+    assert len(results[0]) == settings.test_rollouts
