@@ -173,20 +173,66 @@ class QuadrotorDynamics:
     def linearize(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Exact Jacobians of `step`: ``A = df/dx`` (..., 12, 12) and ``B = df/du`` (..., 12, 4).
 
-        Clipped action components (|u_i| > 1) have zero columns in ``B``.
+        Forward-mode differentiation by hand: the tangents of position, angles, velocity and
+        body rates with respect to ``(x, u)`` are carried through the same substeps as the
+        state, block by block. Clipped action components (|u_i| > 1) have zero columns in
+        ``B``.
         """
         x, u = self._check(x, u)
-        thrust = self.thrusts(u)
-        dthrust_du = np.where(np.abs(u) < 1.0, self._half_max_thrust, 0.0)  # (..., 4)
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        x = np.broadcast_to(x, (*batch, STATE_DIM))
-        A = np.broadcast_to(np.eye(STATE_DIM), (*batch, STATE_DIM, STATE_DIM)).copy()
-        B = np.zeros((*batch, STATE_DIM, ACTION_DIM))
+        x = np.array(np.broadcast_to(x, (*batch, STATE_DIM)))
+        u = np.broadcast_to(u, (*batch, ACTION_DIM))
+        h, m = self.physics_dt, self.params.mass
+        kx, ky, kz = self._gyro
+        n = STATE_DIM + ACTION_DIM
+        thrust = self.thrusts(u)
+        accel = thrust.sum(axis=-1) / m
+        rotor_alpha = thrust @ (self._mixer / self._inertia[:, None]).T
+        # Tangents d(quantity)/d(x, u), each (..., 3, 16); thrusts only depend on u.
+        dthrust = np.where(np.abs(u) < 1.0, self._half_max_thrust, 0.0)  # (..., 4)
+        daccel_du = dthrust / m  # d(total thrust / m)/du, (..., 4)
+        dalpha_du = (self._mixer / self._inertia[:, None]) * dthrust[..., None, :]
+        eye = np.eye(STATE_DIM, n)
+        dp, de, dv, dw = (np.array(np.broadcast_to(eye[i:i + 3], (*batch, 3, n)))
+                          for i in (0, 3, 6, 9))
         for _ in range(self.substeps):
-            Jx, Jt, x = self._substep_jacobian(x, thrust)
-            A = Jx @ A
-            B = Jx @ B + Jt * dthrust_du[..., None, :]
-        return A, B
+            s, c = np.sin(x[..., 3:6]), np.cos(x[..., 3:6])
+            sr, sp, sy, cr, cp, cy = (s[..., 0], s[..., 1], s[..., 2],
+                                      c[..., 0], c[..., 1], c[..., 2])
+            p, q, r = x[..., 9], x[..., 10], x[..., 11]
+            axis = np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], -1)
+            zero = np.zeros_like(sr)
+            # d(thrust axis)/d(roll, pitch, yaw), (..., 3, 3).
+            daxis = np.stack([
+                np.stack([-cy * sp * sr + sy * cr, cy * cp * cr, -sy * sp * cr + cy * sr], -1),
+                np.stack([-sy * sp * sr - cy * cr, sy * cp * cr, cy * sp * cr + sy * sr], -1),
+                np.stack([-cp * sr, -sp * cr, zero], -1),
+            ], -2)
+            # d(gyroscopic acceleration)/d(body rates), (..., 3, 3).
+            dgyro = np.stack([np.stack([zero, kx * r, kx * q], -1),
+                              np.stack([ky * r, zero, ky * p], -1),
+                              np.stack([kz * q, kz * p, zero], -1)], -2)
+            dacc = daxis @ de * accel[..., None, None]
+            dacc[..., STATE_DIM:] += axis[..., :, None] * daccel_du[..., None, :]
+            dalpha = dgyro @ dw
+            dalpha[..., STATE_DIM:] += dalpha_du
+            self._substep(x, accel, rotor_alpha)  # x now holds the new state
+            dv = dv + h * dacc
+            dw = dw + h * dalpha
+            dp = dp + h * dv
+            # Angles: eul+ = eul + h E(eul) w+, with the old angles and the new rates.
+            q, r, p = x[..., 10], x[..., 11], x[..., 9]
+            a = sr * q + cr * r
+            b = cr * q - sr * r
+            rate_matrix = np.stack([np.stack([np.ones_like(sr), sr * sp / cp, cr * sp / cp], -1),
+                                    np.stack([zero, cr, -sr], -1),
+                                    np.stack([zero, sr / cp, cr / cp], -1)], -2)
+            drates = np.stack([np.stack([sp / cp * b, a / cp**2, zero], -1),
+                               np.stack([-a, zero, zero], -1),
+                               np.stack([b / cp, a * sp / cp**2, zero], -1)], -2)
+            de = de + h * (drates @ de + rate_matrix @ dw)
+        jacobian = np.concatenate([dp, de, dv, dw], axis=-2)
+        return jacobian[..., :STATE_DIM], jacobian[..., STATE_DIM:]
 
     # -- internals -----------------------------------------------------------------------
 
@@ -199,27 +245,6 @@ class QuadrotorDynamics:
                 f"got {x.shape} and {u.shape}"
             )
         return x, u
-
-    def _accelerations(self, x: np.ndarray, thrust: np.ndarray):
-        """Linear acceleration (world) and angular acceleration (body), each (..., 3)."""
-        euler, omega = x[..., 3:6], x[..., 9:12]
-        R = rotation_matrix(euler)
-        total = thrust.sum(axis=-1)
-        acc = R[..., :, 2] * (total / self.params.mass)[..., None]
-        acc = acc - np.array([0.0, 0.0, self.params.gravity])
-        torque = thrust @ self._mixer.T
-        gyro = np.cross(omega, omega * self._inertia)
-        return acc, (torque - gyro) / self._inertia, R
-
-    @staticmethod
-    def _euler_rates(euler: np.ndarray, omega: np.ndarray) -> np.ndarray:
-        """Euler-angle rates (..., 3) of body rates ``omega`` (..., 3): ``E(euler) omega``."""
-        sr, cr = np.sin(euler[..., 0]), np.cos(euler[..., 0])
-        cp, tp = np.cos(euler[..., 1]), np.tan(euler[..., 1])
-        a = sr * omega[..., 1] + cr * omega[..., 2]
-        return np.stack(
-            [omega[..., 0] + tp * a, cr * omega[..., 1] - sr * omega[..., 2], a / cp], axis=-1
-        )
 
     def _substep(self, x: np.ndarray, thrust_accel: np.ndarray, rotor_alpha: np.ndarray) -> None:
         """One physics step on states ``x`` (..., 12), in place.
@@ -271,72 +296,3 @@ class QuadrotorDynamics:
             pitch += h * (cr * q - sr * r)
             yaw += h * a / cp
         return [px, py, pz, roll, pitch, yaw, vx, vy, vz, p, q, r]
-
-    def _substep_jacobian(self, x: np.ndarray, thrust: np.ndarray):
-        """One physics step: its state Jacobian (..., 12, 12), thrust Jacobian (..., 12, 4),
-        and the next state (..., 12)."""
-        h, m = self.physics_dt, self.params.mass
-        J = self._inertia
-        acc, alpha, R = self._accelerations(x, thrust)
-        v = x[..., 6:9] + h * acc
-        omega_old = x[..., 9:12]
-        omega = omega_old + h * alpha
-        euler = x[..., 3:6]
-        p = x[..., 0:3] + h * v
-        euler_next = euler + h * self._euler_rates(euler, omega)
-
-        batch = x.shape[:-1]
-        sr, cr = np.sin(euler[..., 0]), np.cos(euler[..., 0])
-        sp, cp = np.sin(euler[..., 1]), np.cos(euler[..., 1])
-        sy, cy = np.sin(euler[..., 2]), np.cos(euler[..., 2])
-        total = thrust.sum(axis=-1)
-
-        # d(acc)/d(euler): derivative of the thrust axis R e3 times total thrust / m.
-        dz_droll = np.stack([-cy * sp * sr + sy * cr, -sy * sp * sr - cy * cr, -cp * sr], -1)
-        dz_dpitch = np.stack([cy * cp * cr, sy * cp * cr, -sp * cr], -1)
-        dz_dyaw = np.stack([-sy * sp * cr + cy * sr, cy * sp * cr + sy * sr, np.zeros(batch)], -1)
-        dacc_deuler = np.stack([dz_droll, dz_dpitch, dz_dyaw], axis=-1) * (total / m)[
-            ..., None, None
-        ]
-        # d(alpha)/d(omega) = -I^-1 ([w]x I - [I w]x).
-        dalpha_domega = -(_skew(omega_old) * J - _skew(omega_old * J)) / J[:, None]
-        # d(E(euler) w)/d(euler) at the new body rate w.
-        a = sr * omega[..., 1] + cr * omega[..., 2]
-        b = cr * omega[..., 1] - sr * omega[..., 2]
-        zero = np.zeros(batch)
-        dE = np.stack(
-            [
-                np.stack([sp / cp * b, a / cp**2, zero], -1),
-                np.stack([-a, zero, zero], -1),
-                np.stack([b / cp, a * sp / cp**2, zero], -1),
-            ],
-            axis=-2,
-        )
-        E = np.stack(
-            [
-                np.stack([np.ones(batch), sr * sp / cp, cr * sp / cp], -1),
-                np.stack([zero, cr, -sr], -1),
-                np.stack([zero, sr / cp, cr / cp], -1),
-            ],
-            axis=-2,
-        )
-        eye3 = np.eye(3)
-        domega_domega = eye3 + h * dalpha_domega
-        Jx = np.zeros((*batch, STATE_DIM, STATE_DIM))
-        Jx[..., 0:3, 0:3] = eye3
-        Jx[..., 0:3, 3:6] = h * h * dacc_deuler
-        Jx[..., 0:3, 6:9] = h * eye3
-        Jx[..., 3:6, 3:6] = eye3 + h * dE
-        Jx[..., 3:6, 9:12] = h * E @ domega_domega
-        Jx[..., 6:9, 3:6] = h * dacc_deuler
-        Jx[..., 6:9, 6:9] = eye3
-        Jx[..., 9:12, 9:12] = domega_domega
-
-        dacc_dthrust = np.broadcast_to(R[..., :, 2:3] / m, (*batch, 3, ACTION_DIM))
-        dalpha_dthrust = self._mixer / J[:, None]
-        Jt = np.zeros((*batch, STATE_DIM, ACTION_DIM))
-        Jt[..., 0:3, :] = h * h * dacc_dthrust
-        Jt[..., 3:6, :] = h * h * E @ dalpha_dthrust
-        Jt[..., 6:9, :] = h * dacc_dthrust
-        Jt[..., 9:12, :] = h * dalpha_dthrust
-        return Jx, Jt, np.concatenate([p, euler_next, v, omega], axis=-1)
