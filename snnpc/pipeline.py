@@ -331,10 +331,26 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
 # -- the whole run ---------------------------------------------------------------------------------
 
 
+def record_videos(settings: Settings, run: Path, models: dict[str, nn.Module],
+                  test_states: np.ndarray, seeds: Seeds, progress: bool = True) -> None:
+    """One GIF per method (``videos/NAME.gif``): its first test rollout of seed 0, the very
+    flight that was evaluated (same initial state, same draws)."""
+    from snnpc.video import record_rollout  # PIL only when asked for
+
+    for name in tqdm(settings.method_names, desc="videos", disable=not progress):
+        path = run / "videos" / f"{name}.gif"
+        if not path.exists():
+            actor = make_actor(name, models[name], seeds.evaluation[0])
+            record_rollout(actor, test_states[0], path, episode_id=0,
+                           env_kwargs={"obs_mode": settings.obs_mode},
+                           max_steps=settings.max_steps)
+
+
 def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = False,
-              progress: bool = True) -> dict[str, Any]:
+              progress: bool = True, videos: bool = False) -> dict[str, Any]:
     """Run (or resume) the experiment in the folder ``out``; returns the results dict that is
-    also written to ``out/results.json`` (with ``table1.md`` and the figures)."""
+    also written to ``out/results.json`` (with ``table1.md`` and the figures, and with
+    ``videos`` a GIF of one rollout per method)."""
     from snnpc.report import write_report  # matplotlib only when reporting
 
     torch.set_num_threads(1)
@@ -355,4 +371,6 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
                                       workers, progress))
         timings[f"evaluation_seed{r}"] = time.perf_counter() - start
         histories.append(trained["histories"])
+        if videos and r == 0:
+            record_videos(settings, run, trained["models"], states, seeds, progress)
     return write_report(run, ENV_ID, settings, seeds, dataset, per_seed, histories, timings)

@@ -24,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conditions", type=int, help="demonstration conditions (15)")
     parser.add_argument("--rollouts", type=int, help="rollouts per condition (5)")
     parser.add_argument("--test-rollouts", type=int, help="test rollouts per method (150)")
+    parser.add_argument("--gif", action="store_true",
+                        help="also save a GIF of one test rollout per method (videos/)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
@@ -43,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     try:
         results = reproduce(settings, args.out, workers=args.workers, force=args.force,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, videos=args.gif)
     except RunFolderError as error:
         print(f"snnpc reproduce: {error}", file=sys.stderr)
         return 2

@@ -98,3 +98,15 @@ def test_summarize_rates_are_fractions_of_all_rollouts():
     assert 0 <= low <= s["side_entropy"] <= high <= 1
     with pytest.raises(ValueError):
         summarize([])
+
+
+def test_record_rollout_writes_an_animated_gif(tmp_path):
+    from PIL import Image
+
+    from snnpc.video import record_rollout
+
+    info = record_rollout(ConstantActor(), start(0.0, vx=3.0), tmp_path / "crash.gif",
+                          size=(64, 48), frame_skip=4)
+    assert info["crash_reason"] == "obstacle"
+    with Image.open(tmp_path / "crash.gif") as gif:
+        assert gif.size == (64, 48) and gif.n_frames > 3

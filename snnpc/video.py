@@ -1,0 +1,45 @@
+"""Animated GIFs of single rollouts, rendered offscreen by PyBullet's TinyRenderer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from quadrotor_gym import QuadrotorObstacleEnv
+from snnpc.runfolder import write_atomic
+
+
+def record_rollout(actor, initial_state: np.ndarray, path: Path, episode_id: int = 0,
+                   env_kwargs: dict[str, Any] | None = None, max_steps: int = 300,
+                   camera: str = "chase", size: tuple[int, int] = (320, 240),
+                   frame_skip: int = 2) -> dict[str, Any]:
+    """Fly ``actor`` (a `snnpc.evaluation.BatchActor`) once from ``initial_state`` (12,) and
+    save every ``frame_skip``-th frame as an animated GIF at ``path`` (real-time playback).
+
+    With the same ``episode_id`` the actor makes the same draws as in evaluation, so the
+    recorded flight is the evaluated one. Returns the final ``info``.
+    """
+    env = QuadrotorObstacleEnv(render_mode="rgb_array", camera=camera, render_size=size,
+                               **(env_kwargs or {}))
+    try:
+        obs, info = env.reset(options={"initial_state": np.asarray(initial_state, float)})
+        actor.reset([episode_id])
+        frames = [env.render()]
+        for t in range(max_steps):
+            action = np.asarray(actor.act(obs[None], np.ones(1, dtype=bool)))[0]
+            obs, _, terminated, _, info = env.step(np.clip(action, -1, 1))
+            if t % frame_skip == frame_skip - 1 or terminated:
+                frames.append(env.render())
+            if terminated:
+                break
+        duration_ms = int(1000 * frame_skip / env.control_hz)
+    finally:
+        env.close()
+    images = [Image.fromarray(frame) for frame in frames]
+    write_atomic(path, lambda tmp: images[0].save(
+        tmp, format="GIF", save_all=True, append_images=images[1:], duration=duration_ms,
+        loop=0))
+    return info
