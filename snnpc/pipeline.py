@@ -286,16 +286,16 @@ def _rollout_chunk(args: tuple) -> list[Rollout]:
 
 
 def evaluate(settings: Settings, actor, test_states: np.ndarray, workers: int = 1,
-             desc: str = "evaluate") -> list[Rollout]:
+             progress: bool = False, desc: str = "evaluate") -> list[Rollout]:
     """Rollouts of ``actor`` from every test state, split over ``workers`` processes; the
     result does not depend on the worker count."""
     env_kwargs = {"obs_mode": settings.obs_mode}
     ids = np.arange(len(test_states))
-    chunks = [c for c in np.array_split(ids, workers) if len(c)]
-    jobs = [(actor, test_states[c], c.tolist(), env_kwargs, settings.max_steps) for c in chunks]
     if workers == 1:
         return run_rollouts(actor, test_states, env_kwargs, settings.max_steps,
-                            episode_ids=ids.tolist(), desc=desc)
+                            episode_ids=ids.tolist(), progress=progress, desc=desc)
+    chunks = [c for c in np.array_split(ids, workers) if len(c)]
+    jobs = [(actor, test_states[c], c.tolist(), env_kwargs, settings.max_steps) for c in chunks]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         return [r for chunk in pool.map(_rollout_chunk, jobs) for r in chunk]
 
@@ -321,7 +321,7 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
             results[name] = json.loads(path.read_text())
             continue
         actor = make_actor(name, models[name], seeds.evaluation[seed_index])
-        rollouts = evaluate(settings, actor, test_states, workers)
+        rollouts = evaluate(settings, actor, test_states, workers, progress, desc=name)
         results[name] = {"summary": summarize(rollouts),
                          "rollouts": [r.to_dict() for r in rollouts]}
         write_json_atomic(path, results[name])
