@@ -2,7 +2,9 @@
 
 Feed-forward networks with Bernoulli hidden units (:class:`SNN`), a mixture-density baseline
 (:class:`MDN`), the generalized-EM trainer (:class:`EMTrainer`) and a Stable-Baselines3 policy
-(:class:`SNNPolicy`) whose actor is an SNN. Depends on torch and Stable-Baselines3 only.
+(:class:`SNNPolicy`) whose actor is an SNN; their recurrent extension (:class:`RecurrentSNN`)
+trained by sequential Monte Carlo EM (:class:`SMCEMTrainer`, the paper's Algorithm 1), with a
+stateful SB3 policy (:class:`RecurrentSNNPolicy`). Depends on torch and Stable-Baselines3 only.
 """
 
 from snn_policy.adapters import EMModel, PolicyAdapter, as_em_model
@@ -15,6 +17,10 @@ from snn_policy.mdn import MDN
 from snn_policy.mixture import ConditionalGaussianMixture
 from snn_policy.normalization import InputNormalizer, NormalizedFlattenExtractor
 from snn_policy.policy import SNNPolicy
+from snn_policy.recurrent import RecurrentSNN, RecurrentStep
+from snn_policy.recurrent_policy import RecurrentSNNPolicy
+from snn_policy.smc import ParticleCarry, ParticleFilterResult
+from snn_policy.smc_em import SMCEMTrainer
 from snn_policy.snn import SNN
 
 __all__ = [
@@ -28,7 +34,13 @@ __all__ = [
     "HybridLayer",
     "InputNormalizer",
     "NormalizedFlattenExtractor",
+    "ParticleCarry",
+    "ParticleFilterResult",
     "PolicyAdapter",
+    "RecurrentSNN",
+    "RecurrentSNNPolicy",
+    "RecurrentStep",
+    "SMCEMTrainer",
     "SNNDistribution",
     "SNNPolicy",
     "TrainingHistory",

@@ -20,20 +20,24 @@ Weight decay is decoupled (AdamW): every step multiplies each weight matrix by
 
 from __future__ import annotations
 
-import copy
-import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
-from typing import Any, NamedTuple
+from functools import partial
+from typing import NamedTuple
 
 import torch
 from torch import nn
-from tqdm.auto import tqdm
 
 from snn_policy.adapters import EMModel, as_em_model
 from snn_policy.checks import ArrayLike, as_tensor, check_positive_int
 from snn_policy.components import chunked_log_marginal
 from snn_policy.gaussian import precision_factor
+from snn_policy.training import (
+    TrainingHistory,
+    check_optimizer_settings,
+    decoupled_adamw,
+    gradient_step,
+    run_epochs,
+)
 
 Validation = tuple[ArrayLike, ArrayLike] | tuple[ArrayLike, ArrayLike, ArrayLike | None]
 
@@ -49,34 +53,6 @@ class BatchObjective(NamedTuple):
 
     surrogate: torch.Tensor
     log_likelihood: torch.Tensor
-
-
-@dataclass
-class TrainingHistory:
-    """Per-epoch record of :meth:`EMTrainer.fit` (all values in nats per data point).
-
-    :param objective: mean EM surrogate over the epoch's batches.
-    :param train_log_likelihood: mean log p(y|x) over the epoch's batches, each evaluated just
-        before its update (estimated unless the configurations are enumerated).
-    :param validation_log_likelihood: mean held-out log p(y|x) after each epoch (empty without
-        validation data).
-    :param epoch_seconds: wall-clock time of each epoch's updates.
-    :param seed: the seed of the run's random draws (shuffles, hidden-unit samples).
-    :param best_epoch: with early stopping: the 1-based epoch whose weights the model ends with.
-    :param stopped_early: whether early stopping ended the run.
-    """
-
-    objective: list[float] = field(default_factory=list)
-    train_log_likelihood: list[float] = field(default_factory=list)
-    validation_log_likelihood: list[float] = field(default_factory=list)
-    epoch_seconds: list[float] = field(default_factory=list)
-    seed: int = 0
-    best_epoch: int | None = None
-    stopped_early: bool = False
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-serializable dict of the history."""
-        return asdict(self)
 
 
 class EMTrainer:
@@ -108,12 +84,7 @@ class EMTrainer:
         validation_samples: int | None = None,
     ) -> None:
         self.n_samples = check_positive_int(n_samples, "n_samples")
-        if not lr > 0:
-            raise ValueError(f"lr must be > 0, got {lr!r}")
-        if not weight_decay >= 0:
-            raise ValueError(f"weight_decay must be >= 0, got {weight_decay!r}")
-        if max_grad_norm is not None and not max_grad_norm > 0:
-            raise ValueError(f"max_grad_norm must be > 0 or None, got {max_grad_norm!r}")
+        check_optimizer_settings(lr, weight_decay, max_grad_norm)
         self.lr = float(lr)
         self.weight_decay = float(weight_decay)
         self.batch_size = check_positive_int(batch_size, "batch_size")
@@ -218,37 +189,22 @@ class EMTrainer:
         seed = self.seed
         if seed is None:
             seed = int(torch.randint(0, 2**62, ()).item())
-        history = TrainingHistory(seed=seed)
         generator = torch.Generator(device=self.device).manual_seed(seed)
         optimizer = self._optimizer(em.trainable_parameters())
-        best_value, best_state = -float("inf"), None
-        bar = tqdm(range(1, epochs + 1), desc=f"EM {type(model).__name__}", disable=not progress)
-        for epoch in bar:
-            model.train()
-            start = time.perf_counter()
-            objective, log_likelihood = self._epoch(em, optimizer, x, y, factor, generator)
-            history.epoch_seconds.append(time.perf_counter() - start)
-            history.objective.append(objective)
-            history.train_log_likelihood.append(log_likelihood)
-            postfix = {"train_ll": f"{log_likelihood:.3f}"}
-            if val is not None:
-                value = self._mean_log_likelihood(em, model, *val, seed=seed)
-                history.validation_log_likelihood.append(value)
-                postfix["val_ll"] = f"{value:.3f}"
-                if early_stopping is not None and value > best_value:
-                    best_value, best_state = value, copy.deepcopy(model.state_dict())
-                    history.best_epoch = epoch
-            bar.set_postfix(postfix)
-            if callback is not None:
-                callback(epoch, history)
-            if early_stopping is not None and epoch - (history.best_epoch or 0) >= early_stopping:
-                history.stopped_early = True
-                break
-        bar.close()
-        if best_state is not None:
-            model.load_state_dict(best_state)
-        model.eval()
-        return history
+        validate = None
+        if val is not None:
+            validate = partial(self._mean_log_likelihood, em, model, *val, seed=seed)
+        return run_epochs(
+            model,
+            epochs,
+            lambda: self._epoch(em, optimizer, x, y, factor, generator),
+            validate,
+            TrainingHistory(seed=seed),
+            progress,
+            f"EM {type(model).__name__}",
+            early_stopping,
+            callback,
+        )
 
     def _epoch(
         self,
@@ -264,23 +220,13 @@ class EMTrainer:
         :return: the mean surrogate and the mean log-likelihood estimate per data point.
         """
         n = x.shape[0]
-        params = [p for group in optimizer.param_groups for p in group["params"]]
         order = torch.randperm(n, generator=generator, device=x.device)
         total_objective = total_log_likelihood = 0.0
         for first in range(0, n, self.batch_size):
             index = order[first : first + self.batch_size]
             batch_factor = None if factor is None else factor[index]
             result = self._batch_objective(em, x[index], y[index], batch_factor, generator)
-            loss = -result.surrogate.mean()
-            if not torch.isfinite(loss):
-                raise FloatingPointError(
-                    "non-finite EM objective; lower the learning rate or check the data"
-                )
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if self.max_grad_norm is not None:
-                nn.utils.clip_grad_norm_(params, self.max_grad_norm)
-            optimizer.step()
+            gradient_step(optimizer, -result.surrogate.mean(), self.max_grad_norm)
             total_objective += float(result.surrogate.detach().sum())
             total_log_likelihood += float(result.log_likelihood.sum())
         return total_objective / n, total_log_likelihood / n
@@ -342,10 +288,4 @@ class EMTrainer:
         return x, y, factor
 
     def _optimizer(self, params: list[nn.Parameter]) -> torch.optim.Optimizer:
-        decay = [p for p in params if p.ndim >= 2]
-        no_decay = [p for p in params if p.ndim < 2]
-        groups = [
-            {"params": decay, "weight_decay": self.weight_decay},
-            {"params": no_decay, "weight_decay": 0.0},
-        ]
-        return torch.optim.AdamW([g for g in groups if g["params"]], lr=self.lr)
+        return decoupled_adamw(params, self.lr, self.weight_decay)

@@ -96,11 +96,33 @@ def gaussian_log_prob(
         log_std = torch.broadcast_to(log_std, residual.shape)
         z = residual * torch.exp(-log_std)
         return -0.5 * z.square().sum(-1) - log_std.sum(-1) - 0.5 * dim * _LOG_2PI
-    if factor.ndim == 2:
-        z = residual * factor
-        half_log_det = torch.log(factor).sum(-1)
-    else:
-        # z = L^T r, so that |z|^2 = r^T L L^T r = r^T P r.
-        z = torch.einsum("bij,sbi->sbj", factor, residual)
-        half_log_det = torch.log(torch.diagonal(factor, dim1=-2, dim2=-1)).sum(-1)
-    return -0.5 * z.square().sum(-1) + half_log_det - 0.5 * dim * _LOG_2PI
+    full = factor.ndim == 3
+    z = whiten(residual, factor, full)
+    return -0.5 * z.square().sum(-1) + log_normalizer(factor, full)
+
+
+def whiten(values: torch.Tensor, factor: torch.Tensor, full: bool) -> torch.Tensor:
+    """z = L^T v (full factors) or v * f (diagonal), so that |z|^2 = v^T P v.
+
+    Leading dimensions broadcast, e.g. values ``(S, B, d)`` with factors ``(B, d, d)``.
+
+    :param values: ``(..., d)``, e.g. residuals y - mu (whitening is linear, so targets and
+        means may also be whitened separately).
+    :param factor: lower Cholesky factors ``(..., d, d)`` or square-root diagonal precisions
+        ``(..., d)`` (see :func:`precision_factor`).
+    :param full: whether ``factor`` holds full factors.
+    :return: ``(..., d)``.
+    """
+    if full:
+        return (values.unsqueeze(-2) @ factor).squeeze(-2)
+    return values * factor
+
+
+def log_normalizer(factor: torch.Tensor, full: bool) -> torch.Tensor:
+    """log of the Gaussian's normalizing constant, 1/2 log det P - d/2 log(2 pi), ``(...)``.
+
+    :param factor: as in :func:`whiten`, ``(..., d, d)`` or ``(..., d)``.
+    :param full: whether ``factor`` holds full factors.
+    """
+    diagonal = torch.diagonal(factor, dim1=-2, dim2=-1) if full else factor
+    return torch.log(diagonal).sum(-1) - 0.5 * diagonal.shape[-1] * _LOG_2PI

@@ -1,0 +1,355 @@
+"""Sequential Monte Carlo generalized EM for recurrent SNNs (the paper's Algorithm 1).
+
+For a minibatch of demonstration sequences (x_{0:T}, u_{0:T}, Sigma_u):
+
+- E-step: run the particle filter of :mod:`snn_policy.smc` with M particles: proposal
+  q_t = p(h_t | h_{0:t-1}, x_{0:t}), incremental weights p(u_t | h_{0:t}, x_{0:t}), SIR
+  resampling when the effective sample size drops below a threshold (``resample``); the final
+  normalized weights w_T^i are held constant.
+- M-step: one AdamW step on sum_i w_T^i sum_t [log p(u_t | h_{0:t}^i, x_{0:t}) +
+  log p(h_t^i | h_{0:t-1}^i, x_{0:t})] summed over the batch's sequences and divided by its
+  number of steps (nats per step, like the feed-forward trainer's mean over points), with the
+  gradient clipped.
+
+Sequences are trained whole (``unroll=None``: Algorithm 1 exactly, backpropagation through all
+T steps, one update per minibatch) or in windows of ``unroll`` steps: the particle system
+(states, weights and running log-likelihood) is carried from one window into the next without
+gradient, and each window gets its own M-step with the weights at the window's end (truncated
+backpropagation through time; the weights are filtering weights up to the window's end rather
+than smoothing weights over the whole sequence). Windows give T / unroll times more updates per
+epoch at the same cost.
+
+``exact=True`` replaces the particles by every stochastic path (2^(k T), tiny models only):
+exact EM, whose surrogate gradient equals the gradient of the exact log-likelihood.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import partial
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from snn_policy.checks import ArrayLike, check_positive_int
+from snn_policy.em import BatchObjective
+from snn_policy.recurrent import RecurrentSNN
+from snn_policy.recurrent_policy import RecurrentSNNPolicy
+from snn_policy.sequences import PaddedSequences, SequenceData, pad_sequences
+from snn_policy.smc import Resample, particle_filter, resample_threshold
+from snn_policy.training import (
+    TrainingHistory,
+    check_optimizer_settings,
+    decoupled_adamw,
+    gradient_step,
+    run_epochs,
+)
+
+SequenceValidation = (
+    tuple[SequenceData, SequenceData] | tuple[SequenceData, SequenceData, SequenceData | None]
+)
+
+
+class RecurrentModel(NamedTuple):
+    """What the trainer needs from a recurrent model.
+
+    :param net: the recurrent SNN.
+    :param features: maps observations ``(B, T, *input_shape)`` to the net's inputs
+        ``(B, T, net.input_dim)``.
+    :param input_shape: shape of one observation.
+    :param set_input_normalization: sets the input normalization from flattened statistics.
+    """
+
+    net: RecurrentSNN
+    features: Callable[[torch.Tensor], torch.Tensor]
+    input_shape: tuple[int, ...]
+    set_input_normalization: Callable[[ArrayLike, ArrayLike], None]
+
+
+def as_recurrent_model(model: nn.Module) -> RecurrentModel:
+    """The trainer's view of a :class:`~snn_policy.RecurrentSNN` or
+    :class:`~snn_policy.RecurrentSNNPolicy` (observations pass its features extractor).
+
+    :raises TypeError: for any other module.
+    """
+    if isinstance(model, RecurrentSNN):
+        return RecurrentModel(model, lambda x: x, model.input_shape, model.set_input_normalization)
+    if isinstance(model, RecurrentSNNPolicy):
+        return RecurrentModel(
+            model.rsnn,
+            model.sequence_features,
+            tuple(model.observation_space.shape),
+            model.set_input_normalization,
+        )
+    raise TypeError(
+        f"SMCEMTrainer trains RecurrentSNN or RecurrentSNNPolicy, got {type(model).__name__}"
+    )
+
+
+class SMCEMTrainer:
+    """Trains a recurrent SNN (or its SB3 policy) by SIS/SIR generalized EM.
+
+    :param n_samples: M, the particles per sequence.
+    :param resample: ``"never"`` (plain SIS), ``"always"`` (SIR at every step), or an ESS
+        fraction in (0, 1]: resample a sequence's particles when ESS < resample * M.
+    :param unroll: None to train on whole sequences, or the window length in steps (state
+        carried between windows, see the module docs).
+    :param lr: AdamW learning rate.
+    :param weight_decay: decoupled weight decay of the weight matrices.
+    :param batch_size: sequences per minibatch.
+    :param exact: enumerate every stochastic path instead of sampling (tiny models; needs
+        ``unroll=None``).
+    :param seed: seed of the shuffles, particle draws and resampling; None draws one from
+        torch's global generator (recorded in the history).
+    :param device: device to train on; ``fit`` moves the model there.
+    :param max_grad_norm: clip the gradient norm to this (None: no clipping).
+    :param validation_samples: M of the held-out log-likelihood estimate (same resampling
+        rule); None evaluates it exactly by enumeration.
+    """
+
+    def __init__(
+        self,
+        n_samples: int = 30,
+        resample: Resample = 0.5,
+        unroll: int | None = None,
+        lr: float = 3e-3,
+        weight_decay: float = 0.0,
+        batch_size: int = 16,
+        exact: bool = False,
+        seed: int | None = None,
+        device: torch.device | str = "cpu",
+        max_grad_norm: float | None = 10.0,
+        validation_samples: int | None = 100,
+    ) -> None:
+        self.n_samples = check_positive_int(n_samples, "n_samples")
+        self.resample = resample
+        self.threshold = resample_threshold(resample)
+        self.unroll = None if unroll is None else check_positive_int(unroll, "unroll")
+        check_optimizer_settings(lr, weight_decay, max_grad_norm)
+        self.lr = float(lr)
+        self.weight_decay = float(weight_decay)
+        self.batch_size = check_positive_int(batch_size, "batch_size")
+        self.exact = bool(exact)
+        if self.exact and self.unroll is not None:
+            raise ValueError("exact=True enumerates whole sequences; use unroll=None")
+        self.seed = seed
+        self.device = torch.device(device)
+        self.max_grad_norm = max_grad_norm
+        self.validation_samples = (
+            None
+            if validation_samples is None
+            else check_positive_int(validation_samples, "validation_samples")
+        )
+
+    def objective(
+        self,
+        model: nn.Module,
+        inputs: SequenceData,
+        targets: SequenceData,
+        target_precisions: SequenceData | None = None,
+        generator: torch.Generator | None = None,
+    ) -> BatchObjective:
+        """The EM surrogate and log-likelihood of whole sequences, per sequence (nats).
+
+        :param model: a RecurrentSNN or RecurrentSNNPolicy.
+        :param inputs: list of N ``(T_i, *input_shape)`` arrays, or ``(N, T, *input_shape)``.
+        :param targets: list of N ``(T_i, d)`` arrays, or ``(N, T, d)``.
+        :param target_precisions: None, or per-step precisions (see :meth:`fit`).
+        :param generator: source of the particle draws.
+        :return: surrogate ``(N,)`` (differentiable, weights held constant) and
+            log p(u_{0:T} | x_{0:T}) ``(N,)``.
+        """
+        view = as_recurrent_model(model)
+        data = self._data(view, inputs, targets, target_precisions)
+        result = particle_filter(
+            view.net,
+            view.features(data.inputs),
+            data.targets,
+            data.factor,
+            data.mask,
+            None if self.exact else self.n_samples,
+            self.threshold,
+            generator,
+        )
+        return BatchObjective(result.surrogate(), result.log_likelihood.detach())
+
+    def evaluate(
+        self,
+        model: nn.Module,
+        inputs: SequenceData,
+        targets: SequenceData,
+        target_precisions: SequenceData | None = None,
+    ) -> float:
+        """Mean log p(u|x) per time step (nats): sum of the sequences' log-likelihoods over
+        the number of steps, estimated with ``validation_samples`` particles or exact."""
+        view = as_recurrent_model(model)
+        data = self._data(view, inputs, targets, target_precisions)
+        seed = 0 if self.seed is None else self.seed
+        return self._mean_log_likelihood(view, model, data, seed)
+
+    def fit(
+        self,
+        model: nn.Module,
+        inputs: SequenceData,
+        targets: SequenceData,
+        target_precisions: SequenceData | None = None,
+        epochs: int = 15,
+        validation: SequenceValidation | None = None,
+        progress: bool = True,
+        early_stopping: int | None = None,
+        normalize_inputs: bool = False,
+        callback: Callable[[int, TrainingHistory], None] | None = None,
+    ) -> TrainingHistory:
+        """Train ``model`` in place on demonstration trajectories.
+
+        :param model: a :class:`~snn_policy.RecurrentSNN` (inputs are its x) or a
+            :class:`~snn_policy.RecurrentSNNPolicy` (inputs are observations).
+        :param inputs: a list of N arrays ``(T_i, *input_shape)`` (variable lengths T_i), or
+            one array ``(N, T, *input_shape)``.
+        :param targets: a list of N arrays ``(T_i, d)``, or ``(N, T, d)``: the actions.
+        :param target_precisions: per-step precisions replacing the model's output std: a list
+            of ``(T_i, d, d)`` (e.g. inverse iLQG control covariances) or ``(T_i, d)``
+            (diagonal) arrays, or ``(N, T, d, d)`` / ``(N, T, d)``; None for the model's std.
+        :param epochs: passes over the sequences.
+        :param validation: ``(inputs, targets)`` or ``(inputs, targets, precisions)``, same
+            formats; its mean log-likelihood per step is recorded after each epoch.
+        :param progress: show a progress bar.
+        :param early_stopping: patience in epochs on the validation log-likelihood; the model
+            ends with its best-validation weights.
+        :param normalize_inputs: first set the input normalization to the mean and std of all
+            real steps of ``inputs`` (policies: their ``NormalizedFlattenExtractor``).
+        :param callback: called as ``callback(epoch, history)`` after each epoch (1-based).
+        :return: the :class:`~snn_policy.TrainingHistory` (nats per time step).
+        """
+        view = as_recurrent_model(model)
+        epochs = check_positive_int(epochs, "epochs")
+        if early_stopping is not None:
+            check_positive_int(early_stopping, "early_stopping")
+            if validation is None:
+                raise ValueError("early_stopping needs validation data")
+        model.to(self.device)
+        data = self._data(view, inputs, targets, target_precisions)
+        val = None
+        if validation is not None:
+            if not isinstance(validation, (tuple, list)) or len(validation) not in (2, 3):
+                raise ValueError(
+                    "validation must be (inputs, targets) or (inputs, targets, precisions)"
+                )
+            val = self._data(view, *validation, prefix="validation ")  # type: ignore[misc]
+        if normalize_inputs:
+            flat = data.inputs[data.mask].reshape(data.n_steps, -1)
+            view.set_input_normalization(flat.mean(dim=0), flat.std(dim=0, unbiased=False))
+
+        seed = self.seed
+        if seed is None:
+            seed = int(torch.randint(0, 2**62, ()).item())
+        generator = torch.Generator(device=self.device).manual_seed(seed)
+        optimizer = decoupled_adamw(model.parameters(), self.lr, self.weight_decay)
+        validate = None
+        if val is not None:
+            validate = partial(self._mean_log_likelihood, view, model, val, seed)
+        return run_epochs(
+            model,
+            epochs,
+            lambda: self._epoch(view, optimizer, data, generator),
+            validate,
+            TrainingHistory(seed=seed),
+            progress,
+            f"SMC-EM {type(model).__name__}",
+            early_stopping,
+            callback,
+        )
+
+    def _epoch(
+        self,
+        view: RecurrentModel,
+        optimizer: torch.optim.Optimizer,
+        data: PaddedSequences,
+        generator: torch.Generator,
+    ) -> tuple[float, float]:
+        """One pass over shuffled minibatches of sequences, window by window.
+
+        :return: the mean surrogate and the mean log-likelihood estimate per step.
+        """
+        n_samples = None if self.exact else self.n_samples
+        order = torch.randperm(data.n_sequences, generator=generator, device=data.mask.device)
+        total_objective = total_log_likelihood = 0.0
+        for first in range(0, data.n_sequences, self.batch_size):
+            batch = data.select(order[first : first + self.batch_size])
+            steps = batch.mask.shape[1]
+            window = steps if self.unroll is None else self.unroll
+            carry = None
+            for start in range(0, steps, window):
+                part = slice(start, start + window)
+                result = particle_filter(
+                    view.net,
+                    view.features(batch.inputs[:, part]),
+                    batch.targets[:, part],
+                    None if batch.factor is None else batch.factor[:, part],
+                    batch.mask[:, part],
+                    n_samples,
+                    self.threshold,
+                    generator,
+                    carry,
+                )
+                surrogate = result.surrogate().sum()
+                gradient_step(optimizer, -surrogate / batch.mask[:, part].sum(), self.max_grad_norm)
+                total_objective += float(surrogate.detach())
+                carry = result.carry
+            total_log_likelihood += float(result.log_likelihood.detach().sum())
+        return total_objective / data.n_steps, total_log_likelihood / data.n_steps
+
+    def _mean_log_likelihood(
+        self,
+        view: RecurrentModel,
+        model: nn.Module,
+        data: PaddedSequences,
+        seed: int,
+        max_elements: int = 2**22,
+    ) -> float:
+        """Held-out mean log p(u|x) per step, with the same random numbers at every call."""
+        generator = torch.Generator(device=data.mask.device).manual_seed(seed)
+        n_samples, steps = self.validation_samples, data.mask.shape[1]
+        paths = 2 ** (view.net.n_stochastic * steps) if n_samples is None else n_samples
+        rows = max(1, max_elements // (paths * steps))
+        total = 0.0
+        was_training = model.training
+        model.eval()
+        with torch.no_grad():
+            for first in range(0, data.n_sequences, rows):
+                batch = data.select(torch.arange(first, min(first + rows, data.n_sequences)))
+                result = particle_filter(
+                    view.net,
+                    view.features(batch.inputs),
+                    batch.targets,
+                    batch.factor,
+                    batch.mask,
+                    n_samples,
+                    self.threshold,
+                    generator,
+                )
+                total += float(result.log_likelihood.sum())
+        model.train(was_training)
+        return total / data.n_steps
+
+    def _data(
+        self,
+        view: RecurrentModel,
+        inputs: SequenceData,
+        targets: SequenceData,
+        target_precisions: SequenceData | None = None,
+        prefix: str = "",
+    ) -> PaddedSequences:
+        ref = view.net.log_std
+        return pad_sequences(
+            inputs,
+            targets,
+            target_precisions,
+            view.input_shape,
+            view.net.output_dim,
+            ref.dtype,
+            ref.device,
+            prefix,
+        )
+
