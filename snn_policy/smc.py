@@ -248,10 +248,7 @@ def particle_filter(
         log_lik = -0.5 * z.square().sum(dim=-1)
         if padded:
             log_lik = torch.where(real[None], log_lik, 0.0)
-            if not exhaustive:
-                # Padded steps of enumerated paths keep their prior: summing it out leaves
-                # the marginal exact. Sampled particles skip them entirely.
-                log_prior = torch.where(real[None], log_prior, 0.0)
+            log_prior = torch.where(real[None], log_prior, 0.0)
         log_joint = log_joint + log_lik + log_prior
         if track_paths:
             history.append(net.stochastic_states(state).expand(n, batch, k))
@@ -259,8 +256,11 @@ def particle_filter(
             log_weights, increment, ess = _reweight(log_weights, log_lik.detach())
             log_likelihood = log_likelihood + increment
     if exhaustive:
-        log_likelihood = torch.logsumexp(log_joint, dim=0)
-        log_weights = (log_joint - log_likelihood).detach()
+        # Paths that differ only on padded steps are copies of one another (those steps
+        # count neither likelihood nor prior): 2^(k * padding) copies of each real path.
+        copies = (steps - mask.sum(dim=1)).to(dtype) * (k * math.log(2.0))
+        log_likelihood = torch.logsumexp(log_joint, dim=0) - copies
+        log_weights = torch.log_softmax(log_joint.detach(), dim=0)
     state = state.detach().expand(n, -1, -1)
     return ParticleFilterResult(
         log_joint=log_joint,
