@@ -249,6 +249,9 @@ class RecurrentSNNPolicy(BasePolicy):
         os.close(handle)
         try:
             super().save(tmp)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates it private
             os.replace(tmp, path)
         finally:
             if os.path.exists(tmp):
