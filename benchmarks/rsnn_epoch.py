@@ -5,8 +5,9 @@ N trajectories of T steps (default 75 x 130, like the quadrotor set of 15 condit
 rollouts), 50-D observations, 4-D actions with a full precision matrix per step.
 
 - SNN: ``EMTrainer`` on the N T steps as independent points, minibatches of 100;
-- RSNN: ``SMCEMTrainer`` on the N sequences, minibatches of 16 sequences, SIR with resampling
-  at ESS < M / 2, whole sequences (``unroll=None``) and windows of 40 steps.
+- RSNN: ``SMCEMTrainer`` on the N sequences, minibatches of 16 sequences (the default), SIR with
+  resampling at ESS < M / 2, whole sequences (``unroll=None``) and windows of 40 steps; and
+  minibatches of 32 sequences (time is a loop, so fewer, larger batches cost less per epoch).
 
 Same layer sizes (hidden 20, 15; 2 Bernoulli units in the second layer). Target: RSNN epoch
 within 5x of the SNN epoch.
@@ -63,17 +64,17 @@ def main() -> None:
         lambda: em.fit(snn, *flat, epochs=1, progress=False).epoch_seconds, args.repeats
     )
     rows = [("SNN, EMTrainer, batch 100 points", t_snn)]
-    for unroll in (None, 40):
+    for batch, unroll in ((16, None), (16, 40), (32, 40)):
         torch.manual_seed(args.seed)
         rsnn = RecurrentSNN(**sizes)
-        smc = SMCEMTrainer(n_samples=30, batch_size=16, unroll=unroll, seed=args.seed)
+        smc = SMCEMTrainer(n_samples=30, batch_size=batch, unroll=unroll, seed=args.seed)
 
         def fit(net=rsnn, trainer=smc) -> list[float]:
             history = trainer.fit(net, obs, actions, precisions, epochs=1, progress=False)
             return history.epoch_seconds
 
         label = "whole sequences" if unroll is None else f"windows of {unroll}"
-        rows.append((f"RSNN, SMCEMTrainer, 16 seqs, {label}", median_epoch(fit, args.repeats)))
+        rows.append((f"RSNN, SMCEMTrainer, {batch} seqs, {label}", median_epoch(fit, args.repeats)))
 
     print(
         f"One epoch over {args.trajectories} trajectories x {args.steps} steps (50-D obs, 4-D "
