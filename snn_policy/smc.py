@@ -211,16 +211,16 @@ def particle_filter(
     ess = effective_sample_size(log_weights)
 
     # log p(u_t | h_t) = -|z_t|^2 / 2 + c_t with z_t = W_t u_t - W_t mu_t (W_t^T W_t = P_t):
-    # W_t u_t and the constants c_t are computed once for all steps; the constants, the same
-    # for every particle, enter the weights not at all and the sums once, after the loop.
+    # W_t u_t and the constants c_t are computed once for all steps. The constants are the
+    # same for every particle: they leave the weights unchanged and enter each sum once.
     if factor is None:
-        full, factor = False, torch.exp(-net.log_std)  # the model's std: a diagonal factor
-        step_factors = [factor] * steps
+        full, scale = False, torch.exp(-net.log_std)  # the model's std: a diagonal factor
+        step_factors = [scale] * steps
     else:
-        full = factor.ndim == 4
+        full, scale = factor.ndim == 4, factor
         step_factors = factor.unbind(1)
-    constants = torch.broadcast_to(log_normalizer(factor, full), (batch, steps))
-    white_targets = whiten(targets, factor, full).unbind(1)
+    constants = torch.broadcast_to(log_normalizer(scale, full), (batch, steps))
+    white_targets = whiten(targets, scale, full).unbind(1)
     projected = net.project_inputs(net.input_normalizer(inputs)).unbind(1)
     real_steps = mask.unbind(1)
     log_joint = torch.where(mask, constants, 0.0).sum(dim=1).expand(n, batch)
