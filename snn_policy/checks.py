@@ -29,6 +29,8 @@ def as_tensor(
     :return: the tensor, shape ``(N, *trailing_shape)``.
     :raises ValueError: wrong shape, row count, or non-finite values.
     """
+    if isinstance(value, np.ndarray) and not value.flags.writeable:
+        value = value.copy()  # torch cannot share memory with a read-only array
     tensor = torch.as_tensor(value, dtype=dtype, device=device)
     expected = ("N", *trailing_shape)
     if tensor.ndim != len(expected) or tuple(tensor.shape[1:]) != trailing_shape:

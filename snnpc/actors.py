@@ -2,6 +2,9 @@
 
 - `MeanActor`: an SB3 policy acting with its mean (``predict(deterministic=True)``): how the
   paper flies the deterministic MLP.
+- `RecurrentActor`: a `RecurrentSNNPolicy` whose sampled stochastic units evolve with its
+  recurrence through the episode (no fresh draw from scratch), acting with the current
+  configuration's mean.
 - `ComponentActor`: a Gaussian-mixture model (the SNN's configurations, the MDN's components)
   that draws a fresh configuration at every step and acts with that configuration's mean: how
   the paper flies the feed-forward SNN. Its draws come from a seeded torch generator.
@@ -15,7 +18,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from snn_policy import SNNPolicy
+from snn_policy import RecurrentSNNPolicy, SNNPolicy
 from snn_policy.mixture import ConditionalGaussianMixture
 
 
@@ -75,3 +78,28 @@ class ComponentActor:
                              for rng, on in zip(self._rngs, active, strict=True)])
         index = np.minimum((cdf < uniforms[:, None]).sum(axis=1), cdf.shape[1] - 1)
         return means.numpy()[np.arange(len(index)), index]
+
+
+class RecurrentActor:
+    """Carries a `RecurrentSNNPolicy`'s state through each episode; acts with the mean of the
+    configuration it samples given that state. One torch generator per episode, seeded by
+    ``(seed, episode id)``, so a rollout's draws do not depend on its neighbours."""
+
+    def __init__(self, policy: RecurrentSNNPolicy, seed: int = 0) -> None:
+        self.policy = policy.eval()
+        self.seed = seed
+        self._generators: list[torch.Generator] = []
+        self._state: np.ndarray | None = None
+
+    def reset(self, episode_ids: Sequence[int]) -> None:
+        self._generators = [
+            torch.Generator().manual_seed(
+                int(np.random.SeedSequence([self.seed, int(i)]).generate_state(1)[0]))
+            for i in episode_ids
+        ]
+        self._state = None
+
+    def act(self, observations: np.ndarray, active: np.ndarray) -> np.ndarray:
+        actions, self._state = self.policy.act(observations, self._state,
+                                               generator=self._generators, noise=False)
+        return actions

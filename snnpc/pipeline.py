@@ -9,7 +9,8 @@
    network, maximum likelihood).
 3. Evaluation in PyBullet from fresh test conditions (`snnpc.evaluation`): the MLP acts with
    its mean; the stochastic models draw their configuration at every step and act with its
-   mean.
+   mean. The recurrent SNN (RSNN, trained by SMC-EM, the paper's Algorithm 1) carries its
+   sampled units through the episode.
 4. ``n_seeds`` repetitions of training and evaluation with their own seeds (shuffles, initial
    weights, configuration draws), reported as mean and std over seeds.
 
@@ -39,8 +40,16 @@ from tqdm.auto import tqdm
 
 import gps
 import quadrotor_gym  # noqa: F401  (registers the env)
-from snn_policy import MDN, EMTrainer, NormalizedFlattenExtractor, SNNPolicy
-from snnpc.actors import ComponentActor, MeanActor
+from snn_policy import (
+    MDN,
+    EMTrainer,
+    NormalizedFlattenExtractor,
+    RecurrentSNN,
+    RecurrentSNNPolicy,
+    SMCEMTrainer,
+    SNNPolicy,
+)
+from snnpc.actors import ComponentActor, MeanActor, RecurrentActor
 from snnpc.evaluation import Rollout, run_rollouts, summarize
 from snnpc.runfolder import open_run_folder, write_atomic, write_json_atomic
 
@@ -72,6 +81,16 @@ class Settings:
         epochs: training epochs (the paper: 15).
         checkpoints: SNN epochs evaluated (Table 1: 5, 10, 15).
         lr, weight_decay, batch_size: Adam step, decoupled weight decay, minibatch size.
+        rsnn: also train the recurrent SNN (same layers and Bernoulli units, recurrent
+            connections) by SMC-EM (`snn_policy.SMCEMTrainer`, M = ``n_samples``, SIR when
+            the effective sample size falls below M / 2) on the demonstration trajectories.
+        rsnn_warm_start: start the RSNN from the trained SNN (recurrent weights at zero, so it
+            starts as exactly that SNN) instead of from scratch. From scratch, 15 SMC-EM epochs
+            fit the demonstrations worse (6.5 vs 7.4 nats per step) and crash 23-50%.
+        rsnn_epochs, rsnn_lr: SMC-EM epochs and Adam step.
+        rsnn_batch_size: trajectories per SMC-EM minibatch.
+        rsnn_unroll: SMC-EM window length in steps (state carried between windows; None:
+            whole trajectories, one update per minibatch).
         test_rollouts: evaluation rollouts per method and seed.
         max_steps: evaluation episode limit in control steps.
     """
@@ -93,6 +112,12 @@ class Settings:
     lr: float = 1e-2
     weight_decay: float = 5e-3
     batch_size: int = 100
+    rsnn: bool = True
+    rsnn_warm_start: bool = True
+    rsnn_epochs: int = 5
+    rsnn_lr: float = 3e-3
+    rsnn_batch_size: int = 8
+    rsnn_unroll: int | None = 30
     test_rollouts: int = 150
     max_steps: int = 300
 
@@ -100,7 +125,7 @@ class Settings:
     def quick(cls, **overrides: Any) -> Settings:
         """A minutes-long smoke run: few demonstrations, epochs and test rollouts."""
         small = dict(n_conditions=2, n_rollouts=2, epochs=3, checkpoints=(1, 3), test_rollouts=4,
-                     max_steps=150)
+                     max_steps=150, rsnn_epochs=1)
         return cls(**{**small, **overrides})
 
     def __post_init__(self) -> None:
@@ -113,7 +138,8 @@ class Settings:
                              f"include epochs={self.epochs}")
         if len(self.snn_stochastic_sizes) != len(self.hidden_sizes):
             raise ValueError("snn_stochastic_sizes needs one entry per hidden layer")
-        for name in ("n_seeds", "n_conditions", "n_rollouts", "test_rollouts", "epochs"):
+        for name in ("n_seeds", "n_conditions", "n_rollouts", "test_rollouts", "epochs",
+                     "rsnn_epochs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
@@ -122,8 +148,9 @@ class Settings:
 
     @property
     def method_names(self) -> list[str]:
-        """Table rows: ``MLP``, ``SNN(e)`` per checkpoint, ``MDN``."""
-        return ["MLP", *[f"SNN({c})" for c in self.checkpoints], "MDN"]
+        """Table rows: ``MLP``, ``SNN(e)`` per checkpoint, ``MDN``, ``RSNN``."""
+        names = ["MLP", *[f"SNN({c})" for c in self.checkpoints], "MDN"]
+        return [*names, "RSNN"] if self.rsnn else names
 
 
 @dataclass(frozen=True)
@@ -181,7 +208,7 @@ def _spaces(settings: Settings) -> tuple[gym.Space, gym.Space]:
 
 
 def build_models(settings: Settings, seed: int) -> dict[str, nn.Module]:
-    """Untrained MLP, SNN and MDN, initialized from ``seed``."""
+    """Untrained MLP, SNN, MDN (and RSNN), initialized from ``seed``."""
     observation_space, action_space = _spaces(settings)
     schedule = ConstantSchedule(0.0)  # no RL here; PPO fine-tuning sets its own
     torch.manual_seed(seed)
@@ -198,12 +225,18 @@ def build_models(settings: Settings, seed: int) -> dict[str, nn.Module]:
         int(np.prod(observation_space.shape)), int(np.prod(action_space.shape)),
         settings.hidden_sizes, settings.mdn_components, activation="sigmoid",
     )
-    return {"MLP": mlp, "SNN": snn, "MDN": mdn}
+    models = {"MLP": mlp, "SNN": snn, "MDN": mdn}
+    if settings.rsnn:
+        models["RSNN"] = RecurrentSNNPolicy(
+            observation_space, action_space, hidden_sizes=settings.hidden_sizes,
+            stochastic_sizes=settings.snn_stochastic_sizes, activation="sigmoid",
+        )
+    return models
 
 
 def save_model(model: nn.Module, path: Path) -> None:
     """Save atomically: SB3 policies with their own ``save``, the MDN as kwargs + weights."""
-    if isinstance(model, ActorCriticPolicy):
+    if isinstance(model, (ActorCriticPolicy, RecurrentSNNPolicy)):
         write_atomic(path, lambda tmp: model.save(str(tmp)))
     else:
         kwargs = dict(input_dim=model.input_dim, output_dim=model.output_dim,
@@ -218,10 +251,20 @@ def load_model(name: str, path: Path) -> nn.Module:
         return ActorCriticPolicy.load(str(path), device="cpu")
     if name.startswith("SNN"):
         return SNNPolicy.load(str(path), device="cpu")
+    if name == "RSNN":
+        return RecurrentSNNPolicy.load(str(path), device="cpu")
     saved = torch.load(path, map_location="cpu", weights_only=False)
     model = MDN(**saved["kwargs"])
     model.load_state_dict(saved["state_dict"])
     return model
+
+
+def warm_start(recurrent: RecurrentSNNPolicy, feed_forward: SNNPolicy) -> None:
+    """Make ``recurrent`` a copy of the trained ``feed_forward`` policy: the same features
+    normalization and SNN weights, recurrent weights zero."""
+    recurrent.rsnn.load_state_dict(RecurrentSNN.from_snn(feed_forward.snn).state_dict())
+    recurrent.features_extractor.load_state_dict(
+        feed_forward.pi_features_extractor.state_dict())
 
 
 def train(settings: Settings, run: Path, dataset, seed_index: int, seeds: Seeds,
@@ -243,6 +286,12 @@ def train(settings: Settings, run: Path, dataset, seed_index: int, seeds: Seeds,
     trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
                         weight_decay=settings.weight_decay, batch_size=settings.batch_size,
                         seed=seed)
+    smc_trainer = SMCEMTrainer(n_samples=settings.n_samples, resample=0.5,
+                               unroll=settings.rsnn_unroll, lr=settings.rsnn_lr,
+                               weight_decay=settings.weight_decay,
+                               batch_size=settings.rsnn_batch_size, seed=seed)
+    sequence_precisions = [np.linalg.inv(c) * settings.precision_scale
+                           for c in dataset.action_covariances]
     models, histories = {}, {}
     for kind, model in build_models(settings, seed).items():
         snapshots: dict[int, nn.Module] = {}
@@ -252,9 +301,17 @@ def train(settings: Settings, run: Path, dataset, seed_index: int, seeds: Seeds,
                 snapshots[epoch] = copy.deepcopy(model)
 
         start = time.perf_counter()
-        history = trainer.fit(model, inputs, targets, target_precisions=precisions,
-                              epochs=settings.epochs, normalize_inputs=True, progress=progress,
-                              callback=keep)
+        if kind == "RSNN":
+            if settings.rsnn_warm_start:
+                warm_start(model, models[f"SNN({settings.epochs})"])
+            history = smc_trainer.fit(model, list(dataset.observations),
+                                      list(dataset.action_means), sequence_precisions,
+                                      epochs=settings.rsnn_epochs, normalize_inputs=True,
+                                      progress=progress)
+        else:
+            history = trainer.fit(model, inputs, targets, target_precisions=precisions,
+                                  epochs=settings.epochs, normalize_inputs=True,
+                                  progress=progress, callback=keep)
         record = history.to_dict()
         record["seconds"] = time.perf_counter() - start
         histories[kind] = record
@@ -276,6 +333,8 @@ def make_actor(name: str, model: nn.Module, seed: int):
         return MeanActor(model)
     if name.startswith("SNN"):
         return ComponentActor(policy=model, seed=seed)
+    if name == "RSNN":
+        return RecurrentActor(model, seed=seed)
     return ComponentActor(mixture=model, seed=seed)
 
 

@@ -140,7 +140,7 @@ def plot_trajectories(path: Path, rollouts_by_method: dict[str, list[dict]],
 def plot_training_curves(path: Path, histories: list[dict[str, dict]]) -> None:
     """Training log-likelihood per epoch, every model and seed."""
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    colors = {"MLP": "tab:gray", "SNN": "tab:blue", "MDN": "tab:green"}
+    colors = {"MLP": "tab:gray", "SNN": "tab:blue", "MDN": "tab:green", "RSNN": "tab:purple"}
     for seed_index, seed_histories in enumerate(histories):
         for kind, history in seed_histories.items():
             values = history["train_log_likelihood"]

@@ -6,7 +6,7 @@ import pytest
 
 from snnpc.cli import main
 
-METHODS = ["MLP", "SNN(1)", "SNN(3)", "MDN"]
+METHODS = ["MLP", "SNN(1)", "SNN(3)", "MDN", "RSNN"]
 REQUIRED = ["crash_rate", "left_rate", "right_rate", "success_rate", "side_entropy",
             "oscillation", "n_rollouts"]
 
