@@ -7,8 +7,8 @@ counts, as these machines are noisy):
   random actions, resets included;
 - floor: the same world (ground, cylinder, vehicle) stepped by a plain loop doing what any
   rotor-level env must do per control step: 8 x (4 rotor forces + 1 torque + stepSimulation),
-  read the base state, and one 40-ray ``rayTestBatch``; it replays the env run's actions and
-  resets, so the physics does the same work.
+  read the base state, and one 40-ray ``rayTestBatch`` from the vehicle's position; it replays
+  the env run's actions and resets, so the physics and the rays do the same work.
 
 It also times ``reset()`` (moving the body, never rebuilding the world).
 
@@ -29,26 +29,28 @@ from quadrotor_gym import QuadrotorObstacleEnv
 
 def env_steps_per_second(
     env: QuadrotorObstacleEnv, actions: np.ndarray
-) -> tuple[float, list[int]]:
-    """Steps/s over ``actions`` (n, 4), resetting whenever an episode ends; and the reset steps."""
+) -> tuple[float, dict[int, list[float]]]:
+    """Steps/s over ``actions`` (n, 4), resetting whenever an episode ends; and the resets as
+    ``{step: start position}``."""
     env.reset(seed=0)
-    resets = []
+    resets = {}
     start = time.perf_counter()
     for i, action in enumerate(actions):
         _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
-            env.reset()
-            resets.append(i)
+            _, info = env.reset()
+            resets[i] = info["position"].tolist()
     return len(actions) / (time.perf_counter() - start), resets
 
 
 def floor_steps_per_second(
-    env: QuadrotorObstacleEnv, actions: np.ndarray, resets: list[int]
+    env: QuadrotorObstacleEnv, actions: np.ndarray, resets: dict[int, list[float]]
 ) -> float:
     """Steps/s of a bare PyBullet loop on the env's own world (client, bodies, rays).
 
     It applies the same rotor forces as the env run and moves the body back to the start at
-    the same steps, so the physics does the same work; rays are cast from a fixed pose.
+    the same steps, so the physics does the same work, and casts the same 40 rays from the
+    vehicle's position each step (ray cost depends on where they start).
     """
     env.reset(seed=0)
     cid, drone = env._client, env._drone
@@ -56,12 +58,7 @@ def floor_steps_per_second(
     yaw_mixer = env.params.mixer[2]
     torques = [[0.0, 0.0, float(yaw_mixer @ t)] for t in thrusts]
     rotors = [list(r) for r in env.params.rotor_positions]
-    home = [0.0, 0.0, env.cruise_altitude]
-    angles = env.laser_angles
-    starts = [home] * len(angles)
-    ends = (np.array(home) + env.laser_range * np.stack(
-        [np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)).tolist()
-    reset_at = set(resets)
+    offsets = [(env.laser_range * c, env.laser_range * s) for c, s in env._beam_directions]
     start = time.perf_counter()
     for i, (thrust, torque) in enumerate(zip(thrusts, torques, strict=True)):
         forces = [[0.0, 0.0, t] for t in thrust]
@@ -70,11 +67,14 @@ def floor_steps_per_second(
                 pb.applyExternalForce(drone, -1, force, r, pb.LINK_FRAME, physicsClientId=cid)
             pb.applyExternalTorque(drone, -1, torque, pb.LINK_FRAME, physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
-        pb.getBasePositionAndOrientation(drone, physicsClientId=cid)
+        (x, y, z), _ = pb.getBasePositionAndOrientation(drone, physicsClientId=cid)
         pb.getBaseVelocity(drone, physicsClientId=cid)
-        pb.rayTestBatch(starts, ends, physicsClientId=cid)
-        if i in reset_at:
-            pb.resetBasePositionAndOrientation(drone, home, [0, 0, 0, 1], physicsClientId=cid)
+        # The same 40 rays from where the vehicle is (heading fixed: no yaw rotation).
+        pb.rayTestBatch([[x, y, z]] * len(offsets), [[x + dx, y + dy, z] for dx, dy in offsets],
+                        physicsClientId=cid)
+        if i in resets:
+            pb.resetBasePositionAndOrientation(drone, resets[i], [0, 0, 0, 1],
+                                               physicsClientId=cid)
             pb.resetBaseVelocity(drone, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
     return len(actions) / (time.perf_counter() - start)
 
@@ -96,7 +96,7 @@ def main() -> None:
 
     env = QuadrotorObstacleEnv()
     actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 4)).astype(np.float32)
-    env_best, floor_best, resets = 0.0, 0.0, []
+    env_best, floor_best, resets = 0.0, 0.0, {}
     for _ in range(args.rounds):
         rate, resets = env_steps_per_second(env, actions)
         env_best = max(env_best, rate)

@@ -430,7 +430,7 @@ class QuadrotorObstacleEnv(gym.Env):
             [[x, y, z]] * len(ends), ends, collisionFilterMask=_WORLD_GROUP,
             physicsClientId=self._client,
         )
-        return [reach * h[2] if h[0] >= 0 else reach for h in hits]
+        return [reach * h[2] for h in hits]  # a miss has hit fraction 1
 
     def _crash_reason(self) -> str | None:
         x, y, z = self._state_list[0:3]
