@@ -104,19 +104,6 @@ def quaternion_from_euler(euler: np.ndarray) -> np.ndarray:
     )
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """(..., 3) vectors to (..., 3, 3) cross-product matrices."""
-    zero = np.zeros_like(v[..., 0])
-    return np.stack(
-        [
-            np.stack([zero, -v[..., 2], v[..., 1]], axis=-1),
-            np.stack([v[..., 2], zero, -v[..., 0]], axis=-1),
-            np.stack([-v[..., 1], v[..., 0], zero], axis=-1),
-        ],
-        axis=-2,
-    )
-
-
 class QuadrotorDynamics:
     """Discrete-time quadrotor model ``x_{t+1} = f(x_t, u_t)`` over one control period.
 

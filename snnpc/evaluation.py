@@ -53,6 +53,11 @@ class Rollout:
         out["positions"] = self.positions.round(4).tolist()
         return out
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Rollout:
+        """Inverse of `to_dict` (positions rounded to 0.1 mm)."""
+        return cls(**{**data, "positions": np.asarray(data["positions"], dtype=float)})
+
 
 def count_sign_changes(values: np.ndarray, deadband: float = OSCILLATION_DEADBAND) -> int:
     """Sign changes in ``values`` (T,), ignoring entries with ``|v| <= deadband``."""
@@ -66,12 +71,18 @@ def run_rollouts(
     env_kwargs: dict[str, Any] | None = None,
     max_steps: int = 300,
     episode_ids: Sequence[int] | None = None,
+    batch_size: int = 32,
     progress: bool = False,
     desc: str = "evaluate",
 ) -> list[Rollout]:
     """Fly ``actor`` from each of ``initial_states`` (n, 12) until success, crash or
-    ``max_steps``. ``episode_ids`` (default 0..n-1) name the rollouts; the actor seeds its
-    own draws from them."""
+    ``max_steps``.
+
+    Episodes run in consecutive groups of ``batch_size``, in lockstep on a pool of that many
+    envs (one PyBullet client each, reused by reset), so memory stays bounded and every
+    episode meets the same batch, whatever else runs. ``episode_ids`` (default 0..n-1) name
+    the rollouts; the actor seeds its own draws from them.
+    """
     initial_states = np.asarray(initial_states, dtype=float)
     if initial_states.ndim != 2 or initial_states.shape[1] != 12:
         raise ValueError(f"initial_states must have shape (n, 12), got {initial_states.shape}")
@@ -79,40 +90,55 @@ def run_rollouts(
     episode_ids = list(range(n)) if episode_ids is None else [int(i) for i in episode_ids]
     if len(episode_ids) != n:
         raise ValueError(f"need {n} episode_ids, got {len(episode_ids)}")
-    envs = [QuadrotorObstacleEnv(**(env_kwargs or {})) for _ in range(n)]
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    envs: list[QuadrotorObstacleEnv] = []
+    rollouts: list[Rollout] = []
     try:
-        observations, paths, lateral, infos = [], [], [], []
-        for env, x0 in zip(envs, initial_states, strict=True):
-            obs, info = env.reset(options={"initial_state": x0})
-            observations.append(obs)
-            paths.append([info["position"]])
-            lateral.append([info["velocity"][1]])
-            infos.append(info)
-        observations = np.stack(observations)
-        active = np.ones(n, dtype=bool)
-        steps = np.zeros(n, dtype=int)
-        actor.reset(episode_ids)
-        bar = tqdm(total=max_steps, desc=desc, disable=not progress, leave=False)
-        for _ in range(max_steps):
-            actions = np.asarray(actor.act(observations, active), dtype=np.float32)
-            for i in np.flatnonzero(active):
-                obs, _, terminated, _, info = envs[i].step(np.clip(actions[i], -1, 1))
-                observations[i] = obs
-                paths[i].append(info["position"])
-                lateral[i].append(info["velocity"][1])
-                infos[i] = info
-                steps[i] += 1
-                active[i] = not terminated
-            bar.update()
-            if not active.any():
-                break
+        for _ in range(min(n, batch_size)):
+            envs.append(QuadrotorObstacleEnv(**(env_kwargs or {})))
+        bar = tqdm(total=n, desc=desc, disable=not progress, leave=False)
+        for start in range(0, n, batch_size):
+            group = slice(start, min(n, start + batch_size))
+            rollouts += _run_group(actor, envs, initial_states[group], episode_ids[group],
+                                   max_steps)
+            bar.update(group.stop - group.start)
         bar.close()
-        first_obstacle_x = envs[0].obstacles[0][0] if envs[0].obstacles else math.inf
-        control_hz = envs[0].control_hz
     finally:
         for env in envs:
             env.close()
+    return rollouts
 
+
+def _run_group(actor: BatchActor, envs: list[QuadrotorObstacleEnv], initial_states: np.ndarray,
+               episode_ids: list[int], max_steps: int) -> list[Rollout]:
+    """One lockstep group: ``len(initial_states) <= len(envs)`` episodes."""
+    n = len(initial_states)
+    envs = envs[:n]
+    observations, paths, lateral, infos = [], [], [], []
+    for env, x0 in zip(envs, initial_states, strict=True):
+        obs, info = env.reset(options={"initial_state": x0})
+        observations.append(obs)
+        paths.append([info["position"]])
+        lateral.append([info["velocity"][1]])
+        infos.append(info)
+    observations = np.stack(observations)
+    active = np.ones(n, dtype=bool)
+    steps = np.zeros(n, dtype=int)
+    actor.reset(episode_ids)
+    for _ in range(max_steps):
+        actions = np.asarray(actor.act(observations, active), dtype=np.float32)
+        for i in np.flatnonzero(active):
+            obs, _, terminated, _, info = envs[i].step(np.clip(actions[i], -1, 1))
+            observations[i] = obs
+            paths[i].append(info["position"])
+            lateral[i].append(info["velocity"][1])
+            infos[i] = info
+            steps[i] += 1
+            active[i] = not terminated
+        if not active.any():
+            break
+    first_obstacle_x = envs[0].obstacles[0][0] if envs[0].obstacles else math.inf
     rollouts = []
     for i in range(n):
         path = np.array(paths[i])
@@ -125,7 +151,7 @@ def run_rollouts(
                 crash_reason=info["crash_reason"],
                 side=info["side"],
                 steps=int(steps[i]),
-                time_to_goal=steps[i] / control_hz if info["success"] else None,
+                time_to_goal=steps[i] / envs[i].control_hz if info["success"] else None,
                 oscillation=count_sign_changes(np.array(lateral[i])[before]),
                 positions=path,
             )
@@ -165,16 +191,22 @@ def side_entropy(sides: Sequence[str]) -> float:
 def summarize(rollouts: Sequence[Rollout], bootstrap: int = 1000, seed: int = 0) -> dict:
     """Table-1 metrics of ``rollouts``, rates as fractions of all rollouts, with 95% intervals.
 
+    ``crash_rate + left_rate + right_rate <= 1``: left and right count the rollouts that
+    passed the first cylinder on that side without crashing (the rest timed out before it).
+
     The side entropy is computed over successful rollouts; its interval is a percentile
     bootstrap over those rollouts (``bootstrap`` resamples, seeded).
     """
     n = len(rollouts)
     if n == 0:
         raise ValueError("no rollouts to summarize")
+    crashed = [r.crash_reason is not None for r in rollouts]
     counts = {
-        "crash": sum(not r.success and r.crash_reason is not None for r in rollouts),
-        "left": sum(r.side == "left" for r in rollouts),
-        "right": sum(r.side == "right" for r in rollouts),
+        "crash": sum(crashed),
+        # As in the paper's table, a rollout is a crash, or it passed left or right: a rollout
+        # that passed the cylinder and crashed later counts as a crash only.
+        "left": sum(r.side == "left" and not c for r, c in zip(rollouts, crashed, strict=True)),
+        "right": sum(r.side == "right" and not c for r, c in zip(rollouts, crashed, strict=True)),
         "success": sum(r.success for r in rollouts),
     }
     summary: dict[str, Any] = {"n_rollouts": n}

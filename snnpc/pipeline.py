@@ -54,6 +54,7 @@ from snnpc.evaluation import Rollout, run_rollouts, summarize
 from snnpc.runfolder import open_run_folder, write_atomic, write_json_atomic
 
 ENV_ID = "QuadrotorObstacle-v0"
+EVALUATION_BATCH = 32  # test episodes flown in lockstep (one PyBullet client each)
 
 
 @dataclass(frozen=True)
@@ -139,9 +140,15 @@ class Settings:
         if len(self.snn_stochastic_sizes) != len(self.hidden_sizes):
             raise ValueError("snn_stochastic_sizes needs one entry per hidden layer")
         for name in ("n_seeds", "n_conditions", "n_rollouts", "test_rollouts", "epochs",
-                     "rsnn_epochs"):
+                     "rsnn_epochs", "max_steps", "batch_size", "rsnn_batch_size", "n_samples",
+                     "mdn_components"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        for name in ("lr", "rsnn_lr", "demo_temperature", "precision_scale"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -269,8 +276,8 @@ def warm_start(recurrent: RecurrentSNNPolicy, feed_forward: SNNPolicy) -> None:
 
 def train(settings: Settings, run: Path, dataset, seed_index: int, seeds: Seeds,
           progress: bool = True) -> dict[str, Any]:
-    """Train (or load) every model of one seed; returns ``{name: model}`` per table row and
-    the training histories."""
+    """Train (or load) every model of one seed: ``{"models": {row name: model}, "histories":
+    {kind: history dict}}``."""
     folder = run / "models" / f"seed{seed_index}"
     names = settings.method_names
     paths = {name: folder / f"{name}.pt" for name in names}
@@ -341,22 +348,30 @@ def make_actor(name: str, model: nn.Module, seed: int):
 def _rollout_chunk(args: tuple) -> list[Rollout]:
     actor, states, ids, env_kwargs, max_steps = args
     torch.set_num_threads(1)
-    return run_rollouts(actor, states, env_kwargs, max_steps, episode_ids=ids)
+    return run_rollouts(actor, states, env_kwargs, max_steps, episode_ids=ids,
+                        batch_size=EVALUATION_BATCH)
 
 
 def evaluate(settings: Settings, actor, test_states: np.ndarray, workers: int = 1,
              progress: bool = False, desc: str = "evaluate") -> list[Rollout]:
-    """Rollouts of ``actor`` from every test state, split over ``workers`` processes; the
-    result does not depend on the worker count."""
+    """Rollouts of ``actor`` from every test state, over ``workers`` processes.
+
+    The episodes are cut into the same groups of `EVALUATION_BATCH` whatever the worker count,
+    and whole groups go to the workers, so every episode meets the same batch: the results do
+    not depend on the worker count.
+    """
     env_kwargs = {"obs_mode": settings.obs_mode}
     ids = np.arange(len(test_states))
     if workers == 1:
         return run_rollouts(actor, test_states, env_kwargs, settings.max_steps,
-                            episode_ids=ids.tolist(), progress=progress, desc=desc)
-    chunks = [c for c in np.array_split(ids, workers) if len(c)]
-    jobs = [(actor, test_states[c], c.tolist(), env_kwargs, settings.max_steps) for c in chunks]
+                            episode_ids=ids.tolist(), batch_size=EVALUATION_BATCH,
+                            progress=progress, desc=desc)
+    groups = [ids[i:i + EVALUATION_BATCH] for i in range(0, len(ids), EVALUATION_BATCH)]
+    shares = [np.concatenate(groups[w::workers]) for w in range(workers) if groups[w::workers]]
+    jobs = [(actor, test_states[s], s.tolist(), env_kwargs, settings.max_steps) for s in shares]
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        return [r for chunk in pool.map(_rollout_chunk, jobs) for r in chunk]
+        rollouts = [r for share in pool.map(_rollout_chunk, jobs) for r in share]
+    return sorted(rollouts, key=lambda r: r.condition)
 
 
 def test_conditions(settings: Settings, seeds: Seeds) -> np.ndarray:
@@ -370,20 +385,21 @@ def test_conditions(settings: Settings, seeds: Seeds) -> np.ndarray:
 def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
                   test_states: np.ndarray, seed_index: int, seeds: Seeds, workers: int = 1,
                   progress: bool = True) -> dict[str, dict[str, Any]]:
-    """Evaluate (or load the cached evaluation of) every model of one seed."""
+    """Evaluate every model of one seed, or load its cached rollouts; the summaries are always
+    computed afresh from the rollouts (so a resumed run never reports stale metrics)."""
     folder = run / "evaluation" / f"seed{seed_index}"
     results = {}
     for name in tqdm(settings.method_names, desc=f"evaluate seed {seed_index}",
                      disable=not progress):
         path = folder / f"{name}.json"
         if path.exists():
-            results[name] = json.loads(path.read_text())
-            continue
-        actor = make_actor(name, models[name], seeds.evaluation[seed_index])
-        rollouts = evaluate(settings, actor, test_states, workers, progress, desc=name)
+            rollouts = [Rollout.from_dict(r) for r in json.loads(path.read_text())["rollouts"]]
+        else:
+            actor = make_actor(name, models[name], seeds.evaluation[seed_index])
+            rollouts = evaluate(settings, actor, test_states, workers, progress, desc=name)
+            write_json_atomic(path, {"rollouts": [r.to_dict() for r in rollouts]})
         results[name] = {"summary": summarize(rollouts),
                          "rollouts": [r.to_dict() for r in rollouts]}
-        write_json_atomic(path, results[name])
     return results
 
 
@@ -392,8 +408,9 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
 
 def record_videos(settings: Settings, run: Path, models: dict[str, nn.Module],
                   test_states: np.ndarray, seeds: Seeds, progress: bool = True) -> None:
-    """One GIF per method (``videos/NAME.gif``): its first test rollout of seed 0, the very
-    flight that was evaluated (same initial state, same draws)."""
+    """One GIF per method (``videos/NAME.gif``): its first test rollout of seed 0, from the
+    same initial state with the same draws as in evaluation (flown alone, so float rounding
+    in the batched forward pass can make it differ slightly from the evaluated flight)."""
     from snnpc.video import record_rollout  # PIL only when asked for
 
     for name in tqdm(settings.method_names, desc="videos", disable=not progress):
@@ -412,9 +429,11 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
     ``videos`` a GIF of one rollout per method)."""
     from snnpc.report import write_report  # matplotlib only when reporting
 
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     torch.set_num_threads(1)
-    run = open_run_folder(out, settings.to_dict(), force=force)
     seeds = Seeds.from_settings(settings)
+    run = open_run_folder(out, settings.to_dict(), force=force)
     timings: dict[str, float] = {}
     start = time.perf_counter()
     dataset = demonstrations(settings, run, seeds, workers, progress)

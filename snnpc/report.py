@@ -163,7 +163,7 @@ def write_report(run: Path, env_id: str, settings, seeds, dataset, per_seed: lis
     demo_summary = {
         "n_trajectories": len(dataset),
         "n_transitions": int(sum(dataset.lengths)),
-        "crash_rate": float(np.mean([not s for s in dataset.success])),
+        "crash_rate": float(np.mean([r is not None for r in dataset.crash_reasons])),
         "left_fraction": sides.count("left") / max(1, len(sides)),
         "right_fraction": sides.count("right") / max(1, len(sides)),
     }

@@ -43,6 +43,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"snnpc reproduce: {error}", file=sys.stderr)
         return 2
     start = time.perf_counter()
+    if args.workers < 1:
+        print(f"snnpc reproduce: --workers must be >= 1, got {args.workers}", file=sys.stderr)
+        return 2
     try:
         results = reproduce(settings, args.out, workers=args.workers, force=args.force,
                             progress=not args.no_progress, videos=args.gif)

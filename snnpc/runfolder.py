@@ -8,6 +8,7 @@ they differ (unless ``force``, which empties the folder first).
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -43,8 +44,22 @@ def write_text_atomic(path: Path, text: str) -> None:
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
-    text = json.dumps(data, indent=2, sort_keys=True, default=_json_default)
+    """Strict JSON: non-finite floats (an undefined rate, say) are written as null."""
+    text = json.dumps(_finite(data), indent=2, sort_keys=True, default=_json_default,
+                      allow_nan=False)
     write_text_atomic(path, text + "\n")
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if hasattr(value, "tolist"):
+        return _finite(value.tolist())
+    return value
 
 
 def _json_default(value: Any) -> Any:
@@ -59,17 +74,18 @@ def open_run_folder(path: Path, settings: dict[str, Any], force: bool = False) -
     """Create or resume the run folder at ``path`` for ``settings``.
 
     Raises:
-        RunFolderError: ``path`` holds a run with other settings, or files but no settings,
-            and ``force`` is False.
+        RunFolderError: ``path`` holds files but no settings (whatever ``force``), or a run
+            with other settings and ``force`` is False.
     """
     path = Path(path)
     normalized = json.loads(json.dumps(settings, default=_json_default))
     settings_path = path / SETTINGS_FILE
     if path.exists() and any(path.iterdir()):
+        if not settings_path.exists():
+            # Never deleted, not even with force: it may be anything.
+            raise RunFolderError(f"{path} exists and is not a run folder; choose another --out")
         if force:
             shutil.rmtree(path)
-        elif not settings_path.exists():
-            raise RunFolderError(f"{path} exists and is not a run folder; use --force or --out")
         else:
             existing = json.loads(settings_path.read_text())
             if existing != normalized:

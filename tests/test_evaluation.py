@@ -52,6 +52,13 @@ def test_run_rollouts_outcomes_match_the_geometry():
     assert left.oscillation == 0
 
 
+def test_groups_of_the_env_pool_give_the_same_rollouts():
+    states = np.stack([start(1.5), start(-1.5), start(0.0), start(0.5, vy=0.3), start(-0.2)])
+    whole = run_rollouts(ConstantActor(), states, max_steps=40)
+    pooled = run_rollouts(ConstantActor(), states, max_steps=40, batch_size=2)
+    assert [r.to_dict() for r in whole] == [r.to_dict() for r in pooled]
+
+
 def test_run_rollouts_rejects_bad_states():
     with pytest.raises(ValueError, match="initial_states"):
         run_rollouts(ConstantActor(), np.zeros((2, 11)))
@@ -86,14 +93,17 @@ def test_summarize_rates_are_fractions_of_all_rollouts():
         return Rollout(0, success, reason, side, 10, time, osc, np.zeros((11, 3)))
 
     rollouts = [r(True, None, "left", 2), r(True, None, "right"), r(True, None, "left"),
-                r(False, "obstacle", None, 4), r(False, None, "left")]
+                r(False, "obstacle", None, 4), r(False, None, "left"),
+                r(False, "ground", "right")]  # passed the cylinder, then crashed: a crash
     s = summarize(rollouts)
-    assert s["n_rollouts"] == 5
-    assert s["crash_rate"] == 0.2 and s["success_rate"] == 0.6 and s["timeout_rate"] == 0.2
-    assert s["left_rate"] == 0.6 and s["right_rate"] == 0.2
+    assert s["n_rollouts"] == 6
+    assert s["crash_rate"] == 2 / 6 and s["success_rate"] == 3 / 6
+    assert s["timeout_rate"] == pytest.approx(1 / 6)
+    assert s["left_rate"] == 3 / 6 and s["right_rate"] == 1 / 6
+    assert s["crash_rate"] + s["left_rate"] + s["right_rate"] <= 1
     assert s["side_entropy"] == pytest.approx(side_entropy(["left", "right", "left"]))
-    assert s["oscillation"] == pytest.approx(6 / 5)
-    assert s["crash_reasons"] == {"obstacle": 1}
+    assert s["oscillation"] == pytest.approx(6 / 6)
+    assert s["crash_reasons"] == {"obstacle": 1, "ground": 1}
     low, high = s["side_entropy_ci"]
     assert 0 <= low <= s["side_entropy"] <= high <= 1
     with pytest.raises(ValueError):

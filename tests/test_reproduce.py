@@ -38,7 +38,7 @@ def test_results_schema(run):
         for key in ["crash_rate", "left_rate", "right_rate", "success_rate"]:
             assert 0.0 <= row[key] <= 1.0
         assert row["crash_rate"] + row["success_rate"] <= 1.0 + 1e-12
-        assert row["left_rate"] + row["right_rate"] <= 1.0 + 1e-12
+        assert row["crash_rate"] + row["left_rate"] + row["right_rate"] <= 1.0 + 1e-12
     assert results["settings"]["seed"] == 0
     assert {"torch", "gymnasium", "stable-baselines3", "pybullet"} <= set(results["versions"])
     assert results["demonstrations"]["n_trajectories"] == 4
@@ -62,22 +62,30 @@ def test_other_settings_are_refused(run, capsys):
     assert json.loads((run / "settings.json").read_text())["seed"] == 0
 
 
-def test_bad_option_is_a_clear_error(tmp_path, capsys):
-    assert main(["reproduce", "--quick", "--test-rollouts", "0", "--out", str(tmp_path / "x")]) == 2
-    assert "test_rollouts must be >= 1" in capsys.readouterr().err
+@pytest.mark.parametrize(("option", "message"), [
+    (["--test-rollouts", "0"], "test_rollouts must be >= 1"),
+    (["--seed", "-1"], "seed must be >= 0"),
+    (["--workers", "0"], "--workers must be >= 1"),
+])
+def test_bad_option_is_a_clear_error_and_writes_nothing(tmp_path, capsys, option, message):
+    out = tmp_path / "x"
+    assert main(["reproduce", "--quick", *option, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
 
 
 def test_evaluation_does_not_depend_on_the_worker_count(run):
     from snnpc import pipeline
 
-    settings = pipeline.Settings.quick(max_steps=30)
+    settings = pipeline.Settings.quick(test_rollouts=pipeline.EVALUATION_BATCH + 3)
     seeds = pipeline.Seeds.from_settings(settings)
     states = pipeline.test_conditions(settings, seeds)
-    model = pipeline.load_model("SNN(3)", run / "models" / "seed0" / "SNN(3).pt")
-    results = [
-        [r.to_dict() for r in pipeline.evaluate(
-            settings, pipeline.make_actor("SNN(3)", model, seed=7), states, workers=w)]
-        for w in (1, 2)
-    ]
-    assert results[0] == results[1]
-    assert len(results[0]) == settings.test_rollouts
+    for name in ("MLP", "SNN(3)", "RSNN"):
+        model = pipeline.load_model(name, run / "models" / "seed0" / f"{name}.pt")
+        results = [
+            [r.to_dict() for r in pipeline.evaluate(
+                settings, pipeline.make_actor(name, model, seed=7), states, workers=w)]
+            for w in (1, 2)
+        ]
+        assert results[0] == results[1], name
+        assert [r["condition"] for r in results[0]] == list(range(settings.test_rollouts))

@@ -36,11 +36,19 @@ def test_other_settings_are_refused_unless_forced(tmp_path):
     assert json.loads((run / "settings.json").read_text())["epochs"] == 5
 
 
-def test_a_folder_that_is_not_a_run_is_refused(tmp_path):
+@pytest.mark.parametrize("force", [False, True])
+def test_a_folder_that_is_not_a_run_is_refused_even_with_force(tmp_path, force):
     (tmp_path / "notes.txt").write_text("mine")
     with pytest.raises(RunFolderError, match="not a run folder"):
-        open_run_folder(tmp_path, {"seed": 0})
+        open_run_folder(tmp_path, {"seed": 0}, force=force)
     assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def test_json_is_strict_with_nulls_for_undefined_values(tmp_path):
+    write_json_atomic(tmp_path / "r.json", {"entropy": float("nan"), "rates": [0.5, float("inf")]})
+    text = (tmp_path / "r.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"entropy": None, "rates": [0.5, None]}
 
 
 def test_failed_write_leaves_old_file_and_no_temporaries(tmp_path):
