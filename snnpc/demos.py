@@ -14,11 +14,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
 
 import gps
 from snnpc.runfolder import write_atomic
@@ -74,10 +72,11 @@ def plot_demonstrations(dataset: gps.DemoDataset, path: Path, title: str | None 
     if not isinstance(scene, dict) or "obstacles" not in scene:
         raise ValueError("the dataset's metadata has no scene (obstacles, goal_x): it was not "
                          "made by gps.collect_demonstrations")
-    fig, ax = plt.subplots(figsize=(9, 4.2))
+    fig = Figure(figsize=(9, 4.2))
+    ax = fig.subplots()
     for ox, oy, radius in scene["obstacles"]:
-        ax.add_patch(plt.Circle((ox, oy), radius, color="0.35", zorder=3))
-        ax.add_patch(plt.Circle((ox, oy), radius + scene.get("vehicle_radius", 0.0), fill=False,
+        ax.add_patch(Circle((ox, oy), radius, color="0.35", zorder=3))
+        ax.add_patch(Circle((ox, oy), radius + scene.get("vehicle_radius", 0.0), fill=False,
                                 linestyle="--", color="0.35", linewidth=0.8, zorder=3))
     for states, side, reason in zip(dataset.states, dataset.sides, dataset.crash_reasons,
                                     strict=True):
@@ -101,10 +100,7 @@ def plot_demonstrations(dataset: gps.DemoDataset, path: Path, title: str | None 
         f"{summary['n_conditions']} conditions, {100 * summary['crash_rate']:.0f}% crashes"),
         fontsize=10)
     fig.tight_layout()
-    try:
-        write_atomic(Path(path), lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
-    finally:
-        plt.close(fig)
+    write_atomic(Path(path), lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
 
 
 def format_summary(summary: dict[str, Any]) -> str:

@@ -9,11 +9,9 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
 
 from snnpc.runfolder import write_atomic, write_json_atomic, write_text_atomic
 
@@ -102,9 +100,8 @@ def table1_markdown(methods: dict[str, dict], settings: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _save_figure(fig: plt.Figure, path: Path) -> None:
+def _save_figure(fig: Figure, path: Path) -> None:
     write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
 
 
 def plot_trajectories(path: Path, rollouts_by_method: dict[str, list[dict]],
@@ -115,10 +112,11 @@ def plot_trajectories(path: Path, rollouts_by_method: dict[str, list[dict]],
     names = list(rollouts_by_method)
     cols = min(3, len(names))
     rows = math.ceil(len(names) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 2.6 * rows), squeeze=False)
+    fig = Figure(figsize=(5.2 * cols, 2.6 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for ax, name in zip(axes.flat, names, strict=False):
         for ox, oy, radius in obstacles:
-            ax.add_patch(plt.Circle((ox, oy), radius, color="0.4"))
+            ax.add_patch(Circle((ox, oy), radius, color="0.4"))
         for r in rollouts_by_method[name][:shown]:
             xy = np.asarray(r["positions"])[:, :2]
             color = ("tab:red" if r["crash_reason"] else
@@ -139,7 +137,8 @@ def plot_trajectories(path: Path, rollouts_by_method: dict[str, list[dict]],
 
 def plot_training_curves(path: Path, histories: list[dict[str, dict]]) -> None:
     """Training log-likelihood per epoch, every model and seed."""
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     colors = {"MLP": "tab:gray", "SNN": "tab:blue", "MDN": "tab:green", "RSNN": "tab:purple"}
     for seed_index, seed_histories in enumerate(histories):
         for kind, history in seed_histories.items():
