@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 import pybullet as pb
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
 from quadrotor_gym.dynamics import STATE_DIM, QuadrotorDynamics
 from quadrotor_gym.params import IRIS, QuadrotorParams
@@ -143,6 +144,8 @@ class QuadrotorObstacleEnv(gym.Env):
             raise ValueError(f"unknown obs_mode {obs_mode!r}: expected 'full' or 'laser'")
         if camera not in ("chase", "top"):
             raise ValueError(f"unknown camera {camera!r}: expected 'chase' or 'top'")
+        if len(render_size) != 2 or min(render_size) < 1:
+            raise ValueError(f"render_size must be (width, height) in pixels, got {render_size}")
         if control_hz <= 0 or PHYSICS_HZ % control_hz:
             raise ValueError(f"control_hz must divide {PHYSICS_HZ}, got {control_hz}")
         if n_beams < 1 or laser_range <= 0 or not 0 < laser_fov <= 2 * np.pi:
@@ -211,6 +214,7 @@ class QuadrotorObstacleEnv(gym.Env):
             zip(np.cos(self.laser_angles).tolist(), np.sin(self.laser_angles).tolist(), strict=True)
         )
         self._client = -1
+        self._state_list: list[float] | None = None  # set by reset
         self._build_world()
 
     # -- world ---------------------------------------------------------------------------
@@ -317,6 +321,8 @@ class QuadrotorObstacleEnv(gym.Env):
         return obs, info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._state_list is None:
+            raise ResetNeeded("call reset() before step()")
         action = np.asarray(action, dtype=float)
         if action.shape != (4,):
             raise ValueError(f"action must have shape (4,), got {action.shape}")
@@ -354,6 +360,8 @@ class QuadrotorObstacleEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
+        if self._state_list is None:
+            raise ResetNeeded("call reset() before render()")
         width, height = self.render_size
         position = self._state[0:3]
         if self.camera == "chase":

@@ -280,6 +280,13 @@ def test_rgb_array_render():
     assert QuadrotorObstacleEnv().render() is None
 
 
+def test_step_before_reset_is_a_clear_error():
+    env = QuadrotorObstacleEnv()
+    with pytest.raises(gym.error.ResetNeeded, match="reset"):
+        env.step(np.zeros(4))
+    env.close()
+
+
 def test_close_is_idempotent():
     env = QuadrotorObstacleEnv()
     env.close()
@@ -318,6 +325,7 @@ def test_bad_reset_options_raise(env):
         ({"camera": "side"}, "camera"),
         ({"control_hz": 7}, "control_hz"),
         ({"n_beams": 0}, "n_beams"),
+        ({"render_size": (0, 10)}, "render_size"),
         ({"obstacles": [(3.0, 0.0, -1.0)]}, "obstacles"),
     ],
 )
