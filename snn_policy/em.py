@@ -32,8 +32,8 @@ from snn_policy.checks import ArrayLike, as_tensor, check_positive_int
 from snn_policy.components import chunked_log_marginal
 from snn_policy.gaussian import precision_factor
 from snn_policy.training import (
+    TrainerSettings,
     TrainingHistory,
-    check_optimizer_settings,
     decoupled_adamw,
     gradient_step,
     run_epochs,
@@ -55,7 +55,7 @@ class BatchObjective(NamedTuple):
     log_likelihood: torch.Tensor
 
 
-class EMTrainer:
+class EMTrainer(TrainerSettings):
     """Trains an SNN, MDN, SNNPolicy or SB3 Gaussian policy by generalized EM.
 
     :param n_samples: M, the importance samples per data point of the E-step.
@@ -83,20 +83,8 @@ class EMTrainer:
         max_grad_norm: float | None = 10.0,
         validation_samples: int | None = None,
     ) -> None:
-        self.n_samples = check_positive_int(n_samples, "n_samples")
-        check_optimizer_settings(lr, weight_decay, max_grad_norm)
-        self.lr = float(lr)
-        self.weight_decay = float(weight_decay)
-        self.batch_size = check_positive_int(batch_size, "batch_size")
-        self.exact = bool(exact)
-        self.seed = seed
-        self.device = torch.device(device)
-        self.max_grad_norm = max_grad_norm
-        self.validation_samples = (
-            None
-            if validation_samples is None
-            else check_positive_int(validation_samples, "validation_samples")
-        )
+        super().__init__(n_samples, lr, weight_decay, batch_size, exact, seed, device,
+                         max_grad_norm, validation_samples)
 
     def objective(
         self,

@@ -39,8 +39,8 @@ from snn_policy.recurrent_policy import RecurrentSNNPolicy
 from snn_policy.sequences import PaddedSequences, SequenceData, pad_sequences
 from snn_policy.smc import Resample, particle_filter, resample_threshold
 from snn_policy.training import (
+    TrainerSettings,
     TrainingHistory,
-    check_optimizer_settings,
     decoupled_adamw,
     gradient_step,
     run_epochs,
@@ -87,7 +87,7 @@ def as_recurrent_model(model: nn.Module) -> RecurrentModel:
     )
 
 
-class SMCEMTrainer:
+class SMCEMTrainer(TrainerSettings):
     """Trains a recurrent SNN (or its SB3 policy) by SIS/SIR generalized EM.
 
     :param n_samples: M, the particles per sequence.
@@ -122,25 +122,13 @@ class SMCEMTrainer:
         max_grad_norm: float | None = 10.0,
         validation_samples: int | None = 100,
     ) -> None:
-        self.n_samples = check_positive_int(n_samples, "n_samples")
+        super().__init__(n_samples, lr, weight_decay, batch_size, exact, seed, device,
+                         max_grad_norm, validation_samples)
         self.resample = resample
         self.threshold = resample_threshold(resample)
         self.unroll = None if unroll is None else check_positive_int(unroll, "unroll")
-        check_optimizer_settings(lr, weight_decay, max_grad_norm)
-        self.lr = float(lr)
-        self.weight_decay = float(weight_decay)
-        self.batch_size = check_positive_int(batch_size, "batch_size")
-        self.exact = bool(exact)
         if self.exact and self.unroll is not None:
             raise ValueError("exact=True enumerates whole sequences; use unroll=None")
-        self.seed = seed
-        self.device = torch.device(device)
-        self.max_grad_norm = max_grad_norm
-        self.validation_samples = (
-            None
-            if validation_samples is None
-            else check_positive_int(validation_samples, "validation_samples")
-        )
 
     def objective(
         self,

@@ -18,6 +18,8 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from snn_policy.checks import check_positive_int
+
 
 @dataclass
 class TrainingHistory:
@@ -48,6 +50,38 @@ class TrainingHistory:
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serializable dict of the history."""
         return asdict(self)
+
+
+class TrainerSettings:
+    """The settings both EM trainers share (:class:`~snn_policy.EMTrainer`,
+    :class:`~snn_policy.SMCEMTrainer`), checked once; see those classes for their meaning."""
+
+    def __init__(
+        self,
+        n_samples: int,
+        lr: float,
+        weight_decay: float,
+        batch_size: int,
+        exact: bool,
+        seed: int | None,
+        device: torch.device | str,
+        max_grad_norm: float | None,
+        validation_samples: int | None,
+    ) -> None:
+        self.n_samples = check_positive_int(n_samples, "n_samples")
+        check_optimizer_settings(lr, weight_decay, max_grad_norm)
+        self.lr = float(lr)
+        self.weight_decay = float(weight_decay)
+        self.batch_size = check_positive_int(batch_size, "batch_size")
+        self.exact = bool(exact)
+        self.seed = seed
+        self.device = torch.device(device)
+        self.max_grad_norm = max_grad_norm
+        self.validation_samples = (
+            None
+            if validation_samples is None
+            else check_positive_int(validation_samples, "validation_samples")
+        )
 
 
 def check_optimizer_settings(
