@@ -65,3 +65,19 @@ def check_positive_int(value: int, name: str, minimum: int = 1) -> int:
 
 def _shape_text(shape: tuple[int | str, ...]) -> str:
     return "(" + ", ".join(str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+def check_layer_sizes(
+    hidden_sizes: Sequence[int], stochastic_sizes: Sequence[int]
+) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Units and Bernoulli units per hidden layer, checked: non-empty, equal lengths, units
+    positive and stochastic counts non-negative."""
+    hidden = tuple(check_positive_int(n, "hidden size") for n in hidden_sizes)
+    stochastic = tuple(check_positive_int(s, "stochastic size", minimum=0)
+                       for s in stochastic_sizes)
+    if len(hidden) == 0 or len(hidden) != len(stochastic):
+        raise ValueError(
+            "hidden_sizes and stochastic_sizes must be non-empty and of equal length, got "
+            f"{hidden} and {stochastic}"
+        )
+    return hidden, stochastic

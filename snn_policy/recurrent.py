@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from snn_policy.checks import ArrayLike, as_tensor, check_positive_int
+from snn_policy.checks import ArrayLike, as_tensor, check_layer_sizes, check_positive_int
 from snn_policy.layers import HybridLayer, check_activation
 from snn_policy.normalization import InputNormalizer
 from snn_policy.sequences import as_sequence_tensor, lengths_mask, sequence_precision_factor
@@ -89,15 +89,8 @@ class RecurrentSNN(nn.Module):
         super().__init__()
         self.input_dim = check_positive_int(input_dim, "input_dim")
         self.output_dim = check_positive_int(output_dim, "output_dim")
-        self.hidden_sizes = tuple(check_positive_int(n, "hidden size") for n in hidden_sizes)
-        self.stochastic_sizes = tuple(
-            check_positive_int(s, "stochastic size", minimum=0) for s in stochastic_sizes
-        )
-        if len(self.hidden_sizes) == 0 or len(self.hidden_sizes) != len(self.stochastic_sizes):
-            raise ValueError(
-                "hidden_sizes and stochastic_sizes must be non-empty and of equal length, got "
-                f"{self.hidden_sizes} and {self.stochastic_sizes}"
-            )
+        self.hidden_sizes, self.stochastic_sizes = check_layer_sizes(hidden_sizes,
+                                                                     stochastic_sizes)
         self.activation = check_activation(activation)
         self.output_std = check_output_std(output_std)
         self.log_std_init = float(log_std_init)

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from snn_policy.checks import ArrayLike, check_positive_int
+from snn_policy.checks import ArrayLike, check_layer_sizes, check_positive_int
 from snn_policy.components import Components
 from snn_policy.layers import HybridLayer, check_activation
 from snn_policy.mixture import ConditionalGaussianMixture
@@ -72,15 +72,8 @@ class SNN(ConditionalGaussianMixture):
         max_enumeration_units: int = 12,
     ) -> None:
         super().__init__(input_dim, output_dim)
-        self.hidden_sizes = tuple(check_positive_int(n, "hidden size") for n in hidden_sizes)
-        self.stochastic_sizes = tuple(
-            check_positive_int(s, "stochastic size", minimum=0) for s in stochastic_sizes
-        )
-        if len(self.hidden_sizes) == 0 or len(self.hidden_sizes) != len(self.stochastic_sizes):
-            raise ValueError(
-                "hidden_sizes and stochastic_sizes must be non-empty and of equal length, got "
-                f"{self.hidden_sizes} and {self.stochastic_sizes}"
-            )
+        self.hidden_sizes, self.stochastic_sizes = check_layer_sizes(hidden_sizes,
+                                                                     stochastic_sizes)
         self.activation = check_activation(activation)
         self.output_std = check_output_std(output_std)
         self.log_std_init = float(log_std_init)
