@@ -11,8 +11,11 @@ State (12,), the convention shared by the environment (``info["state"]``), the m
     9-11  angular velocity p, q, r (body frame)       rad/s
     ====  ==========================================  =======
 
-Action (4,): one entry per rotor in [-1, 1]; rotor thrust ``T_i = (a_i + 1) / 2 * T_max``
-(out-of-range values are clipped, as in the environment).
+Action (4,) in [-1, 1], out-of-range values clipped as in the environment. By default one entry
+per rotor, rotor thrust ``T_i = (a_i + 1) / 2 * T_max``. With an
+`quadrotor_gym.attitude_control.AttitudeController` the action is a thrust and attitude set point
+instead, and the rotor thrusts ``T(x, a)`` of its onboard loop are recomputed from the state at
+every physics step (and differentiated through in `linearize`).
 
 One control step integrates ``substeps`` physics steps of length ``h`` with the actions held
 (zero-order hold), using the same semi-implicit Euler scheme as Bullet: velocities are updated
@@ -38,6 +41,7 @@ import math
 
 import numpy as np
 
+from quadrotor_gym.attitude_control import AttitudeController
 from quadrotor_gym.params import IRIS, QuadrotorParams
 
 STATE_DIM = 12
@@ -114,13 +118,16 @@ class QuadrotorDynamics:
         params: vehicle parameters.
         physics_dt: physics step in seconds (the simulator's fixed time step).
         substeps: physics steps per control step; ``dt = physics_dt * substeps``.
+        controller: the onboard attitude loop of the ``"attitude"`` action mode, or ``None``
+            (default) for rotor-thrust actions.
     """
 
     state_dim = STATE_DIM
     action_dim = ACTION_DIM
 
     def __init__(
-        self, params: QuadrotorParams = IRIS, physics_dt: float = 1.0 / 240.0, substeps: int = 8
+        self, params: QuadrotorParams = IRIS, physics_dt: float = 1.0 / 240.0, substeps: int = 8,
+        controller: AttitudeController | None = None,
     ) -> None:
         if physics_dt <= 0 or substeps < 1:
             raise ValueError(f"need physics_dt > 0 and substeps >= 1, got {physics_dt}, {substeps}")
@@ -128,8 +135,12 @@ class QuadrotorDynamics:
         self.physics_dt = float(physics_dt)
         self.substeps = int(substeps)
         self.dt = self.physics_dt * self.substeps
+        if controller is not None and controller.params != params:
+            raise ValueError("the attitude controller was built for other vehicle parameters")
+        self.controller = controller
         self._inertia = np.asarray(params.inertia, dtype=float)
-        self._mixer = params.mixer
+        self._mixer_alpha = params.mixer / self._inertia[:, None]  # rotor thrusts -> ang. accel.
+        self._mixer_alpha_rows = self._mixer_alpha.tolist()
         self._half_max_thrust = 0.5 * params.max_thrust
         jx, jy, jz = params.inertia
         # Gyroscopic angular acceleration -(w x I w) / I = (kx q r, ky r p, kz p q).
@@ -137,12 +148,19 @@ class QuadrotorDynamics:
 
     @property
     def hover_action(self) -> np.ndarray:
-        """(4,) action whose thrusts balance gravity."""
+        """(4,) action whose thrusts balance gravity (level, yaw 0, in the attitude mode)."""
+        if self.controller is not None:
+            return self.controller.hover_action
         level = 2.0 * self.params.hover_thrust / self.params.max_thrust - 1.0
         return np.full(ACTION_DIM, level)
 
-    def thrusts(self, u: np.ndarray) -> np.ndarray:
-        """Rotor thrusts in newtons, (..., 4), of actions (..., 4) (clipped to [-1, 1])."""
+    def thrusts(self, u: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
+        """Rotor thrusts in newtons, (..., 4), of actions (..., 4) (clipped to [-1, 1]) at states
+        (..., 12); the state matters only in the attitude mode, where it is required."""
+        if self.controller is not None:
+            if x is None:
+                raise ValueError("attitude-mode thrusts depend on the state: pass x")
+            return self.controller.rotor_thrusts(x[..., 3:6], x[..., 9:12], u)
         return (np.clip(u, -1.0, 1.0) + 1.0) * self._half_max_thrust
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -150,12 +168,13 @@ class QuadrotorDynamics:
         x, u = self._check(x, u)
         if x.ndim == 1 and u.ndim == 1:
             return np.array(self._step_single(x.tolist(), u.tolist()))
-        thrust = self.thrusts(u)
-        thrust_accel = thrust.sum(axis=-1) / self.params.mass
-        rotor_alpha = thrust @ (self._mixer / self._inertia[:, None]).T
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         x = np.array(np.broadcast_to(x, (*batch, STATE_DIM)))
+        if self.controller is None:  # thrusts held over the control step
+            thrust_accel, rotor_alpha = self._rotor_effects(self.thrusts(u))
         for _ in range(self.substeps):
+            if self.controller is not None:
+                thrust_accel, rotor_alpha = self._rotor_effects(self.thrusts(u, x))
             self._substep(x, thrust_accel, rotor_alpha)
         return x
 
@@ -164,8 +183,9 @@ class QuadrotorDynamics:
 
         Forward-mode differentiation by hand: the tangents of position, angles, velocity and
         body rates with respect to ``(x, u)`` are carried through the same substeps as the
-        state, block by block. Clipped action components (|u_i| > 1) have zero columns in
-        ``B``.
+        state, block by block; in the attitude mode the onboard loop's thrusts are
+        differentiated too. Clipped action components (|u_i| > 1) have zero columns in ``B``,
+        saturated rotors contribute nothing.
         """
         x, u = self._check(x, u)
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
@@ -174,17 +194,23 @@ class QuadrotorDynamics:
         h, m = self.physics_dt, self.params.mass
         kx, ky, kz = self._gyro
         n = STATE_DIM + ACTION_DIM
-        thrust = self.thrusts(u)
-        accel = thrust.sum(axis=-1) / m
-        rotor_alpha = thrust @ (self._mixer / self._inertia[:, None]).T
-        # Tangents d(quantity)/d(x, u), each (..., 3, 16); thrusts only depend on u.
-        dthrust = np.where(np.abs(u) < 1.0, self._half_max_thrust, 0.0)  # (..., 4)
-        daccel_du = dthrust / m  # d(total thrust / m)/du, (..., 4)
-        dalpha_du = (self._mixer / self._inertia[:, None]) * dthrust[..., None, :]
         eye = np.eye(STATE_DIM, n)
+        # Tangents d(quantity)/d(x, u), each (..., 3, 16).
         dp, de, dv, dw = (np.array(np.broadcast_to(eye[i:i + 3], (*batch, 3, n)))
                           for i in (0, 3, 6, 9))
+        if self.controller is None:  # thrusts (..., 4) and their tangents (..., 4, 16): u only
+            thrust = self.thrusts(u)
+            dthrust = np.zeros((*batch, ACTION_DIM, n))
+            dthrust[..., STATE_DIM:] = np.eye(ACTION_DIM) * np.where(
+                np.abs(u) < 1.0, self._half_max_thrust, 0.0)[..., None, :]
         for _ in range(self.substeps):
+            if self.controller is not None:  # the onboard loop's thrusts depend on the state
+                thrust = self.thrusts(u, x)
+                d_euler, d_rates, d_u = self.controller.jacobians(x[..., 3:6], x[..., 9:12], u)
+                dthrust = d_euler @ de + d_rates @ dw
+                dthrust[..., STATE_DIM:] += d_u
+            accel, rotor_alpha = self._rotor_effects(thrust)
+            daccel = dthrust.sum(axis=-2) / m  # (..., 16)
             s, c = np.sin(x[..., 3:6]), np.cos(x[..., 3:6])
             sr, sp, sy, cr, cp, cy = (s[..., 0], s[..., 1], s[..., 2],
                                       c[..., 0], c[..., 1], c[..., 2])
@@ -201,10 +227,8 @@ class QuadrotorDynamics:
             dgyro = np.stack([np.stack([zero, kx * r, kx * q], -1),
                               np.stack([ky * r, zero, ky * p], -1),
                               np.stack([kz * q, kz * p, zero], -1)], -2)
-            dacc = daxis @ de * accel[..., None, None]
-            dacc[..., STATE_DIM:] += axis[..., :, None] * daccel_du[..., None, :]
-            dalpha = dgyro @ dw
-            dalpha[..., STATE_DIM:] += dalpha_du
+            dacc = daxis @ de * accel[..., None, None] + axis[..., :, None] * daccel[..., None, :]
+            dalpha = dgyro @ dw + self._mixer_alpha @ dthrust
             self._substep(x, accel, rotor_alpha)  # x now holds the new state
             dv = dv + h * dacc
             dw = dw + h * dalpha
@@ -235,6 +259,11 @@ class QuadrotorDynamics:
             )
         return x, u
 
+    def _rotor_effects(self, thrust: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Total thrust over mass (...,) in m/s^2 and the rotor torques' angular acceleration
+        (..., 3) in rad/s^2, of rotor thrusts (..., 4) in N."""
+        return thrust.sum(axis=-1) / self.params.mass, thrust @ self._mixer_alpha.T
+
     def _substep(self, x: np.ndarray, thrust_accel: np.ndarray, rotor_alpha: np.ndarray) -> None:
         """One physics step on states ``x`` (..., 12), in place.
 
@@ -264,12 +293,21 @@ class QuadrotorDynamics:
         """`step` for one state on Python floats: the same arithmetic as `_substep`, about 30x
         faster than numpy for a single 12-vector (iLQG's forward passes call it T times)."""
         h, g, (kx, ky, kz) = self.physics_dt, self.params.gravity, self._gyro
-        thrust = [(min(1.0, max(-1.0, v)) + 1.0) * self._half_max_thrust for v in u]
-        accel = sum(thrust) / self.params.mass
-        ax, ay, az = (sum(m * t for m, t in zip(row, thrust, strict=True)) / j
-                      for row, j in zip(self._mixer.tolist(), self._inertia.tolist(), strict=True))
+        mass, controller = self.params.mass, self.controller
+        mixer_alpha = self._mixer_alpha_rows
+
+        def effects(thrust: list[float]) -> tuple[float, float, float, float]:
+            return (sum(thrust) / mass,
+                    *(sum(m * t for m, t in zip(row, thrust, strict=True)) for row in mixer_alpha))
+
+        if controller is None:
+            thrust = [(min(1.0, max(-1.0, v)) + 1.0) * self._half_max_thrust for v in u]
+            accel, ax, ay, az = effects(thrust)
         px, py, pz, roll, pitch, yaw, vx, vy, vz, p, q, r = x
         for _ in range(self.substeps):
+            if controller is not None:
+                accel, ax, ay, az = effects(
+                    controller.rotor_thrusts_single([roll, pitch, yaw], [p, q, r], u))
             sr, cr = math.sin(roll), math.cos(roll)
             sp, cp = math.sin(pitch), math.cos(pitch)
             sy, cy = math.sin(yaw), math.cos(yaw)

@@ -14,6 +14,7 @@ import pybullet as pb
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
+from quadrotor_gym.attitude_control import AttitudeController
 from quadrotor_gym.dynamics import STATE_DIM, QuadrotorDynamics
 from quadrotor_gym.params import IRIS, QuadrotorParams
 
@@ -22,6 +23,14 @@ PHYSICS_HZ = 240
 # vehicle collides with the world; laser rays test the world group only, never the vehicle.
 _WORLD_GROUP, _VEHICLE_GROUP = 0b0100, 0b1000
 OBSTACLE_HEIGHT = 8.0  # m: well above max_altitude, so the cylinder cannot be overflown
+
+
+def _to_body(rotation: Sequence[float], vector: Sequence[float]) -> list[float]:
+    """A world-frame 3-vector in the body frame, given the row-major body-to-world rotation (9
+    floats, as `pybullet.getMatrixFromQuaternion` returns it); Python floats for speed."""
+    r, (vx, vy, vz) = rotation, vector
+    return [r[0] * vx + r[3] * vy + r[6] * vz, r[1] * vx + r[4] * vy + r[7] * vz,
+            r[2] * vx + r[5] * vy + r[8] * vz]
 
 
 class QuadrotorObstacleEnv(gym.Env):
@@ -40,10 +49,13 @@ class QuadrotorObstacleEnv(gym.Env):
     switched off; there is no aerodynamic drag. `dynamics` is the matching analytic model.
 
     ## Action Space
-    ``Box(-1, 1, (4,), float32)``, one entry per rotor (rotor order in `quadrotor_gym.params`).
-    Rotor thrust ``T_i = (a_i + 1) / 2 * T_max`` with ``T_max`` = 7.07 N for the Iris; hover is
-    ``a_i`` = 0.041. Out-of-range entries are clipped; NaN/inf or a wrong shape raises
-    ``ValueError``.
+    ``Box(-1, 1, (4,), float32)``. With ``action_mode="rotor"`` (default), one entry per rotor
+    (rotor order in `quadrotor_gym.params`): rotor thrust ``T_i = (a_i + 1) / 2 * T_max`` with
+    ``T_max`` = 7.07 N for the Iris; hover is ``a_i`` = 0.041. With ``action_mode="attitude"``,
+    a set point for an onboard attitude loop that runs at every physics step
+    (`quadrotor_gym.attitude_control`): collective thrust ``(a_0 + 1) / 2 * 4 T_max`` and roll,
+    pitch, yaw ``a_{1:3} * 0.5`` rad; hover is ``(0.041, 0, 0, 0)``. Out-of-range entries are
+    clipped; NaN/inf or a wrong shape raises ``ValueError``.
 
     ## Observation Space
     ``Box(float32)``. With ``obs_mode="full"`` (default), 50 entries:
@@ -61,7 +73,8 @@ class QuadrotorObstacleEnv(gym.Env):
     counter-clockwise positive) in the horizontal plane through the vehicle's centre.
 
     ## Rewards
-    Per step: forward progress ``x_{t+1} - x_t`` (m), minus ``control_cost * |a - a_hover|^2``,
+    Per step: forward progress ``x_{t+1} - x_t`` (m), minus ``control_cost * |a - a_hover|^2``
+    (``a_hover`` the hover action of the action mode),
     minus ``tilt_cost * tilt^2`` (tilt: angle of the body z axis from vertical, rad), minus
     ``crash_penalty`` on the step that crashes.
 
@@ -87,6 +100,8 @@ class QuadrotorObstacleEnv(gym.Env):
     Args:
         render_mode: None, ``"rgb_array"`` (offscreen TinyRenderer) or ``"human"`` (GUI).
         obs_mode: ``"full"`` or ``"laser"``.
+        action_mode: ``"rotor"`` (rotor thrusts) or ``"attitude"`` (thrust and attitude set
+            points for the onboard loop).
         control_hz: control rate in Hz; must divide 240.
         n_beams: number of laser beams.
         laser_fov: laser field of view in rad, centred on the heading.
@@ -115,6 +130,7 @@ class QuadrotorObstacleEnv(gym.Env):
         self,
         render_mode: str | None = None,
         obs_mode: str = "full",
+        action_mode: str = "rotor",
         control_hz: int = 30,
         n_beams: int = 40,
         laser_fov: float = math.pi,
@@ -142,6 +158,8 @@ class QuadrotorObstacleEnv(gym.Env):
             raise ValueError(f"unknown render_mode {render_mode!r}")
         if obs_mode not in ("full", "laser"):
             raise ValueError(f"unknown obs_mode {obs_mode!r}: expected 'full' or 'laser'")
+        if action_mode not in ("rotor", "attitude"):
+            raise ValueError(f"unknown action_mode {action_mode!r}: expected 'rotor' or 'attitude'")
         if camera not in ("chase", "top"):
             raise ValueError(f"unknown camera {camera!r}: expected 'chase' or 'top'")
         if len(render_size) != 2 or min(render_size) < 1:
@@ -167,9 +185,12 @@ class QuadrotorObstacleEnv(gym.Env):
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": control_hz}
         self.obs_mode = obs_mode
+        self.action_mode = action_mode
         self.params = params
         self.control_hz = control_hz
-        self.dynamics = QuadrotorDynamics(params, 1.0 / PHYSICS_HZ, PHYSICS_HZ // control_hz)
+        self.controller = AttitudeController(params) if action_mode == "attitude" else None
+        self.dynamics = QuadrotorDynamics(params, 1.0 / PHYSICS_HZ, PHYSICS_HZ // control_hz,
+                                          self.controller)
         self.laser_range = float(laser_range)
         if laser_fov >= 2 * np.pi:  # full circle: do not cast the same beam twice
             self.laser_angles = np.linspace(-np.pi, np.pi, n_beams, endpoint=False)
@@ -208,7 +229,7 @@ class QuadrotorObstacleEnv(gym.Env):
             self.observation_space.high[n_beams:].tolist(),
         )
 
-        self._hover_level = float(self.dynamics.hover_action[0])
+        self._hover_action = self.dynamics.hover_action.tolist()
         self._half_max_thrust = 0.5 * params.max_thrust
         self._beam_directions = list(
             zip(np.cos(self.laser_angles).tolist(), np.sin(self.laser_angles).tolist(), strict=True)
@@ -330,16 +351,16 @@ class QuadrotorObstacleEnv(gym.Env):
         if not all(map(math.isfinite, values)):
             raise ValueError(f"action must be finite, got {values}")
         values = [min(1.0, max(-1.0, v)) for v in values]
-        thrusts = [(v + 1.0) * self._half_max_thrust for v in values]
-        yaw_torque = [0.0, 0.0, sum(m * t for m, t in zip(self._yaw_mixer, thrusts, strict=True))]
-        forces = [[0.0, 0.0, t] for t in thrusts]
-        cid, drone, link_frame = self._client, self._drone, pb.LINK_FRAME
         x_before = self._state_list[0]
-        for _ in range(self.dynamics.substeps):
-            for force, position in zip(forces, self._rotor_positions, strict=True):
-                pb.applyExternalForce(drone, -1, force, position, link_frame, physicsClientId=cid)
-            pb.applyExternalTorque(drone, -1, yaw_torque, link_frame, physicsClientId=cid)
-            pb.stepSimulation(physicsClientId=cid)
+        if self.controller is None:
+            thrusts = [(v + 1.0) * self._half_max_thrust for v in values]
+        for substep in range(self.dynamics.substeps):
+            if self.controller is not None:  # the onboard loop, on the current physics state
+                euler, rates = self._attitude() if substep else (self._state_list[3:6],
+                                                                   self._state_list[9:12])
+                thrusts = self.controller.rotor_thrusts_single(euler, rates, values)
+            self._apply_rotor_forces(thrusts)
+            pb.stepSimulation(physicsClientId=self._client)
         self._read_state()
 
         x, y = self._state_list[0:2]
@@ -348,7 +369,7 @@ class QuadrotorObstacleEnv(gym.Env):
         if self._side is None and self.obstacles and x >= self.obstacles[0][0]:
             self._side = "left" if y >= self.obstacles[0][1] else "right"
         tilt = math.acos(min(1.0, max(-1.0, self._cos_tilt)))
-        control = sum((v - self._hover_level) ** 2 for v in values)
+        control = sum((v - h) ** 2 for v, h in zip(values, self._hover_action, strict=True))
         reward = x - x_before - self.control_cost * control - self.tilt_cost * tilt**2
         if crash_reason is not None:
             reward -= self.crash_penalty
@@ -389,6 +410,24 @@ class QuadrotorObstacleEnv(gym.Env):
 
     # -- internals -----------------------------------------------------------------------
 
+    def _apply_rotor_forces(self, thrusts: list[float]) -> None:
+        """Apply rotor thrusts (4 floats, N) at the rotors and their drag torque at the body, for
+        the next physics step (Bullet clears external forces after every step)."""
+        cid, drone, link_frame = self._client, self._drone, pb.LINK_FRAME
+        for thrust, position in zip(thrusts, self._rotor_positions, strict=True):
+            pb.applyExternalForce(drone, -1, [0.0, 0.0, thrust], position, link_frame,
+                                  physicsClientId=cid)
+        yaw_torque = sum(m * t for m, t in zip(self._yaw_mixer, thrusts, strict=True))
+        pb.applyExternalTorque(drone, -1, [0.0, 0.0, yaw_torque], link_frame, physicsClientId=cid)
+
+    def _attitude(self) -> tuple[list[float], list[float]]:
+        """Euler angles (rad) and body rates (rad/s) of the current physics state."""
+        cid = self._client
+        _, quaternion = pb.getBasePositionAndOrientation(self._drone, physicsClientId=cid)
+        _, (wx, wy, wz) = pb.getBaseVelocity(self._drone, physicsClientId=cid)
+        rates = _to_body(pb.getMatrixFromQuaternion(quaternion), (wx, wy, wz))
+        return list(pb.getEulerFromQuaternion(quaternion)), rates
+
     def _read_state(self) -> None:
         """Read the vehicle's state from PyBullet into ``_state`` (12,).
 
@@ -399,20 +438,10 @@ class QuadrotorObstacleEnv(gym.Env):
         position, quaternion = pb.getBasePositionAndOrientation(self._drone, physicsClientId=cid)
         velocity, angular = pb.getBaseVelocity(self._drone, physicsClientId=cid)
         r = pb.getMatrixFromQuaternion(quaternion)  # row-major body-to-world rotation
-        vx, vy, vz = velocity
-        wx, wy, wz = angular
         self._quaternion = quaternion
         self._cos_tilt = r[8]
-        self._body_velocity = [
-            r[0] * vx + r[3] * vy + r[6] * vz,
-            r[1] * vx + r[4] * vy + r[7] * vz,
-            r[2] * vx + r[5] * vy + r[8] * vz,
-        ]
-        body_rates = [
-            r[0] * wx + r[3] * wy + r[6] * wz,
-            r[1] * wx + r[4] * wy + r[7] * wz,
-            r[2] * wx + r[5] * wy + r[8] * wz,
-        ]
+        self._body_velocity = _to_body(r, velocity)
+        body_rates = _to_body(r, angular)
         self._state_list = [*position, *pb.getEulerFromQuaternion(quaternion), *velocity,
                             *body_rates]
         self._state = np.array(self._state_list)
