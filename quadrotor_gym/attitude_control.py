@@ -120,5 +120,7 @@ class AttitudeController:
         error[..., 2] = np.remainder(error[..., 2] + np.pi, 2.0 * np.pi) - np.pi
         torque = self._kp * error - self._kd * rates
         collective = (a[..., :1] + 1.0) * 2.0 * self.params.max_thrust
-        wrench = np.concatenate([collective, torque], axis=-1)
+        batch = np.broadcast_shapes(collective.shape[:-1], torque.shape[:-1])
+        wrench = np.concatenate([np.broadcast_to(collective, (*batch, 1)),
+                                 np.broadcast_to(torque, (*batch, 3))], axis=-1)
         return wrench @ self._allocation_inverse.T

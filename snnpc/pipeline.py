@@ -75,6 +75,8 @@ class Settings:
             the rollouts explore at 5e-2 (state coverage) while the SNN's E-step sees sharp
             modes. Scale-free for the MLP's weighted least squares.
         obs_mode: the env's observation, ``"full"`` (laser + proprioception) or ``"laser"``.
+        action_mode: the env's actions, ``"rotor"`` (rotor thrusts) or ``"attitude"`` (thrust
+            and attitude set points for the onboard attitude loop).
         hidden_sizes: hidden layers of every network (the paper: 20, 15).
         snn_stochastic_sizes: Bernoulli units per hidden layer of the SNN (two units).
         mdn_components: mixture components of the MDN.
@@ -104,6 +106,7 @@ class Settings:
     demo_lateral_weight: float = 0.0
     precision_scale: float = 10.0
     obs_mode: str = "full"
+    action_mode: str = "rotor"
     hidden_sizes: tuple[int, ...] = (20, 15)
     snn_stochastic_sizes: tuple[int, ...] = (2, 0)
     mdn_components: int = 4
@@ -132,6 +135,9 @@ class Settings:
     def __post_init__(self) -> None:
         if self.obs_mode not in ("full", "laser"):
             raise ValueError(f"unknown obs_mode {self.obs_mode!r}: expected 'full' or 'laser'")
+        if self.action_mode not in ("rotor", "attitude"):
+            raise ValueError(f"unknown action_mode {self.action_mode!r}: expected 'rotor' or "
+                             "'attitude'")
         if self.epochs not in self.checkpoints or any(
             not 1 <= c <= self.epochs for c in self.checkpoints
         ):
@@ -152,6 +158,11 @@ class Settings:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    @property
+    def env_kwargs(self) -> dict[str, str]:
+        """Keyword arguments of every env of the run (demonstrations and evaluation)."""
+        return {"obs_mode": self.obs_mode, "action_mode": self.action_mode}
 
     @property
     def method_names(self) -> list[str]:
@@ -198,7 +209,7 @@ def demonstrations(settings: Settings, run: Path, seeds: Seeds, workers: int = 1
             temperature=settings.demo_temperature,
             weights=gps.ObstacleCostWeights(lateral_position=settings.demo_lateral_weight),
         ),
-        obs_mode=settings.obs_mode,
+        **settings.env_kwargs,
     )
     dataset.save(path)
     return dataset
@@ -208,7 +219,7 @@ def demonstrations(settings: Settings, run: Path, seeds: Seeds, workers: int = 1
 
 
 def _spaces(settings: Settings) -> tuple[gym.Space, gym.Space]:
-    env = gym.make(ENV_ID, obs_mode=settings.obs_mode)
+    env = gym.make(ENV_ID, **settings.env_kwargs)
     spaces = env.observation_space, env.action_space
     env.close()
     return spaces
@@ -360,7 +371,7 @@ def evaluate(settings: Settings, actor, test_states: np.ndarray, workers: int = 
     and whole groups go to the workers, so every episode meets the same batch: the results do
     not depend on the worker count.
     """
-    env_kwargs = {"obs_mode": settings.obs_mode}
+    env_kwargs = settings.env_kwargs
     ids = np.arange(len(test_states))
     if workers == 1:
         return run_rollouts(actor, test_states, env_kwargs, settings.max_steps,
@@ -376,7 +387,7 @@ def evaluate(settings: Settings, actor, test_states: np.ndarray, workers: int = 
 
 def test_conditions(settings: Settings, seeds: Seeds) -> np.ndarray:
     """Fresh initial states, drawn like the training conditions with a disjoint seed."""
-    env = gym.make(ENV_ID, obs_mode=settings.obs_mode)
+    env = gym.make(ENV_ID, **settings.env_kwargs)
     states = gps.sample_conditions(env.unwrapped, settings.test_rollouts, seeds.test_conditions)
     env.close()
     return np.asarray(states)
@@ -418,7 +429,7 @@ def record_videos(settings: Settings, run: Path, models: dict[str, nn.Module],
         if not path.exists():
             actor = make_actor(name, models[name], seeds.evaluation[0])
             record_rollout(actor, test_states[0], path, episode_id=0,
-                           env_kwargs={"obs_mode": settings.obs_mode},
+                           env_kwargs=settings.env_kwargs,
                            max_steps=settings.max_steps)
 
 

@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="overwrite an existing run folder")
     parser.add_argument("--obs-mode", choices=["full", "laser"], default="full",
                         help="env observation the policies see")
+    parser.add_argument("--action-mode", choices=["rotor", "attitude"], default="rotor",
+                        help="env actions: rotor thrusts, or attitude set points for the "
+                             "onboard attitude loop")
     parser.add_argument("--conditions", type=int, help="demonstration conditions (15)")
     parser.add_argument("--rollouts", type=int, help="rollouts per condition (5)")
     parser.add_argument("--test-rollouts", type=int, help="test rollouts per method (150)")
@@ -32,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from snnpc.pipeline import Settings, reproduce  # torch and PyBullet only when running
 
-    overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode}
+    overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode,
+                 "action_mode": args.action_mode}
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
                        ("test_rollouts", args.test_rollouts)):
         if value is not None:

@@ -4,7 +4,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from quadrotor_gym import IRIS, QuadrotorDynamics, QuadrotorObstacleEnv
+from quadrotor_gym import IRIS, AttitudeController, QuadrotorDynamics, QuadrotorObstacleEnv
 from quadrotor_gym.dynamics import euler_from_quaternion, quaternion_from_euler, rotation_matrix
 
 
@@ -37,15 +37,22 @@ def test_rotations_match_pybullet():
         np.testing.assert_allclose(rotation_matrix(euler), R, atol=1e-12)
 
 
-def test_hover_action_is_an_equilibrium():
-    model = QuadrotorDynamics()
+# Both action modes: rotor thrusts, and set points for the onboard attitude loop.
+MODES = {"rotor": None, "attitude": AttitudeController()}
+
+
+@pytest.fixture(params=list(MODES))
+def model(request) -> QuadrotorDynamics:
+    return QuadrotorDynamics(controller=MODES[request.param])
+
+
+def test_hover_action_is_an_equilibrium(model):
     x = np.zeros(12)
     x[2] = 1.5
     np.testing.assert_allclose(model.step(x, model.hover_action), x, atol=1e-12)
 
 
-def test_step_is_batched_over_leading_dimensions():
-    model = QuadrotorDynamics()
+def test_step_is_batched_over_leading_dimensions(model):
     rng = np.random.default_rng(1)
     x = random_states(rng, 6).reshape(2, 3, 12)
     u = rng.uniform(-1, 1, (2, 3, 4))
@@ -57,8 +64,7 @@ def test_step_is_batched_over_leading_dimensions():
     assert A.shape == (2, 3, 12, 12) and B.shape == (2, 3, 12, 4)
 
 
-def test_jacobians_match_central_finite_differences():
-    model = QuadrotorDynamics()
+def test_jacobians_match_central_finite_differences(model):
     rng = np.random.default_rng(2)
     eps = 1e-6
     for x, u in zip(random_states(rng, 5), rng.uniform(-0.9, 0.9, (5, 4)), strict=True):
@@ -71,11 +77,10 @@ def test_jacobians_match_central_finite_differences():
         np.testing.assert_allclose(B, B_fd, atol=1e-7)
 
 
-def test_clipped_actions_have_zero_input_jacobian():
-    model = QuadrotorDynamics()
+def test_clipped_actions_have_zero_input_jacobian(model):
     x = np.zeros(12)
-    _, B = model.linearize(x, np.array([1.5, 0.0, -2.0, 0.0]))
-    assert np.all(B[:, 0] == 0) and np.all(B[:, 2] == 0) and np.any(B[:, 1] != 0)
+    _, B = model.linearize(x, np.array([0.0, 1.5, -2.0, 0.0]))
+    assert np.all(B[:, 1] == 0) and np.all(B[:, 2] == 0) and np.any(B[:, 0] != 0)
 
 
 def test_bad_shapes_raise():
@@ -86,11 +91,13 @@ def test_bad_shapes_raise():
         model.linearize(np.zeros(12), np.zeros(3))
 
 
-def test_one_control_step_matches_pybullet():
+@pytest.mark.parametrize("action_mode, rate_tolerance", [("rotor", 1e-9), ("attitude", 1e-3)])
+def test_one_control_step_matches_pybullet(action_mode, rate_tolerance):
     """Documented tolerance away from contacts, for aggressive states (tilt up to 0.5 rad,
     speeds up to 2 m/s, rates up to 2 rad/s) and random actions: position 1e-5 m, angles
-    2e-3 rad, velocity 5e-4 m/s, body rates 1e-9 rad/s."""
-    env = QuadrotorObstacleEnv()
+    2e-3 rad, velocity 5e-4 m/s, body rates 1e-9 rad/s (1e-3 rad/s in the attitude mode, whose
+    torques feed back the angles, where Bullet's exponential map differs slightly)."""
+    env = QuadrotorObstacleEnv(action_mode=action_mode)
     rng = np.random.default_rng(3)
     errors = []
     for x0, u in zip(random_states(rng, 40), rng.uniform(-1, 1, (40, 4)), strict=True):
@@ -104,11 +111,12 @@ def test_one_control_step_matches_pybullet():
     assert np.all(worst[0:3] < 1e-5), worst
     assert np.all(worst[3:6] < 2e-3), worst
     assert np.all(worst[6:9] < 5e-4), worst
-    assert np.all(worst[9:12] < 1e-9), worst
+    assert np.all(worst[9:12] < rate_tolerance), worst
 
 
-def test_model_tracks_pybullet_over_a_second_of_gentle_flight():
-    env = QuadrotorObstacleEnv()
+@pytest.mark.parametrize("action_mode", ["rotor", "attitude"])
+def test_model_tracks_pybullet_over_a_second_of_gentle_flight(action_mode):
+    env = QuadrotorObstacleEnv(action_mode=action_mode)
     rng = np.random.default_rng(4)
     x = np.zeros(12)
     x[2], x[6] = 1.5, 1.0

@@ -56,9 +56,10 @@ def test_human_mode_without_display_raises_instead_of_exiting():
         QuadrotorObstacleEnv(render_mode="human")
 
 
-@pytest.mark.parametrize("obs_mode", ["full", "laser"])
-def test_sb3_checker_passes_without_warnings(obs_mode):
-    env = QuadrotorObstacleEnv(obs_mode=obs_mode)
+@pytest.mark.parametrize("obs_mode, action_mode",
+                         [("full", "rotor"), ("laser", "rotor"), ("full", "attitude")])
+def test_sb3_checker_passes_without_warnings(obs_mode, action_mode):
+    env = QuadrotorObstacleEnv(obs_mode=obs_mode, action_mode=action_mode)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         sb3_check_env(env, warn=True)

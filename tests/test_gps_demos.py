@@ -196,6 +196,21 @@ def test_explicit_and_natural_side_plans():
     assert data.sides == ("right", cheaper) and data.success.all()
 
 
+def test_attitude_mode_demonstrations_pass_on_both_sides_and_replay():
+    data = gps.collect_demonstrations(n_conditions=1, n_rollouts=2, seed=7, progress=False,
+                                      action_mode="attitude")
+    assert data.success.all() and sorted(data.sides) == ["left", "right"]
+    environment = gym.make(ENV_ID, action_mode="attitude")
+    try:
+        environment.reset(options={"initial_state": data.states[0][0]})
+        for t, action in enumerate(data.actions[0]):
+            _, _, terminated, _, info = environment.step(action)
+            np.testing.assert_array_equal(info["state"], data.states[0][t + 1])
+        assert terminated and info["success"]
+    finally:
+        environment.close()
+
+
 def test_summary(dataset):
     summary = gps.demonstration_summary(dataset)
     assert summary["n_trajectories"] == 4 and summary["n_conditions"] == 2
