@@ -10,7 +10,9 @@ counts, as these machines are noisy):
   read the base state, and one 40-ray ``rayTestBatch`` from the vehicle's position; it replays
   the env run's actions and resets, so the physics and the rays do the same work.
 
-It also times ``reset()`` (moving the body, never rebuilding the world).
+It also times ``reset()`` (moving the body, never rebuilding the world), and the env in the
+``"attitude"`` action mode, whose onboard loop reads PyBullet's state at every physics step
+(random set points about hover; reported against the rotor-mode env).
 
     python benchmarks/env_step.py [--steps 20000] [--rounds 5]
 """
@@ -103,6 +105,11 @@ def main() -> None:
         floor_best = max(floor_best, floor_steps_per_second(env, actions, resets))
     reset_ms = min(reset_milliseconds(env) for _ in range(args.rounds))
     env.close()
+    attitude_env = QuadrotorObstacleEnv(action_mode="attitude")
+    set_points = attitude_env.dynamics.hover_action + 0.3 * actions
+    attitude_best = max(env_steps_per_second(attitude_env, set_points)[0]
+                        for _ in range(args.rounds))
+    attitude_env.close()
 
     print(f"QuadrotorObstacle-v0 (30 Hz control, 240 Hz physics, 40 beams, one core), "
           f"best of {args.rounds} rounds of {args.steps} steps")
@@ -110,6 +117,8 @@ def main() -> None:
     print(f"  floor : {floor_best:8.0f} steps/s  (bare PyBullet loop, same substeps and rays)")
     print(f"  ratio : {floor_best / env_best:8.2f}x  floor/env (target <= 1.5)")
     print(f"  reset : {reset_ms:8.3f} ms     (target < 2)")
+    print(f"  attitude mode env: {attitude_best:8.0f} steps/s  "
+          f"({env_best / attitude_best:.2f}x the rotor-mode env's time per step)")
 
 
 if __name__ == "__main__":

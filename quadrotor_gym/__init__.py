@@ -6,13 +6,13 @@ Importing this package registers ``QuadrotorObstacle-v0``; ``gym.make(
 
 from gymnasium.envs.registration import register, registry
 
-from quadrotor_gym.attitude_control import AttitudeController
 from quadrotor_gym.dynamics import QuadrotorDynamics
 from quadrotor_gym.obstacle_env import QuadrotorObstacleEnv
+from quadrotor_gym.onboard_control import AttitudeController, VelocityController
 from quadrotor_gym.params import IRIS, QuadrotorParams
 
 __all__ = ["IRIS", "AttitudeController", "QuadrotorDynamics", "QuadrotorObstacleEnv",
-           "QuadrotorParams"]
+           "QuadrotorParams", "VelocityController"]
 
 MAX_EPISODE_STEPS = 300
 

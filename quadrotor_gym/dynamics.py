@@ -12,10 +12,10 @@ State (12,), the convention shared by the environment (``info["state"]``), the m
     ====  ==========================================  =======
 
 Action (4,) in [-1, 1], out-of-range values clipped as in the environment. By default one entry
-per rotor, rotor thrust ``T_i = (a_i + 1) / 2 * T_max``. With an
-`quadrotor_gym.attitude_control.AttitudeController` the action is a thrust and attitude set point
-instead, and the rotor thrusts ``T(x, a)`` of its onboard loop are recomputed from the state at
-every physics step (and differentiated through in `linearize`).
+per rotor, rotor thrust ``T_i = (a_i + 1) / 2 * T_max``. With an onboard controller
+(`quadrotor_gym.onboard_control`: attitude or velocity set points) the rotor thrusts
+``T(x, a)`` of its loop are recomputed from the state at every physics step, and differentiated
+through in `linearize`.
 
 One control step integrates ``substeps`` physics steps of length ``h`` with the actions held
 (zero-order hold), using the same semi-implicit Euler scheme as Bullet: velocities are updated
@@ -41,7 +41,7 @@ import math
 
 import numpy as np
 
-from quadrotor_gym.attitude_control import AttitudeController
+from quadrotor_gym.onboard_control import AttitudeController, VelocityController
 from quadrotor_gym.params import IRIS, QuadrotorParams
 
 STATE_DIM = 12
@@ -118,8 +118,8 @@ class QuadrotorDynamics:
         params: vehicle parameters.
         physics_dt: physics step in seconds (the simulator's fixed time step).
         substeps: physics steps per control step; ``dt = physics_dt * substeps``.
-        controller: the onboard attitude loop of the ``"attitude"`` action mode, or ``None``
-            (default) for rotor-thrust actions.
+        controller: the onboard loop of the ``"attitude"`` or ``"velocity"`` action mode, or
+            ``None`` (default) for rotor-thrust actions.
     """
 
     state_dim = STATE_DIM
@@ -127,7 +127,7 @@ class QuadrotorDynamics:
 
     def __init__(
         self, params: QuadrotorParams = IRIS, physics_dt: float = 1.0 / 240.0, substeps: int = 8,
-        controller: AttitudeController | None = None,
+        controller: AttitudeController | VelocityController | None = None,
     ) -> None:
         if physics_dt <= 0 or substeps < 1:
             raise ValueError(f"need physics_dt > 0 and substeps >= 1, got {physics_dt}, {substeps}")
@@ -136,7 +136,7 @@ class QuadrotorDynamics:
         self.substeps = int(substeps)
         self.dt = self.physics_dt * self.substeps
         if controller is not None and controller.params != params:
-            raise ValueError("the attitude controller was built for other vehicle parameters")
+            raise ValueError("the onboard controller was built for other vehicle parameters")
         self.controller = controller
         self._inertia = np.asarray(params.inertia, dtype=float)
         self._mixer_alpha = params.mixer / self._inertia[:, None]  # rotor thrusts -> ang. accel.
@@ -148,7 +148,7 @@ class QuadrotorDynamics:
 
     @property
     def hover_action(self) -> np.ndarray:
-        """(4,) action whose thrusts balance gravity (level, yaw 0, in the attitude mode)."""
+        """(4,) action whose thrusts balance gravity (level, yaw 0, with an onboard loop)."""
         if self.controller is not None:
             return self.controller.hover_action
         level = 2.0 * self.params.hover_thrust / self.params.max_thrust - 1.0
@@ -156,11 +156,11 @@ class QuadrotorDynamics:
 
     def thrusts(self, u: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
         """Rotor thrusts in newtons, (..., 4), of actions (..., 4) (clipped to [-1, 1]) at states
-        (..., 12); the state matters only in the attitude mode, where it is required."""
+        (..., 12); the state matters only with an onboard loop, where it is required."""
         if self.controller is not None:
             if x is None:
-                raise ValueError("attitude-mode thrusts depend on the state: pass x")
-            return self.controller.rotor_thrusts(x[..., 3:6], x[..., 9:12], u)
+                raise ValueError("an onboard loop's thrusts depend on the state: pass x")
+            return self.controller.rotor_thrusts(x, u)
         return (np.clip(u, -1.0, 1.0) + 1.0) * self._half_max_thrust
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -183,9 +183,9 @@ class QuadrotorDynamics:
 
         Forward-mode differentiation by hand: the tangents of position, angles, velocity and
         body rates with respect to ``(x, u)`` are carried through the same substeps as the
-        state, block by block; in the attitude mode the onboard loop's thrusts are
-        differentiated too. Clipped action components (|u_i| > 1) have zero columns in ``B``,
-        saturated rotors contribute nothing.
+        state, block by block; an onboard loop's thrusts are differentiated too. Clipped
+        action components (|u_i| > 1) have zero columns in ``B``, saturated rotors contribute
+        nothing.
         """
         x, u = self._check(x, u)
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
@@ -206,8 +206,8 @@ class QuadrotorDynamics:
         for _ in range(self.substeps):
             if self.controller is not None:  # the onboard loop's thrusts depend on the state
                 thrust = self.thrusts(u, x)
-                d_euler, d_rates, d_u = self.controller.jacobians(x[..., 3:6], x[..., 9:12], u)
-                dthrust = d_euler @ de + d_rates @ dw
+                d_x, d_u = self.controller.jacobians(x, u)
+                dthrust = d_x @ np.concatenate([dp, de, dv, dw], axis=-2)
                 dthrust[..., STATE_DIM:] += d_u
             accel, rotor_alpha = self._rotor_effects(thrust)
             daccel = dthrust.sum(axis=-2) / m  # (..., 16)
@@ -306,8 +306,8 @@ class QuadrotorDynamics:
         px, py, pz, roll, pitch, yaw, vx, vy, vz, p, q, r = x
         for _ in range(self.substeps):
             if controller is not None:
-                accel, ax, ay, az = effects(
-                    controller.rotor_thrusts_single([roll, pitch, yaw], [p, q, r], u))
+                accel, ax, ay, az = effects(controller.rotor_thrusts_single(
+                    [px, py, pz, roll, pitch, yaw, vx, vy, vz, p, q, r], u))
             sr, cr = math.sin(roll), math.cos(roll)
             sp, cp = math.sin(pitch), math.cos(pitch)
             sy, cy = math.sin(yaw), math.cos(yaw)

@@ -14,14 +14,15 @@ import pybullet as pb
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
-from quadrotor_gym.attitude_control import AttitudeController
 from quadrotor_gym.dynamics import STATE_DIM, QuadrotorDynamics
+from quadrotor_gym.onboard_control import AttitudeController, VelocityController
 from quadrotor_gym.params import IRIS, QuadrotorParams
 
 PHYSICS_HZ = 240
 # Collision filter groups (explicit: PyBullet puts static bodies in group 2 by default). The
 # vehicle collides with the world; laser rays test the world group only, never the vehicle.
 _WORLD_GROUP, _VEHICLE_GROUP = 0b0100, 0b1000
+ACTION_MODES = ("rotor", "attitude", "velocity")
 OBSTACLE_HEIGHT = 8.0  # m: well above max_altitude, so the cylinder cannot be overflown
 
 
@@ -158,8 +159,9 @@ class QuadrotorObstacleEnv(gym.Env):
             raise ValueError(f"unknown render_mode {render_mode!r}")
         if obs_mode not in ("full", "laser"):
             raise ValueError(f"unknown obs_mode {obs_mode!r}: expected 'full' or 'laser'")
-        if action_mode not in ("rotor", "attitude"):
-            raise ValueError(f"unknown action_mode {action_mode!r}: expected 'rotor' or 'attitude'")
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"unknown action_mode {action_mode!r}: expected one of "
+                             f"{ACTION_MODES}")
         if camera not in ("chase", "top"):
             raise ValueError(f"unknown camera {camera!r}: expected 'chase' or 'top'")
         if len(render_size) != 2 or min(render_size) < 1:
@@ -188,7 +190,8 @@ class QuadrotorObstacleEnv(gym.Env):
         self.action_mode = action_mode
         self.params = params
         self.control_hz = control_hz
-        self.controller = AttitudeController(params) if action_mode == "attitude" else None
+        self.controller = ({"attitude": AttitudeController, "velocity": VelocityController}
+                           [action_mode](params) if action_mode != "rotor" else None)
         self.dynamics = QuadrotorDynamics(params, 1.0 / PHYSICS_HZ, PHYSICS_HZ // control_hz,
                                           self.controller)
         self.laser_range = float(laser_range)
@@ -356,9 +359,8 @@ class QuadrotorObstacleEnv(gym.Env):
             thrusts = [(v + 1.0) * self._half_max_thrust for v in values]
         for substep in range(self.dynamics.substeps):
             if self.controller is not None:  # the onboard loop, on the current physics state
-                euler, rates = self._attitude() if substep else (self._state_list[3:6],
-                                                                   self._state_list[9:12])
-                thrusts = self.controller.rotor_thrusts_single(euler, rates, values)
+                state = self._physics_state()[0] if substep else self._state_list
+                thrusts = self.controller.rotor_thrusts_single(state, values)
             self._apply_rotor_forces(thrusts)
             pb.stepSimulation(physicsClientId=self._client)
         self._read_state()
@@ -420,13 +422,17 @@ class QuadrotorObstacleEnv(gym.Env):
         yaw_torque = sum(m * t for m, t in zip(self._yaw_mixer, thrusts, strict=True))
         pb.applyExternalTorque(drone, -1, [0.0, 0.0, yaw_torque], link_frame, physicsClientId=cid)
 
-    def _attitude(self) -> tuple[list[float], list[float]]:
-        """Euler angles (rad) and body rates (rad/s) of the current physics state."""
+    def _physics_state(self) -> tuple[list[float], Sequence[float], list[float], list[float]]:
+        """The 12-dim state of the current physics step as Python floats (the
+        `quadrotor_gym.dynamics` convention), with the quaternion, the row-major rotation
+        matrix and the body-frame velocity."""
         cid = self._client
-        _, quaternion = pb.getBasePositionAndOrientation(self._drone, physicsClientId=cid)
-        _, (wx, wy, wz) = pb.getBaseVelocity(self._drone, physicsClientId=cid)
-        rates = _to_body(pb.getMatrixFromQuaternion(quaternion), (wx, wy, wz))
-        return list(pb.getEulerFromQuaternion(quaternion)), rates
+        position, quaternion = pb.getBasePositionAndOrientation(self._drone, physicsClientId=cid)
+        velocity, angular = pb.getBaseVelocity(self._drone, physicsClientId=cid)
+        r = pb.getMatrixFromQuaternion(quaternion)
+        state = [*position, *pb.getEulerFromQuaternion(quaternion), *velocity,
+                 *_to_body(r, angular)]
+        return state, quaternion, r, _to_body(r, velocity)
 
     def _read_state(self) -> None:
         """Read the vehicle's state from PyBullet into ``_state`` (12,).
@@ -434,16 +440,8 @@ class QuadrotorObstacleEnv(gym.Env):
         Scalar work is done on Python floats: for 3-vectors that is several times faster than
         numpy, and this runs at every control step.
         """
-        cid = self._client
-        position, quaternion = pb.getBasePositionAndOrientation(self._drone, physicsClientId=cid)
-        velocity, angular = pb.getBaseVelocity(self._drone, physicsClientId=cid)
-        r = pb.getMatrixFromQuaternion(quaternion)  # row-major body-to-world rotation
-        self._quaternion = quaternion
+        self._state_list, self._quaternion, r, self._body_velocity = self._physics_state()
         self._cos_tilt = r[8]
-        self._body_velocity = _to_body(r, velocity)
-        body_rates = _to_body(r, angular)
-        self._state_list = [*position, *pb.getEulerFromQuaternion(quaternion), *velocity,
-                            *body_rates]
         self._state = np.array(self._state_list)
 
     def state(self) -> np.ndarray:

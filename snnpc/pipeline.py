@@ -39,7 +39,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 import gps
-import quadrotor_gym  # noqa: F401  (registers the env)
+from quadrotor_gym.obstacle_env import ACTION_MODES  # importing it registers the env
 from snn_policy import (
     MDN,
     EMTrainer,
@@ -75,8 +75,9 @@ class Settings:
             the rollouts explore at 5e-2 (state coverage) while the SNN's E-step sees sharp
             modes. Scale-free for the MLP's weighted least squares.
         obs_mode: the env's observation, ``"full"`` (laser + proprioception) or ``"laser"``.
-        action_mode: the env's actions, ``"rotor"`` (rotor thrusts) or ``"attitude"`` (thrust
-            and attitude set points for the onboard attitude loop).
+        action_mode: the env's actions: ``"rotor"`` (rotor thrusts), ``"attitude"`` (thrust
+            and attitude set points) or ``"velocity"`` (velocity and yaw set points), the last
+            two for an onboard loop (`quadrotor_gym.onboard_control`).
         hidden_sizes: hidden layers of every network (the paper: 20, 15).
         snn_stochastic_sizes: Bernoulli units per hidden layer of the SNN (two units).
         mdn_components: mixture components of the MDN.
@@ -135,9 +136,9 @@ class Settings:
     def __post_init__(self) -> None:
         if self.obs_mode not in ("full", "laser"):
             raise ValueError(f"unknown obs_mode {self.obs_mode!r}: expected 'full' or 'laser'")
-        if self.action_mode not in ("rotor", "attitude"):
-            raise ValueError(f"unknown action_mode {self.action_mode!r}: expected 'rotor' or "
-                             "'attitude'")
+        if self.action_mode not in ACTION_MODES:
+            raise ValueError(f"unknown action_mode {self.action_mode!r}: expected one of "
+                             f"{ACTION_MODES}")
         if self.epochs not in self.checkpoints or any(
             not 1 <= c <= self.epochs for c in self.checkpoints
         ):

@@ -21,9 +21,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="overwrite an existing run folder")
     parser.add_argument("--obs-mode", choices=["full", "laser"], default="full",
                         help="env observation the policies see")
-    parser.add_argument("--action-mode", choices=["rotor", "attitude"], default="rotor",
-                        help="env actions: rotor thrusts, or attitude set points for the "
-                             "onboard attitude loop")
+    parser.add_argument("--action-mode", choices=["rotor", "attitude", "velocity"],
+                        default="rotor",
+                        help="env actions: rotor thrusts, or attitude or velocity set points "
+                             "for an onboard loop")
     parser.add_argument("--conditions", type=int, help="demonstration conditions (15)")
     parser.add_argument("--rollouts", type=int, help="rollouts per condition (5)")
     parser.add_argument("--test-rollouts", type=int, help="test rollouts per method (150)")

@@ -4,7 +4,13 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from quadrotor_gym import IRIS, AttitudeController, QuadrotorDynamics, QuadrotorObstacleEnv
+from quadrotor_gym import (
+    IRIS,
+    AttitudeController,
+    QuadrotorDynamics,
+    QuadrotorObstacleEnv,
+    VelocityController,
+)
 from quadrotor_gym.dynamics import euler_from_quaternion, quaternion_from_euler, rotation_matrix
 
 
@@ -38,7 +44,7 @@ def test_rotations_match_pybullet():
 
 
 # Both action modes: rotor thrusts, and set points for the onboard attitude loop.
-MODES = {"rotor": None, "attitude": AttitudeController()}
+MODES = {"rotor": None, "attitude": AttitudeController(), "velocity": VelocityController()}
 
 
 @pytest.fixture(params=list(MODES))
@@ -91,12 +97,14 @@ def test_bad_shapes_raise():
         model.linearize(np.zeros(12), np.zeros(3))
 
 
-@pytest.mark.parametrize("action_mode, rate_tolerance", [("rotor", 1e-9), ("attitude", 1e-3)])
+@pytest.mark.parametrize("action_mode, rate_tolerance",
+                         [("rotor", 1e-9), ("attitude", 1e-3), ("velocity", 1e-3)])
 def test_one_control_step_matches_pybullet(action_mode, rate_tolerance):
     """Documented tolerance away from contacts, for aggressive states (tilt up to 0.5 rad,
     speeds up to 2 m/s, rates up to 2 rad/s) and random actions: position 1e-5 m, angles
     2e-3 rad, velocity 5e-4 m/s, body rates 1e-9 rad/s (1e-3 rad/s in the attitude mode, whose
-    torques feed back the angles, where Bullet's exponential map differs slightly)."""
+    and velocity modes, whose torques feed back the angles, where Bullet's exponential map differs
+    slightly)."""
     env = QuadrotorObstacleEnv(action_mode=action_mode)
     rng = np.random.default_rng(3)
     errors = []
@@ -114,7 +122,7 @@ def test_one_control_step_matches_pybullet(action_mode, rate_tolerance):
     assert np.all(worst[9:12] < rate_tolerance), worst
 
 
-@pytest.mark.parametrize("action_mode", ["rotor", "attitude"])
+@pytest.mark.parametrize("action_mode", ["rotor", "attitude", "velocity"])
 def test_model_tracks_pybullet_over_a_second_of_gentle_flight(action_mode):
     env = QuadrotorObstacleEnv(action_mode=action_mode)
     rng = np.random.default_rng(4)

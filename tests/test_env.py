@@ -57,7 +57,8 @@ def test_human_mode_without_display_raises_instead_of_exiting():
 
 
 @pytest.mark.parametrize("obs_mode, action_mode",
-                         [("full", "rotor"), ("laser", "rotor"), ("full", "attitude")])
+                         [("full", "rotor"), ("laser", "rotor"), ("full", "attitude"),
+                          ("laser", "velocity")])
 def test_sb3_checker_passes_without_warnings(obs_mode, action_mode):
     env = QuadrotorObstacleEnv(obs_mode=obs_mode, action_mode=action_mode)
     with warnings.catch_warnings():

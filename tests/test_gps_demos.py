@@ -196,11 +196,12 @@ def test_explicit_and_natural_side_plans():
     assert data.sides == ("right", cheaper) and data.success.all()
 
 
-def test_attitude_mode_demonstrations_pass_on_both_sides_and_replay():
+@pytest.mark.parametrize("action_mode", ["attitude", "velocity"])
+def test_onboard_loop_demonstrations_pass_on_both_sides_and_replay(action_mode):
     data = gps.collect_demonstrations(n_conditions=1, n_rollouts=2, seed=7, progress=False,
-                                      action_mode="attitude")
+                                      action_mode=action_mode)
     assert data.success.all() and sorted(data.sides) == ["left", "right"]
-    environment = gym.make(ENV_ID, action_mode="attitude")
+    environment = gym.make(ENV_ID, action_mode=action_mode)
     try:
         environment.reset(options={"initial_state": data.states[0][0]})
         for t, action in enumerate(data.actions[0]):
