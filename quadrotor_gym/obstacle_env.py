@@ -50,13 +50,21 @@ class QuadrotorObstacleEnv(gym.Env):
     switched off; there is no aerodynamic drag. `dynamics` is the matching analytic model.
 
     ## Action Space
-    ``Box(-1, 1, (4,), float32)``. With ``action_mode="rotor"`` (default), one entry per rotor
-    (rotor order in `quadrotor_gym.params`): rotor thrust ``T_i = (a_i + 1) / 2 * T_max`` with
-    ``T_max`` = 7.07 N for the Iris; hover is ``a_i`` = 0.041. With ``action_mode="attitude"``,
-    a set point for an onboard attitude loop that runs at every physics step
-    (`quadrotor_gym.attitude_control`): collective thrust ``(a_0 + 1) / 2 * 4 T_max`` and roll,
-    pitch, yaw ``a_{1:3} * 0.5`` rad; hover is ``(0.041, 0, 0, 0)``. Out-of-range entries are
-    clipped; NaN/inf or a wrong shape raises ``ValueError``.
+    ``Box(-1, 1, (4,), float32)``, in one of three action modes (out-of-range entries are
+    clipped; NaN/inf or a wrong shape raises ``ValueError``):
+
+    | ``action_mode``    | action                                     | hover            |
+    |--------------------|--------------------------------------------|------------------|
+    | ``"rotor"``        | rotor thrust ``T_i = (a_i + 1) / 2 T_max``  | ``a_i`` = 0.041  |
+    | ``"attitude"``     | collective thrust ``(a_0 + 1) / 2 4 T_max``; | (0.041, 0, 0, 0) |
+    |                    | roll, pitch, yaw ``a_{1:3} 0.5`` rad        |                  |
+    | ``"velocity"``     | world velocity ``(3 a_0, 3 a_1, 1.5 a_2)``  | (0, 0, 0, 0)     |
+    |                    | m/s; yaw ``0.5 a_3`` rad                    |                  |
+
+    ``T_max`` = 7.07 N for the Iris; rotor order in `quadrotor_gym.params`. The set points of
+    the last two modes are tracked by an onboard loop that runs at every physics step on
+    PyBullet's state (`quadrotor_gym.onboard_control`), as a flight controller does under
+    offboard set points; `dynamics` includes the loop.
 
     ## Observation Space
     ``Box(float32)``. With ``obs_mode="full"`` (default), 50 entries:
@@ -101,8 +109,8 @@ class QuadrotorObstacleEnv(gym.Env):
     Args:
         render_mode: None, ``"rgb_array"`` (offscreen TinyRenderer) or ``"human"`` (GUI).
         obs_mode: ``"full"`` or ``"laser"``.
-        action_mode: ``"rotor"`` (rotor thrusts) or ``"attitude"`` (thrust and attitude set
-            points for the onboard loop).
+        action_mode: ``"rotor"`` (rotor thrusts), ``"attitude"`` (thrust and attitude set
+            points) or ``"velocity"`` (velocity and yaw set points) for the onboard loop.
         control_hz: control rate in Hz; must divide 240.
         n_beams: number of laser beams.
         laser_fov: laser field of view in rad, centred on the heading.

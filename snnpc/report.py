@@ -79,6 +79,8 @@ def table1_markdown(methods: dict[str, dict], settings: dict[str, Any]) -> str:
     lines = [
         "# Table 1: stochastic vs deterministic network policies",
         "",
+        f"Observation `{settings.get('obs_mode', 'full')}`, action mode "
+        f"`{settings.get('action_mode', 'rotor')}`; "
         f"{settings['test_rollouts']} test rollouts per method and seed, {settings['n_seeds']} "
         f"seed(s); rates in % of all test rollouts; {spread}. Side entropy over successful "
         "rollouts (1 = both sides equally); oscillation = sign changes of the lateral velocity "

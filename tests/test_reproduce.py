@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+import gps
 from snnpc.cli import main
 
 METHODS = ["MLP", "SNN(1)", "SNN(3)", "MDN", "RSNN"]
@@ -89,3 +90,16 @@ def test_evaluation_does_not_depend_on_the_worker_count(run):
         ]
         assert results[0] == results[1], name
         assert [r["condition"] for r in results[0]] == list(range(settings.test_rollouts))
+
+
+def test_paper_observation_with_velocity_set_points_runs_end_to_end(tmp_path):
+    out = tmp_path / "laser"
+    assert main(["reproduce", "--quick", "--obs-mode", "laser", "--action-mode", "velocity",
+                 "--out", str(out), "--no-progress"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["settings"]["obs_mode"] == "laser"
+    assert results["settings"]["action_mode"] == "velocity"
+    assert results["demonstrations"]["crash_rate"] == 0.0
+    metadata = gps.DemoDataset.load(out / "demos.npz").metadata
+    assert metadata["env_kwargs"] == {"obs_mode": "laser", "action_mode": "velocity"}
+    assert "Observation `laser`, action mode `velocity`" in (out / "table1.md").read_text()
