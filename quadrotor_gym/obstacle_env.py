@@ -363,14 +363,19 @@ class QuadrotorObstacleEnv(gym.Env):
             raise ValueError(f"action must be finite, got {values}")
         values = [min(1.0, max(-1.0, v)) for v in values]
         x_before = self._state_list[0]
-        if self.controller is None:
-            thrusts = [(v + 1.0) * self._half_max_thrust for v in values]
+        cid, drone, link_frame = self._client, self._drone, pb.LINK_FRAME
+        if self.controller is None:  # thrusts held over the control step
+            forces, torque = self._rotor_wrench([(v + 1.0) * self._half_max_thrust
+                                                 for v in values])
         for substep in range(self.dynamics.substeps):
             if self.controller is not None:  # the onboard loop, on the current physics state
                 state = self._physics_state()[0] if substep else self._state_list
-                thrusts = self.controller.rotor_thrusts_single(state, values)
-            self._apply_rotor_forces(thrusts)
-            pb.stepSimulation(physicsClientId=self._client)
+                forces, torque = self._rotor_wrench(
+                    self.controller.rotor_thrusts_single(state, values))
+            for force, position in zip(forces, self._rotor_positions, strict=True):
+                pb.applyExternalForce(drone, -1, force, position, link_frame, physicsClientId=cid)
+            pb.applyExternalTorque(drone, -1, torque, link_frame, physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
         self._read_state()
 
         x, y = self._state_list[0:2]
@@ -420,15 +425,12 @@ class QuadrotorObstacleEnv(gym.Env):
 
     # -- internals -----------------------------------------------------------------------
 
-    def _apply_rotor_forces(self, thrusts: list[float]) -> None:
-        """Apply rotor thrusts (4 floats, N) at the rotors and their drag torque at the body, for
-        the next physics step (Bullet clears external forces after every step)."""
-        cid, drone, link_frame = self._client, self._drone, pb.LINK_FRAME
-        for thrust, position in zip(thrusts, self._rotor_positions, strict=True):
-            pb.applyExternalForce(drone, -1, [0.0, 0.0, thrust], position, link_frame,
-                                  physicsClientId=cid)
-        yaw_torque = sum(m * t for m, t in zip(self._yaw_mixer, thrusts, strict=True))
-        pb.applyExternalTorque(drone, -1, [0.0, 0.0, yaw_torque], link_frame, physicsClientId=cid)
+    def _rotor_wrench(self, thrusts: list[float]) -> tuple[list[list[float]], list[float]]:
+        """Body-frame forces at the rotors (4 x 3, N) and the rotors' drag torque on the body
+        (3, N m) of rotor thrusts (4 floats, N), applied before each physics step (Bullet
+        clears external forces after every step)."""
+        yaw = sum(m * t for m, t in zip(self._yaw_mixer, thrusts, strict=True))
+        return [[0.0, 0.0, t] for t in thrusts], [0.0, 0.0, yaw]
 
     def _physics_state(self) -> tuple[list[float], Sequence[float], list[float], list[float]]:
         """The 12-dim state of the current physics step as Python floats (the
