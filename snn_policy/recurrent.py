@@ -122,15 +122,20 @@ class RecurrentSNN(nn.Module):
                              persistent=False)
 
     @classmethod
-    def from_snn(cls, snn: SNN, recurrent: bool = True) -> RecurrentSNN:
+    def from_snn(cls, snn: SNN, recurrent: bool = True, persistence: float = 0.0) -> RecurrentSNN:
         """A recurrent SNN that starts as a copy of a (trained) feed-forward ``snn``.
 
-        Same sizes, weights, output std and input normalization; the recurrent weights H
-        start at zero, so the new network's distribution over sequences is exactly that of
-        the SNN applied step by step, until training moves H.
+        Same sizes, weights, output std and input normalization. With ``persistence`` 0 the
+        recurrent weights H start at zero, so the new network's distribution over sequences
+        is exactly that of the SNN applied step by step, until training moves H.
 
         :param snn: the feed-forward network.
         :param recurrent: whether the copy has recurrent weights at all.
+        :param persistence: log-odds with which every Bernoulli unit starts out keeping its
+            previous value: its self-connection in H is ``2 persistence`` and its bias moves
+            by ``-persistence``, so its pre-activation moves by ``+persistence`` after a 1 and
+            ``-persistence`` after a 0 (and by nothing at t = 0, where the state is 0.5). A
+            prior for consistent decisions through time, which SMC-EM then adjusts.
         """
         net = cls(
             snn.input_dim,
@@ -145,8 +150,14 @@ class RecurrentSNN(nn.Module):
         missing, unexpected = net.load_state_dict(snn.state_dict(), strict=False)
         if unexpected or any(not key.startswith("recurrent_layers.") for key in missing):
             raise ValueError(f"state dicts do not match: {missing=}, {unexpected=}")
-        for layer in net.recurrent_layers:
-            nn.init.zeros_(layer.weight)
+        if persistence and not recurrent:
+            raise ValueError("persistence needs recurrent weights (recurrent=True)")
+        with torch.no_grad():
+            for layer, recurrent_layer in zip(net.layers, net.recurrent_layers, strict=False):
+                nn.init.zeros_(recurrent_layer.weight)
+                units = torch.arange(layer.n_stochastic)
+                recurrent_layer.weight[units, units] = 2.0 * persistence
+                layer.linear.bias[units] -= persistence
         return net
 
     @property
@@ -165,9 +176,12 @@ class RecurrentSNN(nn.Module):
         return sum(self.hidden_sizes)
 
     def initial_state(self, batch_size: int) -> torch.Tensor:
-        """The state before t = 0: zeros ``(batch_size, state_dim)``."""
+        """The state before t = 0, ``(batch_size, state_dim)``: 0 for deterministic units and
+        0.5 for Bernoulli units (their mean under a fair coin: no decision taken yet)."""
         ref = self.log_std
-        return torch.zeros((batch_size, self.state_dim), dtype=ref.dtype, device=ref.device)
+        state = torch.zeros((batch_size, self.state_dim), dtype=ref.dtype, device=ref.device)
+        state[:, self._stochastic_index] = 0.5
+        return state
 
     def path_configurations(self, steps: int) -> torch.Tensor:
         """Every stochastic path of ``steps`` steps, ``(2^(k steps), k steps)``, row c = bits

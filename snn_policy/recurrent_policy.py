@@ -2,8 +2,8 @@
 
 It subclasses SB3's ``BasePolicy`` (an actor without a critic) and carries its recurrent
 state through ``predict(obs, state, episode_start, deterministic)`` the way sb3-contrib's
-recurrent policies do: ``state`` is None at the first call (zeros), rows where
-``episode_start`` is True are reset to zeros before the step, and the new state comes back as
+recurrent policies do: ``state`` is None at the first call (the network's initial state), rows
+where ``episode_start`` is True are reset to it before the step, and the new state comes back as
 a numpy array ``(n_envs, state_dim)``. SB3's own evaluation loop
 (``stable_baselines3.common.evaluation.evaluate_policy``) therefore runs it unchanged.
 
@@ -130,8 +130,9 @@ class RecurrentSNNPolicy(BasePolicy):
             self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
 
     def initial_state(self, n_envs: int) -> np.ndarray:
-        """The state at an episode start: zeros ``(n_envs, state_dim)``, float32."""
-        return np.zeros((n_envs, self.state_dim), dtype=np.float32)
+        """The state at an episode start, ``(n_envs, state_dim)`` float32: the network's
+        initial state (deterministic units 0, Bernoulli units 0.5)."""
+        return self.rsnn.initial_state(n_envs).detach().cpu().numpy().astype(np.float32)
 
     def sequence_features(self, observations: torch.Tensor) -> torch.Tensor:
         """Features of observation sequences ``(B, T, *obs_shape)``: ``(B, T, features_dim)``."""
@@ -169,8 +170,9 @@ class RecurrentSNNPolicy(BasePolicy):
         plus Gaussian output noise when ``noise``.
 
         :param observations: ``(n_envs, *obs_shape)``.
-        :param state: ``(n_envs, state_dim)`` from the previous call, or None (all zeros).
-        :param episode_start: ``(n_envs,)`` booleans; True rows restart from the zero state.
+        :param state: ``(n_envs, state_dim)`` from the previous call, or None (the initial
+            state).
+        :param episode_start: ``(n_envs,)`` booleans; True rows restart from the initial state.
         :param generator: a torch.Generator for all envs, one per env (a rollout's draws then
             do not depend on the others), or None for torch's global generator.
         :param noise: add the Gaussian output noise.
@@ -212,7 +214,7 @@ class RecurrentSNNPolicy(BasePolicy):
 
         :param observation: ``(n_envs, *obs_shape)``, or one observation ``obs_shape``.
         :param state: the state returned by the previous call, or None at the start.
-        :param episode_start: ``(n_envs,)``; True rows restart from the zero state.
+        :param episode_start: ``(n_envs,)``; True rows restart from the initial state.
         :param deterministic: see above.
         :return: actions ``(n_envs, action_dim)`` (or ``(action_dim,)`` for one observation)
             and the new state ``(n_envs, state_dim)``.
@@ -232,7 +234,7 @@ class RecurrentSNNPolicy(BasePolicy):
         return actions, new_state
 
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        """Actions at the first step of an episode (zero state); :meth:`predict` carries the
+        """Actions at the first step of an episode (initial state); :meth:`predict` carries the
         state between steps.
 
         :param observation: ``(n_envs, *obs_shape)`` tensor.
@@ -279,8 +281,9 @@ class RecurrentSNNPolicy(BasePolicy):
         episode_start: np.ndarray | None,
         n_envs: int,
     ) -> torch.Tensor:
-        """The previous state as a tensor, zeroed where an episode starts."""
-        h = np.zeros((n_envs, self.state_dim)) if state is None else np.asarray(state)
+        """The previous state as a tensor, the initial state where an episode starts."""
+        initial = self.initial_state(n_envs)
+        h = initial if state is None else np.asarray(state)
         if h.shape != (n_envs, self.state_dim):
             raise ValueError(
                 f"state must have shape ({n_envs}, {self.state_dim}) (n_envs, state_dim), got "
@@ -292,7 +295,7 @@ class RecurrentSNNPolicy(BasePolicy):
                 raise ValueError(
                     f"episode_start must have {n_envs} entries, got shape {starts.shape}"
                 )
-            h = np.where(starts[:, None], 0.0, h)
+            h = np.where(starts[:, None], initial, h)
         return torch.as_tensor(h, dtype=self.rsnn.log_std.dtype, device=self.device)
 
 

@@ -198,7 +198,7 @@ def particle_filter(
                 (steps, batch), generator=generator, dtype=dtype, device=device
             )
 
-    state = inputs.new_zeros((1, batch, net.state_dim)) if carry is None else carry.state
+    state = net.initial_state(batch)[None] if carry is None else carry.state
     log_weights = (
         inputs.new_full((n, batch), -math.log(n)) if carry is None else carry.log_weights
     )

@@ -88,9 +88,13 @@ class Settings:
         rsnn: also train the recurrent SNN (same layers and Bernoulli units, recurrent
             connections) by SMC-EM (`snn_policy.SMCEMTrainer`, M = ``n_samples``, SIR when
             the effective sample size falls below M / 2) on the demonstration trajectories.
-        rsnn_warm_start: start the RSNN from the trained SNN (recurrent weights at zero, so it
-            starts as exactly that SNN) instead of from scratch. From scratch, 15 SMC-EM epochs
-            fit the demonstrations worse (6.5 vs 7.4 nats per step) and crash 23-50%.
+        rsnn_warm_start: start the RSNN from the trained SNN instead of from scratch. From
+            scratch, 15 SMC-EM epochs fit the demonstrations worse (6.5 vs 7.4 nats per step)
+            and crash 23-50%.
+        rsnn_persistence: with the warm start, the log-odds with which each Bernoulli unit
+            starts out keeping its previous value (`snn_policy.RecurrentSNN.from_snn`; 0:
+            recurrent weights at zero, exactly the SNN). Measured with the laser-only
+            observation and velocity set points, 3 seeds: 0 crashes 28%, 3 crashes 13%.
         rsnn_epochs, rsnn_lr: SMC-EM epochs and Adam step.
         rsnn_batch_size: trajectories per SMC-EM minibatch.
         rsnn_unroll: SMC-EM window length in steps (state carried between windows; None:
@@ -119,6 +123,7 @@ class Settings:
     batch_size: int = 100
     rsnn: bool = True
     rsnn_warm_start: bool = True
+    rsnn_persistence: float = 3.0
     rsnn_epochs: int = 5
     rsnn_lr: float = 3e-3
     rsnn_batch_size: int = 8
@@ -153,6 +158,9 @@ class Settings:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if not (np.isfinite(self.rsnn_persistence) and self.rsnn_persistence >= 0):
+            raise ValueError(f"rsnn_persistence must be a finite number >= 0, got "
+                             f"{self.rsnn_persistence}")
         for name in ("lr", "rsnn_lr", "demo_temperature", "precision_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -278,10 +286,13 @@ def load_model(name: str, path: Path) -> nn.Module:
     return model
 
 
-def warm_start(recurrent: RecurrentSNNPolicy, feed_forward: SNNPolicy) -> None:
+def warm_start(recurrent: RecurrentSNNPolicy, feed_forward: SNNPolicy,
+               persistence: float = 0.0) -> None:
     """Make ``recurrent`` a copy of the trained ``feed_forward`` policy: the same features
-    normalization and SNN weights, recurrent weights zero."""
-    recurrent.rsnn.load_state_dict(RecurrentSNN.from_snn(feed_forward.snn).state_dict())
+    normalization and SNN weights, recurrent weights zero but for the Bernoulli units'
+    ``persistence`` (see `snn_policy.RecurrentSNN.from_snn`)."""
+    recurrent.rsnn.load_state_dict(
+        RecurrentSNN.from_snn(feed_forward.snn, persistence=persistence).state_dict())
     recurrent.features_extractor.load_state_dict(
         feed_forward.pi_features_extractor.state_dict())
 
@@ -322,7 +333,7 @@ def train(settings: Settings, run: Path, dataset, seed_index: int, seeds: Seeds,
         start = time.perf_counter()
         if kind == "RSNN":
             if settings.rsnn_warm_start:
-                warm_start(model, models[f"SNN({settings.epochs})"])
+                warm_start(model, models[f"SNN({settings.epochs})"], settings.rsnn_persistence)
             history = smc_trainer.fit(model, list(dataset.observations),
                                       list(dataset.action_means), sequence_precisions,
                                       epochs=settings.rsnn_epochs, normalize_inputs=True,

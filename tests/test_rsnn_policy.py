@@ -104,7 +104,7 @@ def test_act_with_one_generator_per_env_is_independent_of_the_other_envs():
     g = [torch.Generator().manual_seed(10 + i) for i in range(4)]
     means, _ = policy.act(obs, generator=g, noise=False)
     assert not np.allclose(means, actions) and np.abs(means - actions).max() < 6.0
-    first = policy._predict(torch.as_tensor(obs), deterministic=True)  # from the zero state
+    first = policy._predict(torch.as_tensor(obs), deterministic=True)  # from the initial state
     np.testing.assert_array_equal(first.numpy(), policy.act(obs, deterministic=True)[0])
 
 

@@ -194,6 +194,30 @@ def test_padded_sequences_match_their_unpadded_likelihood():
     assert (sampled - both).abs().max().item() < 0.05
 
 
+def test_persistence_shifts_each_bernoulli_unit_towards_its_previous_value():
+    torch.manual_seed(3)
+    snn = SNN(3, 2, (5, 4), (1, 2), activation="tanh").double()
+    net = RecurrentSNN.from_snn(snn, persistence=1.5)
+    x = torch.randn(6, 3, dtype=torch.float64)
+    with torch.no_grad():
+        hidden = snn.layers[0].linear(x).tanh()  # layer 2's input, deterministic units as SNN
+        logits = [snn.layers[0].linear(x)[:, 0]]
+        ones = torch.ones(6, 1, dtype=torch.float64)
+        for previous, shift in ((0.5, 0.0), (1.0, 1.5), (0.0, -1.5)):
+            state = net.initial_state(6)[None]
+            state[..., net._stochastic_index] = previous
+            # Evaluate p(h = 1) of every Bernoulli unit (layer 1: unit 0; layer 2: units 0, 1).
+            _, _, log_prior = net.transition(net.project_inputs(x), state,
+                                             values=torch.ones(1, 6, 3, dtype=torch.float64))
+            hidden_on = torch.cat([ones, hidden[:, 1:]], dim=1)  # layer-1 unit 0 set to 1
+            layer2 = snn.layers[1].linear(hidden_on)[:, :2]
+            expected = (torch.nn.functional.logsigmoid(logits[0] + shift)
+                        + torch.nn.functional.logsigmoid(layer2 + shift).sum(1))
+            torch.testing.assert_close(log_prior[0], expected, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="persistence"):
+        RecurrentSNN.from_snn(snn, recurrent=False, persistence=1.0)
+
+
 def test_step_carries_the_sampled_stochastic_states():
     torch.manual_seed(0)
     net = RecurrentSNN(1, 1, (4,), (1,))
@@ -205,7 +229,7 @@ def test_step_carries_the_sampled_stochastic_states():
     g = torch.Generator().manual_seed(0)
     x = torch.zeros(200, 1)
     state = net.initial_state(200)
-    state[1::2, 0] = 1.0  # half the rows: unit on
+    state[0::2, 0], state[1::2, 0] = 0.0, 1.0  # half the rows: unit off, half on
     first = net.stochastic_states(state)[:, 0].clone()
     for _ in range(10):
         state = net.step(x, state, generator=g).state
