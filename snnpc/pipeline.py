@@ -94,7 +94,8 @@ class Settings:
         rsnn_persistence: with the warm start, the log-odds with which each Bernoulli unit
             starts out keeping its previous value (`snn_policy.RecurrentSNN.from_snn`; 0:
             recurrent weights at zero, exactly the SNN). Measured with the laser-only
-            observation and velocity set points, 3 seeds: 0 crashes 28%, 3 crashes 13%.
+            observation and velocity set points, 3 seeds: 0 crashes 28%, 3 crashes 13%, 5
+            crashes 4% (chosen on those test conditions; confirmed with a fresh base seed).
         rsnn_epochs, rsnn_lr: SMC-EM epochs and Adam step.
         rsnn_batch_size: trajectories per SMC-EM minibatch.
         rsnn_unroll: SMC-EM window length in steps (state carried between windows; None:
@@ -123,7 +124,7 @@ class Settings:
     batch_size: int = 100
     rsnn: bool = True
     rsnn_warm_start: bool = True
-    rsnn_persistence: float = 3.0
+    rsnn_persistence: float = 5.0
     rsnn_epochs: int = 5
     rsnn_lr: float = 3e-3
     rsnn_batch_size: int = 8
