@@ -78,6 +78,9 @@ class Settings:
         action_mode: the env's actions: ``"rotor"`` (rotor thrusts), ``"attitude"`` (thrust
             and attitude set points) or ``"velocity"`` (velocity and yaw set points), the last
             two for an onboard loop (`quadrotor_gym.onboard_control`).
+        start_offset: half-width in metres of the uniform lateral start offset of the
+            training and test conditions (the env's ``start_offset``; 0.1 starts the vehicle
+            straight in front of the cylinder, whose radius is 0.5 m).
         hidden_sizes: hidden layers of every network (the paper: 20, 15).
         snn_stochastic_sizes: Bernoulli units per hidden layer of the SNN (two units).
         mdn_components: mixture components of the MDN.
@@ -113,6 +116,7 @@ class Settings:
     precision_scale: float = 10.0
     obs_mode: str = "full"
     action_mode: str = "rotor"
+    start_offset: float = 0.3
     hidden_sizes: tuple[int, ...] = (20, 15)
     snn_stochastic_sizes: tuple[int, ...] = (2, 0)
     mdn_components: int = 4
@@ -159,6 +163,9 @@ class Settings:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if not (np.isfinite(self.start_offset) and self.start_offset >= 0):
+            raise ValueError(f"start_offset must be a finite number >= 0, got "
+                             f"{self.start_offset}")
         if not (np.isfinite(self.rsnn_persistence) and self.rsnn_persistence >= 0):
             raise ValueError(f"rsnn_persistence must be a finite number >= 0, got "
                              f"{self.rsnn_persistence}")
@@ -172,7 +179,8 @@ class Settings:
     @property
     def env_kwargs(self) -> dict[str, str]:
         """Keyword arguments of every env of the run (demonstrations and evaluation)."""
-        return {"obs_mode": self.obs_mode, "action_mode": self.action_mode}
+        return {"obs_mode": self.obs_mode, "action_mode": self.action_mode,
+                "start_offset": self.start_offset}
 
     @property
     def method_names(self) -> list[str]:

@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default="rotor",
                         help="env actions: rotor thrusts, or attitude or velocity set points "
                              "for an onboard loop")
+    parser.add_argument("--start-offset", type=float, default=0.3,
+                        help="half-width of the lateral start offset of all conditions, m")
     parser.add_argument("--conditions", type=int, help="demonstration conditions (15)")
     parser.add_argument("--rollouts", type=int, help="rollouts per condition (5)")
     parser.add_argument("--test-rollouts", type=int, help="test rollouts per method (150)")
@@ -37,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from snnpc.pipeline import Settings, reproduce  # torch and PyBullet only when running
 
     overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode,
-                 "action_mode": args.action_mode}
+                 "action_mode": args.action_mode, "start_offset": args.start_offset}
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
                        ("test_rollouts", args.test_rollouts)):
         if value is not None:

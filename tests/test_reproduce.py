@@ -95,11 +95,13 @@ def test_evaluation_does_not_depend_on_the_worker_count(run):
 def test_paper_observation_with_velocity_set_points_runs_end_to_end(tmp_path):
     out = tmp_path / "laser"
     assert main(["reproduce", "--quick", "--obs-mode", "laser", "--action-mode", "velocity",
-                 "--out", str(out), "--no-progress"]) == 0
+                 "--start-offset", "0.1", "--out", str(out), "--no-progress"]) == 0
     results = json.loads((out / "results.json").read_text())
     assert results["settings"]["obs_mode"] == "laser"
     assert results["settings"]["action_mode"] == "velocity"
     assert results["demonstrations"]["crash_rate"] == 0.0
-    metadata = gps.DemoDataset.load(out / "demos.npz").metadata
-    assert metadata["env_kwargs"] == {"obs_mode": "laser", "action_mode": "velocity"}
+    dataset = gps.DemoDataset.load(out / "demos.npz")
+    assert dataset.metadata["env_kwargs"] == {"obs_mode": "laser", "action_mode": "velocity",
+                                              "start_offset": 0.1}
+    assert max(abs(states[0][1]) for states in dataset.states) <= 0.1
     assert "Observation `laser`, action mode `velocity`" in (out / "table1.md").read_text()
