@@ -53,13 +53,13 @@ class QuadrotorObstacleEnv(gym.Env):
     ``Box(-1, 1, (4,), float32)``, in one of three action modes (out-of-range entries are
     clipped; NaN/inf or a wrong shape raises ``ValueError``):
 
-    | ``action_mode``    | action                                     | hover            |
-    |--------------------|--------------------------------------------|------------------|
-    | ``"rotor"``        | rotor thrust ``T_i = (a_i + 1) / 2 T_max``  | ``a_i`` = 0.041  |
-    | ``"attitude"``     | collective thrust ``(a_0 + 1) / 2 4 T_max``; | (0.041, 0, 0, 0) |
-    |                    | roll, pitch, yaw ``a_{1:3} 0.5`` rad        |                  |
-    | ``"velocity"``     | world velocity ``(3 a_0, 3 a_1, 1.5 a_2)``  | (0, 0, 0, 0)     |
-    |                    | m/s; yaw ``0.5 a_3`` rad                    |                  |
+    | ``action_mode`` | action                                                | hover        |
+    |-----------------|-------------------------------------------------------|--------------|
+    | ``"rotor"``     | rotor thrusts ``T_i = (a_i + 1) / 2 T_max``           | 0.041 each   |
+    | ``"attitude"``  | collective thrust ``(a_0 + 1) / 2 4 T_max``; roll,    | (0.041, 0,   |
+    |                 | pitch, yaw set points ``0.5 a_{1:3}`` rad             | 0, 0)        |
+    | ``"velocity"``  | world velocity set points ``(3 a_0, 3 a_1, 1.5 a_2)`` | (0, 0, 0, 0) |
+    |                 | m/s; yaw set point ``0.5 a_3`` rad                    |              |
 
     ``T_max`` = 7.07 N for the Iris; rotor order in `quadrotor_gym.params`. The set points of
     the last two modes are tracked by an onboard loop that runs at every physics step on
