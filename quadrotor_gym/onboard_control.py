@@ -39,6 +39,9 @@ attitude loop:
     ``0.2 m g``) sets the collective thrust ``|F|`` and, in the frame of the yaw set point, the
     roll and pitch that point the thrust axis along ``F`` (clipped to the attitude loop's
     ``max_angle``): the attitude set point handed to the attitude loop. Hover is all zeros.
+    The tilt is computed for the yaw set point, not the current yaw (PX4 uses the current
+    one), so while the yaw loop still tracks, the thrust axis is off ``F`` by the yaw error;
+    the model includes this exactly, and in this task yaw is held at 0.
 """
 
 from __future__ import annotations
@@ -75,8 +78,10 @@ class AttitudeController:
     def __post_init__(self) -> None:
         if not 0 < self.max_angle < math.pi / 2:
             raise ValueError(f"max_angle must be in (0, pi/2) rad, got {self.max_angle}")
-        if len(self.bandwidth) != 3 or min(self.bandwidth) <= 0 or self.damping <= 0:
-            raise ValueError(f"need three bandwidths > 0 and damping > 0, got {self.bandwidth}, "
+        if len(self.bandwidth) != 3 or not all(
+                math.isfinite(v) and v > 0 for v in (*self.bandwidth, self.damping)):
+            raise ValueError(f"need three finite bandwidths > 0 and damping > 0, got "
+                             f"{self.bandwidth}, "
                              f"{self.damping}")
         inertia = np.asarray(self.params.inertia, dtype=float)
         omega = np.asarray(self.bandwidth, dtype=float)
@@ -129,7 +134,8 @@ class AttitudeController:
     def _raw_thrusts(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         a = np.clip(u, -1.0, 1.0)
         error = a[..., 1:] * self.max_angle - x[..., EULER]
-        error[..., 2] = np.remainder(error[..., 2] + np.pi, 2.0 * np.pi) - np.pi
+        # Wrapped to [-pi, pi], rounding half to even like `math.remainder` on the float path.
+        error[..., 2] -= 2.0 * np.pi * np.round(error[..., 2] / (2.0 * np.pi))
         torque = self._kp * error - self._kd * x[..., RATES]
         collective = (a[..., :1] + 1.0) * 2.0 * self.params.max_thrust
         batch = np.broadcast_shapes(collective.shape[:-1], torque.shape[:-1])
@@ -159,11 +165,11 @@ class VelocityController:
     _inner: AttitudeController = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.max_speed <= 0 or self.max_climb <= 0:
-            raise ValueError(f"max_speed and max_climb must be > 0, got {self.max_speed}, "
-                             f"{self.max_climb}")
-        if len(self.gain) != 3 or min(self.gain) <= 0:
-            raise ValueError(f"need three velocity gains > 0, got {self.gain}")
+        if not all(math.isfinite(v) and v > 0 for v in (self.max_speed, self.max_climb)):
+            raise ValueError(f"max_speed and max_climb must be finite and > 0, got "
+                             f"{self.max_speed}, {self.max_climb}")
+        if len(self.gain) != 3 or not all(math.isfinite(v) and v > 0 for v in self.gain):
+            raise ValueError(f"need three finite velocity gains > 0, got {self.gain}")
         inner = self.attitude if self.attitude is not None else AttitudeController(self.params)
         if inner.params != self.params:
             raise ValueError("the attitude loop was built for other vehicle parameters")
