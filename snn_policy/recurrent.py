@@ -9,7 +9,8 @@ deterministic, also sees the layer's own previous-step outputs, including the *s
 of its Bernoulli units. A linear layer maps h_t^L to the mean of
 p(u_t | h_{0:t}, x_{0:t}) = N(mu_t, diag(std)^2) (or per-step precisions from the data).
 The state carried from step to step is the concatenation (h_t^1, ..., h_t^L), shape
-``(..., state_dim)`` with ``state_dim = sum(hidden_sizes)``; it is zero before t = 0.
+``(..., state_dim)`` with ``state_dim = sum(hidden_sizes)``; before t = 0 it is
+:meth:`RecurrentSNN.initial_state` (0 for deterministic units, 0.5 for Bernoulli units).
 
 With ``recurrent=False`` there are no H matrices (H = 0) and the network is exactly the
 feed-forward :class:`~snn_policy.SNN` with the same sizes, with the same parameter names, so a
@@ -131,8 +132,9 @@ class RecurrentSNN(nn.Module):
 
         :param snn: the feed-forward network.
         :param recurrent: whether the copy has recurrent weights at all.
-        :param persistence: log-odds with which every Bernoulli unit starts out keeping its
-            previous value: its self-connection in H is ``2 persistence`` and its bias moves
+        :param persistence: a log-odds shift, towards its previous value, that every
+            Bernoulli unit starts out with: its self-connection in H is ``2 persistence``
+            and its bias moves
             by ``-persistence``, so its pre-activation moves by ``+persistence`` after a 1 and
             ``-persistence`` after a 0 (and by nothing at t = 0, where the state is 0.5). A
             prior for consistent decisions through time, which SMC-EM then adjusts.
@@ -150,6 +152,8 @@ class RecurrentSNN(nn.Module):
         missing, unexpected = net.load_state_dict(snn.state_dict(), strict=False)
         if unexpected or any(not key.startswith("recurrent_layers.") for key in missing):
             raise ValueError(f"state dicts do not match: {missing=}, {unexpected=}")
+        if not math.isfinite(persistence):
+            raise ValueError(f"persistence must be finite, got {persistence}")
         if persistence and not recurrent:
             raise ValueError("persistence needs recurrent weights (recurrent=True)")
         with torch.no_grad():

@@ -94,11 +94,12 @@ class Settings:
         rsnn_warm_start: start the RSNN from the trained SNN instead of from scratch. From
             scratch, 15 SMC-EM epochs fit the demonstrations worse (6.5 vs 7.4 nats per step)
             and crash 23-50%.
-        rsnn_persistence: with the warm start, the log-odds with which each Bernoulli unit
-            starts out keeping its previous value (`snn_policy.RecurrentSNN.from_snn`; 0:
-            recurrent weights at zero, exactly the SNN). Measured with the laser-only
-            observation and velocity set points, 3 seeds: 0 crashes 28%, 3 crashes 13%, 5
-            crashes 4% (chosen on those test conditions; confirmed with a fresh base seed).
+        rsnn_persistence: with the warm start, the log-odds shift towards its previous value
+            that each Bernoulli unit starts out with (`snn_policy.RecurrentSNN.from_snn`; 0:
+            recurrent weights at zero, exactly the SNN); ignored without ``rsnn_warm_start``.
+            Measured with the laser-only observation, velocity set points and starts within
+            +-0.3 m, 3 seeds: 0 crashes 28%, 3 crashes 13%, 5 crashes 4% (chosen on those test
+            conditions; confirmed on four fresh base seeds).
         rsnn_epochs, rsnn_lr: SMC-EM epochs and Adam step.
         rsnn_batch_size: trajectories per SMC-EM minibatch.
         rsnn_unroll: SMC-EM window length in steps (state carried between windows; None:
@@ -177,7 +178,7 @@ class Settings:
         return dataclasses.asdict(self)
 
     @property
-    def env_kwargs(self) -> dict[str, str]:
+    def env_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of every env of the run (demonstrations and evaluation)."""
         return {"obs_mode": self.obs_mode, "action_mode": self.action_mode,
                 "start_offset": self.start_offset}

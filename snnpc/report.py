@@ -80,7 +80,8 @@ def table1_markdown(methods: dict[str, dict], settings: dict[str, Any]) -> str:
         "# Table 1: stochastic vs deterministic network policies",
         "",
         f"Observation `{settings.get('obs_mode', 'full')}`, action mode "
-        f"`{settings.get('action_mode', 'rotor')}`; "
+        f"`{settings.get('action_mode', 'rotor')}`, starts within +-"
+        f"{settings.get('start_offset', 0.3):g} m; "
         f"{settings['test_rollouts']} test rollouts per method and seed, {settings['n_seeds']} "
         f"seed(s); rates in % of all test rollouts; {spread}. Side entropy over successful "
         "rollouts (1 = both sides equally); oscillation = sign changes of the lateral velocity "

@@ -43,7 +43,7 @@ def test_rotations_match_pybullet():
         np.testing.assert_allclose(rotation_matrix(euler), R, atol=1e-12)
 
 
-# Both action modes: rotor thrusts, and set points for the onboard attitude loop.
+# The three action modes: rotor thrusts, and set points for the onboard attitude or velocity loop.
 MODES = {"rotor": None, "attitude": AttitudeController(), "velocity": VelocityController()}
 
 
@@ -102,8 +102,8 @@ def test_bad_shapes_raise():
 def test_one_control_step_matches_pybullet(action_mode, rate_tolerance):
     """Documented tolerance away from contacts, for aggressive states (tilt up to 0.5 rad,
     speeds up to 2 m/s, rates up to 2 rad/s) and random actions: position 1e-5 m, angles
-    2e-3 rad, velocity 5e-4 m/s, body rates 1e-9 rad/s (1e-3 rad/s in the attitude mode, whose
-    and velocity modes, whose torques feed back the angles, where Bullet's exponential map differs
+    2e-3 rad, velocity 5e-4 m/s, body rates 1e-9 rad/s (1e-3 rad/s in the attitude and velocity
+    modes, whose torques feed back the angles, where Bullet's exponential map differs
     slightly)."""
     env = QuadrotorObstacleEnv(action_mode=action_mode)
     rng = np.random.default_rng(3)

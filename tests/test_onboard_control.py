@@ -98,7 +98,7 @@ def test_jacobians_match_finite_differences_and_vanish_when_saturated(controller
     x, u = random_inputs(np.random.default_rng(1), 12)
     u[0] = [0.99, 0.5, 0.5, 0.0]  # attitude: near full collective, some rotors saturate
     u[1] = [0.9, -0.9, 0.5, 0.3]  # velocity: a hard demand, the tilt set point clips
-    x[2, 8] = 6.0  # velocity: falling far slower than asked, the vertical force floor holds
+    x[2, 8] = 6.0  # velocity: climbing far faster than asked, the vertical force floor holds
     d_x, d_u = controller.jacobians(x, u)
     fd_x, fd_u = finite_difference(controller.rotor_thrusts, x, u)
     np.testing.assert_allclose(d_x, fd_x, atol=1e-6)
@@ -109,8 +109,9 @@ def test_jacobians_match_finite_differences_and_vanish_when_saturated(controller
     else:
         assert abs(VELOCITY.attitude_set_point(x[1], u[1])[1]) > 1  # roll set point clipped
         collective, roll, pitch, _ = VELOCITY.attitude_set_point(x[2], u[2])
-        vertical = ((collective + 1) * 2 * IRIS.max_thrust * math.cos(roll * 0.5)
-                    * math.cos(pitch * 0.5))  # the force's vertical part: the floor
+        angle = CONTROLLER.max_angle
+        vertical = ((collective + 1) * 2 * IRIS.max_thrust * math.cos(roll * angle)
+                    * math.cos(pitch * angle))  # the force's vertical part: the floor
         assert vertical == pytest.approx(0.2 * IRIS.mass * IRIS.gravity, rel=1e-9)
 
 

@@ -67,6 +67,7 @@ def test_other_settings_are_refused(run, capsys):
     (["--test-rollouts", "0"], "test_rollouts must be >= 1"),
     (["--seed", "-1"], "seed must be >= 0"),
     (["--workers", "0"], "--workers must be >= 1"),
+    (["--start-offset", "-0.1"], "start_offset must be a finite number >= 0"),
 ])
 def test_bad_option_is_a_clear_error_and_writes_nothing(tmp_path, capsys, option, message):
     out = tmp_path / "x"
@@ -104,4 +105,18 @@ def test_paper_observation_with_velocity_set_points_runs_end_to_end(tmp_path):
     assert dataset.metadata["env_kwargs"] == {"obs_mode": "laser", "action_mode": "velocity",
                                               "start_offset": 0.1}
     assert max(abs(states[0][1]) for states in dataset.states) <= 0.1
-    assert "Observation `laser`, action mode `velocity`" in (out / "table1.md").read_text()
+    assert ("Observation `laser`, action mode `velocity`, starts within +-0.1 m"
+            in (out / "table1.md").read_text())
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ({"action_mode": "rates"}, "unknown action_mode 'rates'"),
+    ({"start_offset": float("nan")}, "start_offset must be a finite number >= 0"),
+    ({"rsnn_persistence": -1.0}, "rsnn_persistence must be a finite number >= 0"),
+    ({"rsnn_persistence": float("inf")}, "rsnn_persistence must be a finite number >= 0"),
+])
+def test_bad_settings_are_named(overrides, message):
+    from snnpc.pipeline import Settings
+
+    with pytest.raises(ValueError, match=message):
+        Settings(**overrides)

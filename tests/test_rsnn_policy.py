@@ -38,6 +38,27 @@ def observations(n: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-1, 1, size=(n, 3)).astype(np.float32)
 
 
+def test_episodes_start_from_the_networks_neutral_initial_state():
+    policy = make_policy()
+    initial = policy.initial_state(3)
+    bits = policy.rsnn._stochastic_index.numpy()
+    expected = np.zeros((3, policy.state_dim), np.float32)
+    expected[:, bits] = 0.5  # Bernoulli units: no decision yet; deterministic units: 0
+    np.testing.assert_array_equal(initial, expected)
+    obs = observations(3, 0)
+    policy.seed(4)
+    fresh, fresh_state = policy.predict(obs)
+    policy.seed(4)
+    explicit, explicit_state = policy.predict(obs, expected)
+    policy.seed(4)
+    zeros, _ = policy.predict(obs, np.zeros_like(expected), deterministic=True)
+    policy.seed(4)
+    neutral, _ = policy.predict(obs, expected, deterministic=True)
+    np.testing.assert_array_equal(fresh, explicit)
+    np.testing.assert_array_equal(fresh_state, explicit_state)
+    assert not np.allclose(zeros, neutral)  # the recurrence sees the initial state
+
+
 def test_predict_carries_one_state_per_env_and_resets_at_episode_starts():
     policy = make_policy()
     obs = observations(3, 0)
