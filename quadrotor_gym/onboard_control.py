@@ -74,6 +74,7 @@ class AttitudeController:
     _kp: np.ndarray = field(init=False, repr=False, compare=False)
     _kd: np.ndarray = field(init=False, repr=False, compare=False)
     _allocation_inverse: np.ndarray = field(init=False, repr=False, compare=False)
+    _float_constants: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not 0 < self.max_angle < math.pi / 2:
@@ -89,6 +90,9 @@ class AttitudeController:
         object.__setattr__(self, "_kp", inertia * omega**2)
         object.__setattr__(self, "_kd", 2.0 * self.damping * omega * inertia)
         object.__setattr__(self, "_allocation_inverse", np.linalg.inv(allocation))
+        # The float path's constants, converted once (it runs at every physics step).
+        object.__setattr__(self, "_float_constants", (
+            self._kp.tolist(), self._kd.tolist(), self._allocation_inverse.tolist()))
 
     @property
     def hover_action(self) -> np.ndarray:
@@ -119,7 +123,7 @@ class AttitudeController:
         """`rotor_thrusts` for one state (12 floats) on Python floats (the env and the model's
         fast path run it at every physics step)."""
         a = [min(1.0, max(-1.0, v)) for v in u]
-        (kx, ky, kz), (dx, dy, dz) = self._kp.tolist(), self._kd.tolist()
+        (kx, ky, kz), (dx, dy, dz), rows = self._float_constants
         error_yaw = math.remainder(a[3] * self.max_angle - x[5], 2.0 * math.pi)
         wrench = (
             (a[0] + 1.0) * 2.0 * self.params.max_thrust,
@@ -129,7 +133,7 @@ class AttitudeController:
         )
         top = self.params.max_thrust
         return [min(top, max(0.0, sum(w * f for w, f in zip(row, wrench, strict=True))))
-                for row in self._allocation_inverse.tolist()]
+                for row in rows]
 
     def _raw_thrusts(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         a = np.clip(u, -1.0, 1.0)
