@@ -176,6 +176,10 @@ class QuadrotorObstacleEnv(gym.Env):
             raise ValueError(f"render_size must be (width, height) in pixels, got {render_size}")
         if control_hz <= 0 or PHYSICS_HZ % control_hz:
             raise ValueError(f"control_hz must divide {PHYSICS_HZ}, got {control_hz}")
+        if not (math.isfinite(start_offset) and start_offset >= 0
+                and math.isfinite(start_velocity) and start_velocity >= 0):
+            raise ValueError(f"start_offset and start_velocity must be finite and >= 0, got "
+                             f"{start_offset}, {start_velocity}")
         if n_beams < 1 or laser_range <= 0 or not 0 < laser_fov <= 2 * np.pi:
             raise ValueError("need n_beams >= 1, laser_range > 0 and 0 < laser_fov <= 2 pi")
         if obstacles is None:

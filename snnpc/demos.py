@@ -57,6 +57,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--obs-mode", choices=("full", "laser"), default="full",
                         help="observation recorded: the env's full observation or the laser "
                              "only (default full)")
+    parser.add_argument("--action-mode", choices=("rotor", "attitude", "velocity"),
+                        default="rotor",
+                        help="env actions: rotor thrusts (default), or attitude or velocity "
+                             "set points for an onboard loop")
+    parser.add_argument("--start-offset", type=float, default=0.3,
+                        help="half-width of the lateral start offset, m (default 0.3)")
     parser.add_argument("--force", action="store_true", help="overwrite existing files")
 
 
@@ -141,7 +147,8 @@ def run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     dataset = gps.collect_demonstrations(
         ENV_ID, n_conditions=args.conditions, n_rollouts=args.rollouts, seed=args.seed,
-        n_workers=args.workers, sides=args.sides, obs_mode=args.obs_mode)
+        n_workers=args.workers, sides=args.sides, obs_mode=args.obs_mode,
+        action_mode=args.action_mode, start_offset=args.start_offset)
     dataset.save(out)
     plot_demonstrations(dataset, plot)
     print(format_summary(gps.demonstration_summary(dataset)))

@@ -303,6 +303,15 @@ def test_iterations_pass_each_policy_to_the_next_trajectory_phase(dataset):
 
 
 # ------------------------------------------------------------------------------------- CLI
+def test_cli_records_the_action_mode_and_start_spread(tmp_path):
+    out = tmp_path / "demos.npz"
+    assert main(["demos", "--conditions", "1", "--rollouts", "1", "--action-mode", "velocity",
+                 "--start-offset", "0.05", "--out", str(out)]) == 0
+    dataset = gps.DemoDataset.load(out)
+    assert dataset.metadata["env_kwargs"]["action_mode"] == "velocity"
+    assert abs(dataset.states[0][0][1]) <= 0.05 and dataset.success.all()
+
+
 def test_cli_saves_dataset_and_plot_and_refuses_to_overwrite(tmp_path, capsys):
     out = tmp_path / "demos" / "run.npz"
     arguments = ["demos", "--conditions", "1", "--rollouts", "2", "--seed", "5", "--out", str(out)]
@@ -313,7 +322,8 @@ def test_cli_saves_dataset_and_plot_and_refuses_to_overwrite(tmp_path, capsys):
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     loaded = gps.DemoDataset.load(out)
     assert len(loaded) == 2 and set(loaded.sides) == {"left", "right"}
-    assert loaded.metadata["seed"] == 5 and loaded.metadata["env_kwargs"] == {"obs_mode": "full"}
+    assert loaded.metadata["seed"] == 5 and loaded.metadata["env_kwargs"] == {
+        "obs_mode": "full", "action_mode": "rotor", "start_offset": 0.3}
 
     content = out.read_bytes()
     assert main(arguments) == 1
