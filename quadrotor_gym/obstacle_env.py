@@ -436,17 +436,17 @@ class QuadrotorObstacleEnv(gym.Env):
         yaw = sum(m * t for m, t in zip(self._yaw_mixer, thrusts, strict=True))
         return [[0.0, 0.0, t] for t in thrusts], [0.0, 0.0, yaw]
 
-    def _physics_state(self) -> tuple[list[float], Sequence[float], list[float], list[float]]:
+    def _physics_state(self) -> tuple[list[float], Sequence[float], list[float]]:
         """The 12-dim state of the current physics step as Python floats (the
-        `quadrotor_gym.dynamics` convention), with the quaternion, the row-major rotation
-        matrix and the body-frame velocity."""
+        `quadrotor_gym.dynamics` convention), with the quaternion and the row-major rotation
+        matrix (the onboard loops call it at every physics step)."""
         cid = self._client
         position, quaternion = pb.getBasePositionAndOrientation(self._drone, physicsClientId=cid)
         velocity, angular = pb.getBaseVelocity(self._drone, physicsClientId=cid)
         r = pb.getMatrixFromQuaternion(quaternion)
         state = [*position, *pb.getEulerFromQuaternion(quaternion), *velocity,
                  *_to_body(r, angular)]
-        return state, quaternion, r, _to_body(r, velocity)
+        return state, quaternion, r
 
     def _read_state(self) -> None:
         """Read the vehicle's state from PyBullet into ``_state`` (12,).
@@ -454,7 +454,8 @@ class QuadrotorObstacleEnv(gym.Env):
         Scalar work is done on Python floats: for 3-vectors that is several times faster than
         numpy, and this runs at every control step.
         """
-        self._state_list, self._quaternion, r, self._body_velocity = self._physics_state()
+        self._state_list, self._quaternion, r = self._physics_state()
+        self._body_velocity = _to_body(r, self._state_list[6:9])
         self._cos_tilt = r[8]
         self._state = np.array(self._state_list)
 

@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
 import gps
+from quadrotor_gym.obstacle_env import ACTION_MODES
 from snnpc.runfolder import write_atomic
 
 ENV_ID = "QuadrotorObstacle-v0"
@@ -57,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--obs-mode", choices=("full", "laser"), default="full",
                         help="observation recorded: the env's full observation or the laser "
                              "only (default full)")
-    parser.add_argument("--action-mode", choices=("rotor", "attitude", "velocity"),
+    parser.add_argument("--action-mode", choices=ACTION_MODES,
                         default="rotor",
                         help="env actions: rotor thrusts (default), or attitude or velocity "
                              "set points for an onboard loop")

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from quadrotor_gym.obstacle_env import ACTION_MODES
 from snnpc.runfolder import RunFolderError
 
 
@@ -21,12 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="overwrite an existing run folder")
     parser.add_argument("--obs-mode", choices=["full", "laser"], default="full",
                         help="env observation the policies see")
-    parser.add_argument("--action-mode", choices=["rotor", "attitude", "velocity"],
-                        default="rotor",
-                        help="env actions: rotor thrusts, or attitude or velocity set points "
-                             "for an onboard loop")
-    parser.add_argument("--start-offset", type=float, default=0.3,
-                        help="half-width of the lateral start offset of all conditions, m")
+    parser.add_argument("--action-mode", choices=ACTION_MODES,
+                        help="env actions: rotor thrusts (default), or attitude or velocity set "
+                             "points for an onboard loop")
+    parser.add_argument("--start-offset", type=float,
+                        help="half-width of the lateral start offset of all conditions, m (0.3)")
     parser.add_argument("--conditions", type=int, help="demonstration conditions (15)")
     parser.add_argument("--rollouts", type=int, help="rollouts per condition (5)")
     parser.add_argument("--test-rollouts", type=int, help="test rollouts per method (150)")
@@ -38,10 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from snnpc.pipeline import Settings, reproduce  # torch and PyBullet only when running
 
-    overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode,
-                 "action_mode": args.action_mode, "start_offset": args.start_offset}
+    overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode}
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
-                       ("test_rollouts", args.test_rollouts)):
+                       ("test_rollouts", args.test_rollouts), ("action_mode", args.action_mode),
+                       ("start_offset", args.start_offset)):
         if value is not None:
             overrides[key] = value
     try:
