@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import sys
-from collections.abc import Sequence
+import weakref
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -23,7 +25,86 @@ PHYSICS_HZ = 240
 # vehicle collides with the world; laser rays test the world group only, never the vehicle.
 _WORLD_GROUP, _VEHICLE_GROUP = 0b0100, 0b1000
 ACTION_MODES = ("rotor", "attitude", "velocity")
-OBSTACLE_HEIGHT = 8.0  # m: well above max_altitude, so the cylinder cannot be overflown
+OBSTACLE_HEIGHT = 8.0  # m: above max_altitude, so the cylinder cannot be overflown
+# The most laser beams: PyBullet's rayTestBatch refuses more rays than
+# MAX_RAY_INTERSECTION_BATCH_SIZE (16384) in one call and, at exactly that many, returns one hit
+# fewer (PyBullet 3.2.7); so 16383.
+MAX_BEAMS: int = pb.MAX_RAY_INTERSECTION_BATCH_SIZE - 1
+
+
+def _real(name: str, value: Any, ok: Callable[[float], bool] = lambda _: True,
+          expected: str = "") -> float:
+    """A constructor argument, checked to be a finite real number in range.
+
+    Args:
+        name: the argument's name, for the error message.
+        value: the argument.
+        ok: whether the value is in range.
+        expected: the range in words, for the error message.
+
+    Returns:
+        The value as a float.
+
+    Raises:
+        ValueError: naming the argument and the value, if it is not a finite real number (a bool
+            is not) or is out of range.
+    """
+    real = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    number = float(value) if real else math.nan
+    if not (math.isfinite(number) and ok(number)):
+        raise ValueError(f"{name} must be a finite number{' ' + expected if expected else ''}, "
+                         f"got {value!r}")
+    return number
+
+
+def _integer(name: str, value: Any, ok: Callable[[int], bool], expected: str) -> int:
+    """A constructor argument, checked to be an integer in range.
+
+    Args:
+        name: the argument's name, for the error message.
+        value: the argument.
+        ok: whether the value is in range.
+        expected: the range in words, for the error message.
+
+    Returns:
+        The value as an int.
+
+    Raises:
+        ValueError: naming the argument and the value, if it is not an integer (a bool or a
+            float with an integral value is not) or is out of range.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not ok(int(value)):
+        raise ValueError(f"{name} must be an integer {expected}, got {value!r}")
+    return int(value)
+
+
+def _real_vector(name: str, value: Any, size: int) -> list[float]:
+    """An action or a state, checked to be a finite real vector.
+
+    Args:
+        name: what the value is, for the error message.
+        value: an array-like.
+        size: the required length.
+
+    Returns:
+        The ``size`` entries as Python floats (the env's per-step work is on floats).
+
+    Raises:
+        ValueError: if it is ragged, not real (complex, strings, objects), not of shape
+            ``(size,)`` or not finite.
+    """
+    try:
+        array = np.asarray(value)
+    except ValueError as error:  # ragged nested sequences
+        raise ValueError(f"{name} must be an array of shape ({size},), got {value!r}") from error
+    if array.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must hold real numbers, got dtype {array.dtype}: {value!r}")
+    if array.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got shape {array.shape}")
+    values: list[float] = array.astype(float, copy=False).tolist()
+    if not all(map(math.isfinite, values)):
+        raise ValueError(f"{name} must be finite, got {values}")
+    return values
 
 
 def _to_body(rotation: Sequence[float], vector: Sequence[float]) -> list[float]:
@@ -56,7 +137,8 @@ class QuadrotorObstacleEnv(gym.Env):
 
     ## Action Space
     ``Box(-1, 1, (4,), float32)``, in one of three action modes (out-of-range entries are
-    clipped; NaN/inf or a wrong shape raises ``ValueError``):
+    clipped; NaN/inf, non-real entries such as complex ones, or a wrong shape raise
+    ``ValueError``):
 
     | ``action_mode`` | action                                                | hover        |
     |-----------------|-------------------------------------------------------|--------------|
@@ -90,20 +172,22 @@ class QuadrotorObstacleEnv(gym.Env):
     Per step: forward progress ``x_{t+1} - x_t`` (m), minus ``control_cost * |a - a_hover|^2``
     (``a_hover`` the hover action of the action mode),
     minus ``tilt_cost * tilt^2`` (tilt: angle of the body z axis from vertical, rad), minus
-    ``crash_penalty`` on the step that crashes.
+    ``crash_penalty`` on the step that crashes. A ``"diverged"`` step gives ``-crash_penalty``
+    alone.
 
     ## Starting State
     ``x = 0``, ``y ~ U(-start_offset, start_offset)``, ``z = cruise_altitude``, level, yaw 0,
     each world velocity component ``~ U(-start_velocity, start_velocity)``, no rotation. An exact
     12-dim state (`quadrotor_gym.dynamics` convention) can be set with
-    ``reset(options={"initial_state": x0})``.
+    ``reset(options={"initial_state": x0})``: finite and real, else ``ValueError``.
 
     ## Episode End
     Terminated on a crash (``info["crash_reason"]``: ``"obstacle"`` contact with a cylinder,
     ``"ground"``, ``"altitude"`` above ``max_altitude``, ``"out_of_bounds"`` beyond
-    ``lateral_bound`` or behind ``x = -2``, ``"flip"`` tilt above ``max_tilt``) or on crossing
-    the goal line (``info["success"]``). Truncated only by the time limit of the registered env
-    (300 steps, 10 s).
+    ``lateral_bound`` or behind ``x = -2``, ``"flip"`` tilt above ``max_tilt``, ``"diverged"``
+    a non-finite physics state, e.g. from an initial rate of 1e300 rad/s, where observation and
+    info hold the last finite state) or on crossing the goal line (``info["success"]``).
+    Truncated only by the time limit of the registered env (300 steps, 10 s).
 
     ## Info
     ``position`` (3,), ``quaternion`` (x, y, z, w), ``velocity`` (world, 3), ``angular_velocity``
@@ -116,26 +200,33 @@ class QuadrotorObstacleEnv(gym.Env):
         obs_mode: ``"full"`` or ``"laser"``.
         action_mode: ``"rotor"`` (rotor thrusts), ``"attitude"`` (thrust and attitude set
             points) or ``"velocity"`` (velocity and yaw set points) for the onboard loop.
-        control_hz: control rate in Hz; must divide 240.
-        n_beams: number of laser beams.
-        laser_fov: laser field of view in rad, centred on the heading.
-        laser_range: laser range in m.
-        n_obstacles: number of cylinders, in a row along +x at y = 0.
+        control_hz: control rate in Hz; an integer dividing 240.
+        n_beams: number of laser beams, an integer in [1, 16383] (`MAX_BEAMS`, PyBullet's
+            batch ray-test limit).
+        laser_fov: laser field of view in rad, centred on the heading; in (0, 2 pi].
+        laser_range: laser range in m, > 0.
+        n_obstacles: number of cylinders, in a row along +x at y = 0; an integer >= 0.
         obstacle_distance: x of the first cylinder's axis, m.
-        obstacle_radius: cylinder radius, m.
+        obstacle_radius: cylinder radius, m, > 0.
         obstacle_spacing: distance between consecutive cylinders, m.
-        obstacles: explicit ``(x, y, radius)`` per cylinder; overrides the four above.
+        obstacles: explicit ``(x, y, radius)`` per cylinder, radius > 0; overrides the four
+            above.
         goal_x: x of the goal line; default 3.5 m past the last cylinder.
-        cruise_altitude: starting altitude, m.
-        start_offset: half-width of the uniform lateral start offset, m.
-        start_velocity: half-width of the uniform start velocity per axis, m/s.
-        max_altitude: altitude bound, m.
-        lateral_bound: |y| bound, m.
-        max_tilt: tilt bound, rad.
-        control_cost, tilt_cost, crash_penalty: reward weights.
+        cruise_altitude: starting altitude, m; above the ground-contact height (half the
+            vehicle's ``collision_height``) and below ``max_altitude``.
+        start_offset: half-width of the uniform lateral start offset, m; in [0, lateral_bound).
+        start_velocity: half-width of the uniform start velocity per axis, m/s, >= 0.
+        max_altitude: altitude bound, m; below the cylinders' top (8 m).
+        lateral_bound: |y| bound, m, > 0.
+        max_tilt: tilt bound, rad; in (0, pi].
+        control_cost, tilt_cost, crash_penalty: reward weights, >= 0.
         camera: ``"chase"`` (behind the vehicle) or ``"top"`` (over the course) for rgb_array.
-        render_size: (width, height) of rgb_array frames in pixels.
+        render_size: (width, height) of rgb_array frames in pixels, integers >= 1.
         params: vehicle parameters.
+
+    Raises:
+        ValueError: naming the argument and its value, if one is unknown (the strings), not
+            finite, not an integer where it must be, or out of its range above.
     """
 
     # Not a ClassVar: gymnasium's Env declares ``metadata`` per instance, and __init__ rebinds
@@ -180,30 +271,52 @@ class QuadrotorObstacleEnv(gym.Env):
                              f"{ACTION_MODES}")
         if camera not in ("chase", "top"):
             raise ValueError(f"unknown camera {camera!r}: expected 'chase' or 'top'")
-        if len(render_size) != 2 or min(render_size) < 1:
-            raise ValueError(f"render_size must be (width, height) in pixels, got {render_size}")
-        if control_hz <= 0 or PHYSICS_HZ % control_hz:
-            raise ValueError(f"control_hz must divide {PHYSICS_HZ}, got {control_hz}")
-        if not (math.isfinite(start_offset) and start_offset >= 0
-                and math.isfinite(start_velocity) and start_velocity >= 0):
-            raise ValueError(f"start_offset and start_velocity must be finite and >= 0, got "
-                             f"{start_offset}, {start_velocity}")
-        if n_beams < 1 or laser_range <= 0 or not 0 < laser_fov <= 2 * np.pi:
-            raise ValueError("need n_beams >= 1, laser_range > 0 and 0 < laser_fov <= 2 pi")
+        if len(render_size) != 2:
+            raise ValueError(f"render_size must be (width, height) in pixels, got {render_size!r}")
+        width, height = (_integer(f"render_size[{i}]", v, lambda v: v >= 1, ">= 1 (pixels)")
+                         for i, v in enumerate(render_size))
+        control_hz = _integer("control_hz", control_hz,
+                              lambda v: v > 0 and PHYSICS_HZ % v == 0, f"dividing {PHYSICS_HZ}")
+        n_beams = _integer("n_beams", n_beams, lambda v: 1 <= v <= MAX_BEAMS,
+                           f"in [1, {MAX_BEAMS}] (PyBullet's batch ray-test limit)")
+        laser_fov = _real("laser_fov", laser_fov, lambda v: 0 < v <= 2 * math.pi, "in (0, 2 pi]")
+        laser_range = _real("laser_range", laser_range, lambda v: v > 0, "> 0")
+        n_obstacles = _integer("n_obstacles", n_obstacles, lambda v: v >= 0, ">= 0")
+        obstacle_distance = _real("obstacle_distance", obstacle_distance)
+        obstacle_radius = _real("obstacle_radius", obstacle_radius, lambda v: v > 0, "> 0")
+        obstacle_spacing = _real("obstacle_spacing", obstacle_spacing)
+        if goal_x is not None:
+            goal_x = _real("goal_x", goal_x)
+        ground = 0.5 * params.collision_height  # a centre this low touches the ground
+        max_altitude = _real(
+            "max_altitude", max_altitude, lambda v: ground < v < OBSTACLE_HEIGHT,
+            f"in ({ground}, {OBSTACLE_HEIGHT}) (above ground contact, below the cylinders' top)")
+        cruise_altitude = _real("cruise_altitude", cruise_altitude,
+                                lambda v: ground < v < max_altitude,
+                                f"in ({ground}, max_altitude = {max_altitude})")
+        lateral_bound = _real("lateral_bound", lateral_bound, lambda v: v > 0, "> 0")
+        start_offset = _real("start_offset", start_offset, lambda v: 0 <= v < lateral_bound,
+                             f"in [0, lateral_bound = {lateral_bound})")
+        start_velocity = _real("start_velocity", start_velocity, lambda v: v >= 0, ">= 0")
+        max_tilt = _real("max_tilt", max_tilt, lambda v: 0 < v <= math.pi, "in (0, pi]")
+        control_cost = _real("control_cost", control_cost, lambda v: v >= 0, ">= 0")
+        tilt_cost = _real("tilt_cost", tilt_cost, lambda v: v >= 0, ">= 0")
+        crash_penalty = _real("crash_penalty", crash_penalty, lambda v: v >= 0, ">= 0")
         if obstacles is None:
-            if n_obstacles < 0:
-                raise ValueError(f"n_obstacles must be >= 0, got {n_obstacles}")
             obstacles = [
                 (obstacle_distance + i * obstacle_spacing, 0.0, obstacle_radius)
                 for i in range(n_obstacles)
             ]
-        obstacle_array = np.asarray(obstacles, dtype=float).reshape(-1, 3)
-        if not np.all(np.isfinite(obstacle_array)) or np.any(obstacle_array[:, 2] <= 0):
-            raise ValueError(f"obstacles must be finite (x, y, radius > 0), got {obstacles}")
-        self.obstacles: list[tuple[float, float, float]] = [
-            (float(x), float(y), float(radius))
-            for x, y, radius in obstacle_array[np.argsort(obstacle_array[:, 0])]
-        ]
+        scene = []
+        for i, obstacle in enumerate(obstacles):
+            try:
+                x, y, radius = obstacle
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"obstacles[{i}] must be an (x, y, radius) triple, got {obstacle!r}") from None
+            scene.append((_real(f"obstacles[{i}] x", x), _real(f"obstacles[{i}] y", y),
+                          _real(f"obstacles[{i}] radius", radius, lambda v: v > 0, "> 0")))
+        self.obstacles: list[tuple[float, float, float]] = sorted(scene, key=lambda o: o[0])
 
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": control_hz}
@@ -215,14 +328,13 @@ class QuadrotorObstacleEnv(gym.Env):
                            [action_mode](params) if action_mode != "rotor" else None)
         self.dynamics = QuadrotorDynamics(params, 1.0 / PHYSICS_HZ, PHYSICS_HZ // control_hz,
                                           self.controller)
-        self.laser_range = float(laser_range)
+        self.laser_range = laser_range
         if laser_fov >= 2 * np.pi:  # full circle: do not cast the same beam twice
             self.laser_angles = np.linspace(-np.pi, np.pi, n_beams, endpoint=False)
         else:
             self.laser_angles = np.linspace(-laser_fov / 2, laser_fov / 2, n_beams)
         self.goal_x = (
-            float(goal_x)
-            if goal_x is not None
+            goal_x if goal_x is not None
             else (self.obstacles[-1][0] if self.obstacles else 0.0) + 3.5
         )
         self.cruise_altitude = cruise_altitude
@@ -235,7 +347,7 @@ class QuadrotorObstacleEnv(gym.Env):
         self.tilt_cost = tilt_cost
         self.crash_penalty = crash_penalty
         self.camera = camera
-        self.render_size = tuple(render_size)
+        self.render_size = (width, height)
 
         self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
         laser_low, laser_high = np.zeros(n_beams), np.ones(n_beams)
@@ -274,6 +386,10 @@ class QuadrotorObstacleEnv(gym.Env):
         if self._client < 0:
             raise RuntimeError("cannot connect to PyBullet (render_mode='human' needs a display)")
         cid = self._client
+        # Frees the client (about 28 MB) when the env is garbage-collected unclosed; `close` runs
+        # it early. It runs at most once, so it never disconnects a later env that PyBullet
+        # gave the same client id.
+        self._disconnect = weakref.finalize(self, pb.disconnect, physicsClientId=cid)
         pb.setGravity(0, 0, -self.params.gravity, physicsClientId=cid)
         pb.setPhysicsEngineParameter(
             fixedTimeStep=1.0 / PHYSICS_HZ,
@@ -335,7 +451,12 @@ class QuadrotorObstacleEnv(gym.Env):
         """Start a new episode and return ``(observation, info)``.
 
         The start state is drawn as the class docstring's Starting State says, or set exactly with
-        ``options={"initial_state": x0}`` (a finite 12-dim state); ``seed`` seeds the draw.
+        ``options={"initial_state": x0}``; ``seed`` seeds the draw.
+
+        Raises:
+            ValueError: on an unknown option, or an ``initial_state`` that is not a finite real
+                array of shape (12,) or that PyBullet cannot hold as finite numbers (e.g. rates
+                near the float limit, which overflow when turned into the world frame).
         """
         super().reset(seed=seed)
         options = options or {}
@@ -343,12 +464,7 @@ class QuadrotorObstacleEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}: expected 'initial_state'")
         if "initial_state" in options:
-            state = np.asarray(options["initial_state"], dtype=float)
-            if state.shape != (STATE_DIM,) or not np.all(np.isfinite(state)):
-                raise ValueError(
-                    f"initial_state must be a finite array of shape ({STATE_DIM},), "
-                    f"got shape {state.shape}"
-                )
+            state = np.array(_real_vector("initial_state", options["initial_state"], STATE_DIM))
         else:
             state = np.zeros(STATE_DIM)
             offset, velocity = self.start_offset, self.start_velocity
@@ -366,7 +482,9 @@ class QuadrotorObstacleEnv(gym.Env):
             physicsClientId=cid,
         )
         self._side: str | None = None
-        self._read_state()
+        if not self._read_state():
+            self._state_list = None  # no episode: step() needs a new reset
+            raise ValueError(f"initial_state {state.tolist()} is not finite in PyBullet")
         obs, info = self._observe(crash_reason=None, success=False)
         return obs, info
 
@@ -375,17 +493,16 @@ class QuadrotorObstacleEnv(gym.Env):
 
         Returns:
             ``(observation, reward, terminated, truncated, info)``; ``truncated`` is always
-            False (the registered env's time limit truncates).
+            False (the registered env's time limit truncates). If the physics state became
+            non-finite, the step is a ``"diverged"`` crash on the last finite state.
+
+        Raises:
+            ResetNeeded: before the first `reset`.
+            ValueError: if ``action`` is not a finite real array of shape (4,).
         """
         if self._state_list is None:
             raise ResetNeeded("call reset() before step()")
-        action = np.asarray(action, dtype=float)
-        if action.shape != (4,):
-            raise ValueError(f"action must have shape (4,), got {action.shape}")
-        values = action.tolist()
-        if not all(map(math.isfinite, values)):
-            raise ValueError(f"action must be finite, got {values}")
-        values = [min(1.0, max(-1.0, v)) for v in values]
+        values = [min(1.0, max(-1.0, v)) for v in _real_vector("action", action, 4)]
         x_before = self._state_list[0]
         cid, drone, link_frame = self._client, self._drone, pb.LINK_FRAME
         if self.controller is None:  # thrusts held over the control step
@@ -400,7 +517,9 @@ class QuadrotorObstacleEnv(gym.Env):
                 pb.applyExternalForce(drone, -1, force, position, link_frame, physicsClientId=cid)
             pb.applyExternalTorque(drone, -1, torque, link_frame, physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
-        self._read_state()
+        if not self._read_state():  # progress and tilt of a non-finite state mean nothing
+            obs, info = self._observe("diverged", success=False)
+            return obs, -self.crash_penalty, True, False, info
 
         x, y = self._state_list[0:2]
         crash_reason = self._crash_reason()
@@ -447,10 +566,12 @@ class QuadrotorObstacleEnv(gym.Env):
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
 
     def close(self) -> None:
-        """Disconnect from the PyBullet server; calling it again does nothing."""
-        if self._client >= 0:
-            pb.disconnect(physicsClientId=self._client)
-            self._client = -1
+        """Disconnect from the PyBullet server; calling it again does nothing.
+
+        An env that is never closed disconnects when it is garbage-collected.
+        """
+        self._disconnect()
+        self._client = -1
 
     # -- internals -----------------------------------------------------------------------
 
@@ -481,16 +602,25 @@ class QuadrotorObstacleEnv(gym.Env):
                  *_to_body(r, angular)]
         return state, quaternion, r
 
-    def _read_state(self) -> None:
-        """Read the vehicle's state from PyBullet into ``_state`` (12,).
+    def _read_state(self) -> bool:
+        """Read the vehicle's state from PyBullet into ``_state`` (12,) if it is finite.
 
         Scalar work is done on Python floats: for 3-vectors that is several times faster than
         numpy, and this runs at every control step.
+
+        Returns:
+            Whether the state and the body-frame velocity were finite and were read. If not (the
+            physics overflowed), the last state read stays. PyBullet clamps each base velocity
+            and rate component to 100 (m/s, rad/s), so a finite state cannot run away.
         """
-        self._state_list, self._quaternion, r = self._physics_state()
-        self._body_velocity = _to_body(r, self._state_list[6:9])
+        state, quaternion, r = self._physics_state()
+        body_velocity = _to_body(r, state[6:9])
+        if not all(map(math.isfinite, state + body_velocity)):
+            return False
+        self._state_list, self._quaternion, self._body_velocity = state, quaternion, body_velocity
         self._cos_tilt = r[8]
-        self._state = np.array(self._state_list)
+        self._state = np.array(state)
+        return True
 
     def state(self) -> np.ndarray:
         """A copy of the current 12-dim state (see `quadrotor_gym.dynamics`)."""

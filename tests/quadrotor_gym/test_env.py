@@ -1,5 +1,6 @@
 """QuadrotorObstacle-v0 against gymnasium's and SB3's checkers, geometry and physics truths."""
 
+import gc
 import os
 import subprocess
 import sys
@@ -7,6 +8,7 @@ import warnings
 
 import gymnasium as gym
 import numpy as np
+import pybullet as pb
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.utils.passive_env_checker import env_render_passive_checker
@@ -14,6 +16,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import quadrotor_gym
 from quadrotor_gym import QuadrotorObstacleEnv
+from quadrotor_gym.obstacle_env import ACTION_MODES, MAX_BEAMS
 
 
 def level_state(x=0.0, y=0.0, z=1.5, vx=0.0, vy=0.0, yaw=0.0) -> np.ndarray:
@@ -303,6 +306,11 @@ def test_bad_actions_raise(env):
         env.step(np.array([0.0, np.nan, 0.0, 0.0]))
     with pytest.raises(ValueError, match="finite"):
         env.step(np.array([0.0, np.inf, 0.0, 0.0]))
+    # Not silently truncated to the real part (numpy's float cast would do that).
+    with pytest.raises(ValueError, match=r"action must hold real numbers.*complex"):
+        env.step(np.array([0.1 + 1j, 0.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="action must hold real numbers"):
+        env.step(["0", "0", "0", "0"])
     # Out-of-range actions are clipped, not rejected.
     _, _, _, _, clipped = env.step(np.full(4, 5.0))
     env.reset(seed=0)
@@ -315,6 +323,10 @@ def test_bad_reset_options_raise(env):
         env.reset(options={"initial_state": np.zeros(11)})
     with pytest.raises(ValueError, match="initial_state"):
         env.reset(options={"initial_state": np.full(12, np.nan)})
+    with pytest.raises(ValueError, match=r"initial_state must hold real numbers.*complex"):
+        env.reset(options={"initial_state": level_state() + 1j})
+    with pytest.raises(ValueError, match="initial_state must be an array of shape"):
+        env.reset(options={"initial_state": [[0.0] * 6, [0.0] * 5]})
     with pytest.raises(ValueError, match="unknown reset options"):
         env.reset(options={"start": 1})
 
@@ -332,11 +344,147 @@ def test_bad_reset_options_raise(env):
         ({"action_mode": "rates"}, "action_mode"),
         ({"render_size": (0, 10)}, "render_size"),
         ({"obstacles": [(3.0, 0.0, -1.0)]}, "obstacles"),
+        # Each message names the argument and its value.
+        ({"laser_range": np.nan}, "laser_range.*nan"),
+        ({"laser_range": np.inf}, "laser_range.*inf"),
+        ({"laser_fov": 7.0}, "laser_fov.*7.0"),
+        ({"cruise_altitude": np.inf}, "cruise_altitude.*inf"),
+        ({"cruise_altitude": 0.05}, "cruise_altitude.*0.05"),  # would touch the ground
+        ({"cruise_altitude": 3.5}, "cruise_altitude.*max_altitude = 3.0.*3.5"),
+        ({"max_altitude": np.nan}, "max_altitude.*nan"),
+        ({"max_altitude": 1.0}, "cruise_altitude.*max_altitude = 1.0.*1.5"),  # ordered
+        ({"max_altitude": 9.0}, "max_altitude.*9.0"),  # the laser would fly over the cylinders
+        ({"crash_penalty": np.nan}, "crash_penalty.*nan"),
+        ({"crash_penalty": -1.0}, "crash_penalty.*-1.0"),
+        ({"control_cost": np.inf}, "control_cost.*inf"),
+        ({"tilt_cost": -0.1}, "tilt_cost.*-0.1"),
+        ({"max_tilt": 0.0}, "max_tilt.*0.0"),
+        ({"lateral_bound": np.nan}, "lateral_bound.*nan"),
+        ({"start_offset": 3.0}, "start_offset.*lateral_bound = 3.0.*3.0"),
+        ({"goal_x": np.inf}, "goal_x.*inf"),
+        ({"n_beams": 2.5}, "n_beams must be an integer.*2.5"),
+        ({"n_beams": True}, "n_beams must be an integer.*True"),
+        ({"n_beams": 10**6}, f"n_beams.*{MAX_BEAMS}.*1000000"),
+        ({"control_hz": 30.0}, "control_hz must be an integer.*30.0"),
+        ({"n_obstacles": 1.5}, "n_obstacles.*1.5"),
+        ({"obstacle_radius": 0.0}, "obstacle_radius.*0.0"),
+        ({"obstacle_distance": np.nan}, "obstacle_distance.*nan"),
+        ({"obstacle_spacing": np.inf}, "obstacle_spacing.*inf"),
+        ({"obstacles": [(1, 2)]}, r"obstacles\[0\] must be an \(x, y, radius\) triple.*\(1, 2\)"),
+        ({"obstacles": [(3.0, 0.0, 0.5), (5.0, np.nan, 0.5)]}, r"obstacles\[1\] y.*nan"),
+        ({"render_size": (64.5, 48)}, r"render_size\[0\].*64.5"),
+        ({"render_size": (64,)}, r"render_size.*\(64,\)"),
     ],
 )
 def test_bad_constructor_arguments_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
         QuadrotorObstacleEnv(**kwargs)
+
+
+def test_n_beams_up_to_pybullets_batch_ray_test_limit():
+    env = QuadrotorObstacleEnv(n_beams=MAX_BEAMS, laser_fov=2 * np.pi)
+    obs, info = env.reset(options={"initial_state": level_state()})
+    assert obs.shape == (MAX_BEAMS + 10,) and env.observation_space.contains(obs)
+    # Every beam has its own hit (none dropped or shifted); 5 mm: Bullet's GJK ray cast
+    # against a cylinder is accurate to a few millimetres, as in the analytic test above.
+    truth, ambiguous = ray_circle_distances(0.0, 0.0, 0.0, env.laser_angles, env.obstacles,
+                                            env.laser_range)
+    np.testing.assert_allclose(info["laser"][~ambiguous], truth[~ambiguous], atol=5e-3)
+    # The cylinder subtends 2 asin(0.5 / 3.5) = 0.29 rad of the circle: about 750 beams hit it.
+    assert np.sum(truth < env.laser_range) > 700
+    env.close()
+    # Why n_beams stops there: one ray more and PyBullet drops a hit, two more it refuses.
+    cid = pb.connect(pb.DIRECT)
+    n = MAX_BEAMS + 1
+    assert len(pb.rayTestBatch([[0, 0, 0]] * n, [[1, 0, 0]] * n, physicsClientId=cid)) == n - 1
+    with pytest.raises(pb.error, match="exceed"):
+        pb.rayTestBatch([[0, 0, 0]] * (n + 1), [[1, 0, 0]] * (n + 1), physicsClientId=cid)
+    pb.disconnect(physicsClientId=cid)
+
+
+def test_numpy_scalar_arguments_are_accepted():
+    env = QuadrotorObstacleEnv(n_beams=np.int64(16), control_hz=np.int32(60),
+                               laser_range=np.float32(4.0))
+    assert env.observation_space.shape == (26,) and env.dynamics.substeps == 4
+    assert env.laser_range == 4.0
+    env.close()
+
+
+@pytest.mark.parametrize("action_mode", ACTION_MODES)
+def test_a_non_finite_physics_state_ends_the_episode_as_diverged(action_mode):
+    env = QuadrotorObstacleEnv(action_mode=action_mode)
+    state = level_state()
+    state[9] = 1e300  # roll rate: finite, but Bullet's update of it overflows to NaN
+    start_obs, start = env.reset(options={"initial_state": state})
+    assert env.observation_space.contains(start_obs)  # the rate is clipped to its bound
+    obs, reward, terminated, truncated, info = env.step(env.dynamics.hover_action)
+    assert np.all(np.isnan(env._physics_state()[0]))  # PyBullet's state really diverged
+    assert terminated and not truncated
+    assert info["crashed"] and info["crash_reason"] == "diverged" and not info["success"]
+    assert reward == -env.crash_penalty
+    # The observation and info are those of the last finite state, here the initial one.
+    assert env.observation_space.contains(obs)
+    np.testing.assert_array_equal(obs, start_obs)
+    np.testing.assert_array_equal(info["state"], start["state"])
+    np.testing.assert_array_equal(env.state(), start["state"])
+    env.close()
+
+
+def test_reset_after_divergence_flies_as_a_fresh_env():
+    env, fresh = QuadrotorObstacleEnv(), QuadrotorObstacleEnv()
+    state = level_state()
+    state[9] = 1e300
+    env.reset(options={"initial_state": state})
+    assert env.step(env.dynamics.hover_action)[4]["crash_reason"] == "diverged"
+    hover = fresh.dynamics.hover_action
+    np.testing.assert_array_equal(env.reset(seed=3)[0], fresh.reset(seed=3)[0])
+    for _ in range(30):  # bit-identical: no NaN is left anywhere in the world
+        np.testing.assert_array_equal(env.step(hover)[0], fresh.step(hover)[0])
+    env.close()
+    fresh.close()
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # numpy's, true
+def test_initial_state_pybullet_cannot_hold_finite_is_refused(env):
+    state = level_state(yaw=np.pi / 4)
+    state[9:11] = 1.7e308  # finite, but the world-frame rate PyBullet stores overflows
+    with pytest.raises(ValueError, match=r"initial_state.*not finite in PyBullet"):
+        env.reset(options={"initial_state": state})
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(env.dynamics.hover_action)
+    obs, _ = env.reset(options={"initial_state": level_state()})  # and the env still works
+    assert env.observation_space.contains(obs)
+
+
+def connected(cid):
+    return pb.getConnectionInfo(physicsClientId=cid)["isConnected"] == 1
+
+
+@pytest.mark.parametrize("make", [QuadrotorObstacleEnv, lambda: gym.make("QuadrotorObstacle-v0")],
+                         ids=["bare", "gym.make"])
+def test_an_env_dropped_without_close_frees_its_pybullet_client(make):
+    env = make()
+    env.reset(seed=0)
+    cid = env.unwrapped._client
+    assert connected(cid)
+    del env
+    gc.collect()
+    assert not connected(cid)
+
+
+def test_close_then_garbage_collection_leaves_a_later_env_alone():
+    first = QuadrotorObstacleEnv()
+    first.close()
+    first.close()
+    second = QuadrotorObstacleEnv()  # PyBullet usually hands out the freed client id again
+    cid = second._client
+    del first
+    gc.collect()
+    assert connected(cid)
+    second.reset(seed=0)
+    assert not second.step(second.dynamics.hover_action)[2]
+    second.close()
+    assert not connected(cid)
 
 
 def test_configurable_scene():
