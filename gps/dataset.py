@@ -18,16 +18,20 @@ File format ``snnpc.DemoDataset`` version 1: a compressed NumPy ``.npz`` archive
   ``o_i : o_i + T_i`` with ``o_i = sum_{j<i} T_j``.
 - ``states`` ``(S + N, n)`` float64, trajectory ``i`` in rows ``o_i + i : o_i + i + T_i + 1``.
 
-Files are written atomically (a temporary file in the same folder, then ``os.replace``), so an
-interrupted save leaves either the old file or none, never a partial one under the final name.
+Files are written atomically (a temporary file ``.NAME.RANDOM.tmp`` in the same folder, then
+``os.replace``), so an interrupted save leaves either the old file or none, never a partial one
+under the final name. They get the permissions a plain ``open`` gives (``0o666`` less the
+umask). A save that fails removes its temporary file; a killed one cannot, and the next
+successful save of the same path removes every leftover ``.NAME.*.tmp`` of it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import os
-import tempfile
+import re
 import zipfile
 import zlib
 from collections.abc import Sequence, Sized
@@ -67,6 +71,21 @@ def _normalized_metadata(metadata: dict[str, Any] | None) -> dict[str, Any]:
         return json.loads(json.dumps(metadata, default=_json_default, allow_nan=False))
     except (TypeError, ValueError) as error:
         raise ValueError(f"metadata must be JSON-serializable: {error}") from None
+
+
+def _remove_leftover_temporaries(directory: str, name: str) -> None:
+    """Remove the temporary files ``.NAME.*.tmp`` that killed saves of ``NAME`` left behind.
+
+    Best effort: the save itself has succeeded, so a leftover that cannot be removed (another
+    process removed it first, no permission) is left as it is.
+    """
+    # The random part has no dot (hex here, [a-z0-9_] from the tempfile names used before), so
+    # the temporaries of another file "NAME.x" are not matched.
+    pattern = re.compile(rf"\.{re.escape(name)}\.[a-z0-9_]+\.tmp")
+    for entry in os.listdir(directory):
+        if pattern.fullmatch(entry):
+            with contextlib.suppress(OSError):
+                os.unlink(os.path.join(directory, entry))
 
 
 class DemoDataset:
@@ -356,7 +375,13 @@ class DemoDataset:
 
     # ----------------------------------------------------------------- files
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Write the dataset to ``path`` (used as given; ``.npz`` is conventional) atomically."""
+        """Write the dataset to ``path`` (used as given; ``.npz`` is conventional) atomically.
+
+        See the module docstring for the temporary file, the permissions and the removal of
+        leftovers. Two processes must not save the same path at once: the one that finishes
+        first removes the other's temporary file, whose save then fails with
+        ``FileNotFoundError`` (``path`` holds the complete file of the first).
+        """
         path = os.fspath(path)
         header = {"format": FORMAT_NAME, "version": FORMAT_VERSION,
                   "num_trajectories": len(self), "sides": list(self._sides),
@@ -370,8 +395,12 @@ class DemoDataset:
             "states": np.concatenate(self._states),
         }
         directory = os.path.dirname(os.path.abspath(path))
-        handle = tempfile.NamedTemporaryFile(dir=directory, prefix=f".{os.path.basename(path)}.",
-                                             suffix=".tmp", delete=False)
+        name = os.path.basename(path)
+        temporary = os.path.join(directory, f".{name}.{os.urandom(8).hex()}.tmp")
+        # os.open with mode 0o666 lets the kernel apply the umask, as a plain open does
+        # (tempfile's files are private, 0o600), without changing the process's umask.
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+        handle = os.fdopen(os.open(temporary, flags, 0o666), "wb")
         try:
             with handle:
                 # allow_pickle spelled out (its default) so that mypy does not match the
@@ -379,11 +408,12 @@ class DemoDataset:
                 np.savez_compressed(handle, allow_pickle=True, **members)
                 handle.flush()
                 os.fsync(handle.fileno())
-            os.replace(handle.name, path)
+            os.replace(temporary, path)
         except BaseException:
-            if os.path.exists(handle.name):
-                os.unlink(handle.name)
+            if os.path.exists(temporary):
+                os.unlink(temporary)
             raise
+        _remove_leftover_temporaries(directory, name)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> DemoDataset:
@@ -391,25 +421,34 @@ class DemoDataset:
 
         Raises:
             FileNotFoundError: nothing at ``path``.
+            OSError: ``path`` cannot be opened for reading (e.g. ``PermissionError``,
+                ``IsADirectoryError``); the message names the file.
             DatasetFormatError: the file is truncated or corrupt, not a ``snnpc.DemoDataset``,
                 of an unsupported version, or breaks the schema.
         """
         path = os.fspath(path)
-        if not os.path.isfile(path):
-            raise FileNotFoundError(f"no dataset file at {path!r}")
         try:
-            archive = np.load(path, allow_pickle=False)
-            if not isinstance(archive, np.lib.npyio.NpzFile):
-                raise DatasetFormatError(f"{path!r} is a single .npy array, not a "
-                                         f"{FORMAT_NAME} archive")
-            with archive:
-                header = cls._read_header(archive, path)
-                members = {name: archive[name] for name in _MEMBERS - {"header"}}
-        except DatasetFormatError:
-            raise
-        except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile, zlib.error) as error:
-            raise DatasetFormatError(f"{path!r} is truncated, corrupt or not a {FORMAT_NAME} "
-                                     f"file: {error}") from error
+            handle = open(path, "rb")
+        except FileNotFoundError:
+            raise FileNotFoundError(f"no dataset file at {path!r}") from None
+        with handle:
+            try:
+                archive = np.load(handle, allow_pickle=False)
+                if not isinstance(archive, np.lib.npyio.NpzFile):
+                    raise DatasetFormatError(f"{path!r} is a single .npy array, not a "
+                                             f"{FORMAT_NAME} archive")
+                with archive:
+                    header = cls._read_header(archive, path)
+                    members = {name: archive[name] for name in _MEMBERS - {"header"}}
+            except DatasetFormatError:
+                raise
+            # The file is open, so an OSError here comes from its content (zipfile seeking to
+            # a corrupt offset); RuntimeError covers zipfile's "is encrypted" and its subclass
+            # NotImplementedError "compression method is not supported" of a flipped flag bit.
+            except (OSError, EOFError, ValueError, KeyError, RuntimeError, zipfile.BadZipFile,
+                    zlib.error) as error:
+                raise DatasetFormatError(f"{path!r} is truncated, corrupt or not a "
+                                         f"{FORMAT_NAME} file: {error}") from error
         try:
             return cls._from_members(header, members)
         except ValueError as error:

@@ -9,6 +9,8 @@ import argparse
 import importlib
 import sys
 
+from snnpc.runfolder import RunFolderError
+
 # subcommand name -> (module, one-line help)
 SUBCOMMANDS = {
     "demos": ("snnpc.commands.demos", "collect iLQG demonstrations in the PyBullet env"),
@@ -35,9 +37,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Parse ``argv`` (default: ``sys.argv[1:]``), run its subcommand, return the exit status."""
+    """Parse ``argv`` (default: ``sys.argv[1:]``), run its subcommand, return the exit status.
+
+    A fault of the output folder or of a cached file (a `RunFolderError`: not writable, not a
+    run folder, locked by another run, corrupt) is an ordinary fault, not a bug: it is reported
+    as one line on stderr, its message naming the file and what to do, with exit status 2.
+    """
     args = build_parser().parse_args(argv)
-    return int(args.run(args) or 0)
+    try:
+        return int(args.run(args) or 0)
+    except RunFolderError as error:
+        print(f"snnpc {args.command}: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -23,9 +23,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import inspect
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,7 +40,10 @@ from torch import nn
 from tqdm.auto import tqdm
 
 import gps
-from quadrotor_gym.obstacle_env import ACTION_MODES  # importing it registers the env
+from quadrotor_gym.obstacle_env import (  # importing it registers the env
+    ACTION_MODES,
+    QuadrotorObstacleEnv,
+)
 from snn_policy import (
     MDN,
     ConditionalGaussianMixture,
@@ -54,8 +57,9 @@ from snn_policy import (
 from snn_policy.annealing import DEFAULT_ANNEALING
 from snnpc.actors import ComponentActor, MeanActor, RecurrentActor
 from snnpc.evaluation import BatchActor, PolicyRollout, run_rollouts, summarize
-from snnpc.runfolder import open_run_folder, write_atomic, write_json_atomic
+from snnpc.runfolder import has_artifact, open_run_folder, write_artifact, write_json_artifact
 from snnpc.tasks import quadrotor
+from snnpc.workers import process_pool
 
 ENV_ID = "QuadrotorObstacle-v0"
 EVALUATION_BATCH = 32  # test episodes flown in lockstep (one PyBullet client each)
@@ -86,7 +90,8 @@ class Settings:
             two for an onboard loop (`quadrotor_gym.onboard_control`).
         start_offset: half-width in metres of the uniform lateral start offset of the
             training and test conditions (the env's ``start_offset``; 0.1 starts the vehicle
-            straight in front of the cylinder, whose radius is 0.5 m).
+            straight in front of the cylinder, whose radius is 0.5 m); below the env's
+            ``lateral_bound`` (3 m), beyond which a start is out of bounds at once.
         hidden_sizes: hidden layers of every network (the paper: 20, 15).
         snn_stochastic_sizes: Bernoulli units per hidden layer of the SNN (two units).
         mdn_components: mixture components of the MDN.
@@ -112,6 +117,10 @@ class Settings:
             whole trajectories, one update per minibatch).
         test_rollouts: evaluation rollouts per method and seed.
         max_steps: evaluation episode limit in control steps.
+        max_demo_crash_rate: the largest fraction of crashed demonstration trajectories the
+            run trains on, in [0, 1]; above it `demonstrations` raises
+            `DemoCrashRateError` instead of training on them (1: never refuse). Sound
+            settings rarely crash a demonstration; 0.2 leaves room for an unlucky draw.
     """
 
     seed: int = 0
@@ -142,6 +151,7 @@ class Settings:
     rsnn_unroll: int | None = 30
     test_rollouts: int = 150
     max_steps: int = 300
+    max_demo_crash_rate: float = 0.2
 
     @classmethod
     def quick(cls, **overrides: Any) -> Settings:
@@ -173,12 +183,32 @@ class Settings:
         if not (np.isfinite(self.start_offset) and self.start_offset >= 0):
             raise ValueError(f"start_offset must be a finite number >= 0, got "
                              f"{self.start_offset}")
+        lateral_bound = self._env_default("lateral_bound")
+        if self.start_offset >= lateral_bound:
+            raise ValueError(f"start_offset must be below the env's lateral_bound of "
+                             f"{lateral_bound} m, got {self.start_offset}: starts are drawn at "
+                             f"|y| <= start_offset, and one beyond the bound is out of bounds "
+                             f"at its first step")
+        if not 0 <= self.max_demo_crash_rate <= 1:
+            raise ValueError(f"max_demo_crash_rate must be a fraction in [0, 1], got "
+                             f"{self.max_demo_crash_rate}")
         if not (np.isfinite(self.rsnn_persistence) and self.rsnn_persistence >= 0):
             raise ValueError(f"rsnn_persistence must be a finite number >= 0, got "
                              f"{self.rsnn_persistence}")
         for name in ("lr", "rsnn_lr", "demo_temperature", "precision_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+    @staticmethod
+    def _env_default(name: str) -> Any:
+        """What the run's env takes for its argument ``name``, which the settings do not set.
+
+        The registered kwargs of `ENV_ID`, else the constructor's default.
+        """
+        registered = gym.spec(ENV_ID).kwargs
+        if name in registered:
+            return registered[name]
+        return inspect.signature(QuadrotorObstacleEnv).parameters[name].default
 
     def to_dict(self) -> dict[str, Any]:
         """The settings as a JSON-serializable dict (``settings.json``)."""
@@ -223,12 +253,43 @@ class Seeds:
 # -- stage 1: demonstrations -------------------------------------------------------------------
 
 
+class DemoCrashRateError(RuntimeError):
+    """More demonstrations crashed than `Settings.max_demo_crash_rate` allows."""
+
+
+def _checked_crash_rate(settings: Settings, dataset: gps.DemoDataset,
+                        path: Path) -> gps.DemoDataset:
+    """``dataset`` (saved at ``path``), if it crashes no more than the settings allow.
+
+    Raises:
+        DemoCrashRateError: its crash rate exceeds ``settings.max_demo_crash_rate``.
+    """
+    summary = quadrotor.demonstration_summary(dataset)
+    if summary["crash_rate"] > settings.max_demo_crash_rate:
+        reasons = ", ".join(f"{reason} {count}" for reason, count in
+                            summary["crash_reasons"].items())
+        crashed = sum(summary["crash_reasons"].values())
+        raise DemoCrashRateError(
+            f"{crashed} of {len(dataset)} demonstrations in {path} crashed ({reasons}): crash "
+            f"rate {summary['crash_rate']:.2f} exceeds max_demo_crash_rate = "
+            f"{settings.max_demo_crash_rate}, so nothing is trained on them. Check the "
+            f"settings that shape them (start_offset, action_mode, demo_temperature, ...), or "
+            f"set max_demo_crash_rate up to 1 to train on them anyway (other settings: use "
+            f"another run folder, or --force)")
+    return dataset
+
+
 def demonstrations(settings: Settings, run: Path, seeds: Seeds, workers: int = 1,
                    progress: bool = True) -> gps.DemoDataset:
-    """The cached demonstrations of the run, collected on first use."""
+    """The cached demonstrations of the run, collected (and cached) on first use.
+
+    Raises:
+        DemoCrashRateError: more of them crashed than ``settings.max_demo_crash_rate``; they
+            stay cached in the run folder.
+    """
     path = run / "demos.npz"
-    if path.exists():
-        return gps.DemoDataset.load(path)
+    if has_artifact(run, path):
+        return _checked_crash_rate(settings, gps.DemoDataset.load(path), path)
     dataset = quadrotor.collect_demonstrations(
         ENV_ID, n_conditions=settings.n_conditions, n_rollouts=settings.n_rollouts,
         seed=seeds.demonstrations, n_workers=workers, progress=progress,
@@ -238,8 +299,8 @@ def demonstrations(settings: Settings, run: Path, seeds: Seeds, workers: int = 1
         ),
         **settings.env_kwargs,
     )
-    dataset.save(path)
-    return dataset
+    write_artifact(run, path, dataset.save)
+    return _checked_crash_rate(settings, dataset, path)
 
 
 # -- stage 2: training ---------------------------------------------------------------------------
@@ -293,10 +354,11 @@ def method_kind(name: str) -> str:
     return name.split("(")[0]
 
 
-def save_model(model: nn.Module, path: Path) -> None:
-    """Save atomically, as the model's own ``save`` writes it.
+def save_model(model: nn.Module, run: Path, path: Path) -> None:
+    """Save as a checksummed artifact of run folder ``run``, atomically, as its ``save`` does.
 
-    That is SB3's format for policies, and constructor arguments and weights for bare networks.
+    That is SB3's format for policies, and constructor arguments and weights for bare networks
+    (see `snnpc.runfolder.write_artifact` for the checksum).
 
     Raises:
         TypeError: ``model`` is neither an SB3 policy nor an `snn_policy` mixture network.
@@ -304,7 +366,7 @@ def save_model(model: nn.Module, path: Path) -> None:
     if not isinstance(model, (BaseModel, ConditionalGaussianMixture)):
         raise TypeError(f"cannot save a {type(model).__name__}: not an SB3 policy or an "
                         f"snn_policy mixture network")
-    write_atomic(path, lambda tmp: model.save(str(tmp)))
+    write_artifact(run, path, lambda tmp: model.save(str(tmp)))
 
 
 def load_model(name: str, path: Path) -> nn.Module:
@@ -336,7 +398,7 @@ def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: i
     names = settings.method_names
     paths = {name: folder / f"{name}.pt" for name in names}
     histories_path = folder / "histories.json"
-    if all(p.exists() for p in paths.values()) and histories_path.exists():
+    if all(has_artifact(run, p) for p in [*paths.values(), histories_path]):
         return {"models": {n: load_model(n, p) for n, p in paths.items()},
                 "histories": json.loads(histories_path.read_text())}
 
@@ -394,8 +456,8 @@ def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: i
         else:
             models[kind] = model.eval()
     for name, model in models.items():
-        save_model(model, paths[name])
-    write_json_atomic(histories_path, histories)
+        save_model(model, run, paths[name])
+    write_json_artifact(run, histories_path, histories)
     return {"models": models, "histories": histories}
 
 
@@ -432,7 +494,8 @@ def evaluate(settings: Settings, actor: BatchActor, test_states: np.ndarray, wor
 
     The episodes are cut into the same groups of `EVALUATION_BATCH` whatever the worker count,
     and whole groups go to the workers, so every episode meets the same batch: the results do
-    not depend on the worker count.
+    not depend on the worker count. The workers exit when this process dies
+    (`snnpc.workers.process_pool`).
     """
     env_kwargs = settings.env_kwargs
     ids = np.arange(len(test_states))
@@ -443,7 +506,7 @@ def evaluate(settings: Settings, actor: BatchActor, test_states: np.ndarray, wor
     groups = [ids[i:i + EVALUATION_BATCH] for i in range(0, len(ids), EVALUATION_BATCH)]
     shares = [np.concatenate(groups[w::workers]) for w in range(workers) if groups[w::workers]]
     jobs = [(actor, test_states[s], s.tolist(), env_kwargs, settings.max_steps) for s in shares]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with process_pool(workers) as pool:
         rollouts = [r for share in pool.map(_rollout_chunk, jobs) for r in share]
     return sorted(rollouts, key=lambda r: r.condition)
 
@@ -470,13 +533,13 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
     for name in tqdm(settings.method_names, desc=f"evaluate seed {seed_index}",
                      disable=not progress):
         path = folder / f"{name}.json"
-        if path.exists():
+        if has_artifact(run, path):
             saved = json.loads(path.read_text())["rollouts"]
             rollouts = [PolicyRollout.from_dict(r) for r in saved]
         else:
             actor = make_actor(models[name], seeds.evaluation[seed_index])
             rollouts = evaluate(settings, actor, test_states, workers, progress, desc=name)
-            write_json_atomic(path, {"rollouts": [r.to_dict() for r in rollouts]})
+            write_json_artifact(run, path, {"rollouts": [r.to_dict() for r in rollouts]})
         results[name] = {"summary": summarize(rollouts),
                          "rollouts": [r.to_dict() for r in rollouts]}
     return results
@@ -511,6 +574,11 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
     Returns:
         The results dict that is also written to ``out/results.json`` (with ``table1.md`` and
         the figures, and with ``videos`` a GIF of one rollout per method).
+
+    Raises:
+        snnpc.runfolder.RunFolderError: ``out`` cannot be used (not writable, not a run folder,
+            other settings, locked by another run) or a cached file is corrupt; raised before
+            any work, but for a corrupt cache file, which is found when its stage is reached.
     """
     from snnpc.report import write_report  # matplotlib only when reporting
 
@@ -518,22 +586,23 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
         raise ValueError(f"workers must be >= 1, got {workers}")
     torch.set_num_threads(1)
     seeds = Seeds.from_settings(settings)
-    run = open_run_folder(out, settings.to_dict(), force=force)
-    timings: dict[str, float] = {}
-    start = time.perf_counter()
-    dataset = demonstrations(settings, run, seeds, workers, progress)
-    timings["demonstrations"] = time.perf_counter() - start
-    states = test_conditions(settings, seeds)
-    per_seed, histories = [], []
-    for r in range(settings.n_seeds):
+    # Locked from here to the end, so a second run into ``out`` is refused at once.
+    with open_run_folder(out, settings.to_dict(), force=force) as run:
+        timings: dict[str, float] = {}
         start = time.perf_counter()
-        trained = train(settings, run, dataset, r, seeds, progress)
-        timings[f"training_seed{r}"] = time.perf_counter() - start
-        start = time.perf_counter()
-        per_seed.append(evaluate_seed(settings, run, trained["models"], states, r, seeds,
-                                      workers, progress))
-        timings[f"evaluation_seed{r}"] = time.perf_counter() - start
-        histories.append(trained["histories"])
-        if videos and r == 0:
-            record_videos(settings, run, trained["models"], states, seeds, progress)
-    return write_report(run, ENV_ID, settings, seeds, dataset, per_seed, histories, timings)
+        dataset = demonstrations(settings, run, seeds, workers, progress)
+        timings["demonstrations"] = time.perf_counter() - start
+        states = test_conditions(settings, seeds)
+        per_seed, histories = [], []
+        for r in range(settings.n_seeds):
+            start = time.perf_counter()
+            trained = train(settings, run, dataset, r, seeds, progress)
+            timings[f"training_seed{r}"] = time.perf_counter() - start
+            start = time.perf_counter()
+            per_seed.append(evaluate_seed(settings, run, trained["models"], states, r, seeds,
+                                          workers, progress))
+            timings[f"evaluation_seed{r}"] = time.perf_counter() - start
+            histories.append(trained["histories"])
+            if videos and r == 0:
+                record_videos(settings, run, trained["models"], states, seeds, progress)
+        return write_report(run, ENV_ID, settings, seeds, dataset, per_seed, histories, timings)

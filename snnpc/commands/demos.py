@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from quadrotor_gym.obstacle_env import ACTION_MODES
+from snnpc.runfolder import check_writable_folder
 from snnpc.tasks import quadrotor
 from snnpc.tasks.quadrotor.summary import format_summary, plot_demonstrations
 
@@ -61,11 +62,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """``snnpc demos``: collect, save, summarize, plot."""
+    """``snnpc demos``: collect, save, summarize, plot.
+
+    The exit status is 0; 1 when a file to write exists (without ``--force``); 2 (with a
+    message on stderr) for an ``--out`` that is a .png or a folder. A folder of ``--out`` that
+    cannot be written raises `snnpc.runfolder.FolderAccessError` before any work, which
+    `snnpc.cli.main` reports as one line with status 2.
+    """
     out = Path(args.out)
     plot = out.with_suffix(".png")
     if plot == out:
         print(f"snnpc demos: --out {out} must not be a .png (the plot is written there)",
+              file=sys.stderr)
+        return 2
+    if out.is_dir():
+        print(f"snnpc demos: --out {out} is a folder; give the dataset file to write",
               file=sys.stderr)
         return 2
     existing = [str(p) for p in (out, plot) if p.exists()]
@@ -73,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"snnpc demos: {', '.join(existing)} already exists; pass --force to overwrite",
               file=sys.stderr)
         return 1
-    out.parent.mkdir(parents=True, exist_ok=True)
+    check_writable_folder(out.parent)  # before the minutes of collection, not after
     dataset = quadrotor.collect_demonstrations(
         ENV_ID, n_conditions=args.conditions, n_rollouts=args.rollouts, seed=args.seed,
         n_workers=args.workers, sides=args.sides, obs_mode=args.obs_mode,

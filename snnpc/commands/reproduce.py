@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 from quadrotor_gym.obstacle_env import ACTION_MODES
-from snnpc.runfolder import RunFolderError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conditions", type=int, help="demonstration conditions (15)")
     parser.add_argument("--rollouts", type=int, help="rollouts per condition (5)")
     parser.add_argument("--test-rollouts", type=int, help="test rollouts per method (150)")
+    parser.add_argument("--max-demo-crash-rate", type=float,
+                        help="refuse to train when more demonstrations crash (0.2)")
     parser.add_argument("--gif", action="store_true",
                         help="also save a GIF of one test rollout per method (videos/)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -41,15 +42,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """``snnpc reproduce``: run the pipeline into ``--out``, print Table 1 and a summary.
 
-    The exit status is 0, or 2 (with a message on stderr) for invalid settings or a run folder
-    that holds a different experiment.
+    The exit status is 0, or 2 (with a message on stderr) for invalid settings or too many
+    crashed demonstrations (``--max-demo-crash-rate``). A run folder
+    that cannot be used (see `snnpc.pipeline.reproduce`) raises `snnpc.runfolder.RunFolderError`,
+    which `snnpc.cli.main` reports the same way.
     """
-    from snnpc.pipeline import Settings, reproduce  # torch and PyBullet only when running
+    # torch and PyBullet only when running
+    from snnpc.pipeline import DemoCrashRateError, Settings, reproduce
 
     overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode}
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
                        ("test_rollouts", args.test_rollouts), ("action_mode", args.action_mode),
-                       ("start_offset", args.start_offset)):
+                       ("start_offset", args.start_offset),
+                       ("max_demo_crash_rate", args.max_demo_crash_rate)):
         if value is not None:
             overrides[key] = value
     try:
@@ -64,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         results = reproduce(settings, args.out, workers=args.workers, force=args.force,
                             progress=not args.no_progress, videos=args.gif)
-    except RunFolderError as error:
+    except DemoCrashRateError as error:
         print(f"snnpc reproduce: {error}", file=sys.stderr)
         return 2
     print((args.out / "table1.md").read_text())

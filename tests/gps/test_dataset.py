@@ -2,6 +2,10 @@
 
 import json
 import os
+import pathlib
+import struct
+import subprocess
+import sys
 import zipfile
 
 import numpy as np
@@ -122,6 +126,120 @@ def test_corrupt_member_is_detected(tmp_path):
     path.write_bytes(bytes(content))
     with pytest.raises(gps.DatasetFormatError):
         gps.DemoDataset.load(path)
+
+
+def flip_positions(content: bytes, sample: int, seed: int) -> list[int]:
+    """Bit positions to flip: a seeded sample over the file, plus every bit of the version,
+    flag and compression fields of the first member's local header and central-directory
+    entry (where a flip makes zipfile raise RuntimeError "is encrypted" or
+    NotImplementedError "compression method is not supported").
+    """
+    (central,) = struct.unpack("<I", content[-6:-2])  # end record, no comment: the last 22 bytes
+    assert content[:4] == b"PK\x03\x04" and content[central:central + 4] == b"PK\x01\x02"
+    fields = [*range(4, 10), *range(central + 4, central + 12)]
+    header_bits = [8 * byte + bit for byte in fields for bit in range(8)]
+    rng = np.random.default_rng(seed)
+    return sorted({*header_bits, *rng.choice(8 * len(content), size=sample, replace=False)})
+
+
+def test_a_single_flipped_bit_loads_identically_or_raises_dataset_format_error(tmp_path):
+    data = make_dataset(lengths=(2, 3))
+    path = tmp_path / "demos.npz"
+    data.save(path)
+    content = path.read_bytes()
+    outcomes = {"identical": 0, "DatasetFormatError": 0}
+    for position in flip_positions(content, sample=300, seed=0):
+        flipped = bytearray(content)
+        flipped[position // 8] ^= 1 << (position % 8)
+        path.write_bytes(bytes(flipped))
+        try:
+            loaded = gps.DemoDataset.load(path)
+        except gps.DatasetFormatError:
+            outcomes["DatasetFormatError"] += 1
+        except Exception as error:
+            pytest.fail(f"bit {position}: {type(error).__name__}: {error} escaped load")
+        else:
+            # The zip's CRC-32 guards every member, so a flip in stored data never loads.
+            assert_same(loaded, data)
+            outcomes["identical"] += 1
+    assert outcomes["identical"] > 0 and outcomes["DatasetFormatError"] > 0, outcomes
+
+
+def reads_unreadable_files(folder: pathlib.Path) -> bool:
+    """Whether this process can read a file of mode 0o000 (root can: chmod does not stop it)."""
+    probe = folder / "probe"
+    probe.write_bytes(b"")
+    probe.chmod(0o000)
+    try:
+        probe.read_bytes()
+        return True
+    except PermissionError:
+        return False
+    finally:
+        probe.unlink()
+
+
+def test_an_unreadable_file_is_a_permission_error_naming_it(tmp_path):
+    if reads_unreadable_files(tmp_path):
+        pytest.skip("this process reads files without read permission (root)")
+    path = tmp_path / "demos.npz"
+    make_dataset().save(path)
+    path.chmod(0o000)
+    try:
+        with pytest.raises(PermissionError, match=r"demos\.npz") as raised:
+            gps.DemoDataset.load(path)
+        assert not isinstance(raised.value, gps.DatasetFormatError)
+    finally:
+        path.chmod(0o644)
+
+
+def test_a_folder_in_place_of_the_file_is_an_os_error_not_corruption(tmp_path):
+    (tmp_path / "demos.npz").mkdir()
+    # IsADirectoryError; PermissionError on Windows. Before: "no dataset file" (FileNotFoundError).
+    with pytest.raises((IsADirectoryError, PermissionError), match=r"demos\.npz"):
+        gps.DemoDataset.load(tmp_path / "demos.npz")
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_saved_files_honour_the_umask(tmp_path, umask):
+    previous = os.umask(umask)
+    try:
+        make_dataset().save(tmp_path / "demos.npz")
+    finally:
+        os.umask(previous)
+    assert (tmp_path / "demos.npz").stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+# Saves argv[1] and is killed (os._exit: no except or finally runs) halfway through the write.
+KILLED_SAVE = """
+import os, sys
+import numpy as np
+from tests.gps.test_dataset import make_dataset
+
+def die(file, **members):
+    file.write(b"PK partial bytes")
+    file.flush()
+    os._exit(9)
+
+np.savez_compressed = die
+make_dataset().save(sys.argv[1])
+"""
+
+
+def test_the_next_save_removes_what_a_killed_save_left(tmp_path):
+    path = tmp_path / "demos.npz"
+    root = pathlib.Path(__file__).resolve().parents[2]
+    killed = subprocess.run([sys.executable, "-c", KILLED_SAVE, str(path)], cwd=root)
+    assert killed.returncode == 9
+    (leftover,) = os.listdir(tmp_path)
+    assert leftover.startswith(".demos.npz.") and leftover.endswith(".tmp")
+    legacy = ".demos.npz.k3_x9qaz.tmp"  # a leftover of the tempfile names used before
+    others = [".demos.npz.x.abcd1234.tmp", ".other.npz.abcd1234.tmp"]  # of other files
+    for name in [legacy, *others]:
+        (tmp_path / name).write_bytes(b"partial")
+    make_dataset().save(path)
+    assert sorted(os.listdir(tmp_path)) == sorted(["demos.npz", *others])
+    assert len(gps.DemoDataset.load(path)) == 3
 
 
 def rewrite(path, header_update=None, drop=(), replace=None):

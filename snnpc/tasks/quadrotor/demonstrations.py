@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from concurrent.futures import Executor, as_completed
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -46,6 +46,7 @@ from tqdm.auto import tqdm
 from gps import DemoDataset, Dynamics, ILQGResult, LinearGaussianController, ilqg
 from quadrotor_gym import QuadrotorObstacleEnv  # importing it registers QuadrotorObstacle-v0
 from snnpc.tasks.quadrotor.cost import LateralGuidance, ObstacleAvoidanceCost, ObstacleCostWeights
+from snnpc.workers import process_pool
 
 SIDES = ("left", "right")
 PLANS = ("left", "right", "both", "natural")
@@ -425,7 +426,8 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
         seed: base seed. ``np.random.SeedSequence(seed).spawn(n_conditions + 1)`` gives the
             conditions' seed (child 0) and each condition's rollout-noise seed, so the dataset
             is identical for any worker count or executor.
-        n_workers: worker processes (``ProcessPoolExecutor``); 1 runs in this process.
+        n_workers: worker processes (a ``ProcessPoolExecutor`` whose workers exit when this
+            process dies, `snnpc.workers.process_pool`); 1 runs in this process.
         executor: any ``concurrent.futures.Executor`` (a Dask or Ray pool, ...) to run the
             conditions on instead; then ``n_workers`` must stay 1.
         progress: show a tqdm progress bar over conditions.
@@ -520,8 +522,7 @@ def _run_tasks(tasks: list[_ConditionTask], n_workers: int, executor: Executor |
                 outcomes.append(_demonstrate_condition(task))
                 bar.update()
             return outcomes
-        pool = executor if executor is not None else ProcessPoolExecutor(
-            max_workers=min(n_workers, len(tasks)))
+        pool = executor if executor is not None else process_pool(min(n_workers, len(tasks)))
         try:
             futures = [pool.submit(_demonstrate_condition, task) for task in tasks]
             for _ in as_completed(futures):

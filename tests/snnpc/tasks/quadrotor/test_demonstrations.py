@@ -2,7 +2,7 @@
 replayed in PyBullet, noise against the recorded covariance, identical results for any worker
 count, the GPS loop and the ``snnpc demos`` command."""
 
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
 import gymnasium as gym
 import numpy as np
@@ -12,6 +12,7 @@ import gps
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
 from snnpc.cli import main
 from snnpc.tasks import quadrotor
+from snnpc.tasks.quadrotor import demonstrations
 
 ENV_ID = "QuadrotorObstacle-v0"
 STEP_ARRAYS = ("observations", "actions", "action_means", "action_covariances", "states")
@@ -190,6 +191,26 @@ def test_results_are_identical_for_any_worker_count(dataset):
     with ProcessPoolExecutor(max_workers=1) as executor:
         assert_same_datasets(dataset, quadrotor.collect_demonstrations(
             n_conditions=2, n_rollouts=2, seed=7, executor=executor, progress=False))
+
+
+def test_worker_processes_come_from_the_watched_pool_and_a_given_executor_is_left_alone(
+        monkeypatch):
+    # The pool of n_workers must be snnpc.workers.process_pool, whose workers exit when this
+    # process dies (tests/snnpc/test_workers.py); a user's executor is used as it is.
+    made = []
+
+    def fake_pool(max_workers: int) -> ThreadPoolExecutor:
+        made.append(max_workers)
+        return ThreadPoolExecutor(max_workers)
+
+    monkeypatch.setattr(demonstrations, "process_pool", fake_pool)
+    monkeypatch.setattr(demonstrations, "_demonstrate_condition", lambda task: task)
+    assert demonstrations._run_tasks([10, 11, 12], 2, None, progress=False) == [10, 11, 12]
+    assert made == [2]
+    with ThreadPoolExecutor(1) as executor:
+        assert demonstrations._run_tasks([13], 1, executor, progress=False) == [13]
+        assert executor.submit(abs, -1).result() == 1  # not shut down
+    assert made == [2]
 
 
 @pytest.mark.slow

@@ -1,0 +1,54 @@
+"""Process pools whose workers exit when the process that made them dies.
+
+A `concurrent.futures.ProcessPoolExecutor` worker waits for tasks on a pipe that its siblings
+(forked from the same parent) hold open too, so when the parent is killed (SIGKILL, the OOM
+killer) nothing ever tells the workers: they stay alive, stuck, holding their memory and the
+caller's output pipes. The workers of :func:`process_pool` each run a daemon thread that checks
+once per `POLL_INTERVAL` (1 s) whether their parent is still there and ends the worker with
+``os._exit(1)`` when it is not. It is portable (no ``prctl``): the parent counts as gone when
+
+- ``os.getppid()`` changes (POSIX reparents an orphan to init or a subreaper, also when the
+  parent of a ``forkserver`` worker, the fork server, exits after its own parent), or
+- the parent's sentinel of `multiprocessing.parent_process` says it ended (a pipe that the
+  parent alone holds for the ``spawn`` and ``forkserver`` start methods, the process handle
+  on Windows, where ``os.getppid`` never changes).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+POLL_INTERVAL = 1.0  # seconds between two checks of the parent
+
+
+def process_pool(max_workers: int) -> ProcessPoolExecutor:
+    """A `ProcessPoolExecutor` whose workers exit within `POLL_INTERVAL` of their parent's death.
+
+    Args:
+        max_workers: worker processes.
+    """
+    return ProcessPoolExecutor(max_workers=max_workers, initializer=exit_with_parent)
+
+
+def exit_with_parent(poll_interval: float = POLL_INTERVAL) -> None:
+    """Start a daemon thread that ends this process (``os._exit(1)``) once its parent is gone.
+
+    Meant as a pool's ``initializer``, called in the worker as it starts; see the module
+    docstring for how the parent's end is noticed.
+
+    Args:
+        poll_interval: seconds between two checks of the parent.
+    """
+    parent_pid = os.getppid()
+    parent = multiprocessing.parent_process()
+
+    def watch() -> None:
+        while os.getppid() == parent_pid and (parent is None or parent.is_alive()):
+            time.sleep(poll_interval)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
