@@ -96,6 +96,9 @@ class EMTrainer(Trainer[EMModel, PointData]):
     def _view(self, model: nn.Module) -> EMModel:
         return as_em_model(model)
 
+    def _head(self, data: PointData, n: int) -> PointData:
+        return PointData(data.x[:n], data.y[:n], None if data.factor is None else data.factor[:n])
+
     def _flat_inputs(self, data: PointData) -> torch.Tensor:
         return data.x.reshape(data.x.shape[0], -1)
 

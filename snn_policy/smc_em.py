@@ -188,6 +188,9 @@ class SMCEMTrainer(Trainer[RecurrentModel, PaddedSequences]):
     def _view(self, model: nn.Module) -> RecurrentModel:
         return as_recurrent_model(model)
 
+    def _head(self, data: PaddedSequences, n: int) -> PaddedSequences:
+        return data.select(torch.arange(min(n, data.n_sequences), device=data.mask.device))
+
     def _flat_inputs(self, data: PaddedSequences) -> torch.Tensor:
         return data.inputs[data.mask].reshape(data.n_steps, -1)
 

@@ -243,6 +243,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         validate = None
         if val is not None:
             validate = partial(self._mean_log_likelihood, view, model, val, seed)
+            validate()  # a validation set that cannot be evaluated fails before any work
         annealing = self.annealing if view.stochastic else None
         scales: list[torch.Tensor | None] = [None] * epochs
         if annealing is not None:
@@ -274,6 +275,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             f"{self.label} {type(model).__name__}",
             early_stopping,
             callback,
+            partial(self._diagnose, view, model, self._head(data, self.batch_size), seed),
         )
         log_std = view.learned_log_std()
         if data.factor is not None and log_std is not None:
@@ -330,6 +332,27 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         view = self._view(model)
         return self._objective(view, self._data(view, inputs, targets, target_precisions),
                                generator)
+
+    def _diagnose(self, view: ViewT, model: nn.Module, batch: DataT, seed: int) -> str | None:
+        """What is wrong with the model after an epoch, or None.
+
+        Checks that every weight is finite and that the log-likelihood of ``batch`` (a few
+        training points, the same at every call) is finite: a too large step can leave finite
+        weights at which the data is impossible.
+        """
+        for name, parameter in model.named_parameters():
+            if not bool(torch.isfinite(parameter).all()):
+                return f"non-finite weights in {name}"
+        generator = torch.Generator(device=self.device).manual_seed(seed + 2)
+        with torch.no_grad():
+            log_likelihood = self._objective(view, batch, generator).log_likelihood
+        if not bool(torch.isfinite(log_likelihood).all()):
+            return "the log-likelihood of the training data is no longer finite"
+        return None
+
+    @abstractmethod
+    def _head(self, data: DataT, n: int) -> DataT:
+        """The first ``n`` data points (or sequences) of ``data``, all if fewer."""
 
     @abstractmethod
     def _objective(self, view: ViewT, data: DataT, generator: torch.Generator | None
@@ -406,13 +429,14 @@ class Trainer(ABC, Generic[ViewT, DataT]):
 def check_optimizer_settings(
     lr: float, weight_decay: float, max_grad_norm: float | None
 ) -> None:
-    """Raise ``ValueError`` unless lr > 0, weight_decay >= 0 and max_grad_norm is None or > 0."""
-    if not lr > 0:
-        raise ValueError(f"lr must be > 0, got {lr!r}")
-    if not weight_decay >= 0:
-        raise ValueError(f"weight_decay must be >= 0, got {weight_decay!r}")
-    if max_grad_norm is not None and not max_grad_norm > 0:
-        raise ValueError(f"max_grad_norm must be > 0 or None, got {max_grad_norm!r}")
+    """Raise ``ValueError`` unless lr > 0, weight_decay >= 0, max_grad_norm None or > 0, finite."""
+    if not (lr > 0 and math.isfinite(lr)):
+        raise ValueError(f"lr must be a finite number > 0, got {lr!r}")
+    if not (weight_decay >= 0 and math.isfinite(weight_decay)):
+        raise ValueError(f"weight_decay must be a finite number >= 0, got {weight_decay!r}")
+    if max_grad_norm is not None and not (max_grad_norm > 0 and math.isfinite(max_grad_norm)):
+        raise ValueError(f"max_grad_norm must be a finite number > 0 or None, got "
+                         f"{max_grad_norm!r}")
 
 
 def decoupled_adamw(
@@ -442,9 +466,7 @@ def gradient_step(
         FloatingPointError: if the loss is not finite (nothing is updated).
     """
     if not torch.isfinite(loss):
-        raise FloatingPointError(
-            "non-finite EM objective; lower the learning rate or check the data"
-        )
+        raise FloatingPointError(f"non-finite M-step loss {float(loss.detach())}")
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if max_grad_norm is not None:
@@ -463,8 +485,13 @@ def run_epochs(
     desc: str,
     early_stopping: int | None = None,
     callback: Callable[[int, TrainingHistory], None] | None = None,
+    diagnose: Callable[[], str | None] | None = None,
 ) -> TrainingHistory:
     """The epoch loop of ``fit``: train, time, validate, report, stop early, call back.
+
+    Every epoch starts from a copy of the model's weights. If the epoch fails (a non-finite
+    objective, or ``diagnose`` finding a fault after it), the model gets those weights back
+    and ``FloatingPointError`` is raised, so a diverged run never leaves a broken model.
 
     Args:
         model: the module being trained (train/eval mode, best-weights snapshot).
@@ -478,13 +505,32 @@ def run_epochs(
         early_stopping: patience in epochs (needs ``validate``); the model ends with its
             best-validation weights.
         callback: called as ``callback(epoch, history)`` after each epoch (1-based).
+        diagnose: called after each epoch; returns what is wrong with the model (e.g.
+            non-finite weights), or None if nothing is.
+
+    Raises:
+        FloatingPointError: an epoch diverged (the model keeps its weights from before it).
     """
     best_value, best_state = -float("inf"), None
     bar = tqdm(range(1, epochs + 1), desc=desc, disable=not progress)
     for epoch in bar:
         model.train()
         start = time.perf_counter()
-        objective, log_likelihood = train_epoch(epoch)
+        good_state = copy.deepcopy(model.state_dict())
+        try:
+            objective, log_likelihood = train_epoch(epoch)
+            fault = None if diagnose is None else diagnose()
+        except FloatingPointError as error:
+            fault = str(error)
+        if fault is None and not (math.isfinite(objective) and math.isfinite(log_likelihood)):
+            fault = f"non-finite epoch objective {objective} / log-likelihood {log_likelihood}"
+        if fault is not None:
+            model.load_state_dict(good_state)
+            bar.close()
+            raise FloatingPointError(
+                f"EM diverged in epoch {epoch} ({fault}); the model keeps its weights from "
+                "before that epoch; lower the learning rate or check the data"
+            )
         history.epoch_seconds.append(time.perf_counter() - start)
         history.objective.append(objective)
         history.train_log_likelihood.append(log_likelihood)

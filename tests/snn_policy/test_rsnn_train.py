@@ -198,7 +198,7 @@ def test_bad_arguments_get_clear_errors():
         SMCEMTrainer(exact=True, unroll=10)
     with pytest.raises(ValueError, match="resample"):
         SMCEMTrainer(resample="sometimes")
-    with pytest.raises(ValueError, match="lr must be > 0"):
+    with pytest.raises(ValueError, match="lr must be a finite number > 0"):
         SMCEMTrainer(lr=0.0)
     with pytest.raises(TypeError, match="RecurrentSNN or RecurrentSNNPolicy"):
         trainer.fit(SNN(2, 1, (4,), (1,)), x, u, progress=False)

@@ -243,7 +243,7 @@ def test_clear_errors():
         trainer.fit(torch.nn.Linear(2, 1), x, y, progress=False)
     with pytest.raises(ValueError, match="n_samples must be an integer >= 1"):
         EMTrainer(n_samples=0)
-    with pytest.raises(ValueError, match="lr must be > 0"):
+    with pytest.raises(ValueError, match="lr must be a finite number > 0"):
         EMTrainer(lr=-1.0)
     policy = ActorCriticPolicy(
         gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (1,)), lambda _: 1e-3

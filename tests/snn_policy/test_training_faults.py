@@ -1,0 +1,110 @@
+"""A diverging run or an unusable validation set fails loudly and leaves the model as it was."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from snn_policy import SNN, EMTrainer, RecurrentSNN, SMCEMTrainer
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def points(n: int = 200, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((n, 2)).astype(np.float32)
+    return x, np.tanh(x[:, :1] + 0.1 * rng.standard_normal((n, 1))).astype(np.float32)
+
+
+def weights(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in model.state_dict().items()}
+
+
+def same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+# No annealing and no output initialization, so that the weights before the first epoch are
+# the constructor's, which the test can copy.
+PLAIN = {"annealing": None, "init_output": False}
+
+
+@pytest.mark.parametrize("batch_size", [200, 50])  # one step per epoch, and several
+def test_a_diverging_step_raises_and_restores_the_weights(batch_size):
+    x, y = points()
+    torch.manual_seed(0)
+    model = SNN(2, 1, (8, 8), (0, 2))
+    before = weights(model)
+    epochs = []
+    trainer = EMTrainer(lr=1e6, batch_size=batch_size, seed=0, **PLAIN)
+    with pytest.raises(FloatingPointError, match="diverged in epoch 1"):
+        trainer.fit(model, x, y, epochs=3, progress=False,
+                    callback=lambda epoch, history: epochs.append(epoch))
+    assert epochs == []
+    assert same_weights(weights(model), before)
+    assert math.isfinite(trainer.evaluate(model, x, y))
+
+
+def test_a_later_divergence_keeps_the_last_good_epoch(monkeypatch):
+    """Epoch 1 trains at a sane rate; the callback then raises the optimizer's rate (as a
+    user's schedule might), and epoch 2 diverges: the model keeps epoch 1's weights."""
+    optimizers = []
+    original = torch.optim.AdamW.__init__
+
+    def remember(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        optimizers.append(self)
+
+    monkeypatch.setattr(torch.optim.AdamW, "__init__", remember)
+    x, y = points()
+    torch.manual_seed(0)
+    model = SNN(2, 1, (8, 8), (0, 2))
+    after_first = {}
+
+    def raise_the_rate(epoch, history):
+        after_first.update(weights(model))
+        for group in optimizers[-1].param_groups:
+            group["lr"] = 1e6
+
+    with pytest.raises(FloatingPointError, match="diverged in epoch 2"):
+        EMTrainer(lr=1e-3, batch_size=50, seed=0, **PLAIN).fit(
+            model, x, y, epochs=3, progress=False, callback=raise_the_rate)
+    assert same_weights(weights(model), after_first)
+
+
+def test_a_diverging_recurrent_step_raises_and_restores_the_weights():
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((8, 6, 2)).astype(np.float32)
+    actions = np.tanh(obs[..., :1]).astype(np.float32)
+    torch.manual_seed(0)
+    model = RecurrentSNN(2, 1, (8,), (2,))
+    before = weights(model)
+    with pytest.raises(FloatingPointError, match="diverged in epoch 1"):
+        SMCEMTrainer(lr=1e6, batch_size=8, seed=0, **PLAIN).fit(
+            model, obs, actions, epochs=2, progress=False)
+    assert same_weights(weights(model), before)
+
+
+@pytest.mark.parametrize("lr", [math.inf, math.nan, -1.0, 0.0])
+def test_unusable_learning_rates_are_refused_at_construction(lr):
+    with pytest.raises(ValueError, match="lr must be a finite number > 0"):
+        EMTrainer(lr=lr)
+    with pytest.raises(ValueError, match="lr must be a finite number > 0"):
+        SMCEMTrainer(lr=lr)
+
+
+def test_a_validation_set_that_cannot_be_evaluated_fails_before_the_first_epoch():
+    """14 Bernoulli bits exceed max_enumeration_bits=12, so the exact held-out likelihood
+    (validation_samples=None) is impossible: that must be said before any training."""
+    x, y = points()
+    torch.manual_seed(0)
+    model = SNN(2, 1, (16,), (14,))
+    before = weights(model)
+    epochs = []
+    with pytest.raises(ValueError, match="max_enumeration_bits"):
+        EMTrainer(seed=0, **PLAIN).fit(model, x, y, epochs=2, validation=(x, y),
+                                       progress=False,
+                                       callback=lambda epoch, history: epochs.append(epoch))
+    assert epochs == []
+    assert same_weights(weights(model), before)
