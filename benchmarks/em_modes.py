@@ -14,7 +14,7 @@ The recurrent probe draws a side once per 20-step sequence with nothing in the o
 only a state can keep it: a ``RecurrentSNNPolicy`` trained by ``SMCEMTrainer()`` is rolled out
 and counted as keeping its mode when every action of the rollout has the sign of the first.
 
-    python benchmarks/em_modes.py                 # every probe, 5 seeds (about 15 minutes)
+    python benchmarks/em_modes.py                 # every probe, 5 seeds (about 20 minutes)
     python benchmarks/em_modes.py --probes two_modes four_modes --seeds 2
 """
 
@@ -150,7 +150,10 @@ def make_probes() -> dict[str, Probe]:
                                    lambda n, rng: rng.uniform(-1, 1, (n, 1)))):
         log_density, modes = point_modes(centres)
         k = centres(np.zeros((1, 1))).shape[1]
-        probes[name] = Probe(draw_points(centres, x_draw), log_density, modes, (1 / k,) * k)
+        # modes that move with x need longer training (60 epochs: both models 0.5-0.8 nats short)
+        epochs = 200 if name == "moving_modes" else 60
+        probes[name] = Probe(draw_points(centres, x_draw), log_density, modes, (1 / k,) * k,
+                             epochs=epochs)
     probes["ring"] = Probe(ring_draw, ring_log_density, ring_modes, (0.25,) * 4,
                            stochastic=(3, 0))
     probes["inverse"] = Probe(inverse_draw, inverse_log_density, inverse_modes, (),
