@@ -1,8 +1,15 @@
 """Fine-tune an EM-trained SNNPolicy with Stable-Baselines3's PPO in the PyBullet env.
 
 The supervised phase (examples/train_snn_policy.py) gives a policy that already flies; PPO
-then improves it on the env's reward. The policy's mixture log-probability is exact (all 2^2
+then optimizes it on the env's reward, in the env it was trained for (its id and settings,
+recorded next to the policy). The policy's mixture log-probability is exact (all 2^2
 configurations enumerated), so PPO's probability ratio is exactly 1 before each update.
+
+What to expect (measured, docs/results.md): the env's reward has no term for the side taken,
+so PPO is free to shift the modes' shares. With the defaults (20,000 steps) the return stays
+where it was and the crash rate at 0%, while the left/right split drifts (44/56 to 32/68; 20/80
+after 100,000 steps). Fine-tuning here does not improve the policy; it is a recipe for tasks
+whose reward says what the demonstrations could not.
 
     python examples/finetune_ppo.py --policy runs/policies/snn_policy.pt --steps 20000
 """
@@ -18,6 +25,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
 from snn_policy import SNNPolicy
+from snnpc.policy_files import load_policy, save_policy
 
 
 def main() -> None:
@@ -28,19 +36,22 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
-    trained = SNNPolicy.load(str(args.policy), device="cpu")
+    trained, env_id, env_kwargs = load_policy(args.policy)
     kwargs = trained._get_constructor_parameters()
     policy_kwargs = {k: kwargs[k] for k in ("hidden_sizes", "stochastic_sizes", "activation",
                                             "log_std_init", "net_arch")}
-    env = make_vec_env("QuadrotorObstacle-v0", n_envs=4, seed=args.seed)
+    env = make_vec_env(env_id, n_envs=4, seed=args.seed, env_kwargs=env_kwargs)
     model = PPO(SNNPolicy, env, policy_kwargs=policy_kwargs, n_steps=512, batch_size=256,
                 learning_rate=1e-4, seed=args.seed, verbose=1)
     model.policy.load_state_dict(trained.state_dict())  # start from the EM-trained actor
     model.learn(args.steps, progress_bar=False)
     model.save(args.out)
-    print(f"saved {args.out}.zip (load with PPO.load)")
+    policy_path = args.out.with_name(args.out.name + "_policy.pt")
+    save_policy(model.policy, policy_path, {"env_id": env_id, "env_kwargs": env_kwargs})
+    print(f"saved {args.out}.zip (load with PPO.load) and {policy_path} (evaluate with "
+          "examples/evaluate_policy.py --policy ...)")
 
-    eval_env = gym.make("QuadrotorObstacle-v0")
+    eval_env = gym.make(env_id, **env_kwargs)
     obs, _ = eval_env.reset(seed=123)
     done, steps, info = False, 0, {}
     while not done:

@@ -72,7 +72,7 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=40)
     parser.add_argument("--episodes", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("."))
+    parser.add_argument("--out", type=Path, default=Path("runs/recurrent_snn"))
     parser.add_argument("--quick", action="store_true", help="10 epochs, 200 episodes")
     args = parser.parse_args()
     if args.quick:

@@ -19,6 +19,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 import gps
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
 from snn_policy import EMTrainer, SNNPolicy
+from snnpc.policy_files import env_record_path, save_policy
 from snnpc.tasks import quadrotor
 
 
@@ -35,11 +36,13 @@ def main() -> None:
     else:
         print(f"{args.demos} not found: collecting 15 x 5 demonstrations")
         dataset = quadrotor.collect_demonstrations(n_conditions=15, n_rollouts=5, seed=args.seed)
+        args.demos.parent.mkdir(parents=True, exist_ok=True)
         dataset.save(args.demos)
     data = dataset.transitions()
     print(f"{len(dataset)} trajectories, {len(data['observations'])} transitions")
 
-    env = gym.make("QuadrotorObstacle-v0", **dataset.metadata.get("env_kwargs", {}))
+    env = gym.make(dataset.metadata.get("env_id", "QuadrotorObstacle-v0"),
+                   **dataset.metadata.get("env_kwargs", {}))
     torch.manual_seed(args.seed)
     policy = SNNPolicy(env.observation_space, env.action_space, ConstantSchedule(3e-4),
                        hidden_sizes=(20, 15), stochastic_sizes=(2, 0))
@@ -53,8 +56,9 @@ def main() -> None:
     print(f"train log-likelihood per step: {history.train_log_likelihood[-1]:.2f} nats")
 
     args.out.mkdir(parents=True, exist_ok=True)
-    policy.save(str(args.out / "snn_policy.pt"))
-    print(f"saved {args.out / 'snn_policy.pt'} (load with SNNPolicy.load)")
+    path = args.out / "snn_policy.pt"
+    save_policy(policy, path, dataset.metadata)  # with the env it was trained for
+    print(f"saved {path} and {env_record_path(path)} (load with snnpc.policy_files.load_policy)")
     env.close()
 
 
