@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import numbers
 import os
 import sys
+import tempfile
 import weakref
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -30,6 +33,21 @@ OBSTACLE_HEIGHT = 8.0  # m: above max_altitude, so the cylinder cannot be overfl
 # MAX_RAY_INTERSECTION_BATCH_SIZE (16384) in one call and, at exactly that many, returns one hit
 # fewer (PyBullet 3.2.7); so 16383.
 MAX_BEAMS: int = pb.MAX_RAY_INTERSECTION_BATCH_SIZE - 1
+RENDER_MODES = ("human", "rgb_array")
+# What is set after construction (by reset, step and gym.make's spec), beside PyBullet's world: a
+# copy of the env carries these (see QuadrotorObstacleEnv.__getstate__).
+_EPISODE_ATTRIBUTES = ("spec", "_np_random", "_np_random_seed", "_state_list", "_state",
+                       "_quaternion", "_body_velocity", "_cos_tilt", "_side")
+
+
+def _display_available() -> bool:
+    """Whether PyBullet's GUI (``render_mode="human"``) can open a window in this process.
+
+    On Linux and the other X11 systems PyBullet's GUI opens the X display that ``DISPLAY`` names,
+    and ends the whole process when it cannot (a Wayland session serves it through XWayland,
+    which sets ``DISPLAY``); macOS and Windows always have their window system.
+    """
+    return sys.platform in ("darwin", "win32") or bool(os.environ.get("DISPLAY"))
 
 
 def _real(name: str, value: Any, ok: Callable[[float], bool] = lambda _: True,
@@ -195,8 +213,32 @@ class QuadrotorObstacleEnv(gym.Env):
     ``success``, ``side`` (``"left"`` for +y, ``"right"`` for -y, fixed when the vehicle passes
     the first cylinder's x, else None).
 
+    ## Rendering
+    ``"rgb_array"`` renders offscreen with PyBullet's TinyRenderer and works anywhere.
+    ``"human"`` opens PyBullet's GUI, which needs a display: ``metadata["render_modes"]`` lists
+    it only where one is available, decided once when this module is imported (``DISPLAY`` set
+    on Linux and the other X11 systems, always on macOS and Windows). So
+    `gymnasium.utils.env_checker.check_env`, which makes the env in every listed mode, passes
+    headless. Without a display, constructing the env with ``render_mode="human"`` raises
+    ``RuntimeError`` (PyBullet's GUI would end the process), and ``gym.make(...,
+    render_mode="human")`` applies Gymnasium's ``HumanRendering`` wrapper on ``"rgb_array"``
+    instead, with a warning (it shows frames with pygame). `gymnasium.wrappers.RecordVideo`
+    records ``"rgb_array"`` frames; it needs moviepy: ``pip install "snnpc[video]"``.
+
+    ## Copying and Pickling
+    `copy.deepcopy`, `copy.copy` and pickle (also of the env inside gym.make's wrappers) give an
+    independent env: it is rebuilt from the constructor's arguments with its own PyBullet client
+    (in a fresh process too), and carries the whole dynamic state: PyBullet's world as Bullet
+    holds it (the vehicle's pose and velocities, the contact points), the env's episode (the
+    state read last, the side passed, whether reset is needed), the ``np_random`` generator's
+    state and the spec. Both then continue bit for bit alike, in contact too. The env keeps no
+    other state between steps: an action is held only within its step, and the onboard loops
+    are stateless. A closed env copies as a closed env. A ``"human"`` env can be copied only
+    into another process: PyBullet allows one GUI per process.
+
     Args:
-        render_mode: None, ``"rgb_array"`` (offscreen TinyRenderer) or ``"human"`` (GUI).
+        render_mode: None, ``"rgb_array"`` (offscreen TinyRenderer) or ``"human"`` (GUI; see
+            Rendering).
         obs_mode: ``"full"`` or ``"laser"``.
         action_mode: ``"rotor"`` (rotor thrusts), ``"attitude"`` (thrust and attitude set
             points) or ``"velocity"`` (velocity and yaw set points) for the onboard loop.
@@ -227,12 +269,16 @@ class QuadrotorObstacleEnv(gym.Env):
     Raises:
         ValueError: naming the argument and its value, if one is unknown (the strings), not
             finite, not an integer where it must be, or out of its range above.
+        RuntimeError: for ``render_mode="human"`` without a display (see Rendering), or if
+            PyBullet's GUI cannot connect.
     """
 
     # Not a ClassVar: gymnasium's Env declares ``metadata`` per instance, and __init__ rebinds
-    # it per instance (render_fps); the class-level dict itself is never mutated.
+    # it per instance (render_fps); the class-level dict itself is never mutated. "human" only
+    # where a display is (see Rendering in the class docstring).
     metadata: dict[str, Any] = {  # noqa: RUF012
-        "render_modes": ["human", "rgb_array"], "render_fps": 30}
+        "render_modes": [mode for mode in RENDER_MODES if mode != "human" or _display_available()],
+        "render_fps": 30}
 
     def __init__(
         self,
@@ -262,8 +308,14 @@ class QuadrotorObstacleEnv(gym.Env):
         render_size: tuple[int, int] = (320, 240),
         params: QuadrotorParams = IRIS,
     ) -> None:
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"unknown render_mode {render_mode!r}")
+        # The arguments as given, first thing (locals() holds only them here), copied so that a
+        # caller's later change to a list (obstacles) does not reach them: a copy of the env is
+        # rebuilt from them (see __getstate__).
+        self._init_kwargs: dict[str, Any] = copy.deepcopy(
+            {name: value for name, value in locals().items() if name != "self"})
+        if render_mode not in (None, *RENDER_MODES):
+            raise ValueError(f"unknown render_mode {render_mode!r}: expected None or one of "
+                             f"{RENDER_MODES}")
         if obs_mode not in ("full", "laser"):
             raise ValueError(f"unknown obs_mode {obs_mode!r}: expected 'full' or 'laser'")
         if action_mode not in ACTION_MODES:
@@ -372,19 +424,22 @@ class QuadrotorObstacleEnv(gym.Env):
         )
         self._client = -1
         self._state_list: list[float] | None = None  # set by reset
+        self._side: str | None = None
         self._build_world()
 
     # -- world ---------------------------------------------------------------------------
 
     def _build_world(self) -> None:
-        if self.render_mode == "human" and sys.platform.startswith("linux"):
-            if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-                # PyBullet's GUI would end the whole process without a display.
-                raise RuntimeError("render_mode='human' needs a display; use 'rgb_array'")
+        # Read again here, not only at import: PyBullet's GUI would end the whole process
+        # without a display.
+        if self.render_mode == "human" and not _display_available():
+            raise RuntimeError("render_mode='human' needs a display (DISPLAY is not set); use "
+                               "'rgb_array'")
         mode = pb.GUI if self.render_mode == "human" else pb.DIRECT
         self._client = pb.connect(mode)
         if self._client < 0:
-            raise RuntimeError("cannot connect to PyBullet (render_mode='human' needs a display)")
+            raise RuntimeError(f"cannot connect to PyBullet (render_mode={self.render_mode!r}; "
+                               "PyBullet allows one GUI per process)")
         cid = self._client
         # Frees the client (about 28 MB) when the env is garbage-collected unclosed; `close` runs
         # it early. It runs at most once, so it never disconnects a later env that PyBullet
@@ -481,7 +536,7 @@ class QuadrotorObstacleEnv(gym.Env):
             self._drone, state[6:9].tolist(), (rotation @ state[9:12]).tolist(),
             physicsClientId=cid,
         )
-        self._side: str | None = None
+        self._side = None
         if not self._read_state():
             self._state_list = None  # no episode: step() needs a new reset
             raise ValueError(f"initial_state {state.tolist()} is not finite in PyBullet")
@@ -572,6 +627,75 @@ class QuadrotorObstacleEnv(gym.Env):
         """
         self._disconnect()
         self._client = -1
+
+    # -- copying and pickling ------------------------------------------------------------
+
+    def __getstate__(self) -> dict[str, Any]:
+        """A snapshot of the env, from which `__setstate__` builds an independent copy.
+
+        Pickle, `copy.copy` and `copy.deepcopy` go through this pair (see Copying and Pickling
+        in the class docstring). The snapshot is a copy: the env stepping on leaves it as it is.
+
+        Returns:
+            ``"kwargs"``: the constructor's arguments; ``"world"``: PyBullet's world as the bytes
+            of a ``.bullet`` file (see `_save_world`), None if the env is closed; ``"episode"``:
+            the attributes set after construction (`_EPISODE_ATTRIBUTES`: the state read last,
+            the side, whether reset is needed, the np_random generator, made now if the env has
+            none yet, and the spec).
+        """
+        # An unseeded env makes its generator on first use; make it now, so that the copy's
+        # resets draw what the original's do.
+        _ = self.np_random
+        episode = {name: value for name, value in vars(self).items()
+                   if name in _EPISODE_ATTRIBUTES}
+        return {"kwargs": copy.deepcopy(self._init_kwargs),
+                "world": self._save_world() if self._client >= 0 else None,
+                "episode": copy.deepcopy(episode)}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Become the env of a `__getstate__` snapshot, with a PyBullet client of its own.
+
+        Args:
+            state: what `__getstate__` returned, possibly in another process.
+
+        Raises:
+            RuntimeError: for a ``"human"`` env where no GUI can be opened (see the class's
+                Raises).
+        """
+        self.__init__(**state["kwargs"])  # type: ignore[misc]  # this class's own arguments
+        if state["world"] is None:
+            self.close()
+        else:
+            self._restore_world(state["world"])
+        vars(self).update(state["episode"])
+
+    def _save_world(self) -> bytes:
+        """PyBullet's world, as the bytes of the ``.bullet`` file `pybullet.saveBullet` writes.
+
+        The file holds each body's state as Bullet holds it and the contact manifolds, so the
+        world restored from it steps on bit for bit as this one. Reading the vehicle's pose and
+        velocities and setting them again would not: getBasePositionAndOrientation turns
+        Bullet's quaternion into a rotation matrix and back (nine orientations in ten come back
+        changed, by up to 4e-16), and the contact points, with the impulses the solver
+        warm-starts from, would be lost (6 mm apart after 1.3 s resting on the ground, in one
+        trial).
+        """
+        with tempfile.TemporaryDirectory() as folder:
+            path = Path(folder, "world.bullet")
+            pb.saveBullet(str(path), physicsClientId=self._client)
+            return path.read_bytes()
+
+    def _restore_world(self, world: bytes) -> None:
+        """Set this env's PyBullet world to one `_save_world` saved.
+
+        Args:
+            world: the ``.bullet`` file's bytes, from an env built with the same arguments (the
+                file restores the state of bodies that must already exist, in the same order).
+        """
+        with tempfile.TemporaryDirectory() as folder:
+            path = Path(folder, "world.bullet")
+            path.write_bytes(world)
+            pb.restoreState(fileName=str(path), physicsClientId=self._client)
 
     # -- internals -----------------------------------------------------------------------
 

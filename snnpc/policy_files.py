@@ -52,8 +52,12 @@ def save_policy(policy: BasePolicy, path: str | os.PathLike[str],
         raise PolicyEnvError("the training data's metadata must hold 'env_id' (a str) and "
                              f"'env_kwargs' (a dict), got {env_id!r} and {env_kwargs!r}")
     text = json.dumps({"env_id": env_id, "env_kwargs": env_kwargs}, indent=2, sort_keys=True)
+
+    def write_record(tmp: str) -> None:
+        Path(tmp).write_text(text + "\n")
+
     write_atomic(path, lambda tmp: policy.save(tmp))
-    write_atomic(env_record_path(path), lambda tmp: Path(tmp).write_text(text + "\n"))
+    write_atomic(env_record_path(path), write_record)
 
 
 def load_policy(path: str | os.PathLike[str], policy_class: type[BasePolicy] | None = None,

@@ -47,14 +47,77 @@ def test_gymnasium_checker_passes_without_warnings():
     env = gym.make("QuadrotorObstacle-v0", render_mode="rgb_array", render_size=(64, 48))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        # The render check would also open render_mode="human", which needs a display.
+        # Where a display is, the render check would open render_mode="human" (a GUI window);
+        # the defaults, headless, are checked below.
         gym_check_env(env.unwrapped, skip_render_check=True)
         env_render_passive_checker(env.unwrapped)
     env.close()
 
 
-@pytest.mark.skipif(bool(os.environ.get("DISPLAY")), reason="a display is available")
-def test_human_mode_without_display_raises_instead_of_exiting():
+def without_display():
+    """This process's environment variables without a display."""
+    return {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+
+
+def test_gymnasium_checker_passes_with_its_defaults_headless():
+    # A fresh interpreter without a display: metadata["render_modes"] is decided at import.
+    code = (
+        "import warnings\n"
+        "import gymnasium as gym\n"
+        "from gymnasium.utils.env_checker import check_env\n"
+        "from quadrotor_gym.obstacle_env import ACTION_MODES\n"
+        "warnings.simplefilter('error')\n"
+        "for obs_mode in ('full', 'laser'):\n"
+        "    for action_mode in ACTION_MODES:\n"
+        "        env = gym.make('QuadrotorObstacle-v0', obs_mode=obs_mode,\n"
+        "                       action_mode=action_mode, render_size=(32, 24))\n"
+        "        check_env(env.unwrapped)\n"
+        "        env.close()\n"
+        "        print(obs_mode, action_mode, 'passed')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], env=without_display(),
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("passed") == 2 * len(ACTION_MODES)
+
+
+@pytest.mark.skipif(sys.platform in ("darwin", "win32"), reason="always has a display")
+@pytest.mark.parametrize(("display", "modes"), [(None, ["rgb_array"]),
+                                                (":0", ["human", "rgb_array"])])
+def test_human_render_mode_is_listed_only_with_a_display(display, modes):
+    environment = without_display() | ({"DISPLAY": display} if display else {})
+    code = ("from quadrotor_gym import QuadrotorObstacleEnv\n"
+            "print(' '.join(QuadrotorObstacleEnv.metadata['render_modes']))\n")
+    out = subprocess.run([sys.executable, "-c", code], env=environment, check=True,
+                         capture_output=True, text=True)
+    assert out.stdout.splitlines()[-1].split() == modes  # after PyBullet's build-time line
+
+
+def test_record_video_writes_an_mp4(tmp_path):
+    # gymnasium's RecordVideo writes with moviepy; a 64 x 48, 11-frame clip.
+    pytest.importorskip("moviepy", reason='RecordVideo needs moviepy: pip install "snnpc[video]"')
+    import imageio_ffmpeg  # moviepy's own ffmpeg, to read the clip back
+    env = gym.make("QuadrotorObstacle-v0", render_mode="rgb_array", render_size=(64, 48),
+                   max_episode_steps=10)
+    env = gym.wrappers.RecordVideo(env, str(tmp_path / "videos"),
+                                   episode_trigger=lambda episode: True)
+    env.reset(seed=0)
+    hover = env.unwrapped.dynamics.hover_action
+    terminated = truncated = False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, _ = env.step(hover)
+    env.close()
+    videos = list((tmp_path / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 0
+    frames, _seconds = imageio_ffmpeg.count_frames_and_secs(str(videos[0]))
+    assert frames == 11  # the reset's frame and one per step
+    assert next(imageio_ffmpeg.read_frames(str(videos[0])))["size"] == (64, 48)
+
+
+@pytest.mark.skipif(sys.platform in ("darwin", "win32"), reason="always has a display")
+def test_human_mode_without_display_raises_instead_of_exiting(monkeypatch):
+    # Read at construction too (not only at import), so this holds where a display is.
+    monkeypatch.delenv("DISPLAY", raising=False)
     with pytest.raises(RuntimeError, match="display"):
         QuadrotorObstacleEnv(render_mode="human")
 
