@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Sequence
 from functools import partial
 from typing import Any
@@ -11,7 +12,13 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.preprocessing import check_for_nested_spaces
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    NatureCNN,
+)
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
@@ -21,11 +28,34 @@ from snn_policy.io import write_atomic
 from snn_policy.network import LEARNED, architecture
 from snn_policy.normalization import NormalizedFlattenExtractor
 
+_OLD_NET_ARCH_WARNING = (
+    "As shared layers in the mlp_extractor are removed since SB3 v1.8.0, you should now pass "
+    "directly a dictionary and not a list (net_arch=dict(pi=..., vf=...) instead of "
+    "net_arch=[dict(pi=..., vf=...)])"
+)
+_ARRAY_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
+_FLATTEN_EXTRACTORS = (FlattenExtractor, NormalizedFlattenExtractor)
 
-def _value_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
-    """The value network's layer sizes from ``net_arch`` (the actor is the SNN)."""
+NetArch = list[int] | dict[str, list[int]] | list[dict[str, list[int]]]
+
+
+def _value_arch(
+    net_arch: NetArch | None, features_extractor_class: type[BaseFeaturesExtractor]
+) -> list[int]:
+    """The value network's layer sizes from ``net_arch`` (the actor is the SNN).
+
+    As SB3's ``ActorCriticPolicy``: the pre-1.8 list format ``[dict(vf=[...])]`` is converted
+    with SB3's warning, and the default is ``[64, 64]``, or no layer after a ``NatureCNN``.
+
+    Raises:
+        ValueError: ``net_arch`` has other keys than ``pi`` and ``vf``, actor layers, or sizes
+            that are not integers.
+    """
+    if isinstance(net_arch, list) and net_arch and isinstance(net_arch[0], dict):
+        warnings.warn(_OLD_NET_ARCH_WARNING, UserWarning, stacklevel=3)
+        net_arch = net_arch[0]
     if net_arch is None:
-        return [64, 64]
+        return [] if features_extractor_class == NatureCNN else [64, 64]
     if isinstance(net_arch, dict):
         unknown = set(net_arch) - {"pi", "vf"}
         if unknown or net_arch.get("pi"):
@@ -34,23 +64,84 @@ def _value_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
                 "dict(vf=[...])); set the actor with hidden_sizes/stochastic_sizes, got "
                 f"{net_arch}"
             )
-        return list(net_arch.get("vf", []))
-    return list(net_arch)
+        net_arch = net_arch.get("vf", [])
+    sizes = [int(n) for n in net_arch if isinstance(n, (int, np.integer))]
+    if len(sizes) != len(net_arch):
+        raise ValueError(f"SNNPolicy's net_arch must list layer sizes (integers), got {net_arch}")
+    return sizes
+
+
+def _check_action_space(action_space: spaces.Space) -> None:
+    """Refuse action spaces that a Gaussian mixture cannot model.
+
+    Raises:
+        ValueError: ``action_space`` is not a ``Box``.
+    """
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(
+            f"SNNPolicy models continuous actions (a Gaussian mixture) and needs a Box action "
+            f"space, got {action_space}; for Discrete, MultiDiscrete or MultiBinary actions use "
+            "one of SB3's own policies (e.g. 'MlpPolicy')"
+        )
+
+
+def _features_extractor_class(
+    observation_space: spaces.Space,
+    features_extractor_class: type[BaseFeaturesExtractor] | None,
+) -> type[BaseFeaturesExtractor]:
+    """The features extractor for ``observation_space``, checked.
+
+    None gives :class:`~snn_policy.NormalizedFlattenExtractor` for array observations and SB3's
+    ``CombinedExtractor`` (as ``MultiInputPolicy``) for ``Dict`` observations.
+
+    Raises:
+        ValueError: an observation space SB3 cannot preprocess, or a flattening extractor for
+            ``Dict`` observations.
+        NotImplementedError: a nested ``Dict`` (SB3's own error).
+    """
+    check_for_nested_spaces(observation_space)
+    if isinstance(observation_space, spaces.Dict):
+        subspaces = list(observation_space.spaces.values())
+    else:
+        subspaces = [observation_space]
+    if not all(isinstance(space, _ARRAY_SPACES) for space in subspaces):
+        raise ValueError(
+            "SNNPolicy takes Box, Discrete, MultiDiscrete or MultiBinary observations, or a Dict "
+            f"of them (what SB3 preprocesses), got {observation_space}"
+        )
+    if not isinstance(observation_space, spaces.Dict):
+        return features_extractor_class or NormalizedFlattenExtractor
+    if features_extractor_class is None:
+        return CombinedExtractor
+    if issubclass(features_extractor_class, _FLATTEN_EXTRACTORS):
+        raise ValueError(
+            f"{features_extractor_class.__name__} flattens array observations and cannot take "
+            f"the Dict observation space {observation_space}; use SB3's CombinedExtractor (the "
+            "default for Dict observations, as in MultiInputPolicy) or an extractor for Dict "
+            "observations"
+        )
+    return features_extractor_class
 
 
 class SNNPolicy(ActorCriticPolicy):
     """Actor-critic policy whose actor is a hybrid stochastic network (SNN).
 
     Observations pass through the features extractor (by default
-    :class:`~snn_policy.NormalizedFlattenExtractor`: a flatten whose input normalization the EM
-    trainer can set from demonstrations), then the SNN gives the action distribution
-    :class:`~snn_policy.SNNDistribution`, a Gaussian mixture over the stochastic units'
-    configurations. The value function is a separate MLP (``net_arch``) on the same features,
-    as in SB3 (the SNN's own input normalizer stays the identity: the policy normalizes in its
-    features extractor, so that the critic sees normalized observations too). Used exactly like
-    SB3's policies::
+    :class:`~snn_policy.NormalizedFlattenExtractor`, a flatten whose input normalization the EM
+    trainer can set from demonstrations; for ``Dict`` observations SB3's ``CombinedExtractor``,
+    as in ``MultiInputPolicy``), then the SNN, whose input is the extractor's output, gives the
+    action distribution :class:`~snn_policy.SNNDistribution`, a Gaussian mixture over the
+    stochastic units' configurations. The value function is a separate MLP (``net_arch``) on the
+    same features, as in SB3 (the SNN's own input normalizer stays the identity: the policy
+    normalizes in its features extractor, so that the critic sees normalized observations too).
+    Used exactly like SB3's policies::
 
         PPO(SNNPolicy, env, policy_kwargs=dict(hidden_sizes=(20, 15), stochastic_sizes=(0, 2)))
+
+    The action space must be a ``Box`` (of any shape: the SNN models the flattened action);
+    observations may be ``Box``, ``Discrete``, ``MultiDiscrete``, ``MultiBinary`` or a ``Dict``
+    of them. Sampled actions (``deterministic=False``) come from torch's global generator, which
+    the algorithms' ``seed`` / ``set_random_seed`` seed.
 
     When ``ortho_init`` is set, SB3's orthogonal initialization is applied to the features
     extractor, the value network and the SNN's output layer (gain 0.01, like SB3's action head);
@@ -58,7 +149,7 @@ class SNNPolicy(ActorCriticPolicy):
 
     Args:
         observation_space: observation space.
-        action_space: a 1-D ``Box`` action space.
+        action_space: a ``Box`` action space.
         lr_schedule: learning-rate schedule of the policy optimizer (RL fine-tuning).
         hidden_sizes: SNN units per hidden layer.
         stochastic_sizes: Bernoulli units per hidden layer (same length as hidden_sizes).
@@ -72,17 +163,30 @@ class SNNPolicy(ActorCriticPolicy):
             distribution is enumerated exactly (above it: estimated log-probabilities).
         log_prob_samples: samples M of the estimated log-probability (large k only).
         crn_seed: seed of that estimate's common random numbers.
-        net_arch: value network layer sizes, a list or ``dict(vf=[...])`` (default [64, 64]).
+        net_arch: value network layer sizes, a list or ``dict(vf=[...])`` (SB3's old format
+            ``[dict(vf=[...])]`` is converted with SB3's warning); default ``[64, 64]``, or
+            ``[]`` after a ``NatureCNN`` features extractor, as in SB3. The actor is the SNN:
+            ``pi`` layers are refused.
         activation_fn: activation of the value network.
         ortho_init: orthogonal initialization (see above).
         use_sde: must be False (gSDE does not apply to a mixture); accepted because SB3's
             algorithms pass it.
-        features_extractor_class: features extractor class.
+        full_std: gSDE option, a no-op without gSDE; accepted and saved as SB3's policies do.
+        use_expln: gSDE option, a no-op without gSDE; accepted and saved as SB3's policies do.
+        squash_output: must be False: SB3 squashes only with gSDE; the SNN's actions are
+            clipped to the action space by ``predict`` and the algorithms.
+        features_extractor_class: features extractor class; None: the default above.
         features_extractor_kwargs: its keyword arguments.
         share_features_extractor: one features extractor for actor and critic.
         normalize_images: divide image observations by 255.
         optimizer_class: optimizer used by the RL algorithm.
         optimizer_kwargs: its keyword arguments (excluding the learning rate).
+
+    Raises:
+        ValueError: a non-``Box`` action space, an observation space SB3 cannot preprocess, a
+            flattening features extractor for ``Dict`` observations, ``use_sde=True``,
+            ``squash_output=True``, or ``pi`` layers in ``net_arch``.
+        NotImplementedError: a nested ``Dict`` observation space (as SB3).
     """
 
     action_dist: SNNDistribution
@@ -100,11 +204,14 @@ class SNNPolicy(ActorCriticPolicy):
         max_enumeration_bits: int = 12,
         log_prob_samples: int = 64,
         crn_seed: int = 0,
-        net_arch: list[int] | dict[str, list[int]] | None = None,
+        net_arch: NetArch | None = None,
         activation_fn: type[nn.Module] = nn.Tanh,
         ortho_init: bool = True,
         use_sde: bool = False,
-        features_extractor_class: type[BaseFeaturesExtractor] = NormalizedFlattenExtractor,
+        full_std: bool = True,
+        use_expln: bool = False,
+        squash_output: bool = False,
+        features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         features_extractor_kwargs: dict[str, Any] | None = None,
         share_features_extractor: bool = True,
         normalize_images: bool = True,
@@ -112,11 +219,18 @@ class SNNPolicy(ActorCriticPolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
         if use_sde:
-            raise ValueError("SNNPolicy does not support gSDE (use_sde=True)")
-        if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
             raise ValueError(
-                f"SNNPolicy needs a 1-D Box action space (continuous actions), got {action_space}"
+                "SNNPolicy does not support gSDE (use_sde=True): state-dependent exploration "
+                "perturbs a Gaussian head's weights, and the SNN's actions are a mixture"
             )
+        if squash_output:
+            raise ValueError(
+                "SNNPolicy does not support squash_output=True: SB3 squashes actions only with "
+                "gSDE (use_sde=True), which SNNPolicy does not support; its actions are clipped "
+                "to the action space instead"
+            )
+        _check_action_space(action_space)
+        extractor_class = _features_extractor_class(observation_space, features_extractor_class)
         # Read by _build, which the parent constructor calls.
         self.hidden_sizes = tuple(int(n) for n in hidden_sizes)
         self.stochastic_sizes = tuple(int(s) for s in stochastic_sizes)
@@ -125,7 +239,9 @@ class SNNPolicy(ActorCriticPolicy):
         self.max_enumeration_bits = max_enumeration_bits
         self.log_prob_samples = log_prob_samples
         self.crn_seed = crn_seed
-        self.value_net_arch = _value_arch(net_arch)
+        self.full_std = full_std
+        self.use_expln = use_expln
+        self.value_net_arch = _value_arch(net_arch, extractor_class)
         super().__init__(
             observation_space,
             action_space,
@@ -135,7 +251,7 @@ class SNNPolicy(ActorCriticPolicy):
             ortho_init=ortho_init,
             use_sde=False,
             log_std_init=log_std_init,
-            features_extractor_class=features_extractor_class,
+            features_extractor_class=extractor_class,
             features_extractor_kwargs=features_extractor_kwargs,
             share_features_extractor=share_features_extractor,
             normalize_images=normalize_images,
@@ -186,20 +302,37 @@ class SNNPolicy(ActorCriticPolicy):
         """The SNN's state-independent output log std, shape ``(action_dim,)`` (PPO/A2C log it)."""
         return self.snn.log_std
 
+    def __getattr__(self, name: str) -> torch.Tensor | nn.Module:
+        """Submodules, parameters and buffers (``nn.Module``), with a clear error for an LSTM.
+
+        sb3-contrib's ``RecurrentPPO`` reads its policy's ``lstm_actor`` before it checks the
+        policy's class; for SNNPolicy that read says which algorithms the policy is for.
+
+        Raises:
+            AttributeError: ``name`` is no attribute (as ``nn.Module``).
+        """
+        if name == "lstm_actor":
+            raise AttributeError(
+                "SNNPolicy has no lstm_actor: it is a feed-forward policy for PPO and A2C, and "
+                "sb3-contrib's RecurrentPPO needs a RecurrentActorCriticPolicy (a recurrent SNN "
+                "is RecurrentSNNPolicy, trained by SMCEMTrainer)"
+            )
+        return super().__getattr__(name)
+
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> SNNDistribution:
         """The SNN's action distribution for actor latents ``(B, features_dim)``."""
         return self.action_dist.proba_distribution(self.snn, latent_pi)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        # gSDE options that SNNPolicy neither takes nor uses.
-        for key in ("squash_output", "full_std", "use_expln"):
-            data.pop(key)
         data.update(
             **architecture(self.snn),
             log_prob_samples=self.log_prob_samples,
             crn_seed=self.crn_seed,
             net_arch=list(self.value_net_arch),
+            full_std=self.full_std,
+            use_expln=self.use_expln,
+            squash_output=self.squash_output,
             share_features_extractor=self.share_features_extractor,
         )
         return data

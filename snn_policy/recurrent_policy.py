@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from typing import Any, cast
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import torch
@@ -40,6 +40,18 @@ from snn_policy.normalization import NormalizedFlattenExtractor
 from snn_policy.recurrent import RecurrentSNN
 
 Generators = torch.Generator | Sequence[torch.Generator] | None
+SelfRecurrentSNNPolicy = TypeVar("SelfRecurrentSNNPolicy", bound="RecurrentSNNPolicy")
+
+_NOT_AN_RL_POLICY = (
+    "RecurrentSNNPolicy was called as SB3's RL algorithms build their policy (a third "
+    "positional argument, the lr_schedule, or use_sde), but it is not a policy for PPO, A2C or "
+    "sb3-contrib's RecurrentPPO: it is trained by snn_policy.SMCEMTrainer and rolled out with "
+    "predict(obs, state, episode_start) (SB3's evaluate_policy runs it), and RecurrentPPO "
+    "cannot keep PPO's ratio exact for it (see the snn_policy.recurrent_policy docstring). "
+    "Build it as RecurrentSNNPolicy(observation_space, action_space, hidden_sizes=..., "
+    "stochastic_sizes=..., ...) (network arguments by keyword); to fine-tune an SNN with PPO "
+    "or A2C use SNNPolicy"
+)
 
 
 class RecurrentSNNPolicy(BasePolicy):
@@ -54,6 +66,10 @@ class RecurrentSNNPolicy(BasePolicy):
     Random draws (Bernoulli states, output noise) of :meth:`predict` come from the generator
     set by :meth:`seed`, or from torch's global generator before any :meth:`seed` call;
     :meth:`act` takes explicit generators.
+
+    It is not a policy for SB3's RL algorithms: given to PPO, A2C or sb3-contrib's
+    ``RecurrentPPO``, it raises ``TypeError`` at construction, saying so. Its network arguments
+    are keyword-only.
 
     Args:
         observation_space: observation space (a ``Box``).
@@ -70,12 +86,27 @@ class RecurrentSNNPolicy(BasePolicy):
         features_extractor_class: features extractor class.
         features_extractor_kwargs: its keyword arguments.
         normalize_images: divide image observations by 255.
+
+    Raises:
+        TypeError: called as an RL algorithm builds its policy (a third positional argument,
+            ``lr_schedule`` or ``use_sde``).
+        ValueError: a non-``Box`` observation space, or an action space that is not a 1-D
+            ``Box``.
     """
+
+    def __new__(
+        cls: type[SelfRecurrentSNNPolicy], *args: Any, **kwargs: Any
+    ) -> SelfRecurrentSNNPolicy:
+        """Refuse, with an explanation, the call by which SB3's algorithms build a policy."""
+        if len(args) > 2 or {"lr_schedule", "use_sde"} & kwargs.keys():
+            raise TypeError(_NOT_AN_RL_POLICY)
+        return super().__new__(cls)
 
     def __init__(
         self,
         observation_space: spaces.Space,
         action_space: spaces.Space,
+        *,
         hidden_sizes: Sequence[int] = (20, 15),
         stochastic_sizes: Sequence[int] = (0, 2),
         activation: str = "sigmoid",

@@ -1,5 +1,6 @@
 """RecurrentSNNPolicy with SB3: recurrent state through predict, VecEnvs, save/load."""
 
+import copy
 import os
 
 import gymnasium as gym
@@ -190,3 +191,20 @@ def test_save_and_load_round_trip_gives_identical_predictions(tmp_path):
             actions.append(a)
         runs.append(np.array(actions))
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("algorithm", ["PPO", "A2C", "RecurrentPPO"])
+def test_rl_algorithms_are_refused_at_construction_with_what_the_class_is_for(algorithm):
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3 import A2C, PPO
+
+    algorithm_class = {"PPO": PPO, "A2C": A2C, "RecurrentPPO": RecurrentPPO}[algorithm]
+    message = r"trained by snn_policy\.SMCEMTrainer and rolled out with predict\(obs, state"
+    with pytest.raises(TypeError, match=message):
+        algorithm_class(RecurrentSNNPolicy, "Pendulum-v1", policy_kwargs=dict(hidden_sizes=(4,)))
+    with pytest.raises(TypeError, match=message):  # the network arguments are keyword-only
+        RecurrentSNNPolicy(OBS, ACT, (6, 5))
+    # Its own construction and copies are unaffected (loading: the round-trip test above).
+    policy = make_policy()
+    action, _ = copy.deepcopy(policy).predict(observations(2, 8), deterministic=True)
+    np.testing.assert_array_equal(action, policy.predict(observations(2, 8), deterministic=True)[0])

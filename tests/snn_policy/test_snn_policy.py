@@ -205,10 +205,14 @@ def test_clear_errors_for_unsupported_configurations():
     box = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
     with pytest.raises(ValueError, match="does not support gSDE"):
         SNNPolicy(box, gym.spaces.Box(-1, 1, (1,)), lambda _: 1e-3, use_sde=True)
-    with pytest.raises(ValueError, match="1-D Box action space"):
+    with pytest.raises(ValueError, match="does not support squash_output=True"):
+        SNNPolicy(box, gym.spaces.Box(-1, 1, (1,)), lambda _: 1e-3, squash_output=True)
+    with pytest.raises(ValueError, match=r"needs a Box action space, got Discrete\(3\)"):
         SNNPolicy(box, gym.spaces.Discrete(3), lambda _: 1e-3)
     with pytest.raises(ValueError, match="net_arch describes the value network only"):
         SNNPolicy(box, gym.spaces.Box(-1, 1, (1,)), lambda _: 1e-3, net_arch=dict(pi=[8]))
+    with pytest.raises(ValueError, match="net_arch must list layer sizes"):
+        SNNPolicy(box, gym.spaces.Box(-1, 1, (1,)), lambda _: 1e-3, net_arch=[8, dict(vf=[8])])
     with pytest.raises(ValueError, match="unknown activation"):
         SNNPolicy(box, gym.spaces.Box(-1, 1, (1,)), lambda _: 1e-3, activation="elu")
     with pytest.raises(RuntimeError, match="call proba_distribution"):
