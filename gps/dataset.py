@@ -6,17 +6,29 @@ supervised targets), and the full state ``x_t``; plus the state after the last a
 ``states[i]`` has ``T_i + 1`` rows. Per trajectory it holds a condition id, the side on which it
 passed the obstacle (``"left"``, ``"right"`` or ``None``), a success flag and a crash reason.
 
-File format ``snnpc.DemoDataset`` version 1: a compressed NumPy ``.npz`` archive (loaded with
-``allow_pickle=False``) with exactly these members, ``N`` trajectories, ``S = sum_i T_i`` steps:
+It may also hold the env's *outcomes* of each rollout, all four or none: the reward of every
+step, whether the last step terminated and whether it truncated the episode, and the final
+observation (the one after the last action). With them the dataset is a complete record of
+the episodes (e.g. for offline RL, `snnpc export minari`); nothing trained on it reads them.
+
+File format ``snnpc.DemoDataset`` version 2: a compressed NumPy ``.npz`` archive (loaded with
+``allow_pickle=False``) with these members, ``N`` trajectories, ``S = sum_i T_i`` steps:
 
 - ``header``: 0-d unicode array, a JSON object with ``format`` (``"snnpc.DemoDataset"``),
-  ``version`` (1), ``num_trajectories`` (N), ``sides`` and ``crash_reasons`` (lists of N strings
+  ``version`` (2), ``num_trajectories`` (N), ``sides`` and ``crash_reasons`` (lists of N strings
   or nulls) and ``metadata`` (any JSON object: env id and kwargs, seeds, cost weights, ...).
 - ``lengths`` ``(N,)`` int64, ``condition_ids`` ``(N,)`` int64, ``success`` ``(N,)`` bool.
 - ``observations`` ``(S, obs_dim)``, ``actions`` ``(S, m)``, ``action_means`` ``(S, m)``,
   ``action_covariances`` ``(S, m, m)``: float64, trajectory ``i`` in rows
   ``o_i : o_i + T_i`` with ``o_i = sum_{j<i} T_j``.
 - ``states`` ``(S + N, n)`` float64, trajectory ``i`` in rows ``o_i + i : o_i + i + T_i + 1``.
+- the outcomes, either all four members or none: ``rewards`` ``(S,)`` float64 (rows as the
+  observations'), ``final_observations`` ``(N, obs_dim)`` float64, ``terminated`` ``(N,)`` bool
+  and ``truncated`` ``(N,)`` bool.
+
+Version 1, the format before the outcomes, is version 2 without them, and still loads: its
+datasets have no outcomes (``has_outcomes`` is False, ``rewards``, ``final_observations``,
+``terminated`` and ``truncated`` are ``None``); a save writes it as version 2.
 
 Files are written atomically (a temporary file ``.NAME.RANDOM.tmp`` in the same folder, then
 ``os.replace``), so an interrupted save leaves either the old file or none, never a partial one
@@ -42,10 +54,13 @@ import numpy as np
 from gps.checks import finite_array
 
 FORMAT_NAME = "snnpc.DemoDataset"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 SIDES = ("left", "right", None)
 _STEP_ARRAYS = ("observations", "actions", "action_means", "action_covariances")
 _MEMBERS = frozenset({"header", "lengths", "condition_ids", "success", "states", *_STEP_ARRAYS})
+OUTCOMES = ("rewards", "final_observations", "terminated", "truncated")
+_OUTCOME_MEMBERS = frozenset(OUTCOMES)
 _HEADER_KEYS = frozenset({"format", "version", "num_trajectories", "sides", "crash_reasons",
                           "metadata"})
 
@@ -104,6 +119,18 @@ class DemoDataset:
         crash_reasons: a string or ``None`` per trajectory; default all ``None``.
         metadata: JSON-serializable dict (env id and kwargs, seeds, cost weights, ...); numpy
             scalars and arrays are stored as JSON numbers and lists.
+        rewards: the env's reward of each step, per trajectory ``(T_i,)``; an outcome.
+        final_observations: the observation after the last action, per trajectory
+            ``(obs_dim,)``; an outcome.
+        terminated: whether the last step terminated the episode, ``N`` booleans; an outcome.
+        truncated: whether the last step truncated the episode (e.g. a time limit), ``N``
+            booleans; an outcome. Both flags may be True; both False is an episode cut short.
+
+    The four outcomes come together: give all of them or none (then ``has_outcomes`` is False).
+
+    Raises:
+        ValueError: an argument of the wrong length, shape or type, a non-finite value, a
+            covariance that is not symmetric positive definite, or only some outcomes.
     """
 
     def __init__(self, observations: Sequence[np.ndarray], actions: Sequence[np.ndarray],
@@ -111,10 +138,21 @@ class DemoDataset:
                  states: Sequence[np.ndarray], condition_ids: Sequence[int] | np.ndarray,
                  success: Sequence[bool] | np.ndarray, sides: Sequence[str | None] | None = None,
                  crash_reasons: Sequence[str | None] | None = None,
-                 metadata: dict[str, Any] | None = None) -> None:
+                 metadata: dict[str, Any] | None = None,
+                 rewards: Sequence[np.ndarray] | None = None,
+                 final_observations: Sequence[np.ndarray] | np.ndarray | None = None,
+                 terminated: Sequence[bool] | np.ndarray | None = None,
+                 truncated: Sequence[bool] | np.ndarray | None = None) -> None:
         count = len(observations)
         if count == 0:
             raise ValueError("a DemoDataset needs at least one trajectory")
+        outcomes: dict[str, Sized | None] = {
+            "rewards": rewards, "final_observations": final_observations,
+            "terminated": terminated, "truncated": truncated}
+        given = [name for name, values in outcomes.items() if values is not None]
+        if given and len(given) != len(outcomes):
+            raise ValueError(f"the outcomes {', '.join(OUTCOMES)} come together: give all or "
+                             f"none, got only {', '.join(given)}")
         per_trajectory: dict[str, Sized] = {
             "actions": actions, "action_means": action_means,
             "action_covariances": action_covariances, "states": states,
@@ -123,6 +161,8 @@ class DemoDataset:
             per_trajectory["sides"] = sides
         if crash_reasons is not None:
             per_trajectory["crash_reasons"] = crash_reasons
+        per_trajectory.update({name: values for name, values in outcomes.items()
+                               if values is not None})
         for name, values in per_trajectory.items():
             if len(values) != count:
                 raise ValueError(f"{name} has {len(values)} entries but observations has "
@@ -132,6 +172,8 @@ class DemoDataset:
         means: list[np.ndarray] = []
         covs: list[np.ndarray] = []
         xs: list[np.ndarray] = []
+        step_rewards: list[np.ndarray] = []
+        finals: list[np.ndarray] = []
         for i in range(count):
             o = finite_array(observations[i], f"observations[{i}]", (None, None))
             steps = o.shape[0]
@@ -151,13 +193,26 @@ class DemoDataset:
             xs.append(finite_array(states[i], f"states[{i}] (T_i + 1 rows)",
                                    (steps + 1, dims[2])))
             obs.append(o)
+            if rewards is not None and final_observations is not None:
+                step_rewards.append(finite_array(rewards[i], f"rewards[{i}]", (steps,)))
+                finals.append(finite_array(final_observations[i], f"final_observations[{i}]",
+                                           (o.shape[1],)))
         self._observations = self._frozen(obs)
         self._actions = self._frozen(acts)
         self._action_means = self._frozen(means)
         self._action_covariances = self._frozen(covs)
         self._states = self._frozen(xs)
         self._condition_ids = self._integers(condition_ids)
-        self._success = self._booleans(success)
+        self._success = self._booleans(success, "success")
+        self._rewards: tuple[np.ndarray, ...] | None = None
+        self._final_observations: np.ndarray | None = None
+        self._terminated: np.ndarray | None = None
+        self._truncated: np.ndarray | None = None
+        if terminated is not None and truncated is not None:
+            self._rewards = self._frozen(step_rewards)
+            (self._final_observations,) = self._frozen([np.stack(finals)])
+            self._terminated = self._booleans(terminated, "terminated")
+            self._truncated = self._booleans(truncated, "truncated")
         self._sides = tuple([None] * count if sides is None else sides)
         for i, side in enumerate(self._sides):
             if side not in SIDES:
@@ -199,10 +254,10 @@ class DemoDataset:
         return array
 
     @staticmethod
-    def _booleans(values: Sequence[bool] | np.ndarray) -> np.ndarray:
+    def _booleans(values: Sequence[bool] | np.ndarray, name: str) -> np.ndarray:
         array = np.asarray(values)
         if array.ndim != 1 or array.dtype != np.bool_:
-            raise ValueError(f"success must be a sequence of booleans, got dtype {array.dtype} "
+            raise ValueError(f"{name} must be a sequence of booleans, got dtype {array.dtype} "
                              f"and shape {array.shape}")
         array = array.copy()
         array.setflags(write=False)
@@ -262,6 +317,31 @@ class DemoDataset:
     def metadata(self) -> dict[str, Any]:
         """A copy of the metadata dict."""
         return copy.deepcopy(self._metadata)
+
+    @property
+    def has_outcomes(self) -> bool:
+        """Whether the dataset holds the outcomes (rewards, flags, final observations)."""
+        return self._rewards is not None
+
+    @property
+    def rewards(self) -> tuple[np.ndarray, ...] | None:
+        """The env's reward of each step, per trajectory ``(T_i,)``; ``None`` without outcomes."""
+        return self._rewards
+
+    @property
+    def final_observations(self) -> np.ndarray | None:
+        """The observation after each trajectory's last action, ``(N, obs_dim)``, or ``None``."""
+        return self._final_observations
+
+    @property
+    def terminated(self) -> np.ndarray | None:
+        """Whether each trajectory's last step terminated it, ``(N,)`` bool, or ``None``."""
+        return self._terminated
+
+    @property
+    def truncated(self) -> np.ndarray | None:
+        """Whether each trajectory's last step truncated it, ``(N,)`` bool, or ``None``."""
+        return self._truncated
 
     @property
     def lengths(self) -> np.ndarray:
@@ -328,7 +408,17 @@ class DemoDataset:
             states=[self._states[i] for i in pick],
             condition_ids=self._condition_ids[pick], success=self._success[pick],
             sides=[self._sides[i] for i in pick],
-            crash_reasons=[self._crash_reasons[i] for i in pick], metadata=self._metadata)
+            crash_reasons=[self._crash_reasons[i] for i in pick], metadata=self._metadata,
+            **self._outcomes(pick))
+
+    def _outcomes(self, pick: list[int]) -> dict[str, Any]:
+        """The outcomes of the trajectories ``pick`` as constructor arguments ({} without)."""
+        if (self._rewards is None or self._final_observations is None
+                or self._terminated is None or self._truncated is None):
+            return {}
+        return {"rewards": [self._rewards[i] for i in pick],
+                "final_observations": self._final_observations[pick],
+                "terminated": self._terminated[pick], "truncated": self._truncated[pick]}
 
     def split(self, fraction: float, seed: int | None = None) -> tuple[DemoDataset, DemoDataset]:
         """Random split by trajectory into two datasets.
@@ -351,7 +441,8 @@ class DemoDataset:
         """All trajectories of ``datasets`` in order.
 
         ``metadata`` defaults to the parts' metadata when they all agree, otherwise to
-        ``{"parts": [metadata of each part]}``.
+        ``{"parts": [metadata of each part]}``. The outcomes are kept when every part has them;
+        if one part has none, neither has the result.
         """
         if len(datasets) == 0 or not all(isinstance(d, DemoDataset) for d in datasets):
             raise ValueError("concatenate needs a non-empty sequence of DemoDataset")
@@ -362,6 +453,12 @@ class DemoDataset:
         if metadata is None:
             parts = [d._metadata for d in datasets]
             metadata = parts[0] if all(p == parts[0] for p in parts) else {"parts": parts}
+        outcomes: dict[str, Any] = {}
+        if all(d.has_outcomes for d in datasets):
+            each = [d._outcomes(list(range(len(d)))) for d in datasets]
+            outcomes = {"rewards": [r for part in each for r in part["rewards"]],
+                        **{name: np.concatenate([part[name] for part in each])
+                           for name in ("final_observations", "terminated", "truncated")}}
         return cls(
             observations=[o for d in datasets for o in d._observations],
             actions=[a for d in datasets for a in d._actions],
@@ -371,7 +468,8 @@ class DemoDataset:
             condition_ids=np.concatenate([d._condition_ids for d in datasets]),
             success=np.concatenate([d._success for d in datasets]),
             sides=[s for d in datasets for s in d._sides],
-            crash_reasons=[c for d in datasets for c in d._crash_reasons], metadata=metadata)
+            crash_reasons=[c for d in datasets for c in d._crash_reasons], metadata=metadata,
+            **outcomes)
 
     # ----------------------------------------------------------------- files
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -394,6 +492,11 @@ class DemoDataset:
             **{name: np.concatenate(getattr(self, name)) for name in _STEP_ARRAYS},
             "states": np.concatenate(self._states),
         }
+        outcomes = self._outcomes(list(range(len(self))))
+        if outcomes:
+            members.update(rewards=np.concatenate(outcomes["rewards"]),
+                           final_observations=outcomes["final_observations"],
+                           terminated=outcomes["terminated"], truncated=outcomes["truncated"])
         directory = os.path.dirname(os.path.abspath(path))
         name = os.path.basename(path)
         temporary = os.path.join(directory, f".{name}.{os.urandom(8).hex()}.tmp")
@@ -425,6 +528,8 @@ class DemoDataset:
                 ``IsADirectoryError``); the message names the file.
             DatasetFormatError: the file is truncated or corrupt, not a ``snnpc.DemoDataset``,
                 of an unsupported version, or breaks the schema.
+
+        A version 1 file loads without outcomes (see the module docstring).
         """
         path = os.fspath(path)
         try:
@@ -439,7 +544,8 @@ class DemoDataset:
                                              f"{FORMAT_NAME} archive")
                 with archive:
                     header = cls._read_header(archive, path)
-                    members = {name: archive[name] for name in _MEMBERS - {"header"}}
+                    members = {name: archive[name] for name in archive.files
+                               if name != "header"}
             except DatasetFormatError:
                 raise
             # The file is open, so an OSError here comes from its content (zipfile seeking to
@@ -452,7 +558,7 @@ class DemoDataset:
         try:
             return cls._from_members(header, members)
         except ValueError as error:
-            raise DatasetFormatError(f"{path!r} breaks the {FORMAT_NAME} v{FORMAT_VERSION} "
+            raise DatasetFormatError(f"{path!r} breaks the {FORMAT_NAME} v{header['version']} "
                                      f"schema: {error}") from error
 
     @staticmethod
@@ -466,15 +572,20 @@ class DemoDataset:
             header = None
         if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
             raise DatasetFormatError(f"{path!r} is not a {FORMAT_NAME} file")
-        if header.get("version") != FORMAT_VERSION:
-            raise DatasetFormatError(f"{path!r} has {FORMAT_NAME} format version "
-                                     f"{header.get('version')!r}; this code reads version "
-                                     f"{FORMAT_VERSION}")
-        if set(header) != _HEADER_KEYS or set(archive.files) != _MEMBERS:
+        version = header.get("version")
+        # bool is an int: True must not pass for version 1.
+        if type(version) is not int or version not in READABLE_VERSIONS:
+            raise DatasetFormatError(f"{path!r} has {FORMAT_NAME} format version {version!r}; "
+                                     f"this code reads versions "
+                                     f"{', '.join(map(str, READABLE_VERSIONS))}")
+        allowed = ([_MEMBERS] if version == 1
+                   else [_MEMBERS, _MEMBERS | _OUTCOME_MEMBERS])
+        if set(header) != _HEADER_KEYS or set(archive.files) not in allowed:
+            expected = " or ".join(str(sorted(members)) for members in allowed)
             raise DatasetFormatError(
-                f"{path!r} breaks the {FORMAT_NAME} v{FORMAT_VERSION} schema: header keys "
+                f"{path!r} breaks the {FORMAT_NAME} v{version} schema: header keys "
                 f"{sorted(header)} (expected {sorted(_HEADER_KEYS)}), members "
-                f"{sorted(archive.files)} (expected {sorted(_MEMBERS)})")
+                f"{sorted(archive.files)} (expected {expected})")
         return header
 
     @classmethod
@@ -499,11 +610,21 @@ class DemoDataset:
                              f"{members['states'].shape}")
         step_bounds = np.cumsum(lengths)[:-1]
         state_bounds = step_bounds + np.arange(1, count)
-        per_trajectory = {name: np.split(members[name], step_bounds) for name in _STEP_ARRAYS}
+        per_trajectory: dict[str, Any] = {name: np.split(members[name], step_bounds)
+                                          for name in _STEP_ARRAYS}
+        outcomes: dict[str, Any] = {}
+        if "rewards" in members:
+            for name, rows in (("rewards", total), ("final_observations", count)):
+                if members[name].shape[:1] != (rows,) or members[name].dtype != np.float64:
+                    raise ValueError(f"{name} must be float64 with {rows} rows, got "
+                                     f"{members[name].dtype} {members[name].shape}")
+            outcomes = {"rewards": np.split(members["rewards"], step_bounds),
+                        **{name: members[name]
+                           for name in ("final_observations", "terminated", "truncated")}}
         return cls(**per_trajectory, states=np.split(members["states"], state_bounds),
                    condition_ids=members["condition_ids"], success=members["success"],
                    sides=header["sides"], crash_reasons=header["crash_reasons"],
-                   metadata=header["metadata"])
+                   metadata=header["metadata"], **outcomes)
 
     def __repr__(self) -> str:
         return (f"DemoDataset({len(self)} trajectories, {self.num_transitions} steps, "

@@ -1,4 +1,5 @@
-"""DemoDataset: contents, flat transitions, splitting, and the versioned file format."""
+"""DemoDataset: contents, outcomes, flat transitions, splitting, and the versioned file format
+(version 2, and version 1 files, which load without outcomes)."""
 
 import json
 import os
@@ -15,7 +16,8 @@ import gps
 from gps.dataset import FORMAT_VERSION
 
 
-def make_dataset(lengths=(5, 3, 7), seed=0, obs_dim=4, m=2, n=3) -> gps.DemoDataset:
+def make_dataset(lengths=(5, 3, 7), seed=0, obs_dim=4, m=2, n=3,
+                 outcomes=True) -> gps.DemoDataset:
     rng = np.random.default_rng(seed)
     covariances = []
     for T in lengths:
@@ -34,7 +36,23 @@ def make_dataset(lengths=(5, 3, 7), seed=0, obs_dim=4, m=2, n=3) -> gps.DemoData
         crash_reasons=[None if i % 2 == 0 else "collision" for i in range(len(lengths))],
         metadata={"env_id": "QuadrotorObstacle-v0", "env_kwargs": {"laser_beams": 40},
                   "seed": np.int64(3), "cost_weights": np.array([1.0, 0.5])},
+        **(outcome_fields(lengths, rng, obs_dim) if outcomes else {}),
     )
+
+
+def outcome_fields(lengths, rng, obs_dim) -> dict:
+    return {"rewards": [rng.standard_normal(T) for T in lengths],
+            "final_observations": rng.standard_normal((len(lengths), obs_dim)),
+            "terminated": [i % 3 != 2 for i in range(len(lengths))],
+            "truncated": [i % 3 == 2 for i in range(len(lengths))]}
+
+
+def without_outcomes(data: gps.DemoDataset) -> gps.DemoDataset:
+    return gps.DemoDataset(
+        observations=data.observations, actions=data.actions, action_means=data.action_means,
+        action_covariances=data.action_covariances, states=data.states,
+        condition_ids=data.condition_ids, success=data.success, sides=data.sides,
+        crash_reasons=data.crash_reasons, metadata=data.metadata)
 
 
 def assert_same(a: gps.DemoDataset, b: gps.DemoDataset) -> None:
@@ -46,6 +64,12 @@ def assert_same(a: gps.DemoDataset, b: gps.DemoDataset) -> None:
     np.testing.assert_array_equal(a.success, b.success)
     assert a.sides == b.sides and a.crash_reasons == b.crash_reasons
     assert a.metadata == b.metadata
+    assert a.has_outcomes == b.has_outcomes
+    if a.has_outcomes:
+        for x, y in zip(a.rewards, b.rewards, strict=True):
+            np.testing.assert_array_equal(x, y)
+        for name in ("final_observations", "terminated", "truncated"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
 
 
 def test_contents_and_shapes():
@@ -60,6 +84,29 @@ def test_contents_and_shapes():
         data.actions[0][0, 0] = 1.0
 
 
+def test_outcomes():
+    data = make_dataset()
+    assert data.has_outcomes
+    assert [r.shape for r in data.rewards] == [(5,), (3,), (7,)]
+    assert data.final_observations.shape == (3, 4)
+    np.testing.assert_array_equal(data.terminated, [True, True, False])
+    np.testing.assert_array_equal(data.truncated, [False, False, True])
+    for array in (data.rewards[0], data.final_observations, data.terminated, data.truncated):
+        with pytest.raises(ValueError, match="read-only"):
+            array[0] = 0
+    bare = without_outcomes(data)
+    assert not bare.has_outcomes
+    assert bare.rewards is bare.final_observations is bare.terminated is bare.truncated is None
+
+
+def test_outcomes_do_not_change_the_transitions():
+    with_them = make_dataset().transitions()
+    without = without_outcomes(make_dataset()).transitions()
+    assert with_them.keys() == without.keys()
+    for name in with_them:
+        np.testing.assert_array_equal(with_them[name], without[name], err_msg=name)
+
+
 def test_transitions_are_flat_and_carry_precisions():
     data = make_dataset()
     flat = data.transitions()
@@ -72,12 +119,32 @@ def test_transitions_are_flat_and_carry_precisions():
                                np.broadcast_to(np.eye(2), (15, 2, 2)), atol=1e-12)
 
 
-def test_save_load_round_trip_is_exact(tmp_path):
-    data = make_dataset()
+@pytest.mark.parametrize("outcomes", [True, False])
+def test_save_load_round_trip_is_exact(tmp_path, outcomes):
+    data = make_dataset(outcomes=outcomes)
     path = tmp_path / "demos.npz"
     data.save(path)
     assert_same(gps.DemoDataset.load(path), data)
     assert os.listdir(tmp_path) == ["demos.npz"]  # no temporary file left behind
+    with np.load(path) as archive:
+        assert json.loads(str(archive["header"][()]))["version"] == FORMAT_VERSION == 2
+        assert ("rewards" in archive.files) == outcomes
+
+
+def test_a_version_1_file_loads_without_outcomes_and_is_saved_as_version_2(tmp_path):
+    # A version-1 file is a version-2 file without the outcome members, with version 1.
+    path = tmp_path / "demos.npz"
+    make_dataset().save(path)
+    rewrite(path, {"version": 1}, drop=("rewards", "final_observations", "terminated",
+                                        "truncated"))
+    loaded = gps.DemoDataset.load(path)
+    assert_same(loaded, without_outcomes(make_dataset()))
+    loaded.save(path)
+    assert_same(gps.DemoDataset.load(path), loaded)
+    make_dataset().save(path)
+    rewrite(path, {"version": 1})  # outcome members are not version 1's
+    with pytest.raises(gps.DatasetFormatError, match=r"v1 schema.*members"):
+        gps.DemoDataset.load(path)
 
 
 def test_save_overwrites_atomically_and_an_interrupted_save_leaves_the_old_file(
@@ -257,7 +324,10 @@ def test_wrong_version(tmp_path):
     path = tmp_path / "demos.npz"
     make_dataset().save(path)
     rewrite(path, {"version": FORMAT_VERSION + 1})
-    with pytest.raises(gps.DatasetFormatError, match="version 2; this code reads version 1"):
+    with pytest.raises(gps.DatasetFormatError, match="version 3; this code reads versions 1, 2"):
+        gps.DemoDataset.load(path)
+    rewrite(path, {"version": True})
+    with pytest.raises(gps.DatasetFormatError, match="version True"):
         gps.DemoDataset.load(path)
 
 
@@ -286,6 +356,14 @@ def test_other_npz_files_are_not_datasets(tmp_path):
     (None, (), {"success": np.array([1, 0, 1])}, "success must be a sequence of booleans"),
     (None, (), {"action_covariances": np.zeros((15, 2, 2))}, "positive definite"),
     ({"sides": ["up", None, None]}, (), None, "sides\\[0\\]"),
+    (None, ("truncated",), None, r"v2 schema.*members"),
+    (None, (), {"rewards": np.zeros(14)}, "rewards must be float64 with 15 rows"),
+    (None, (), {"final_observations": np.zeros((2, 4))},
+     "final_observations must be float64 with 3 rows"),
+    (None, (), {"final_observations": np.zeros((3, 5))}, r"final_observations\[0\] must have"),
+    (None, (), {"terminated": np.array([1, 1, 0])}, "terminated must be a sequence of booleans"),
+    (None, (), {"truncated": np.zeros(2, dtype=bool)}, "truncated has 2 entries"),
+    (None, (), {"rewards": np.full(15, np.inf)}, r"rewards\[0\] contains NaN or infinite"),
 ])
 def test_wrong_schema(tmp_path, header_update, drop, replace, match):
     path = tmp_path / "demos.npz"
@@ -319,6 +397,18 @@ def test_split_subset_and_concatenate():
         gps.DemoDataset.concatenate([data, make_dataset(obs_dim=5)])
 
 
+def test_subset_and_concatenate_carry_the_outcomes():
+    data = make_dataset(lengths=(2, 3, 4, 5, 6))
+    picked = data.subset([4, 0])
+    np.testing.assert_array_equal(picked.rewards[0], data.rewards[4])
+    np.testing.assert_array_equal(picked.final_observations, data.final_observations[[4, 0]])
+    np.testing.assert_array_equal(picked.terminated, data.terminated[[4, 0]])
+    np.testing.assert_array_equal(picked.truncated, data.truncated[[4, 0]])
+    assert_same(gps.DemoDataset.concatenate([data.subset([0, 1]), data.subset([2, 3, 4])]), data)
+    mixed = gps.DemoDataset.concatenate([data.subset([0]), without_outcomes(data.subset([1]))])
+    assert len(mixed) == 2 and not mixed.has_outcomes
+
+
 def test_construction_rejects_bad_trajectories():
     data = make_dataset()
     fields = {"observations": list(data.observations), "actions": list(data.actions),
@@ -326,6 +416,8 @@ def test_construction_rejects_bad_trajectories():
               "action_covariances": list(data.action_covariances),
               "states": list(data.states), "condition_ids": [0, 1, 2],
               "success": [True, False, True]}
+    outcomes = {"rewards": list(data.rewards), "final_observations": data.final_observations,
+                "terminated": data.terminated, "truncated": data.truncated}
     cases = [
         ({"states": [s[:-1] for s in data.states]}, r"states\[0\] \(T_i \+ 1 rows\)"),
         ({"actions": [*data.actions[:2], np.zeros((7, 3))]}, r"actions\[2\] must have shape"),
@@ -336,6 +428,17 @@ def test_construction_rejects_bad_trajectories():
         ({"observations": []}, "at least one trajectory"),
         ({"crash_reasons": [None, 3, None]}, r"crash_reasons\[1\]"),
         ({"metadata": {"f": object()}}, "JSON-serializable"),
+        ({"rewards": [np.zeros(5), np.zeros(3), np.zeros(7)]},
+         "come together: give all or none, got only rewards"),
+        ({**outcomes, "rewards": [np.zeros(5), np.zeros((3, 1)), np.zeros(7)]},
+         r"rewards\[1\] must have shape \(3\)"),
+        ({**outcomes, "rewards": [np.zeros(5), np.zeros(3), np.full(7, np.nan)]},
+         r"rewards\[2\] contains NaN"),
+        ({**outcomes, "final_observations": np.zeros((3, 5))},
+         r"final_observations\[0\] must have shape \(4\)"),
+        ({**outcomes, "final_observations": np.zeros((2, 4))}, "final_observations has 2"),
+        ({**outcomes, "terminated": [1, 0, 1]}, "terminated must be a sequence of booleans"),
+        ({**outcomes, "truncated": [False]}, "truncated has 1 entries"),
     ]
     for change, match in cases:
         with pytest.raises(ValueError, match=match):

@@ -27,7 +27,8 @@ N(0, Sigma_t)``, ``Sigma_t = temperature * inv(Quu_t)`` (:class:`DemoSettings`),
 action space ``[-1, 1]``; ``x_t`` is the simulator's state. The controller covers ``horizon``
 steps, chosen so that the goal line is crossed well before (about 130 of 150 steps at the default
 cruise speed); an episode that outlives it keeps the last step's gains, offsets and covariance.
-Episodes end as the env ends them (goal, crash, or the registered time limit).
+Episodes end as the env ends them (goal, crash, or the registered time limit). Each rollout
+keeps the env's rewards, its last ``terminated`` / ``truncated`` and the final observation.
 """
 
 from __future__ import annotations
@@ -276,6 +277,10 @@ class DemoRollout:
         action_means: ``(T_i, 4)`` the controller's mean ``K_t x_t + k_t`` (not clipped).
         action_covariances: ``(T_i, 4, 4)`` the controller's ``Sigma_t``.
         states: ``(T_i + 1, 12)`` simulator states, including the one after the last step.
+        rewards: ``(T_i,)`` the env's reward of each step.
+        final_observation: ``(obs_dim,)`` the env's observation after the last step.
+        terminated: the env's ``terminated`` of the last step (goal or crash).
+        truncated: the env's ``truncated`` of the last step (its time limit).
         success: whether the goal line was crossed.
         side: the env's ``info["side"]`` at the end.
         crash_reason: the env's ``info["crash_reason"]`` (``None``: no crash).
@@ -286,6 +291,10 @@ class DemoRollout:
     action_means: np.ndarray
     action_covariances: np.ndarray
     states: np.ndarray
+    rewards: np.ndarray
+    final_observation: np.ndarray
+    terminated: bool
+    truncated: bool
     success: bool
     side: str | None
     crash_reason: str | None
@@ -296,7 +305,9 @@ def rollout_controller(env: gym.Env, controller: LinearGaussianController, x0: n
     """Run ``controller`` in ``env`` from state ``x0`` until the episode ends.
 
     The action at step ``t`` is ``clip(K_s x_t + k_s + e_t, -1, 1)`` with ``s = min(t, T - 1)``
-    and ``e_t ~ N(0, Sigma_s)`` drawn from ``rng``; ``x_t`` is ``info["state"]``.
+    and ``e_t ~ N(0, Sigma_s)`` drawn from ``rng``; ``x_t`` is ``info["state"]``. The env's
+    rewards, its last ``terminated`` / ``truncated`` and the final observation are recorded
+    too, so the episode is complete without a replay.
     """
     action_space = env.action_space
     if not isinstance(action_space, spaces.Box):
@@ -307,6 +318,7 @@ def rollout_controller(env: gym.Env, controller: LinearGaussianController, x0: n
     actions: list[np.ndarray] = []
     means: list[np.ndarray] = []
     covariances: list[np.ndarray] = []
+    rewards: list[float] = []
     states = [info["state"]]
     last = controller.horizon - 1
     while True:
@@ -318,13 +330,17 @@ def rollout_controller(env: gym.Env, controller: LinearGaussianController, x0: n
         actions.append(action)
         means.append(mean)
         covariances.append(controller.covariance[step])
-        observation, _, terminated, truncated, info = env.step(action)
+        observation, reward, terminated, truncated, info = env.step(action)
+        rewards.append(float(reward))
         states.append(info["state"])
         if terminated or truncated:
             break
     return DemoRollout(observations=np.array(observations), actions=np.array(actions),
                    action_means=np.array(means), action_covariances=np.array(covariances),
-                   states=np.array(states), success=bool(info["success"]), side=info["side"],
+                   states=np.array(states), rewards=np.array(rewards),
+                   final_observation=np.asarray(observation, dtype=float),
+                   terminated=bool(terminated), truncated=bool(truncated),
+                   success=bool(info["success"]), side=info["side"],
                    crash_reason=info["crash_reason"])
 
 
@@ -442,7 +458,8 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
             recorded are the env's for these kwargs.
 
     Returns:
-        A :class:`gps.DemoDataset`, trajectories ordered by condition, then rollout. Per
+        A :class:`gps.DemoDataset`, trajectories ordered by condition, then rollout, with the
+        env's outcomes (rewards, ``terminated`` / ``truncated``, final observations). Per
         trajectory: ``condition_ids``, ``sides`` (where it actually passed, from the env),
         ``success`` and crash reason. ``metadata`` holds the env id and kwargs, the scene,
         seeds, initial states, settings and cost, per-condition solve results (cost, iterations,
@@ -482,12 +499,16 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
     outcomes = _run_tasks(tasks, n_workers, executor, progress)
 
     trajectories: dict[str, list[Any]] = {key: [] for key in (
-        "observations", "actions", "action_means", "action_covariances", "states")}
+        "observations", "actions", "action_means", "action_covariances", "states", "rewards")}
     condition_ids, success, passed, crashes, planned = [], [], [], [], []
+    finals, terminated, truncated = [], [], []
     for outcome in outcomes:
         for side, rollout in zip(outcome.planned_sides, outcome.rollouts, strict=True):
             for key, values in trajectories.items():
                 values.append(getattr(rollout, key))
+            finals.append(rollout.final_observation)
+            terminated.append(rollout.terminated)
+            truncated.append(rollout.truncated)
             condition_ids.append(outcome.condition_id)
             success.append(rollout.success)
             passed.append(rollout.side)
@@ -508,7 +529,8 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
                     "n_workers": n_workers if executor is None else type(executor).__name__},
     }
     return DemoDataset(**trajectories, condition_ids=condition_ids, success=success,
-                       sides=passed, crash_reasons=crashes, metadata=metadata)
+                       sides=passed, crash_reasons=crashes, metadata=metadata,
+                       final_observations=finals, terminated=terminated, truncated=truncated)
 
 
 def _run_tasks(tasks: list[_ConditionTask], n_workers: int, executor: Executor | None,

@@ -1,6 +1,7 @@
 """iLQG demonstrations on QuadrotorObstacle-v0: conditions, both sides from one state, rollouts
-replayed in PyBullet, noise against the recorded covariance, identical results for any worker
-count, the GPS loop and the ``snnpc demos`` command."""
+(with their rewards, end flags and final observations) replayed in PyBullet, noise against the
+recorded covariance, identical results for any worker count, the GPS loop and the ``snnpc demos``
+command."""
 
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
@@ -15,7 +16,9 @@ from snnpc.tasks import quadrotor
 from snnpc.tasks.quadrotor import demonstrations
 
 ENV_ID = "QuadrotorObstacle-v0"
-STEP_ARRAYS = ("observations", "actions", "action_means", "action_covariances", "states")
+STEP_ARRAYS = ("observations", "actions", "action_means", "action_covariances", "states",
+               "rewards")
+OUTCOME_ARRAYS = ("final_observations", "terminated", "truncated")
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +55,8 @@ def assert_same_datasets(a, b):
     for name in STEP_ARRAYS:
         for x, y in zip(getattr(a, name), getattr(b, name), strict=True):
             np.testing.assert_array_equal(x, y, err_msg=name)
+    for name in OUTCOME_ARRAYS:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     np.testing.assert_array_equal(a.condition_ids, b.condition_ids)
     np.testing.assert_array_equal(a.success, b.success)
     assert a.sides == b.sides and a.crash_reasons == b.crash_reasons
@@ -115,6 +120,10 @@ def test_rollout_holds_the_last_gains_past_the_horizon(env, axis_solutions):
                                      np.random.default_rng(0))
     steps = rollout.actions.shape[0]
     assert steps > 20
+    assert rollout.rewards.shape == (steps,) and rollout.final_observation.shape == (50,)
+    assert np.all(np.isfinite(rollout.rewards)) and rollout.final_observation.dtype == np.float64
+    # Neither goal nor crash with the short controller: the 300-step time limit truncates it.
+    assert (rollout.terminated, rollout.truncated, steps) == (False, True, 300)
     np.testing.assert_array_equal(rollout.action_covariances[10:],
                                   np.broadcast_to(full.covariance[9], (steps - 10, 4, 4)))
     np.testing.assert_allclose(rollout.action_means[10:],
@@ -138,8 +147,11 @@ def test_dataset_shapes_sides_and_metadata(dataset):
         assert dataset.actions[i].shape == dataset.action_means[i].shape == (steps, 4)
         assert dataset.action_covariances[i].shape == (steps, 4, 4)
         assert dataset.states[i].shape == (steps + 1, 12)
+        assert dataset.rewards[i].shape == (steps,)
         assert np.abs(dataset.actions[i]).max() <= 1.0
         assert dataset.states[i][-1, 0] >= dataset.metadata["scene"]["goal_x"]
+    assert dataset.final_observations.shape == (4, 50)
+    assert dataset.terminated.all() and not dataset.truncated.any()  # every one reached the goal
     metadata = dataset.metadata
     assert metadata["env_id"] == ENV_ID and metadata["env_kwargs"] == {}
     assert metadata["seed"] == 7 and metadata["planned_sides"] == list(dataset.sides)
@@ -161,10 +173,13 @@ def test_recorded_rollouts_replay_exactly_in_pybullet(dataset):
                 options={"initial_state": dataset.states[i][0]})
             np.testing.assert_array_equal(observation, dataset.observations[i][0])
             for t, action in enumerate(dataset.actions[i]):
-                observation, _, terminated, _, info = environment.step(action)
+                observation, reward, terminated, truncated, info = environment.step(action)
                 np.testing.assert_array_equal(info["state"], dataset.states[i][t + 1])
+                assert reward == dataset.rewards[i][t]
                 if t + 1 < dataset.lengths[i]:
                     np.testing.assert_array_equal(observation, dataset.observations[i][t + 1])
+            np.testing.assert_array_equal(observation, dataset.final_observations[i])
+            assert (terminated, truncated) == (dataset.terminated[i], dataset.truncated[i])
             assert terminated and info["success"] and info["side"] == dataset.sides[i]
     finally:
         environment.close()
@@ -353,7 +368,7 @@ def test_cli_saves_dataset_and_plot_and_refuses_to_overwrite(tmp_path, capsys):
     plot = out.with_suffix(".png")
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     loaded = gps.DemoDataset.load(out)
-    assert len(loaded) == 2 and set(loaded.sides) == {"left", "right"}
+    assert len(loaded) == 2 and set(loaded.sides) == {"left", "right"} and loaded.has_outcomes
     assert loaded.metadata["seed"] == 5 and loaded.metadata["env_kwargs"] == {
         "obs_mode": "full", "action_mode": "rotor", "start_offset": 0.3}
 
