@@ -190,7 +190,7 @@ def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000) -> dict
 
 
 def sequence_probe(seed: int, n_train: int = 200, steps: int = 20,
-                   epochs: int = 30) -> dict[str, float]:
+                   epochs: int = 60) -> dict[str, float]:
     """Recurrent SNN on sides drawn once per sequence; the share of rollouts keeping it."""
     rng = np.random.default_rng(seed)
     side = np.where(rng.random(n_train) < 0.5, 0.5, -0.5)
