@@ -2,6 +2,7 @@
 
 import copy
 import os
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -208,3 +209,19 @@ def test_rl_algorithms_are_refused_at_construction_with_what_the_class_is_for(al
     policy = make_policy()
     action, _ = copy.deepcopy(policy).predict(observations(2, 8), deterministic=True)
     np.testing.assert_array_equal(action, policy.predict(observations(2, 8), deterministic=True)[0])
+
+
+@pytest.mark.parametrize("copier", [copy.deepcopy, lambda p: pickle.loads(pickle.dumps(p))])
+def test_a_copy_of_a_seeded_policy_draws_alike_and_independently(copier):
+    """The copy carries the sampling generator's state, not a shared generator: after one
+    draw from the original, the copy's first draw still equals the original's first."""
+    policy = RecurrentSNNPolicy(OBS, ACT)
+    policy.seed(3)
+    twin = copier(policy)
+    obs, start = np.zeros((64, 3), np.float32), np.ones(64, dtype=bool)
+    first, state = policy.predict(obs, None, episode_start=start)
+    second, _ = policy.predict(obs, state, episode_start=~start)
+    twin_first, twin_state = twin.predict(obs, None, episode_start=start)
+    np.testing.assert_array_equal(twin_first, first)
+    np.testing.assert_array_equal(twin.predict(obs, twin_state, episode_start=~start)[0], second)
+    assert twin.generator is not policy.generator
