@@ -1,5 +1,5 @@
-"""The package boundaries of docs/design.md: ``gps`` and ``snn_policy`` stand alone, ``snnpc``
-is the only package that joins them."""
+"""The package boundaries of docs/design.md: ``gps``, ``snn_policy`` and the env packages stand
+alone, ``snnpc`` is the only package that joins them."""
 
 import ast
 import pathlib
@@ -9,13 +9,17 @@ import sys
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-OURS = {"quadrotor_gym", "gps", "snn_policy", "snnpc"}
+OURS = {"quadrotor_gym", "avoiding_gym", "gps", "snn_policy", "snnpc"}
 # What each package may import of the others, and which heavy clients it must not load.
-ALLOWED = {"quadrotor_gym": set(), "gps": set(), "snn_policy": set(),
-           "snnpc": {"quadrotor_gym", "gps", "snn_policy"}}
+ALLOWED = {"quadrotor_gym": set(), "avoiding_gym": set(), "gps": set(), "snn_policy": set(),
+           "snnpc": {"quadrotor_gym", "avoiding_gym", "gps", "snn_policy"}}
 FORBIDDEN_CLIENTS = {"gps": {"torch", "pybullet", "gymnasium", "stable_baselines3"},
                      "snn_policy": {"pybullet"},
-                     "quadrotor_gym": {"torch", "stable_baselines3"}}
+                     "quadrotor_gym": {"torch", "stable_baselines3"},
+                     "avoiding_gym": {"torch", "stable_baselines3", "pybullet", "scipy",
+                                      "matplotlib"}}
+# Packages whose every import, besides the standard library, is one of these.
+ONLY_CLIENTS = {"avoiding_gym": {"gymnasium", "numpy"}}
 
 
 def imported_packages(package: str) -> set[str]:
@@ -34,6 +38,13 @@ def imported_packages(package: str) -> set[str]:
 def test_a_package_imports_only_the_project_packages_it_may(package):
     others = imported_packages(package) & OURS - {package}
     assert others <= ALLOWED[package], f"{package} imports {sorted(others - ALLOWED[package])}"
+
+
+@pytest.mark.parametrize("package", sorted(ONLY_CLIENTS))
+def test_a_package_imports_only_the_clients_it_may(package):
+    others = imported_packages(package) - set(sys.stdlib_module_names) - {package}
+    assert others <= ONLY_CLIENTS[package], (
+        f"{package} imports {sorted(others - ONLY_CLIENTS[package])}")
 
 
 @pytest.mark.parametrize("package", sorted(FORBIDDEN_CLIENTS))
