@@ -13,7 +13,10 @@ policy's log-likelihood to the iLQG cost (a quadratic term per step for a Gaussi
 linearized along the trajectory) and reads its dual step size from the previous iteration.
 A phase that ignores the policy (plain demonstrations, as
 ``snnpc.tasks.quadrotor.DemonstrationPhase``) only supports one iteration; more need a
-policy-aware phase.
+policy-aware phase, such as :class:`gps.MDGPSPhase` (mirror-descent GPS, Montgomery & Levine
+2016). A phase may return its demonstrations with a record of what it did (a
+:class:`PhaseOutput`, e.g. MDGPS's costs, KLs, multipliers and step size), which the result
+keeps per iteration.
 """
 
 from __future__ import annotations
@@ -27,8 +30,23 @@ from gps.dataset import DemoDataset
 
 PolicyT = TypeVar("PolicyT")
 
-#: ``(iteration, policy or None) -> DemoDataset``: the trajectory-optimization phase.
-TrajectoryPhase = Callable[[int, Any], DemoDataset]
+
+@dataclass(frozen=True, eq=False)
+class PhaseOutput:
+    """A trajectory phase's demonstrations, with a record of the iteration.
+
+    Attributes:
+        dataset: the demonstrations the supervised phase trains on.
+        record: anything the phase reports about the iteration (kept in
+            :attr:`GPSResult.records`).
+    """
+
+    dataset: DemoDataset
+    record: Any
+
+
+#: ``(iteration, policy or None) -> DemoDataset | PhaseOutput``: the trajectory phase.
+TrajectoryPhase = Callable[[int, Any], DemoDataset | PhaseOutput]
 #: ``dataset -> policy``: the supervised phase (e.g. an EM trainer's ``fit``).
 SupervisedPhase = Callable[[DemoDataset], PolicyT]
 
@@ -42,12 +60,15 @@ class GPSResult(Generic[PolicyT]):
         policies: the policy of every iteration.
         datasets: the demonstrations of every iteration.
         timings: per iteration, seconds of the ``"trajectory"`` and ``"supervised"`` phases.
+        records: per iteration, the trajectory phase's record (``None`` where it returned a
+            bare :class:`DemoDataset`).
     """
 
     policy: PolicyT
     policies: tuple[PolicyT, ...]
     datasets: tuple[DemoDataset, ...]
     timings: tuple[dict[str, float], ...]
+    records: tuple[Any, ...]
 
 
 class GuidedPolicySearch(Generic[PolicyT]):
@@ -60,8 +81,8 @@ class GuidedPolicySearch(Generic[PolicyT]):
     Args:
         supervised: the supervised phase, ``fit(dataset) -> policy`` (for a trainer object,
             pass its bound ``fit`` method).
-        trajectory_phase: ``(iteration, policy) -> DemoDataset``, e.g. a task's demonstration
-            collection.
+        trajectory_phase: ``(iteration, policy) -> DemoDataset`` (or a :class:`PhaseOutput`),
+            e.g. a task's demonstration collection, or a :class:`gps.MDGPSPhase`.
         n_iterations: GPS iterations (1, as in the paper). More than one needs a
             ``trajectory_phase`` with ``policy_aware = True`` (one that constrains the
             controllers to the current policy, see the module docstring).
@@ -91,21 +112,24 @@ class GuidedPolicySearch(Generic[PolicyT]):
     def run(self) -> GPSResult[PolicyT]:
         """Run all iterations; see the class docstring."""
         policy: PolicyT | None = None
-        policies, datasets, timings = [], [], []
+        policies, datasets, timings, records = [], [], [], []
         for iteration in range(self.n_iterations):
             start = time.perf_counter()
-            dataset = self.trajectory_phase(iteration, policy)
+            output = self.trajectory_phase(iteration, policy)
+            dataset, record = ((output.dataset, output.record) if isinstance(output, PhaseOutput)
+                               else (output, None))
             if not isinstance(dataset, DemoDataset):
-                raise TypeError(f"the trajectory phase must return a gps.DemoDataset, got "
-                                f"{type(dataset).__name__}")
+                raise TypeError(f"the trajectory phase must return a gps.DemoDataset or a "
+                                f"gps.PhaseOutput holding one, got {type(dataset).__name__}")
             middle = time.perf_counter()
             policy = self.supervised(dataset)
             timings.append({"trajectory": middle - start,
                             "supervised": time.perf_counter() - middle})
             policies.append(policy)
             datasets.append(dataset)
+            records.append(record)
         return GPSResult(policy=policies[-1], policies=tuple(policies), datasets=tuple(datasets),
-                         timings=tuple(timings))
+                         timings=tuple(timings), records=tuple(records))
 
     def __repr__(self) -> str:
         return (f"GuidedPolicySearch(supervised={self.supervised!r}, trajectory_phase="

@@ -1,5 +1,8 @@
-"""The two small interfaces through which :func:`gps.ilqg` talks to a system.
+"""The small interfaces through which ``gps`` talks to a system and to a global policy.
 
+:func:`gps.ilqg` sees a system through :class:`Dynamics` and :class:`Cost`; MDGPS
+(:class:`gps.MDGPSPhase`) sees the global policy only through :class:`GaussianPolicy`, and trains
+it through the supervised phase of :class:`gps.GuidedPolicySearch` (``DemoDataset -> policy``).
 Any object with the right attributes and methods satisfies them (structural typing); nothing needs
 to inherit from these classes. ``quadrotor_gym.QuadrotorDynamics``, :class:`gps.LinearDynamics` and
 :class:`gps.FiniteDifferenceDynamics` implement :class:`Dynamics`; :class:`gps.QuadraticCost`
@@ -145,4 +148,27 @@ class Cost(Protocol):
 
     def derivatives(self, X: np.ndarray, U: np.ndarray) -> CostDerivatives:
         """Per-step costs and derivatives along one trajectory ``X (T + 1, n)``, ``U (T, m)``."""
+        ...
+
+
+@runtime_checkable
+class GaussianPolicy(Protocol):
+    """A global policy as MDGPS sees it: a Gaussian action distribution per observation.
+
+    The supervised phase returns it; :class:`gps.MDGPSPhase` queries it at the local
+    controllers' samples and fits a time-varying linear-Gaussian approximation around each
+    (:func:`gps.policy_linearization.fit_policy_linearization`), so no Jacobians are needed. A
+    deterministic policy reports a small covariance (the C-step's KL needs one).
+    """
+
+    def prob(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and covariance of the action distribution at each observation.
+
+        Args:
+            observations: what the policy sees, shape ``(N, T, obs_dim)``: ``N`` sample
+                trajectories of ``T`` steps.
+
+        Returns:
+            Means ``(N, T, m)`` and covariances ``(N, T, m, m)``, symmetric positive definite.
+        """
         ...
