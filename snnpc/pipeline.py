@@ -26,6 +26,9 @@ import dataclasses
 import inspect
 import json
 import time
+from collections.abc import Sequence
+from concurrent.futures import Executor, as_completed
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -279,20 +282,41 @@ def _checked_crash_rate(settings: Settings, dataset: gps.DemoDataset,
     return dataset
 
 
+def _check_parallelism(workers: int, executor: Executor | None) -> None:
+    """Refuse a worker count below 1, or one above 1 beside an executor."""
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if executor is not None and workers != 1:
+        raise ValueError(f"pass either workers > 1 or an executor, not both (workers = "
+                         f"{workers}, executor {type(executor).__name__})")
+
+
 def demonstrations(settings: Settings, run: Path, seeds: Seeds, workers: int = 1,
-                   progress: bool = True) -> gps.DemoDataset:
+                   progress: bool = True, executor: Executor | None = None) -> gps.DemoDataset:
     """The cached demonstrations of the run, collected (and cached) on first use.
+
+    Args:
+        settings: the run's settings.
+        run: the run folder.
+        seeds: the run's seeds.
+        workers: processes (`snnpc.workers.process_pool`) for one condition each; 1: this
+            process, or ``executor``.
+        progress: show a progress bar over conditions.
+        executor: any `concurrent.futures.Executor` (a Dask or Ray one, see `snnpc.executors`)
+            to solve and roll out the conditions on; then ``workers`` stays 1. The dataset is
+            the same whatever runs it.
 
     Raises:
         DemoCrashRateError: more of them crashed than ``settings.max_demo_crash_rate``; they
             stay cached in the run folder.
     """
+    _check_parallelism(workers, executor)
     path = run / "demos.npz"
     if has_artifact(run, path):
         return _checked_crash_rate(settings, gps.DemoDataset.load(path), path)
     dataset = quadrotor.collect_demonstrations(
         ENV_ID, n_conditions=settings.n_conditions, n_rollouts=settings.n_rollouts,
-        seed=seeds.demonstrations, n_workers=workers, progress=progress,
+        seed=seeds.demonstrations, n_workers=workers, executor=executor, progress=progress,
         settings=quadrotor.DemoSettings(
             temperature=settings.demo_temperature,
             weights=quadrotor.ObstacleCostWeights(lateral_position=settings.demo_lateral_weight),
@@ -482,6 +506,7 @@ def make_actor(model: nn.Module, seed: int) -> BatchActor:
 
 
 def _rollout_chunk(args: tuple) -> list[PolicyRollout]:
+    """One task of `evaluate`: ``(actor, states, episode ids, env kwargs, max steps)``."""
     actor, states, ids, env_kwargs, max_steps = args
     torch.set_num_threads(1)
     return run_rollouts(actor, states, env_kwargs, max_steps, episode_ids=ids,
@@ -489,26 +514,61 @@ def _rollout_chunk(args: tuple) -> list[PolicyRollout]:
 
 
 def evaluate(settings: Settings, actor: BatchActor, test_states: np.ndarray, workers: int = 1,
-             progress: bool = False, desc: str = "evaluate") -> list[PolicyRollout]:
-    """Rollouts of ``actor`` from every test state, over ``workers`` processes.
+             progress: bool = False, desc: str = "evaluate",
+             executor: Executor | None = None) -> list[PolicyRollout]:
+    """Rollouts of ``actor`` from every test state: here, on a process pool or on ``executor``.
 
-    The episodes are cut into the same groups of `EVALUATION_BATCH` whatever the worker count,
-    and whole groups go to the workers, so every episode meets the same batch: the results do
-    not depend on the worker count. The workers exit when this process dies
-    (`snnpc.workers.process_pool`).
+    The episodes are cut into consecutive groups of `EVALUATION_BATCH`, flown in lockstep,
+    whatever runs them; elsewhere than here each group is one task. So every episode meets the
+    same batch, the actor seeds its draws from the episode's index, and the rollouts come back
+    in the order of ``test_states``: the results do not depend on the worker count or the
+    executor. The pool's workers exit when this process dies (`snnpc.workers.process_pool`).
+
+    Args:
+        settings: the run's settings (env, episode limit).
+        actor: what flies; pickled into every task.
+        test_states: initial states, shape ``(n, 12)``.
+        workers: processes of a pool made for this call; 1: this process, or ``executor``.
+        progress: show a progress bar over episodes.
+        desc: the progress bar's label.
+        executor: any `concurrent.futures.Executor` (a Dask or Ray one, see `snnpc.executors`)
+            to fly the groups on; then ``workers`` stays 1.
+
+    Returns:
+        One rollout per test state, in their order.
     """
+    _check_parallelism(workers, executor)
     env_kwargs = settings.env_kwargs
     ids = np.arange(len(test_states))
-    if workers == 1:
+    if executor is None and workers == 1:
         return run_rollouts(actor, test_states, env_kwargs, settings.max_steps,
                             episode_ids=ids.tolist(), batch_size=EVALUATION_BATCH,
                             progress=progress, desc=desc)
     groups = [ids[i:i + EVALUATION_BATCH] for i in range(0, len(ids), EVALUATION_BATCH)]
-    shares = [np.concatenate(groups[w::workers]) for w in range(workers) if groups[w::workers]]
-    jobs = [(actor, test_states[s], s.tolist(), env_kwargs, settings.max_steps) for s in shares]
+    jobs = [(actor, test_states[g], g.tolist(), env_kwargs, settings.max_steps) for g in groups]
+    if executor is not None:
+        return _run_chunks(executor, jobs, len(ids), progress, desc)
     with process_pool(workers) as pool:
-        rollouts = [r for share in pool.map(_rollout_chunk, jobs) for r in share]
-    return sorted(rollouts, key=lambda r: r.condition)
+        return _run_chunks(pool, jobs, len(ids), progress, desc)
+
+
+def _run_chunks(executor: Executor, jobs: Sequence[tuple], total: int, progress: bool,
+                desc: str) -> list[PolicyRollout]:
+    """The rollouts of `_rollout_chunk` over ``jobs`` on ``executor``, in the jobs' order.
+
+    The progress bar follows the tasks as they finish; the results are read in the order they
+    were submitted. When one fails, the others are cancelled and its error raised.
+    """
+    futures = [executor.submit(_rollout_chunk, job) for job in jobs]
+    try:
+        with tqdm(total=total, desc=desc, disable=not progress, leave=False) as bar:
+            for future in as_completed(futures):
+                bar.update(len(future.result()))
+    except BaseException:
+        for future in futures:
+            future.cancel()
+        raise
+    return [rollout for future in futures for rollout in future.result()]
 
 
 def test_conditions(settings: Settings, seeds: Seeds) -> np.ndarray:
@@ -522,11 +582,13 @@ def test_conditions(settings: Settings, seeds: Seeds) -> np.ndarray:
 
 def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
                   test_states: np.ndarray, seed_index: int, seeds: Seeds, workers: int = 1,
-                  progress: bool = True) -> dict[str, dict[str, Any]]:
+                  progress: bool = True,
+                  executor: Executor | None = None) -> dict[str, dict[str, Any]]:
     """Evaluate every model of one seed, or load its cached rollouts.
 
-    The summaries are always computed afresh from the rollouts (so a resumed run never reports
-    stale metrics).
+    Each model is flown by `evaluate` (``workers`` and ``executor`` as there). The summaries
+    are always computed afresh from the rollouts (so a resumed run never reports stale
+    metrics).
     """
     folder = run / "evaluation" / f"seed{seed_index}"
     results = {}
@@ -538,7 +600,8 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
             rollouts = [PolicyRollout.from_dict(r) for r in saved]
         else:
             actor = make_actor(models[name], seeds.evaluation[seed_index])
-            rollouts = evaluate(settings, actor, test_states, workers, progress, desc=name)
+            rollouts = evaluate(settings, actor, test_states, workers, progress, desc=name,
+                                executor=executor)
             write_json_artifact(run, path, {"rollouts": [r.to_dict() for r in rollouts]})
         results[name] = {"summary": summarize(rollouts),
                          "rollouts": [r.to_dict() for r in rollouts]}
@@ -568,8 +631,27 @@ def record_videos(settings: Settings, run: Path, models: dict[str, nn.Module],
 
 
 def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = False,
-              progress: bool = True, videos: bool = False) -> dict[str, Any]:
+              progress: bool = True, videos: bool = False,
+              executor: Executor | None = None) -> dict[str, Any]:
     """Run (or resume) the experiment in the folder ``out``.
+
+    The demonstrations and the evaluation rollouts run on ``executor``, or on one pool of
+    ``workers`` processes (`snnpc.workers.process_pool`) for the whole run, or here; training
+    always runs here. The results are the same whichever: every random draw follows from
+    ``settings.seed``, and the tasks' results are read in the order they were submitted.
+
+    Args:
+        settings: everything that defines the run.
+        out: the run folder.
+        workers: processes of the run's pool; 1: this process, or ``executor``.
+        force: overwrite a run folder with other settings.
+        progress: show progress bars.
+        videos: also save a GIF of one test rollout per method.
+        executor: any `concurrent.futures.Executor` to run the demonstrations and rollouts on,
+            e.g. ``distributed.Client(address).get_executor()`` or a
+            `snnpc.executors.RayExecutor` (`snnpc.executors.open_executor` opens those that
+            ``--executor`` names); then ``workers`` stays 1. Its workers need this project
+            installed, in the same versions.
 
     Returns:
         The results dict that is also written to ``out/results.json`` (with ``table1.md`` and
@@ -582,15 +664,16 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
     """
     from snnpc.report import write_report  # matplotlib only when reporting
 
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    _check_parallelism(workers, executor)
     torch.set_num_threads(1)
     seeds = Seeds.from_settings(settings)
     # Locked from here to the end, so a second run into ``out`` is refused at once.
-    with open_run_folder(out, settings.to_dict(), force=force) as run:
+    with open_run_folder(out, settings.to_dict(), force=force) as run, ExitStack() as stack:
+        if executor is None and workers > 1:
+            executor = stack.enter_context(process_pool(workers))
         timings: dict[str, float] = {}
         start = time.perf_counter()
-        dataset = demonstrations(settings, run, seeds, workers, progress)
+        dataset = demonstrations(settings, run, seeds, progress=progress, executor=executor)
         timings["demonstrations"] = time.perf_counter() - start
         states = test_conditions(settings, seeds)
         per_seed, histories = [], []
@@ -600,7 +683,7 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
             timings[f"training_seed{r}"] = time.perf_counter() - start
             start = time.perf_counter()
             per_seed.append(evaluate_seed(settings, run, trained["models"], states, r, seeds,
-                                          workers, progress))
+                                          progress=progress, executor=executor))
             timings[f"evaluation_seed{r}"] = time.perf_counter() - start
             histories.append(trained["histories"])
             if videos and r == 0:
