@@ -128,18 +128,18 @@ class AttitudeController:
 
         The env and the model's fast path run it at every physics step.
         """
-        a = [min(1.0, max(-1.0, v)) for v in u]
+        a0, a1 = min(1.0, max(-1.0, u[0])), min(1.0, max(-1.0, u[1]))
+        a2, a3 = min(1.0, max(-1.0, u[2])), min(1.0, max(-1.0, u[3]))
         (kx, ky, kz), (dx, dy, dz), rows = self._float_constants
-        error_yaw = math.remainder(a[3] * self.max_angle - x[5], 2.0 * math.pi)
-        wrench = (
-            (a[0] + 1.0) * 2.0 * self.params.max_thrust,
-            kx * (a[1] * self.max_angle - x[3]) - dx * x[9],
-            ky * (a[2] * self.max_angle - x[4]) - dy * x[10],
-            kz * error_yaw - dz * x[11],
-        )
-        top = self.params.max_thrust
-        return [min(top, max(0.0, sum(w * f for w, f in zip(row, wrench, strict=True))))
-                for row in rows]
+        angle, top = self.max_angle, self.params.max_thrust
+        error_yaw = math.remainder(a3 * angle - x[5], 2.0 * math.pi)
+        w0 = (a0 + 1.0) * 2.0 * top
+        w1 = kx * (a1 * angle - x[3]) - dx * x[9]
+        w2 = ky * (a2 * angle - x[4]) - dy * x[10]
+        w3 = kz * error_yaw - dz * x[11]
+        # The allocation, unrolled (a hot path: the env runs it at every physics step).
+        return [min(top, max(0.0, r0 * w0 + r1 * w1 + r2 * w2 + r3 * w3))
+                for r0, r1, r2, r3 in rows]
 
     def _raw_thrusts(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         a = np.clip(u, -1.0, 1.0)
