@@ -1,0 +1,237 @@
+"""The base of the generative peers: actions generated from Gaussian noise, given the input.
+
+A :class:`GenerativeModel` represents p(y|x) as a map from noise z ~ N(0, I) to y, computed
+by a few steps of one network f(y_t, t, x): an MLP on the concatenation of the noisy action
+y_t, a sinusoidal embedding of the time t in [0, 1] and the normalized input x. Subclasses say
+what f predicts, what loss trains it and how the steps go:
+
+- :class:`~snn_policy.DiffusionModel`: the noise (DDPM's epsilon), sampled by DDIM;
+- :class:`~snn_policy.FlowModel`: the velocity of a straight path (conditional flow matching),
+  sampled by Euler steps.
+
+Both work in normalized units: inputs by a mean and std (``set_input_normalization``), targets
+mapped to [-1, 1] per dimension by their range (``set_target_range``; Chi et al. 2023), both
+saved with the state dict and set from the training data by
+:class:`~snn_policy.GenerativeTrainer`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from snn_policy.checks import ArrayLike, as_tensor, check_finite, check_positive_int
+from snn_policy.network import SavableNetwork
+from snn_policy.normalization import InputNormalizer
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"mish": nn.Mish, "relu": nn.ReLU, "tanh": nn.Tanh}
+
+
+def sinusoidal_embedding(times: torch.Tensor, dim: int) -> torch.Tensor:
+    """Sinusoidal features of times in [0, 1], as DDPM embeds its timesteps.
+
+    The angles are 1000 t times frequencies falling geometrically from 1 to 1/10000.
+
+    Args:
+        times: shape ``(N,)``.
+        dim: number of features, even.
+
+    Returns:
+        ``(N, dim)``: the sines, then the cosines.
+    """
+    half = dim // 2
+    frequencies = torch.exp(
+        -math.log(10_000.0) * torch.arange(half, dtype=times.dtype, device=times.device) / half
+    )
+    angles = 1000.0 * times[:, None] * frequencies
+    return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class GenerativeModel(SavableNetwork, ABC):
+    """p(y|x) as noise mapped to y by a few steps of a denoising network.
+
+    Args:
+        input_dim: dimension of x.
+        output_dim: dimension d of y.
+        hidden_sizes: units per hidden layer of the network f.
+        activation: ``"mish"`` (Chi et al. 2023), ``"relu"`` or ``"tanh"``.
+        time_embedding_dim: sinusoidal features of the time t (even).
+        n_steps: network evaluations per sample when :meth:`sample` is not told otherwise.
+
+    Raises:
+        ValueError: a size that is not a positive integer, an odd ``time_embedding_dim``, an
+            unknown activation or a bad ``n_steps``.
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        output_dim: int,
+        hidden_sizes: Sequence[int],
+        activation: str,
+        time_embedding_dim: int,
+        n_steps: int,
+    ) -> None:
+        super().__init__()
+        self.input_dim = check_positive_int(input_dim, "input_dim")
+        self.output_dim = check_positive_int(output_dim, "output_dim")
+        self.hidden_sizes = tuple(check_positive_int(n, "hidden size") for n in hidden_sizes)
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {activation!r}; choose one of "
+                             f"{sorted(ACTIVATIONS)}")
+        self.activation = activation
+        self.time_embedding_dim = check_positive_int(time_embedding_dim, "time_embedding_dim",
+                                                     minimum=2)
+        if self.time_embedding_dim % 2:
+            raise ValueError(f"time_embedding_dim must be even, got {time_embedding_dim}")
+        self.n_steps = self.check_steps(n_steps)
+        self.input_normalizer = InputNormalizer(self.input_dim)
+        self.target_normalizer = InputNormalizer(self.output_dim)
+        widths = (self.output_dim + self.time_embedding_dim + self.input_dim, *self.hidden_sizes)
+        layers: list[nn.Module] = []
+        for n_in, n_out in itertools.pairwise(widths):
+            layers += [nn.Linear(n_in, n_out), ACTIVATIONS[activation]()]
+        layers.append(nn.Linear(widths[-1], self.output_dim))
+        self.net = nn.Sequential(*layers)
+
+    def check_steps(self, n_steps: int) -> int:
+        """Return ``n_steps`` if this model can sample with that many steps, else raise.
+
+        Raises:
+            ValueError: ``n_steps`` is not an integer >= 1.
+        """
+        return check_positive_int(n_steps, "n_steps")
+
+    def forward(
+        self, noisy: torch.Tensor, times: torch.Tensor, inputs: torch.Tensor
+    ) -> torch.Tensor:
+        """The network's prediction f(y_t, t, x), in normalized units.
+
+        Args:
+            noisy: noisy actions y_t ``(N, d)``.
+            times: t in [0, 1] ``(N,)``.
+            inputs: normalized inputs x ``(N, input_dim)``.
+
+        Returns:
+            ``(N, d)``.
+        """
+        features = [noisy, sinusoidal_embedding(times, self.time_embedding_dim), inputs]
+        return self.net(torch.cat(features, dim=-1))
+
+    @abstractmethod
+    def _loss(
+        self, inputs: torch.Tensor, targets: torch.Tensor, generator: torch.Generator | None
+    ) -> torch.Tensor:
+        """The per-point loss ``(B,)`` of normalized ``inputs`` and ``targets``."""
+
+    @abstractmethod
+    def _generate(self, inputs: torch.Tensor, noise: torch.Tensor, n_steps: int) -> torch.Tensor:
+        """Normalized actions ``(N, d)`` from ``noise`` ``(N, d)`` given normalized inputs."""
+
+    def loss(
+        self, inputs: ArrayLike, targets: ArrayLike, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """The training loss of each data point (differentiable), in normalized units.
+
+        Args:
+            inputs: raw inputs ``(B, input_dim)``.
+            targets: raw targets ``(B, d)``.
+            generator: source of the noise and times drawn for each point.
+
+        Returns:
+            Shape ``(B,)``.
+        """
+        x = self._inputs(inputs)
+        y = self._targets(targets, x.shape[0])
+        return self._loss(self.input_normalizer(x), self.target_normalizer(y), generator)
+
+    def sample(
+        self,
+        inputs: ArrayLike,
+        n: int = 1,
+        generator: torch.Generator | None = None,
+        n_steps: int | None = None,
+    ) -> torch.Tensor:
+        """Draw y ~ p(y|x): noise z ~ N(0, I), then :meth:`generate`.
+
+        Args:
+            inputs: shape ``(B, input_dim)``.
+            n: samples per input.
+            generator: source of the noise (default: torch's global generator); the steps
+                draw nothing else, so a generator seeded alike gives the same samples.
+            n_steps: network evaluations (default: the model's ``n_steps``).
+
+        Returns:
+            Shape ``(n, B, d)``.
+        """
+        check_positive_int(n, "n")
+        x = self._inputs(inputs)
+        noise = torch.randn((n, x.shape[0], self.output_dim), generator=generator,
+                            dtype=x.dtype, device=x.device)
+        return self.generate(x, noise, n_steps)
+
+    @torch.no_grad()
+    def generate(
+        self, inputs: ArrayLike, noise: ArrayLike, n_steps: int | None = None
+    ) -> torch.Tensor:
+        """The actions that given noise maps to (a deterministic function; no gradient).
+
+        Args:
+            inputs: shape ``(B, input_dim)``.
+            noise: z, shape ``(n, B, d)``.
+            n_steps: network evaluations (default: the model's ``n_steps``).
+
+        Returns:
+            Shape ``(n, B, d)``.
+
+        Raises:
+            ValueError: wrong shapes, non-finite values or a bad ``n_steps``.
+        """
+        x = self._inputs(inputs)
+        z = torch.as_tensor(noise, dtype=x.dtype, device=x.device)
+        batch, d = x.shape[0], self.output_dim
+        if z.ndim != 3 or tuple(z.shape[1:]) != (batch, d) or z.shape[0] == 0:
+            raise ValueError(f"noise must have shape (n, {batch}, {d}) (samples, inputs, "
+                             f"output_dim), got {tuple(z.shape)}")
+        check_finite(z, "noise")
+        steps = self.check_steps(self.n_steps if n_steps is None else n_steps)
+        n = z.shape[0]
+        rows = self.input_normalizer(x).repeat(n, 1)  # sample-major, as z.reshape below
+        actions = self._generate(rows, z.reshape(n * batch, d), steps)
+        scale = self.target_normalizer
+        return (actions * scale.std + scale.mean).reshape(n, batch, d)
+
+    def set_input_normalization(self, mean: ArrayLike, std: ArrayLike) -> None:
+        """Normalize inputs as (x - mean) / std from now on (saved in the state dict).
+
+        Args:
+            mean: shape ``(input_dim,)``.
+            std: shape ``(input_dim,)``.
+        """
+        self.input_normalizer.set_statistics(mean, std)
+
+    def set_target_range(self, low: ArrayLike, high: ArrayLike) -> None:
+        """Map targets from [low, high] to [-1, 1] per dimension from now on (saved).
+
+        A dimension with ``high - low`` below 2e-6 (a constant target) is only shifted.
+
+        Args:
+            low: shape ``(d,)``.
+            high: shape ``(d,)``, >= low.
+        """
+        low_t, high_t = (torch.as_tensor(v, dtype=self.target_normalizer.mean.dtype)
+                         for v in (low, high))
+        self.target_normalizer.set_statistics((low_t + high_t) / 2, (high_t - low_t) / 2)
+
+    def _inputs(self, inputs: ArrayLike) -> torch.Tensor:
+        ref = self.input_normalizer.mean
+        return as_tensor(inputs, "inputs", (self.input_dim,), ref.dtype, ref.device)
+
+    def _targets(self, targets: ArrayLike, n_rows: int) -> torch.Tensor:
+        ref = self.input_normalizer.mean
+        return as_tensor(targets, "targets", (self.output_dim,), ref.dtype, ref.device, n_rows)
