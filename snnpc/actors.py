@@ -8,6 +8,8 @@
 - `ComponentActor`: a Gaussian-mixture model (the SNN's configurations, the MDN's components)
   that draws a fresh configuration at every step and acts with that configuration's mean: how
   the paper flies the feed-forward SNN. Its draws come from a seeded torch generator.
+- `SampleActor`: a `GenerativePolicy` (the diffusion and flow peers) acting with one sample of
+  its model per env and step, from fresh noise.
 """
 
 from __future__ import annotations
@@ -18,7 +20,12 @@ import numpy as np
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from snn_policy import ConditionalGaussianMixture, RecurrentSNNPolicy, SNNPolicy
+from snn_policy import (
+    ConditionalGaussianMixture,
+    GenerativePolicy,
+    RecurrentSNNPolicy,
+    SNNPolicy,
+)
 
 
 class MeanActor:
@@ -89,6 +96,15 @@ class ComponentActor:
         return means.numpy()[np.arange(len(index)), index]
 
 
+def episode_generators(seed: int, episode_ids: Sequence[int]) -> list[torch.Generator]:
+    """One torch generator per episode, seeded from ``SeedSequence([seed, episode id])``."""
+    return [
+        torch.Generator().manual_seed(
+            int(np.random.SeedSequence([seed, int(i)]).generate_state(1)[0]))
+        for i in episode_ids
+    ]
+
+
 class RecurrentActor:
     """Carries a `RecurrentSNNPolicy`'s state through each episode.
 
@@ -105,11 +121,7 @@ class RecurrentActor:
 
     def reset(self, episode_ids: Sequence[int]) -> None:
         """Seed one torch generator per episode from ``(seed, episode id)``; clear the state."""
-        self._generators = [
-            torch.Generator().manual_seed(
-                int(np.random.SeedSequence([self.seed, int(i)]).generate_state(1)[0]))
-            for i in episode_ids
-        ]
+        self._generators = episode_generators(self.seed, episode_ids)
         self._state = None
 
     def act(self, observations: np.ndarray, active: np.ndarray) -> np.ndarray:
@@ -120,3 +132,27 @@ class RecurrentActor:
         actions, self._state = self.policy.act(observations, self._state,
                                                generator=self._generators, noise=False)
         return actions
+
+
+class SampleActor:
+    """Acts with one sample of a `GenerativePolicy` per env and step (diffusion, flow).
+
+    Each step draws fresh noise, mapped to an action by the model's steps
+    (`snn_policy.GenerativePolicy.act`): like `ComponentActor`'s fresh configuration per step.
+    One torch generator per episode, seeded by ``(seed, episode id)`` as `RecurrentActor`'s, so
+    a rollout's draws depend neither on its neighbours nor on the worker count. Every env
+    draws each step, a finished one too: its generator is never read again.
+    """
+
+    def __init__(self, policy: GenerativePolicy, seed: int = 0) -> None:
+        self.policy = policy.eval()
+        self.seed = seed
+        self._generators: list[torch.Generator] = []
+
+    def reset(self, episode_ids: Sequence[int]) -> None:
+        """Seed one torch generator per episode from ``(seed, episode id)``."""
+        self._generators = episode_generators(self.seed, episode_ids)
+
+    def act(self, observations: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """Sampled actions (n_envs, 4), env i's noise from its episode's generator."""
+        return self.policy.act(observations, self._generators)

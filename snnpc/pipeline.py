@@ -50,22 +50,42 @@ from quadrotor_gym.obstacle_env import (  # importing it registers the env
 from snn_policy import (
     MDN,
     ConditionalGaussianMixture,
+    DiffusionModel,
     EMTrainer,
+    GenerativeHistory,
+    GenerativePolicy,
+    GenerativeTrainer,
     NormalizedFlattenExtractor,
     RecurrentSNN,
     RecurrentSNNPolicy,
     SMCEMTrainer,
     SNNPolicy,
+    TrainingHistory,
+    tune_mdn,
 )
 from snn_policy.annealing import DEFAULT_ANNEALING
-from snnpc.actors import ComponentActor, MeanActor, RecurrentActor
+from snn_policy.model_selection import validation_split
+from snnpc.actors import ComponentActor, MeanActor, RecurrentActor, SampleActor
 from snnpc.evaluation import BatchActor, PolicyRollout, run_rollouts, summarize
-from snnpc.runfolder import has_artifact, open_run_folder, write_artifact, write_json_artifact
+from snnpc.runfolder import (
+    ArtifactError,
+    has_artifact,
+    open_run_folder,
+    write_artifact,
+    write_json_artifact,
+    write_json_atomic,
+    write_text_atomic,
+)
 from snnpc.tasks import quadrotor
 from snnpc.workers import process_pool
 
 ENV_ID = "QuadrotorObstacle-v0"
 EVALUATION_BATCH = 32  # test episodes flown in lockstep (one PyBullet client each)
+# The kinds of Table 1's rows (`Settings.methods`): the paper's, then the multi-modal peers.
+METHOD_KINDS = ("MLP", "SNN", "MDN", "RSNN", "MDN-tuned", "Diffusion", "Flow")
+# The diffusion peer's training timesteps K (DiffusionModel's default); its steps divide K.
+DIFFUSION_TIMESTEPS: int = (
+    inspect.signature(DiffusionModel).parameters["train_timesteps"].default)
 
 
 @dataclass(frozen=True)
@@ -118,12 +138,37 @@ class Settings:
         rsnn_batch_size: trajectories per SMC-EM minibatch.
         rsnn_unroll: SMC-EM window length in steps (state carried between windows; None:
             whole trajectories, one update per minibatch).
+        methods: the kinds of Table 1's rows, in the table's order (`METHOD_KINDS`): today's
+            ``"MLP"``, ``"SNN"`` (one row per checkpoint), ``"MDN"``, ``"RSNN"`` (the
+            default), and the multi-modal peers ``"MDN-tuned"`` (`snn_policy.tune_mdn`),
+            ``"Diffusion"`` and ``"Flow"`` (`snn_policy.GenerativePolicy`). The RSNN row
+            also needs ``rsnn`` (False drops it), and its warm start the SNN.
+        peer_hidden_sizes: hidden layers of the diffusion and flow networks (Chi et al.:
+            256 x 3).
+        peer_epochs, peer_lr, peer_batch_size: their training (`snn_policy.GenerativeTrainer`,
+            AdamW): passes over the transitions, step and minibatch size.
+        diffusion_steps: DDIM steps per action of the diffusion policy; divides its 16
+            training timesteps.
+        flow_steps: Euler steps per action of the flow policy.
+        mdn_components_grid, mdn_lr_grid: the tuned MDN's grid of component counts and
+            learning rates, each point scored by the log-likelihood of held-out whole
+            demonstration conditions (other settings as the MDN's).
         test_rollouts: evaluation rollouts per method and seed.
         max_steps: evaluation episode limit in control steps.
         max_demo_crash_rate: the largest fraction of crashed demonstration trajectories the
             run trains on, in [0, 1]; above it `demonstrations` raises
             `DemoCrashRateError` instead of training on them (1: never refuse). Sound
             settings rarely crash a demonstration; 0.2 leaves room for an unlucky draw.
+        gps_iterations: guided policy search iterations (the paper runs 1, the default: the
+            supervised phase on the demonstrations). Each later one is a mirror-descent GPS
+            iteration (`gps.MDGPSPhase`, `snnpc.tasks.quadrotor.mdgps`) guided by the SNN of
+            ``epochs`` epochs: the demonstrations' iLQG controllers (one per condition and
+            side) are flown in the env, each is moved to the cheapest controller within
+            ``gps_kl_step`` of the SNN's component it follows, and the SNN is fine-tuned on
+            them; Table 1 gets a row ``SNN(e) itK`` per iteration (`gps_policy_search`).
+        gps_kl_step: MDGPS's KL step, nats per time step (the Berkeley code's ``kl_step``;
+            each C-step's bound is ``gps_kl_step * multiplier * T``).
+        gps_samples: samples of each local controller per MDGPS iteration, >= 2.
     """
 
     seed: int = 0
@@ -152,15 +197,28 @@ class Settings:
     rsnn_lr: float = 3e-3
     rsnn_batch_size: int = 8
     rsnn_unroll: int | None = 30
+    methods: tuple[str, ...] = ("MLP", "SNN", "MDN", "RSNN")
+    peer_hidden_sizes: tuple[int, ...] = (256, 256, 256)
+    peer_epochs: int = 100
+    peer_lr: float = 1e-3
+    peer_batch_size: int = 256
+    diffusion_steps: int = 16
+    flow_steps: int = 16
+    mdn_components_grid: tuple[int, ...] = (2, 4, 8, 16)
+    mdn_lr_grid: tuple[float, ...] = (1e-3, 3e-3, 1e-2)
     test_rollouts: int = 150
     max_steps: int = 300
     max_demo_crash_rate: float = 0.2
+    gps_iterations: int = 1
+    gps_kl_step: float = 0.2
+    gps_samples: int = 5
 
     @classmethod
     def quick(cls, **overrides: Any) -> Settings:
         """A minutes-long smoke run: few demonstrations, epochs and test rollouts."""
         small = dict(n_conditions=2, n_rollouts=2, epochs=3, checkpoints=(1, 3), test_rollouts=4,
-                     max_steps=150, rsnn_epochs=1)
+                     max_steps=150, rsnn_epochs=1, peer_hidden_sizes=(32, 32), peer_epochs=20,
+                     mdn_components_grid=(2, 4), mdn_lr_grid=(3e-3, 1e-2))
         return cls(**{**small, **overrides})
 
     def __post_init__(self) -> None:
@@ -201,6 +259,71 @@ class Settings:
         for name in ("lr", "rsnn_lr", "demo_temperature", "precision_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        self._check_methods()
+        self._check_peers()
+        self._check_gps()
+
+    def _check_methods(self) -> None:
+        """Refuse unknown, repeated or unrunnable method kinds (``methods`` kept as a tuple)."""
+        if isinstance(self.methods, str):
+            raise ValueError(f"methods must be a sequence of method kinds, got the string "
+                             f"{self.methods!r}")
+        object.__setattr__(self, "methods", tuple(self.methods))
+        unknown = [kind for kind in self.methods if kind not in METHOD_KINDS]
+        if unknown:
+            raise ValueError(f"unknown method {unknown[0]!r}: expected some of "
+                             f"{' '.join(METHOD_KINDS)} (SNN gives one row per checkpoint)")
+        if not self.methods:
+            raise ValueError(f"methods must name at least one of {' '.join(METHOD_KINDS)}")
+        repeated = sorted({kind for kind in self.methods if self.methods.count(kind) > 1})
+        if repeated:
+            raise ValueError(f"methods names {repeated[0]} more than once")
+        if ("RSNN" in self.methods and self.rsnn and self.rsnn_warm_start
+                and "SNN" not in self.methods):
+            raise ValueError("the RSNN's warm start (rsnn_warm_start) needs the SNN: add SNN "
+                             "to methods, or set rsnn_warm_start=False")
+        if "MDN-tuned" in self.methods and self.n_conditions < 2:
+            raise ValueError(f"MDN-tuned holds out whole demonstration conditions to choose "
+                             f"its grid point: it needs n_conditions >= 2, got "
+                             f"{self.n_conditions}")
+
+    def _check_peers(self) -> None:
+        """Refuse peer settings that cannot train (the grids kept as tuples)."""
+        for name in ("peer_hidden_sizes", "mdn_components_grid", "mdn_lr_grid"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+            if not getattr(self, name):
+                raise ValueError(f"{name} must not be empty")
+        for name in ("peer_hidden_sizes", "mdn_components_grid"):
+            values = getattr(self, name)
+            if any(not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1
+                   for v in values):
+                raise ValueError(f"{name} must hold integers >= 1, got {values}")
+        for name in ("peer_epochs", "peer_batch_size", "diffusion_steps", "flow_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name, values in (("peer_lr", (self.peer_lr,)), ("mdn_lr_grid", self.mdn_lr_grid)):
+            if not all(np.isfinite(v) and v > 0 for v in values):
+                shown = self.peer_lr if name == "peer_lr" else values
+                raise ValueError(f"{name} must be finite and > 0, got {shown}")
+        if DIFFUSION_TIMESTEPS % self.diffusion_steps:
+            raise ValueError(f"diffusion_steps must divide the diffusion model's "
+                             f"{DIFFUSION_TIMESTEPS} training timesteps (DDIM steps of equal "
+                             f"length), got {self.diffusion_steps}")
+
+    def _check_gps(self) -> None:
+        """Refuse MDGPS settings that cannot run."""
+        for name, least in (("gps_iterations", 1), ("gps_samples", 2)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or (
+                    value < least):
+                raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+        if isinstance(self.gps_kl_step, bool) or not (
+                np.isfinite(self.gps_kl_step) and self.gps_kl_step > 0):
+            raise ValueError(f"gps_kl_step must be a positive finite number (nats per step), "
+                             f"got {self.gps_kl_step!r}")
+        if self.gps_iterations > 1 and f"SNN({self.epochs})" not in self.method_names:
+            raise ValueError(f"gps_iterations > 1 guides the SNN of {self.epochs} epochs: add "
+                             f"SNN to methods")
 
     @staticmethod
     def _env_default(name: str) -> Any:
@@ -225,9 +348,18 @@ class Settings:
 
     @property
     def method_names(self) -> list[str]:
-        """Table rows: ``MLP``, ``SNN(e)`` per checkpoint, ``MDN``, ``RSNN``."""
-        names = ["MLP", *[f"SNN({c})" for c in self.checkpoints], "MDN"]
-        return [*names, "RSNN"] if self.rsnn else names
+        """Table rows, in the order of ``methods``: ``SNN(e)`` per checkpoint, else the kind.
+
+        The default: ``MLP``, ``SNN(e)`` per checkpoint, ``MDN``, ``RSNN`` (unless ``rsnn`` is
+        False).
+        """
+        names: list[str] = []
+        for kind in self.methods:
+            if kind == "SNN":
+                names += [f"SNN({c})" for c in self.checkpoints]
+            elif kind != "RSNN" or self.rsnn:
+                names.append(kind)
+        return names
 
 
 @dataclass(frozen=True)
@@ -341,7 +473,14 @@ def _spaces(settings: Settings) -> tuple[spaces.Box, spaces.Box]:
 
 
 def build_models(settings: Settings, seed: int) -> dict[str, nn.Module]:
-    """Untrained MLP, SNN, MDN (and RSNN), initialized from ``seed``."""
+    """The untrained model of each kind in ``settings.methods``, initialized from ``seed``.
+
+    In the order of `METHOD_KINDS` (the order `train` fits them in). MLP, SNN, MDN and RSNN
+    are always drawn in that order from torch's global generator seeded with ``seed`` (those
+    not asked for are dropped), so each starts the same whichever others run; the diffusion
+    and flow policies are drawn after, each from its own generator seeded with ``seed``,
+    leaving the global one as it was. ``"MDN-tuned"`` has none here: `tune_mdn` builds it.
+    """
     observation_space, action_space = _spaces(settings)
     schedule = ConstantSchedule(0.0)  # no RL here; PPO fine-tuning sets its own
     torch.manual_seed(seed)
@@ -364,12 +503,25 @@ def build_models(settings: Settings, seed: int) -> dict[str, nn.Module]:
             observation_space, action_space, hidden_sizes=settings.hidden_sizes,
             stochastic_sizes=settings.snn_stochastic_sizes, activation="sigmoid",
         )
+    models = {kind: model for kind, model in models.items() if kind in settings.methods}
+    peers = {"Diffusion": ("diffusion", settings.diffusion_steps),
+             "Flow": ("flow", settings.flow_steps)}
+    for kind, (model_kind, n_steps) in peers.items():
+        if kind in settings.methods:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                models[kind] = GenerativePolicy(
+                    observation_space, action_space, kind=model_kind,
+                    network_kwargs=dict(hidden_sizes=settings.peer_hidden_sizes,
+                                        n_steps=n_steps),
+                    noise_seed=seed)
     return models
 
 
 # The class of each method's model, by the method's kind (its row name without the epoch).
 MODEL_CLASSES: dict[str, type[BaseModel] | type[ConditionalGaussianMixture]] = {
     "MLP": ActorCriticPolicy, "SNN": SNNPolicy, "MDN": MDN, "RSNN": RecurrentSNNPolicy,
+    "MDN-tuned": MDN, "Diffusion": GenerativePolicy, "Flow": GenerativePolicy,
 }
 
 
@@ -415,6 +567,18 @@ def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: i
           progress: bool = True) -> dict[str, Any]:
     """Train (or load) every model of one seed.
 
+    MLP, SNN and MDN by `EMTrainer` on the transitions (the controllers' mean actions, weighted
+    by their precisions), the RSNN by `SMCEMTrainer` on the trajectories. The peers:
+
+    - ``"Diffusion"``, ``"Flow"``: `GenerativeTrainer` on the controllers' mean actions, with
+      no precisions (a denoising loss has no per-sample weights); their histories hold
+      ``loss`` (normalized units), not ``train_log_likelihood``.
+    - ``"MDN-tuned"``: `tune_mdn` with the MDN's other settings, its grid point chosen by the
+      log-likelihood of whole demonstration conditions held out of the training data (the
+      test conditions never enter), then trained on all of it; its history also records the
+      ``selection`` (every grid point's score, the chosen components and lr, the held-out
+      conditions).
+
     Returns:
         ``{"models": {row name: model}, "histories": {kind: history dict}}``.
     """
@@ -454,6 +618,7 @@ def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: i
                 snapshots[epoch] = copy.deepcopy(model)
 
         start = time.perf_counter()
+        history: TrainingHistory | GenerativeHistory
         if isinstance(model, RecurrentSNNPolicy):
             if settings.rsnn_warm_start:
                 feed_forward = models[f"SNN({settings.epochs})"]
@@ -468,6 +633,11 @@ def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: i
                                       [fitted * p for p in sequence_precisions],
                                       epochs=settings.rsnn_epochs, normalize_inputs=True,
                                       progress=progress)
+        elif isinstance(model, GenerativePolicy):
+            history = GenerativeTrainer(
+                lr=settings.peer_lr, batch_size=settings.peer_batch_size, seed=seed,
+            ).fit(model, inputs, targets, epochs=settings.peer_epochs, normalize_inputs=True,
+                  progress=progress)
         else:
             history = trainer.fit(model, inputs, targets, target_precisions=precisions,
                                   epochs=settings.epochs, normalize_inputs=True,
@@ -479,10 +649,51 @@ def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: i
             models.update({f"SNN({e})": m.eval() for e, m in snapshots.items()})
         else:
             models[kind] = model.eval()
+    if "MDN-tuned" in settings.methods:
+        start = time.perf_counter()
+        models["MDN-tuned"], histories["MDN-tuned"] = _tune_mdn(
+            settings, inputs, targets, precisions,
+            dataset.condition_ids[data["trajectory_index"]], seed, progress)
+        histories["MDN-tuned"]["seconds"] = time.perf_counter() - start
     for name, model in models.items():
         save_model(model, run, paths[name])
     write_json_artifact(run, histories_path, histories)
     return {"models": models, "histories": histories}
+
+
+def _tune_mdn(settings: Settings, inputs: np.ndarray, targets: np.ndarray,
+              precisions: np.ndarray, conditions: np.ndarray, seed: int,
+              progress: bool) -> tuple[MDN, dict[str, Any]]:
+    """The MDN-tuned row: `tune_mdn` on the transitions, whole conditions held out.
+
+    Args:
+        settings: the run's settings (the grids; the MDN's layers, epochs and EM settings).
+        inputs: the training transitions' observations.
+        targets: their controllers' mean actions.
+        precisions: their precisions, as the MDN's.
+        conditions: the demonstration condition of each transition (the held-out groups).
+        seed: the training seed.
+        progress: show the trainers' progress bars.
+
+    Returns:
+        The chosen MDN, trained on all the transitions, and its history with ``selection``.
+    """
+    fraction = 0.2  # tune_mdn's default share of the groups held out
+    selection = tune_mdn(
+        inputs, targets, precisions, hidden_sizes=settings.hidden_sizes,
+        components=settings.mdn_components_grid, learning_rates=settings.mdn_lr_grid,
+        groups=conditions, validation_fraction=fraction, epochs=settings.epochs, seed=seed,
+        normalize_inputs=True, mdn_kwargs=dict(activation="sigmoid"),
+        trainer_kwargs=dict(n_samples=settings.n_samples, weight_decay=settings.weight_decay,
+                            batch_size=settings.batch_size),
+        progress=progress)
+    _, held_out = validation_split(len(conditions), fraction, seed, conditions)
+    record = selection.history.to_dict()
+    chosen = selection.to_dict()
+    del chosen["history"]
+    record["selection"] = {**chosen,
+                           "validation_conditions": np.unique(conditions[held_out]).tolist()}
+    return selection.model.eval(), record
 
 
 # -- stage 3: evaluation ---------------------------------------------------------------------------
@@ -496,6 +707,8 @@ def make_actor(model: nn.Module, seed: int) -> BatchActor:
     """
     if isinstance(model, RecurrentSNNPolicy):
         return RecurrentActor(model, seed=seed)
+    if isinstance(model, GenerativePolicy):
+        return SampleActor(model, seed=seed)
     if isinstance(model, SNNPolicy):
         return ComponentActor(policy=model, seed=seed)
     if isinstance(model, ConditionalGaussianMixture):
@@ -608,6 +821,207 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
     return results
 
 
+# -- stage 4: guided policy search beyond one iteration ---------------------------------------
+
+
+def gps_method_name(settings: Settings, iteration: int) -> str:
+    """Table 1's row of the SNN after MDGPS iteration ``iteration`` >= 2: ``SNN(e) itK``."""
+    return f"SNN({settings.epochs}) it{iteration}"
+
+
+def _initial_controllers(settings: Settings, run: Path, dataset: gps.DemoDataset,
+                         executor: Executor | None, progress: bool
+                         ) -> quadrotor.LocalControllers:
+    """The demonstrations' iLQG controllers (``gps/controllers_it1.npz``), re-solved once."""
+    path = run / "gps" / "controllers_it1.npz"
+    if has_artifact(run, path):
+        return quadrotor.LocalControllers.load(path)
+    controllers = quadrotor.LocalControllers.solve(dataset, executor=executor,
+                                                   progress=progress)
+    write_artifact(run, path, controllers.save)
+    return controllers
+
+
+def _mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
+                controllers: quadrotor.LocalControllers, trained: dict[str, Any],
+                seed_index: int, progress: bool) -> tuple[dict[int, SNNPolicy], list[dict]]:
+    """MDGPS iterations 2.. of one seed, from its trained SNN; each one cached as it ends.
+
+    Iteration ``k`` writes into ``gps/seed{r}/it{k}/``: ``samples.npz`` (the samples, with the
+    new controllers' targets and the episodes' outcomes), ``controllers.npz`` (after the
+    C-step), ``SNN.pt`` and ``history.json`` (the S-step) and ``record.json``
+    (`quadrotor.mdgps.iteration_record`). A rerun replays the saved samples through the phase,
+    which recomputes its local models and C-steps (cheap and deterministic) and must find the
+    saved controllers again, and reloads the saved policy. Its draws come from
+    ``SeedSequence(seed, spawn_key=(2 + r, 2, k, 0))`` (sampling, one child per controller) and
+    ``(2 + r, 2, k, 1)`` (training): beside seed ``r``'s training and evaluation seeds
+    (`Seeds`), whatever ``n_seeds``.
+
+    Returns:
+        The policy after each iteration ``k`` and the iterations' records, in order.
+    """
+    name = f"SNN({settings.epochs})"
+    policy = trained["models"][name]
+    if not isinstance(policy, SNNPolicy):
+        raise TypeError(f"MDGPS guides an SNNPolicy, got {type(policy).__name__}")
+    scale = settings.precision_scale * trained["histories"]["SNN"].get("precision_scale", 1.0)
+
+    def seed_of(iteration: int, stage: int) -> np.random.SeedSequence:
+        return np.random.SeedSequence(settings.seed,
+                                      spawn_key=(2 + seed_index, 2, iteration, stage))
+
+    sampler = quadrotor.QuadrotorSampler(controllers, settings.gps_samples, ENV_ID,
+                                         **settings.env_kwargs)
+    phase = quadrotor.mdgps_phase(controllers, sampler, quadrotor.demo_settings(dataset),
+                                  settings.gps_kl_step)
+    policies: dict[int, SNNPolicy] = {}
+    records = []
+    try:
+        for k in tqdm(range(2, settings.gps_iterations + 1), desc=f"MDGPS seed {seed_index}",
+                      disable=not progress):
+            folder = run / "gps" / f"seed{seed_index}" / f"it{k}"
+            samples_path, controllers_path = folder / "samples.npz", folder / "controllers.npz"
+            policy_path, history_path = folder / "SNN.pt", folder / "history.json"
+            replay = (gps.DemoDataset.load(samples_path) if has_artifact(run, samples_path)
+                      else None)
+            sampler.begin(seed_of(k, 0), replay)
+            follower = quadrotor.ComponentFollowingPolicy(quadrotor.policy_mixture(policy),
+                                                          sampler.actions_for)
+            output = phase(k - 1, follower)
+            samples = replay if replay is not None else sampler.dataset(
+                output.dataset, {"iteration": k, "seed_index": seed_index})
+            if replay is None:
+                write_artifact(run, samples_path, samples.save)
+            updated = controllers.replace(phase.controllers)
+            if not has_artifact(run, controllers_path):
+                write_artifact(run, controllers_path, updated.save)
+            elif not quadrotor.LocalControllers.load(controllers_path).matches(updated):
+                raise ArtifactError(f"{controllers_path} differs from the controllers that its "
+                                    f"saved samples give again; delete {folder} to recompute "
+                                    f"it, or rerun with --force to start the run afresh")
+            if has_artifact(run, policy_path) and has_artifact(run, history_path):
+                policy = load_model(name, policy_path)
+            else:
+                trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
+                                    weight_decay=settings.weight_decay,
+                                    batch_size=settings.batch_size,
+                                    seed=int(seed_of(k, 1).generate_state(1)[0]),
+                                    annealing=None, init_output=False)
+                start = time.perf_counter()
+                policy, history = quadrotor.s_step(policy, quadrotor.episode_targets(samples),
+                                                   trainer, settings.epochs, scale, progress)
+                write_json_artifact(run, history_path, {**history.to_dict(),
+                                                        "seconds": time.perf_counter() - start})
+                save_model(policy, run, policy_path)
+            record = quadrotor.iteration_record(output.record, sampler.outcomes,
+                                                follower.chosen, k)
+            if not has_artifact(run, folder / "record.json"):
+                write_json_artifact(run, folder / "record.json", record)
+            policies[k] = policy
+            records.append(record)
+    finally:
+        sampler.close()
+    return policies, records
+
+
+def gps_policy_search(settings: Settings, run: Path, dataset: gps.DemoDataset,
+                      test_states: np.ndarray, seeds: Seeds, results: dict[str, Any],
+                      progress: bool = True, executor: Executor | None = None
+                      ) -> dict[str, Any]:
+    """Iterations 2 to ``settings.gps_iterations``: MDGPS after the supervised phase.
+
+    Per seed, from its trained SNN of ``epochs`` epochs (`_mdgps_seed`): the demonstrations'
+    iLQG controllers, one per condition and side (re-solved once, ``gps/controllers_it1.npz``),
+    are sampled in the env, each C-step keeps a controller within the KL step of the SNN's
+    component that its samples follow (`quadrotor.ComponentFollowingPolicy`, the env's
+    analytic model as the local dynamics), and the SNN is fine-tuned on the new controllers by
+    EM. Each iteration's SNN is flown from the test states like the other rows
+    (``gps/seed{r}/it{k}/evaluation.json``).
+
+    The report written by `snnpc.report.write_report` is amended: ``results.json`` gets the
+    rows ``SNN(e) itK`` in ``methods`` (after ``SNN(e)``) and a ``gps`` entry (per iteration,
+    means over seeds and per seed: the samples' mean cost and crash rate, KL and its bound,
+    eta, the step multiplier, the policy's test crash rate and side entropy; iteration 1 is the
+    supervised phase, with the demonstrations' crash rate and no C-step); ``table1.md`` gets
+    the same rows and a per-iteration table; ``gps_iterations.png`` plots cost, crash rate and
+    KL per iteration.
+
+    Args:
+        settings: the run's settings (``gps_iterations`` > 1).
+        run: the run folder, with the first iteration's models and report.
+        dataset: the demonstrations.
+        test_states: the test conditions' initial states, ``(n, 12)``.
+        seeds: the run's seeds.
+        results: what `write_report` returned.
+        progress: show progress bars.
+        executor: where the controllers are solved and the test rollouts flown (as in
+            `reproduce`); the MDGPS samples are drawn here.
+
+    Returns:
+        The amended results.
+    """
+    from snnpc.report import aggregate, table1_markdown  # matplotlib only when reporting
+
+    start = time.perf_counter()
+    controllers = _initial_controllers(settings, run, dataset, executor, progress)
+    first = f"SNN({settings.epochs})"
+    per_seed_rows, per_seed_evaluations = [], []
+    for r in range(settings.n_seeds):
+        trained = train(settings, run, dataset, r, seeds, progress)
+        policies, records = _mdgps_seed(settings, run, dataset, controllers, trained, r,
+                                        progress)
+        summary = results["methods"][first]["per_seed"][r]
+        rows = [{"iteration": 1, "method": first, "cost": None,
+                 "crash_rate": results["demonstrations"]["crash_rate"], "kl": None,
+                 "kl_bound": None, "eta": None, "step_multiplier": None,
+                 "policy_crash_rate": summary["crash_rate"],
+                 "policy_side_entropy": summary["side_entropy"]}]
+        evaluations: dict[str, dict[str, Any]] = {}
+        for record, (k, policy) in zip(records, policies.items(), strict=True):
+            name = gps_method_name(settings, k)
+            path = run / "gps" / f"seed{r}" / f"it{k}" / "evaluation.json"
+            if has_artifact(run, path):
+                rollouts = [PolicyRollout.from_dict(item)
+                            for item in json.loads(path.read_text())["rollouts"]]
+            else:
+                rollouts = evaluate(settings, make_actor(policy, seeds.evaluation[r]),
+                                    test_states, progress=progress, desc=name,
+                                    executor=executor)
+                write_json_artifact(run, path, {"rollouts": [x.to_dict() for x in rollouts]})
+            evaluations[name] = {"summary": summarize(rollouts),
+                                 "rollouts": [x.to_dict() for x in rollouts]}
+            rows.append({**record, "method": name,
+                         "policy_crash_rate": evaluations[name]["summary"]["crash_rate"],
+                         "policy_side_entropy": evaluations[name]["summary"]["side_entropy"]})
+        per_seed_rows.append(rows)
+        per_seed_evaluations.append(evaluations)
+
+    names = [gps_method_name(settings, k) for k in range(2, settings.gps_iterations + 1)]
+    # Means over seeds of each iteration's numbers (per controller lists: per seed only).
+    rows = [{key: (value if key == "iteration" or not isinstance(value, (int, float)) else
+                   float(np.mean([seed_rows[i][key] for seed_rows in per_seed_rows])))
+             for key, value in row.items() if not isinstance(value, list)}
+            for i, row in enumerate(per_seed_rows[0])]
+    iterated = aggregate(per_seed_evaluations, names)
+    methods: dict[str, Any] = {}
+    for name, row in results["methods"].items():
+        methods[name] = row
+        if name == first:
+            methods.update(iterated)
+    results = {**results, "methods": methods,
+               "gps": {"iterations": rows, "per_seed": per_seed_rows,
+                       "kl_step": settings.gps_kl_step, "samples": settings.gps_samples,
+                       "controllers": {"conditions": controllers.condition_ids.tolist(),
+                                       "sides": list(controllers.sides)},
+                       "dynamics": "analytic (QuadrotorDynamics linearized along the samples)",
+                       "seconds": time.perf_counter() - start}}
+    write_json_atomic(run / "results.json", results)
+    write_text_atomic(run / "table1.md", table1_markdown(methods, settings.to_dict()) + "\n"
+                      + quadrotor.iterations_markdown(rows))
+    quadrotor.plot_iterations(run / "gps_iterations.png", rows)
+    return results
+
+
 # -- the whole run ---------------------------------------------------------------------------------
 
 
@@ -688,4 +1102,9 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
             histories.append(trained["histories"])
             if videos and r == 0:
                 record_videos(settings, run, trained["models"], states, seeds, progress)
-        return write_report(run, ENV_ID, settings, seeds, dataset, per_seed, histories, timings)
+        results = write_report(run, ENV_ID, settings, seeds, dataset, per_seed, histories,
+                               timings)
+        if settings.gps_iterations > 1:
+            results = gps_policy_search(settings, run, dataset, states, seeds, results,
+                                        progress=progress, executor=executor)
+        return results

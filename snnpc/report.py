@@ -145,19 +145,46 @@ def plot_trajectories(path: Path, rollouts_by_method: dict[str, list[dict]],
     _save_figure(fig, path)
 
 
+# Each method kind's colour in the figures.
+COLORS = {"MLP": "tab:gray", "SNN": "tab:blue", "MDN": "tab:green", "RSNN": "tab:purple",
+          "MDN-tuned": "tab:olive", "Diffusion": "tab:brown", "Flow": "tab:cyan"}
+
+
 def plot_training_curves(path: Path, histories: list[dict[str, dict]]) -> None:
-    """Training log-likelihood per epoch, every model and seed."""
-    fig = Figure(figsize=(6, 3.5))
-    ax = fig.subplots()
-    colors = {"MLP": "tab:gray", "SNN": "tab:blue", "MDN": "tab:green", "RSNN": "tab:purple"}
+    """Training curves per epoch, every model and seed.
+
+    The EM-trained models (a ``train_log_likelihood`` in their history) share one axis; the
+    diffusion and flow peers, which have no likelihood, plot their training ``loss`` on a
+    second axis beside it. A history with neither is left out, named in the title.
+    """
+    kinds = {kind: history for seed_histories in histories
+             for kind, history in seed_histories.items()}
+    losses = [k for k, h in kinds.items() if "train_log_likelihood" not in h and "loss" in h]
+    skipped = [k for k, h in kinds.items()
+               if "train_log_likelihood" not in h and "loss" not in h]
+    fig = Figure(figsize=(11 if losses else 6, 3.5))
+    axes = fig.subplots(1, 2 if losses else 1, squeeze=False)[0]
+    ax = axes[0]
     for seed_index, seed_histories in enumerate(histories):
         for kind, history in seed_histories.items():
-            values = history["train_log_likelihood"]
-            ax.plot(range(1, len(values) + 1), values, color=colors.get(kind, "k"),
-                    label=kind if seed_index == 0 else None, alpha=0.8)
-    ax.set(xlabel="epoch", ylabel="train log-likelihood per step (nats)",
-           title="EM training on the demonstrations")
-    ax.legend()
+            key = ("train_log_likelihood" if "train_log_likelihood" in history else
+                   "loss" if "loss" in history else None)
+            if key is None:
+                continue
+            values = history[key]
+            target = ax if key == "train_log_likelihood" else axes[1]
+            target.plot(range(1, len(values) + 1), values, color=COLORS.get(kind, "k"),
+                        label=kind if seed_index == 0 else None, alpha=0.8)
+    title = "EM training on the demonstrations"
+    if skipped:
+        title += f" ({', '.join(skipped)}: no curve)"
+    ax.set(xlabel="epoch", ylabel="train log-likelihood per step (nats)", title=title)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
+    if losses:
+        axes[1].set(xlabel="epoch", ylabel="training loss (normalized units)",
+                    title="denoising-loss training (no likelihood)")
+        axes[1].legend()
     fig.tight_layout()
     _save_figure(fig, path)
 

@@ -47,6 +47,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-rollouts", type=int, help="test rollouts per method (150)")
     parser.add_argument("--max-demo-crash-rate", type=float,
                         help="refuse to train when more demonstrations crash (0.2)")
+    parser.add_argument("--methods", nargs="+", metavar="KIND",
+                        help="Table 1's rows, in order: some of MLP SNN MDN RSNN (the default) "
+                             "and the multi-modal peers MDN-tuned Diffusion Flow")
+    parser.add_argument("--gps-iterations", type=int, metavar="K",
+                        help="guided policy search iterations: 1 (the paper, the default) is "
+                             "the supervised phase alone; 2..K run mirror-descent GPS on the "
+                             "SNN, one Table 1 row each")
+    parser.add_argument("--gps-kl-step", type=float,
+                        help="MDGPS's KL step, nats per time step (0.2)")
+    parser.add_argument("--gps-samples", type=int,
+                        help="samples per local controller and MDGPS iteration (5)")
     parser.add_argument("--gif", action="store_true",
                         help="also save a GIF of one test rollout per method (videos/)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -68,9 +79,13 @@ def run(args: argparse.Namespace) -> int:
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
                        ("test_rollouts", args.test_rollouts), ("action_mode", args.action_mode),
                        ("start_offset", args.start_offset),
-                       ("max_demo_crash_rate", args.max_demo_crash_rate)):
+                       ("max_demo_crash_rate", args.max_demo_crash_rate),
+                       ("gps_iterations", args.gps_iterations),
+                       ("gps_kl_step", args.gps_kl_step), ("gps_samples", args.gps_samples)):
         if value is not None:
             overrides[key] = value
+    if args.methods is not None:
+        overrides["methods"] = tuple(args.methods)
     try:
         settings = Settings.quick(**overrides) if args.quick else Settings(**overrides)
     except ValueError as error:

@@ -1,8 +1,9 @@
 """The quadrotor obstacle-avoidance task on ``QuadrotorObstacle-v0``.
 
-It holds the task's trajectory cost for iLQG (:mod:`.cost`) and its demonstrations
+It holds the task's trajectory cost for iLQG (:mod:`.cost`), its demonstrations
 (:mod:`.demonstrations`: initial conditions, two-mode solves on the analytic model, rollouts in
-PyBullet).
+PyBullet) and the glue of mirror-descent GPS (:mod:`.mdgps`: local controllers per condition
+and side, the sampler, the component-following policy, the S-step).
 """
 
 from snnpc.tasks.quadrotor.cost import LateralGuidance, ObstacleAvoidanceCost, ObstacleCostWeights
@@ -19,19 +20,45 @@ from snnpc.tasks.quadrotor.demonstrations import (
     solve_condition,
     speed_reference,
 )
+from snnpc.tasks.quadrotor.mdgps import (
+    ComponentFollowingPolicy,
+    LocalControllers,
+    QuadrotorSampler,
+    SampleOutcome,
+    demo_settings,
+    episode_targets,
+    iteration_record,
+    iterations_markdown,
+    mdgps_phase,
+    plot_iterations,
+    policy_mixture,
+    s_step,
+)
 
 __all__ = [
+    "ComponentFollowingPolicy",
     "DemoRollout",
     "DemoSettings",
     "DemoSolution",
     "DemonstrationPhase",
     "LateralGuidance",
+    "LocalControllers",
     "ObstacleAvoidanceCost",
     "ObstacleCostWeights",
+    "QuadrotorSampler",
+    "SampleOutcome",
     "collect_demonstrations",
+    "demo_settings",
     "demonstration_summary",
+    "episode_targets",
+    "iteration_record",
+    "iterations_markdown",
+    "mdgps_phase",
     "obstacle_cost",
+    "plot_iterations",
+    "policy_mixture",
     "rollout_controller",
+    "s_step",
     "sample_conditions",
     "solve_condition",
     "speed_reference",

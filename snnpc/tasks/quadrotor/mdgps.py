@@ -1,0 +1,774 @@
+"""Mirror-descent guided policy search on ``QuadrotorObstacle-v0``: the glue of `gps.MDGPSPhase`.
+
+`gps.MDGPSPhase` knows no system; this module gives it the quadrotor task's pieces:
+
+- **local controllers** (:class:`LocalControllers`): one per (condition, side), re-solved with
+  :func:`~snnpc.tasks.quadrotor.solve_condition` from what a demonstrations file records
+  (:meth:`LocalControllers.solve`), so both modes of every condition are kept and never merged;
+  saved and loaded as plain arrays;
+- **the sampler** (:class:`QuadrotorSampler`): flies a controller in the PyBullet env from its
+  condition's initial state (:func:`~snnpc.tasks.quadrotor.rollout_controller`), ``N`` times,
+  and keeps the episodes' outcomes (side, crash, success); it can also replay samples saved
+  before, so a resumed run draws nothing twice;
+- **the cost and dynamics** (:func:`mdgps_phase`): the demonstrations' own
+  `~snnpc.tasks.quadrotor.ObstacleAvoidanceCost`, and the env's analytic
+  `quadrotor_gym.QuadrotorDynamics` (exact Jacobians) linearized along the samples, or
+  linear-Gaussian dynamics fitted to them;
+- **the global policy** (:class:`ComponentFollowingPolicy`): a trained mixture policy (the SNN,
+  the MDN) as a `gps.GaussianPolicy` that follows, along each local controller's samples, the
+  one configuration those samples took;
+- **the S-step** (:func:`s_step`): the project's EM training (`snn_policy.EMTrainer`), continued
+  from the current policy, on the new controllers' mean actions weighted by their precisions
+  (:func:`episode_targets`).
+
+**Fixed-length samples.** MDGPS needs ``T`` steps (the controllers' horizon) from every sample,
+while an episode ends at the goal line (about 130 of 150 steps), at a crash or at the env's
+time limit. A sample is therefore the episode's first ``T`` steps and, when the episode ended
+sooner, its continuation in the same PyBullet world with the same controller and noise: the
+vehicle flies on past the goal line, or stays where it crashed, in the simulator. The local
+models and the cost see all ``T`` steps; the S-step trains on the steps of the episode only
+(:func:`episode_targets`), as the first iteration did on the demonstrations.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from tqdm.auto import tqdm
+
+from gps import (
+    DemoDataset,
+    LinearGaussianController,
+    MDGPSIteration,
+    MDGPSPhase,
+    TrajectorySamples,
+)
+from snnpc.tasks.quadrotor.cost import ObstacleCostWeights
+from snnpc.tasks.quadrotor.demonstrations import (
+    SIDES,
+    DemoSettings,
+    obstacle_cost,
+    rollout_controller,
+    solve_condition,
+)
+
+if TYPE_CHECKING:  # torch and snn_policy only when a policy is linearized or trained
+    import torch
+
+    from snn_policy import ConditionalGaussianMixture, EMTrainer, SNNPolicy, TrainingHistory
+
+_CONTROLLER_MEMBERS = ("K", "k", "covariance", "condition_ids", "sides", "initial_states")
+
+
+# -- local controllers -------------------------------------------------------------------------
+
+
+def demo_settings(dataset: DemoDataset) -> DemoSettings:
+    """The :class:`DemoSettings` a demonstrations file was collected with (its metadata).
+
+    Raises:
+        ValueError: the metadata holds no settings (not from ``collect_demonstrations``).
+    """
+    saved = dataset.metadata.get("settings")
+    if not isinstance(saved, dict) or not isinstance(saved.get("weights"), dict):
+        raise ValueError("the dataset's metadata has no 'settings' of collect_demonstrations: "
+                         "cannot re-solve its controllers")
+    return DemoSettings(**{**saved, "weights": ObstacleCostWeights(**saved["weights"])})
+
+
+def _solve_sides(task: tuple[str, dict[str, Any], np.ndarray, tuple[str, ...], DemoSettings]
+                 ) -> list[LinearGaussianController]:
+    """One condition's controllers, one per side: ``(env id, env kwargs, x0, sides, settings)``."""
+    env_id, env_kwargs, x0, sides, settings = task
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        return [solve_condition(env, x0, side, settings).controller() for side in sides]
+    finally:
+        env.close()
+
+
+@dataclass(frozen=True, eq=False)
+class LocalControllers:
+    """MDGPS's local controllers, one per (condition, side), in that order.
+
+    Attributes:
+        controllers: ``C`` controllers of a common horizon ``T`` (for the quadrotor,
+            ``n = 12`` states and ``m = 4`` actions).
+        condition_ids: the condition of each, ``(C,)`` integers.
+        sides: the side each was solved for, ``"left"`` (+y) or ``"right"``.
+        initial_states: the initial state of each one's condition, ``(C, n)``.
+    """
+
+    controllers: tuple[LinearGaussianController, ...]
+    condition_ids: np.ndarray
+    sides: tuple[str, ...]
+    initial_states: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "controllers", tuple(self.controllers))
+        count = len(self.controllers)
+        if count == 0 or not all(isinstance(c, LinearGaussianController)
+                                 for c in self.controllers):
+            raise ValueError("controllers must be a non-empty sequence of "
+                             "gps.LinearGaussianController")
+        shapes = {(c.horizon, c.action_dim, c.state_dim) for c in self.controllers}
+        if len(shapes) != 1:
+            raise ValueError(f"the controllers must share (T, m, n), got {sorted(shapes)}")
+        object.__setattr__(self, "condition_ids", np.asarray(self.condition_ids, dtype=np.int64))
+        object.__setattr__(self, "initial_states",
+                           np.asarray(self.initial_states, dtype=float))
+        object.__setattr__(self, "sides", tuple(self.sides))
+        n = self.controllers[0].state_dim
+        if (self.condition_ids.shape != (count,) or len(self.sides) != count
+                or self.initial_states.shape != (count, n)):
+            raise ValueError(f"need one condition id, side and initial state ({n},) per "
+                             f"controller ({count})")
+        if any(side not in SIDES for side in self.sides):
+            raise ValueError(f"sides must be 'left' or 'right', got {self.sides!r}")
+
+    def __len__(self) -> int:
+        return len(self.controllers)
+
+    @property
+    def horizon(self) -> int:
+        """``T``, the controllers' common number of steps."""
+        return self.controllers[0].horizon
+
+    def replace(self, controllers: Sequence[LinearGaussianController]) -> LocalControllers:
+        """The same conditions and sides with other controllers (e.g. after a C-step)."""
+        return LocalControllers(tuple(controllers), self.condition_ids, self.sides,
+                                self.initial_states)
+
+    @classmethod
+    def solve(cls, dataset: DemoDataset, executor: Executor | None = None,
+              progress: bool = False) -> LocalControllers:
+        """Re-solve the iLQG controllers of a demonstrations file, every side it planned.
+
+        Everything comes from the file's metadata (env id and kwargs, initial states, solver
+        settings, each condition's plan): a condition planned ``"both"`` gives two
+        controllers, left then right; one planned for one side, or ``"natural"``, gives the
+        controller of the side its rollouts were planned on. iLQG is deterministic, so these
+        are the controllers that produced the demonstrations.
+
+        Args:
+            dataset: from `~snnpc.tasks.quadrotor.collect_demonstrations`.
+            executor: any `concurrent.futures.Executor` to solve the conditions on (one task
+                each); None solves them here.
+            progress: show a progress bar over conditions.
+        """
+        metadata = dataset.metadata
+        missing = [key for key in ("env_id", "env_kwargs", "initial_states", "sides",
+                                   "planned_sides") if key not in metadata]
+        if missing:
+            raise ValueError(f"the dataset's metadata lacks {missing}: not from "
+                             f"collect_demonstrations")
+        settings = demo_settings(dataset)
+        states = np.asarray(metadata["initial_states"], dtype=float)
+        planned = list(metadata["planned_sides"])
+        tasks = []
+        for condition, plan in enumerate(metadata["sides"]):
+            if plan == "both":
+                sides: tuple[str, ...] = SIDES
+            else:
+                sides = tuple(side for side in SIDES if any(
+                    p == side and c == condition
+                    for p, c in zip(planned, dataset.condition_ids.tolist(), strict=True)))
+            tasks.append((metadata["env_id"], dict(metadata["env_kwargs"]), states[condition],
+                          sides, settings))
+        bar = tqdm(total=len(tasks), desc="local controllers", unit="condition",
+                   disable=not progress)
+        futures = (None if executor is None
+                   else [executor.submit(_solve_sides, task) for task in tasks])
+        solved = []
+        try:
+            for i, task in enumerate(tasks):
+                solved.append(_solve_sides(task) if futures is None else futures[i].result())
+                bar.update()
+        finally:
+            bar.close()
+        return cls(controllers=tuple(c for per_condition in solved for c in per_condition),
+                   condition_ids=np.array([i for i, task in enumerate(tasks) for _ in task[3]]),
+                   sides=tuple(side for task in tasks for side in task[3]),
+                   initial_states=np.array([task[2] for task in tasks for _ in task[3]]))
+
+    def save(self, path: str | Path) -> None:
+        """Write the controllers as arrays to ``path`` (``.npz``, written as named).
+
+        Members: ``K (C, T, m, n)``, ``k (C, T, m)``, ``covariance (C, T, m, m)``,
+        ``condition_ids (C,)``, ``sides (C,)`` strings and ``initial_states (C, n)``.
+        """
+        with open(path, "wb") as file:
+            np.savez(file, K=np.stack([c.K for c in self.controllers]),
+                     k=np.stack([c.k for c in self.controllers]),
+                     covariance=np.stack([c.covariance for c in self.controllers]),
+                     condition_ids=self.condition_ids, sides=np.array(self.sides),
+                     initial_states=self.initial_states)
+
+    @classmethod
+    def load(cls, path: str | Path) -> LocalControllers:
+        """The controllers :meth:`save` wrote.
+
+        Raises:
+            ValueError: the file lacks a member or holds inconsistent arrays.
+        """
+        with np.load(path, allow_pickle=False) as archive:
+            missing = [name for name in _CONTROLLER_MEMBERS if name not in archive.files]
+            if missing:
+                raise ValueError(f"{path} is not a LocalControllers file: it lacks {missing}")
+            arrays = {name: archive[name] for name in _CONTROLLER_MEMBERS}
+        return cls(controllers=tuple(LinearGaussianController(K, k, cov) for K, k, cov in zip(
+                       arrays["K"], arrays["k"], arrays["covariance"], strict=True)),
+                   condition_ids=arrays["condition_ids"],
+                   sides=tuple(str(side) for side in arrays["sides"]),
+                   initial_states=arrays["initial_states"])
+
+    def matches(self, other: LocalControllers, rtol: float = 1e-6, atol: float = 1e-9) -> bool:
+        """Whether ``other`` has the same conditions, sides and (to tolerance) controllers.
+
+        The controllers are compared by their gains, offsets and covariances.
+        """
+        if (len(self) != len(other) or self.sides != other.sides
+                or not np.array_equal(self.condition_ids, other.condition_ids)):
+            return False
+        return all(a.K.shape == b.K.shape and all(
+            np.allclose(getattr(a, name), getattr(b, name), rtol=rtol, atol=atol)
+            for name in ("K", "k", "covariance"))
+            for a, b in zip(self.controllers, other.controllers, strict=True))
+
+
+# -- sampling ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SampleOutcome:
+    """How one sample's episode ended (before any continuation to ``T`` steps).
+
+    Attributes:
+        length: the episode's steps within the horizon, ``min(episode steps, T)``.
+        success: whether it crossed the goal line.
+        side: where it passed the first cylinder (``None``: it did not reach it).
+        crash_reason: the env's crash reason (``None``: no crash).
+    """
+
+    length: int
+    success: bool
+    side: str | None
+    crash_reason: str | None
+
+
+class QuadrotorSampler:
+    """The MDGPS sampler: ``(index, controller) -> gps.TrajectorySamples``, in the PyBullet env.
+
+    Controller ``index`` flies ``n_samples`` times from ``controllers.initial_states[index]``
+    (:func:`~snnpc.tasks.quadrotor.rollout_controller`: ``u = clip(K x + k + e)``,
+    ``e ~ N(0, Sigma)``), each continued to the horizon ``T`` in the same world when its episode
+    ended sooner (see the module docstring). Call :meth:`begin` before each MDGPS iteration:
+    its seed makes the draws of controller ``index`` come from
+    ``SeedSequence(seed.entropy, spawn_key=seed.spawn_key + (index,))``, and a saved samples
+    dataset (:meth:`dataset`) given as ``replay`` is returned instead of new rollouts.
+
+    Args:
+        controllers: the local controllers (their conditions' initial states are used; the
+            controllers themselves are the phase's).
+        n_samples: samples per controller and iteration, ``>= 2``.
+        env_id: the env's registered id.
+        **env_kwargs: its keyword arguments (those of the demonstrations).
+
+    Attributes:
+        outcomes: per controller index sampled in the current iteration, its samples'
+            :class:`SampleOutcome`.
+    """
+
+    def __init__(self, controllers: LocalControllers, n_samples: int,
+                 env_id: str = "QuadrotorObstacle-v0", **env_kwargs: Any) -> None:
+        if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 2:
+            raise ValueError(f"n_samples must be an integer >= 2 (MDGPS fits local models to "
+                             f"the samples), got {n_samples!r}")
+        self.local = controllers
+        self.n_samples = n_samples
+        self.env_id, self.env_kwargs = env_id, dict(env_kwargs)
+        self.env = gym.make(env_id, **env_kwargs)
+        action_space = self.env.action_space
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(f"need a Box action space, got {action_space}")
+        self._low, self._high = action_space.low.astype(float), action_space.high.astype(float)
+        self._seed: np.random.SeedSequence | None = None
+        self._replay: DemoDataset | None = None
+        self._latest: dict[int, TrajectorySamples] = {}
+        self.outcomes: dict[int, list[SampleOutcome]] = {}
+
+    def begin(self, seed: np.random.SeedSequence, replay: DemoDataset | None = None) -> None:
+        """Start an iteration: draws from ``seed``, or the saved samples ``replay``."""
+        if not isinstance(seed, np.random.SeedSequence):
+            raise TypeError(f"seed must be a numpy.random.SeedSequence, got {seed!r}")
+        self._seed, self._replay = seed, replay
+        self._latest, self.outcomes = {}, {}
+
+    def __call__(self, index: int, controller: LinearGaussianController) -> TrajectorySamples:
+        """Controller ``index``'s samples this iteration (drawn, or replayed)."""
+        if self._seed is None:
+            raise RuntimeError("call begin(seed) before sampling")
+        if not 0 <= index < len(self.local):
+            raise ValueError(f"index must be in [0, {len(self.local)}), got {index!r}")
+        if controller.horizon != self.local.horizon:
+            raise ValueError(f"controller {index} has {controller.horizon} steps, the local "
+                             f"controllers {self.local.horizon}")
+        if self._replay is None:
+            samples, outcomes = self._draw(index, controller)
+        else:
+            samples, outcomes = self._replayed(index)
+        self._latest[index], self.outcomes[index] = samples, outcomes
+        return samples
+
+    def _draw(self, index: int, controller: LinearGaussianController
+              ) -> tuple[TrajectorySamples, list[SampleOutcome]]:
+        assert self._seed is not None
+        rng = np.random.default_rng(np.random.SeedSequence(
+            self._seed.entropy, spawn_key=(*self._seed.spawn_key, index)))
+        horizon = controller.horizon
+        columns: dict[str, list[np.ndarray]] = {"states": [], "actions": [], "observations": []}
+        outcomes = []
+        for _ in range(self.n_samples):
+            episode = rollout_controller(self.env, controller, self.local.initial_states[index],
+                                         rng)
+            length = min(len(episode.actions), horizon)
+            states, actions = list(episode.states[:length + 1]), list(episode.actions[:length])
+            observations = list(episode.observations[:length])
+            observation = episode.final_observation  # where a shorter episode flies on
+            scene = self.env.unwrapped  # past the episode's end: no wrapper checks its order
+            for t in range(length, horizon):
+                mean = controller.mean(t, states[-1])
+                action = np.clip(mean + controller.chol[t] @ rng.standard_normal(mean.shape[0]),
+                                 self._low, self._high)
+                observations.append(np.asarray(observation, dtype=float))
+                actions.append(action)
+                observation, _, _, _, info = scene.step(action)
+                states.append(np.asarray(info["state"], dtype=float))
+            columns["states"].append(np.array(states))
+            columns["actions"].append(np.array(actions))
+            columns["observations"].append(np.array(observations))
+            outcomes.append(SampleOutcome(length=length, success=episode.success,
+                                          side=episode.side, crash_reason=episode.crash_reason))
+        samples = TrajectorySamples(
+            np.stack(columns["states"]), np.stack(columns["actions"]),
+            np.stack(columns["observations"]),
+            success=np.array([outcome.success for outcome in outcomes]))
+        return samples, outcomes
+
+    def _replayed(self, index: int) -> tuple[TrajectorySamples, list[SampleOutcome]]:
+        replay = self._replay
+        assert replay is not None
+        rows = [i for i, c in enumerate(replay.metadata["controllers"]) if c == index]
+        if not rows:
+            raise ValueError(f"the replayed samples hold none of controller {index}")
+        lengths = replay.metadata["episode_lengths"]
+        outcomes = [SampleOutcome(length=int(lengths[i]), success=bool(replay.success[i]),
+                                  side=replay.sides[i], crash_reason=replay.crash_reasons[i])
+                    for i in rows]
+        samples = TrajectorySamples(np.stack([replay.states[i] for i in rows]),
+                                    np.stack([replay.actions[i] for i in rows]),
+                                    np.stack([replay.observations[i] for i in rows]),
+                                    success=np.array([o.success for o in outcomes]))
+        return samples, outcomes
+
+    def actions_for(self, observations: np.ndarray) -> np.ndarray:
+        """The executed actions ``(N, T, m)`` of this iteration's samples ``observations``.
+
+        Raises:
+            ValueError: no samples of this iteration have these observations.
+        """
+        for samples in self._latest.values():
+            if samples.observations is observations:
+                return samples.actions
+        for samples in self._latest.values():
+            if samples.observations.shape == np.shape(observations) and np.array_equal(
+                    samples.observations, observations):
+                return samples.actions
+        raise ValueError("these observations are none of this iteration's samples: the "
+                         "component-following policy needs their actions")
+
+    def dataset(self, targets: DemoDataset, metadata: dict[str, Any] | None = None
+                ) -> DemoDataset:
+        """This iteration's samples with the phase's targets, as a dataset to save.
+
+        Args:
+            targets: the phase's output (`gps.PhaseOutput.dataset`): every sample's ``T``
+                steps with the new controllers' means and covariances as targets, ordered by
+                controller and then sample, as drawn.
+            metadata: more metadata to keep (e.g. the iteration).
+
+        Returns:
+            The same trajectories with their episodes' outcomes: ``condition_ids`` the
+            conditions, ``sides``, ``crash_reasons`` and ``success`` from the env, and in
+            ``metadata`` the env id and kwargs, ``controllers`` (each trajectory's controller
+            index) and ``episode_lengths`` (:class:`SampleOutcome`).
+        """
+        indices = [index for index in sorted(self.outcomes) for _ in self.outcomes[index]]
+        outcomes = [o for index in sorted(self.outcomes) for o in self.outcomes[index]]
+        if len(targets) != len(outcomes):
+            raise ValueError(f"targets hold {len(targets)} trajectories, this iteration drew "
+                             f"{len(outcomes)}")
+        return DemoDataset(
+            observations=targets.observations, actions=targets.actions,
+            action_means=targets.action_means, action_covariances=targets.action_covariances,
+            states=targets.states, condition_ids=self.local.condition_ids[indices],
+            success=[o.success for o in outcomes], sides=[o.side for o in outcomes],
+            crash_reasons=[o.crash_reason for o in outcomes],
+            metadata={**(metadata or {}), "generator": "snnpc.tasks.quadrotor.mdgps",
+                      "env_id": self.env_id, "env_kwargs": self.env_kwargs,
+                      "controllers": indices,
+                      "episode_lengths": [o.length for o in outcomes]})
+
+    def close(self) -> None:
+        """Close the env."""
+        self.env.close()
+
+    def __repr__(self) -> str:
+        return (f"QuadrotorSampler({len(self.local)} controllers, n_samples={self.n_samples}, "
+                f"{self.env_id}, {self.env_kwargs})")
+
+
+def episode_targets(samples: DemoDataset) -> DemoDataset:
+    """The S-step's data: each sample of :meth:`QuadrotorSampler.dataset` cut to its episode.
+
+    Trajectory ``i`` keeps its first ``episode_lengths[i]`` steps (and the state after them),
+    so the policy is fitted where the env's episodes fly, as on the demonstrations.
+    """
+    lengths = samples.metadata.get("episode_lengths")
+    if not isinstance(lengths, list) or len(lengths) != len(samples):
+        raise ValueError("samples must come from QuadrotorSampler.dataset (episode_lengths)")
+    return DemoDataset(
+        observations=[o[:n] for o, n in zip(samples.observations, lengths, strict=True)],
+        actions=[a[:n] for a, n in zip(samples.actions, lengths, strict=True)],
+        action_means=[a[:n] for a, n in zip(samples.action_means, lengths, strict=True)],
+        action_covariances=[c[:n] for c, n in zip(samples.action_covariances, lengths,
+                                                  strict=True)],
+        states=[x[:n + 1] for x, n in zip(samples.states, lengths, strict=True)],
+        condition_ids=samples.condition_ids, success=samples.success, sides=samples.sides,
+        crash_reasons=samples.crash_reasons, metadata=samples.metadata)
+
+
+# -- the global policy as MDGPS sees it ------------------------------------------------------------
+
+#: ``observations (B, obs_dim) -> (log weights (B, K), means (B, K, m), stds (B, K, m))``: a
+#: Gaussian mixture over ``K`` configurations per observation (log weights sum to 1 over ``K``).
+MixtureFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def policy_mixture(model: SNNPolicy | ConditionalGaussianMixture) -> MixtureFunction:
+    """A trained model's exact action mixture (`snn_policy.ConditionalGaussianMixture.mixture`).
+
+    An `snn_policy.SNNPolicy` is fed through its features extractor (the observation
+    normalization) as when it acts; a bare `snn_policy.SNN` or `snn_policy.MDN` takes the
+    observations as they are. Computed without gradients, returned as float64.
+
+    Raises:
+        TypeError: ``model`` is neither.
+    """
+    import torch
+
+    from snn_policy import ConditionalGaussianMixture, SNNPolicy
+
+    if isinstance(model, SNNPolicy):
+        policy = model
+
+        def inputs(x: torch.Tensor) -> torch.Tensor:
+            features = policy.extract_features(x, policy.pi_features_extractor)
+            if not isinstance(features, torch.Tensor):
+                raise ValueError("the policy's actor and critic must share one features "
+                                 "extractor")
+            return policy.mlp_extractor.forward_actor(features)
+
+        network: ConditionalGaussianMixture = policy.snn
+    elif isinstance(model, ConditionalGaussianMixture):
+        network = model
+
+        def inputs(x: torch.Tensor) -> torch.Tensor:
+            return x
+    else:
+        raise TypeError(f"need an SNNPolicy or a ConditionalGaussianMixture, got "
+                        f"{type(model).__name__}")
+
+    @torch.no_grad()
+    def mixture(observations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
+        log_weights, means, stds = network.mixture(inputs(x))
+        return (log_weights.double().numpy(), means.double().numpy(),
+                stds.double().numpy())
+
+    return mixture
+
+
+class ComponentFollowingPolicy:
+    """A mixture policy as a `gps.GaussianPolicy`: the component its samples follow.
+
+    MDGPS linearizes the global policy around each local controller's samples and keeps the
+    controller within a KL bound of that linearization. A stochastic network's action
+    distribution is a mixture over configurations ``h`` (the SNN's Bernoulli units): around
+    the samples of a controller that passes the cylinder on the left, one configuration
+    swerves left and another right. The mixture's mean (or a Gaussian matched to its moments)
+    averages the two sides, an action straight at the cylinder, with a covariance that spans
+    both: exactly the averaging of modes that a deterministic network suffers and that the
+    SNN exists to avoid. The C-step would then pull every controller towards the obstacle and
+    the S-step would fit that. So this policy linearizes the one component that the samples
+    follow: the configuration of highest posterior given the whole trajectory,
+
+        k* = argmax_k sum_{n, t} [log p(h_k | o_nt) + log N(u_nt; mu_k(o_nt), diag(std_k^2))],
+
+    over the ``N`` samples ``n`` and steps ``t`` of one call (`gps.MDGPSPhase` calls once per
+    local controller, with all its samples), and reports that component's mean and
+    covariance at every step. A left controller is then compared with the policy's left
+    mode, a right one with its right mode.
+
+    Args:
+        mixture: the policy's mixture (:func:`policy_mixture`).
+        actions_of: ``observations (N, T, obs_dim) -> executed actions (N, T, m)`` for a
+            :meth:`prob` called without actions (e.g. :meth:`QuadrotorSampler.actions_for`).
+
+    Attributes:
+        chosen: the configuration chosen at each call so far, in order.
+    """
+
+    def __init__(self, mixture: MixtureFunction,
+                 actions_of: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        if not callable(mixture):
+            raise ValueError(f"mixture must be callable, got {mixture!r}")
+        self.mixture, self.actions_of = mixture, actions_of
+        self.chosen: list[int] = []
+
+    def follow(self, observations: np.ndarray, actions: np.ndarray
+               ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """The component the trajectories ``(observations, actions)`` follow.
+
+        Args:
+            observations: ``(N, T, obs_dim)``.
+            actions: the actions taken, ``(N, T, m)``.
+
+        Returns:
+            ``(k*, log_posterior (K,), means (N, T, m), stds (N, T, m))``: the chosen
+            configuration, the normalized log posterior of every configuration, and the chosen
+            one's means and standard deviations at every step.
+        """
+        observations, actions = np.asarray(observations, float), np.asarray(actions, float)
+        if observations.ndim != 3 or actions.shape[:2] != observations.shape[:2] or (
+                actions.ndim != 3):
+            raise ValueError(f"need observations (N, T, obs_dim) and actions (N, T, m), got "
+                             f"{observations.shape} and {actions.shape}")
+        count, horizon, m = actions.shape
+        log_weights, means, stds = self.mixture(observations.reshape(count * horizon, -1))
+        components = log_weights.shape[1]
+        if (log_weights.shape != (count * horizon, components)
+                or means.shape != (count * horizon, components, m) or stds.shape != means.shape):
+            raise ValueError(f"the mixture returned {log_weights.shape}, {means.shape}, "
+                             f"{stds.shape} for {count * horizon} observations and {m} actions")
+        u = actions.reshape(count * horizon, 1, m)
+        log_normal = -0.5 * (((u - means) / stds) ** 2 + 2.0 * np.log(stds)
+                             + math.log(2.0 * math.pi)).sum(axis=2)
+        score = (log_weights + log_normal).sum(axis=0)
+        best = int(np.argmax(score))
+        shift = score.max()
+        log_posterior = score - (shift + np.log(np.exp(score - shift).sum()))
+        return (best, log_posterior, means[:, best].reshape(count, horizon, m),
+                stds[:, best].reshape(count, horizon, m))
+
+    def prob(self, observations: np.ndarray, actions: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """Means ``(N, T, m)`` and diagonal covariances ``(N, T, m, m)`` of the followed component.
+
+        Args:
+            observations: ``(N, T, obs_dim)``.
+            actions: the actions taken there, ``(N, T, m)``; default ``actions_of``'s.
+
+        Raises:
+            ValueError: no actions given and no ``actions_of``.
+        """
+        if actions is None:
+            if self.actions_of is None:
+                raise ValueError("prob needs the samples' actions: pass them, or actions_of")
+            actions = self.actions_of(observations)
+        best, _, means, stds = self.follow(observations, actions)
+        self.chosen.append(best)
+        covariances = np.einsum("ntm,mk->ntmk", stds**2, np.eye(stds.shape[-1]))
+        return means, covariances
+
+    def __repr__(self) -> str:
+        return f"ComponentFollowingPolicy(chosen={self.chosen})"
+
+
+# -- the phase, the S-step and the records ---------------------------------------------------------
+
+
+def mdgps_phase(controllers: LocalControllers, sampler: QuadrotorSampler,
+                settings: DemoSettings, kl_step: float, fitted_dynamics: bool = False,
+                **phase_kwargs: Any) -> MDGPSPhase:
+    """`gps.MDGPSPhase` for the quadrotor: its cost and (by default) its analytic model.
+
+    Args:
+        controllers: the initial local controllers.
+        sampler: their sampler.
+        settings: the demonstrations' settings (the cost's weights, speed reference, margin).
+        kl_step: ``> 0``, nats per step (see `gps.MDGPSPhase`).
+        fitted_dynamics: fit linear-Gaussian dynamics to the samples instead of linearizing
+            the env's `quadrotor_gym.QuadrotorDynamics` along them.
+        **phase_kwargs: more `gps.MDGPSPhase` arguments (``eta``, ``step_bounds``, ...).
+    """
+    scene = sampler.env.unwrapped
+    dynamics = getattr(scene, "dynamics", None)
+    if dynamics is None:
+        raise ValueError(f"the sampler's env {sampler.env_id} has no analytic dynamics")
+    return MDGPSPhase(controllers.controllers, sampler, obstacle_cost(sampler.env, settings),
+                      kl_step=kl_step, dynamics=None if fitted_dynamics else dynamics,
+                      **phase_kwargs)
+
+
+def s_step(policy: SNNPolicy, dataset: DemoDataset, trainer: EMTrainer, epochs: int,
+           precision_scale: float = 1.0, progress: bool = False
+           ) -> tuple[SNNPolicy, TrainingHistory]:
+    """MDGPS's S-step: EM training continued from ``policy`` on the new controllers' targets.
+
+    A copy of ``policy`` is fitted to ``dataset.transitions()``: the mean actions as targets,
+    weighted by their precisions times ``precision_scale``. Its observation normalization, its
+    output layer and the modes it found are kept (the projection continues from the current
+    policy), so ``trainer`` must not reset them.
+
+    Args:
+        policy: the current global policy (left unchanged).
+        dataset: the targets (:func:`episode_targets`).
+        trainer: an `snn_policy.EMTrainer` with ``annealing=None, init_output=False``.
+        epochs: passes over the data.
+        precision_scale: factor on the targets' precisions (e.g. the first iteration's
+            ``TrainingHistory.precision_scale`` times the run's own scale).
+        progress: show a progress bar.
+
+    Returns:
+        The trained copy (in eval mode) and its training history.
+    """
+    if trainer.annealing is not None or trainer.init_output:
+        raise ValueError("the S-step continues from the current policy: pass an EMTrainer "
+                         "with annealing=None and init_output=False")
+    if not (math.isfinite(precision_scale) and precision_scale > 0):
+        raise ValueError(f"precision_scale must be a positive finite number, got "
+                         f"{precision_scale!r}")
+    model = copy.deepcopy(policy)
+    data = dataset.transitions()
+    history = trainer.fit(model, data["observations"], data["action_means"],
+                          target_precisions=data["action_precisions"] * precision_scale,
+                          epochs=epochs, progress=progress)
+    return model.eval(), history
+
+
+def iteration_record(record: MDGPSIteration, outcomes: dict[int, list[SampleOutcome]],
+                     chosen: Sequence[int], iteration: int) -> dict[str, Any]:
+    """A JSON-ready summary of one MDGPS iteration.
+
+    Args:
+        record: the phase's record of the iteration.
+        outcomes: the sampler's outcomes of it.
+        chosen: the configuration the policy followed for each controller.
+        iteration: the iteration's number in the run (the first, supervised one is 1).
+
+    Returns:
+        ``iteration``; ``cost`` (mean total cost of the samples, over controllers) and
+        ``costs`` (per controller); ``crash_rate`` and ``success_rate`` of the samples'
+        episodes; ``kl``, ``kl_bound`` and ``eta`` (means over the C-steps, nats and cost
+        units per nat) with ``kls``, ``kl_bounds`` and ``etas`` per controller;
+        ``step_multiplier``, ``predicted_improvement``, ``actual_improvement``; ``components``
+        (``chosen``).
+    """
+    episodes = [o for index in sorted(outcomes) for o in outcomes[index]]
+    kls = [step.kl for step in record.c_steps]
+    bounds = [step.kl_bound for step in record.c_steps]
+    etas = [step.eta for step in record.c_steps]
+    return {
+        "iteration": iteration,
+        "cost": float(np.mean(record.costs)), "costs": record.costs.tolist(),
+        "crash_rate": float(np.mean([o.crash_reason is not None for o in episodes])),
+        "success_rate": float(np.mean([o.success for o in episodes])),
+        "kl": float(np.mean(kls)) if kls else None, "kls": kls,
+        "kl_bound": float(np.mean(bounds)) if bounds else None, "kl_bounds": bounds,
+        "eta": float(np.mean(etas)) if etas else None, "etas": etas,
+        "step_multiplier": record.step_multiplier,
+        "predicted_improvement": record.predicted_improvement,
+        "actual_improvement": record.actual_improvement,
+        "components": list(chosen),
+    }
+
+
+def plot_iterations(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    """Cost, crash rate and KL per iteration (``gps_iterations.png``), written atomically.
+
+    Args:
+        path: the PNG to write.
+        rows: per iteration, ``iteration`` and ``cost``, ``crash_rate`` (of the samples),
+            ``kl``, ``kl_bound`` and ``policy_crash_rate`` (of the policy's test rollouts);
+            ``None`` where an iteration has no value (the first has no C-step).
+    """
+    # matplotlib (and torch, which snnpc.runfolder loads) only when reporting
+    from matplotlib.figure import Figure
+
+    from snnpc.runfolder import write_atomic
+
+    def series(key: str) -> tuple[list[int], list[float]]:
+        pairs = [(row["iteration"], row[key]) for row in rows if row.get(key) is not None]
+        return [i for i, _ in pairs], [float(v) for _, v in pairs]
+
+    fig = Figure(figsize=(10, 3.2))
+    cost_ax, crash_ax, kl_ax = fig.subplots(1, 3)
+    cost_ax.plot(*series("cost"), "o-", color="tab:blue")
+    cost_ax.set(xlabel="iteration", ylabel="mean total cost of the samples",
+                title="trajectory cost")
+    crash_ax.plot(*series("crash_rate"), "o-", color="tab:red", label="samples")
+    crash_ax.plot(*series("policy_crash_rate"), "s--", color="tab:purple", label="policy (test)")
+    crash_ax.set(xlabel="iteration", ylabel="crash rate", ylim=(-0.05, 1.05),
+                 title="crashes")
+    crash_ax.legend(fontsize=7)
+    kl_ax.plot(*series("kl"), "o-", color="tab:green", label="KL(p || pi_lin)")
+    kl_ax.plot(*series("kl_bound"), "k:", label="bound")
+    kl_ax.set(xlabel="iteration", ylabel="nats per trajectory", title="C-step KL")
+    kl_ax.legend(fontsize=7)
+    for ax in (cost_ax, crash_ax, kl_ax):
+        ax.set_xticks([row["iteration"] for row in rows])
+        ax.tick_params(labelsize=7)
+    fig.suptitle("mirror-descent guided policy search, per iteration (means over seeds)",
+                 fontsize=9)
+    fig.tight_layout()
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+
+
+def iterations_markdown(rows: Sequence[dict[str, Any]]) -> str:
+    """The per-iteration table (markdown) of :func:`plot_iterations`'s rows."""
+
+    def cell(value: Any, fmt: str) -> str:
+        return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)
+                                        ) else format(value, fmt)
+
+    lines = ["## Guided policy search, per iteration", "",
+             "Iteration 1 is the supervised phase on the demonstrations; each later one samples "
+             "the local controllers, runs the C-step (KL to the policy's followed component "
+             "within the bound) and fits the policy to the new controllers. Sample cost and "
+             "crash rate are of the controllers sampled that iteration; KL in nats per "
+             "trajectory, means over controllers and seeds.", "",
+             "| iteration | policy | sample cost | sample %crash | KL | KL bound | eta "
+             "| step multiplier | policy %crash | policy side entropy |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        crash = row.get("crash_rate")
+        policy_crash = row.get("policy_crash_rate")
+        lines.append(
+            f"| {row['iteration']} | {row['method']} | {cell(row.get('cost'), '.1f')} "
+            f"| {cell(None if crash is None else 100 * crash, '.1f')} "
+            f"| {cell(row.get('kl'), '.2f')} | {cell(row.get('kl_bound'), '.2f')} "
+            f"| {cell(row.get('eta'), '.3g')} | {cell(row.get('step_multiplier'), '.3g')} "
+            f"| {cell(None if policy_crash is None else 100 * policy_crash, '.1f')} "
+            f"| {cell(row.get('policy_side_entropy'), '.2f')} |")
+    return "\n".join(lines) + "\n"
+
