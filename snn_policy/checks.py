@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -100,3 +101,15 @@ def space_shape(space: spaces.Space) -> tuple[int, ...]:
     if space.shape is None:
         raise TypeError(f"expected an array space with a shape, got {space}")
     return tuple(space.shape)
+
+
+def refuse_rl_construction(args: tuple[Any, ...], kwargs: dict[str, Any], message: str) -> None:
+    """Raise ``TypeError(message)`` for the call by which SB3's RL algorithms build a policy.
+
+    PPO, A2C and sb3-contrib's RecurrentPPO call ``policy_class(observation_space,
+    action_space, lr_schedule, use_sde=..., **policy_kwargs)``; a policy that is not trained by
+    them calls this from ``__new__`` with its constructor's ``args`` and ``kwargs``.
+    """
+    if len(args) > 2 or {"lr_schedule", "use_sde"} & kwargs.keys():
+        raise TypeError(message)
+

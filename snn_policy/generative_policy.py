@@ -21,7 +21,7 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 
-from snn_policy.checks import space_shape
+from snn_policy.checks import refuse_rl_construction, space_shape
 from snn_policy.diffusion import DiffusionModel
 from snn_policy.flow import FlowModel
 from snn_policy.generative import GenerativeModel
@@ -78,8 +78,7 @@ class GenerativePolicy(BasePolicy):
         cls: type[SelfGenerativePolicy], *args: Any, **kwargs: Any
     ) -> SelfGenerativePolicy:
         """Refuse, with an explanation, the call by which SB3's algorithms build a policy."""
-        if len(args) > 2 or {"lr_schedule", "use_sde"} & kwargs.keys():
-            raise TypeError(_NOT_AN_RL_POLICY)
+        refuse_rl_construction(args, kwargs, _NOT_AN_RL_POLICY)
         return super().__new__(cls)
 
     def __init__(

@@ -33,7 +33,7 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-from snn_policy.checks import ArrayLike, space_shape
+from snn_policy.checks import ArrayLike, refuse_rl_construction, space_shape
 from snn_policy.io import write_atomic
 from snn_policy.network import LEARNED, architecture
 from snn_policy.normalization import NormalizedFlattenExtractor
@@ -98,8 +98,7 @@ class RecurrentSNNPolicy(BasePolicy):
         cls: type[SelfRecurrentSNNPolicy], *args: Any, **kwargs: Any
     ) -> SelfRecurrentSNNPolicy:
         """Refuse, with an explanation, the call by which SB3's algorithms build a policy."""
-        if len(args) > 2 or {"lr_schedule", "use_sde"} & kwargs.keys():
-            raise TypeError(_NOT_AN_RL_POLICY)
+        refuse_rl_construction(args, kwargs, _NOT_AN_RL_POLICY)
         return super().__new__(cls)
 
     def __init__(
