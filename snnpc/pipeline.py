@@ -77,6 +77,7 @@ from snnpc.runfolder import (
     write_text_atomic,
 )
 from snnpc.tasks import quadrotor
+from snnpc.tasks.quadrotor.mdgps import floor_target_covariances
 from snnpc.workers import process_pool
 
 ENV_ID = "QuadrotorObstacle-v0"
@@ -169,6 +170,18 @@ class Settings:
         gps_kl_step: MDGPS's KL step, nats per time step (the Berkeley code's ``kl_step``;
             each C-step's bound is ``gps_kl_step * multiplier * T``).
         gps_samples: samples of each local controller per MDGPS iteration, >= 2.
+        gps_target_covariances: the S-step's target covariances: ``"floor"`` (the default),
+            the new controllers' floored at the demonstrations' controllers' covariances
+            (`quadrotor.mdgps.floor_target_covariances`), or ``"controllers"``, their own:
+            each C-step's covariance is bounded by the policy's, which the S-step sets from
+            them times the fitted precision scale, so the policy's std shrinks 3-10x per
+            iteration (docs/results.md).
+        gps_train_on: the S-step's data: ``"all"`` (the default), the demonstrations and
+            every iteration's samples so far, or ``"newest"``, the iteration's own samples.
+        gps_epochs: S-step epochs (None: ``epochs``).
+        gps_fitted_scale: whether the S-step's precisions carry the precision scale that the
+            first iteration's EM fitted (``TrainingHistory.precision_scale``) besides
+            ``precision_scale``.
     """
 
     seed: int = 0
@@ -212,6 +225,10 @@ class Settings:
     gps_iterations: int = 1
     gps_kl_step: float = 0.2
     gps_samples: int = 5
+    gps_target_covariances: str = "floor"
+    gps_train_on: str = "all"
+    gps_epochs: int | None = None
+    gps_fitted_scale: bool = True
 
     @classmethod
     def quick(cls, **overrides: Any) -> Settings:
@@ -321,6 +338,17 @@ class Settings:
                 np.isfinite(self.gps_kl_step) and self.gps_kl_step > 0):
             raise ValueError(f"gps_kl_step must be a positive finite number (nats per step), "
                              f"got {self.gps_kl_step!r}")
+        for name, allowed in (("gps_target_covariances", ("controllers", "floor")),
+                              ("gps_train_on", ("newest", "all"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.gps_epochs is not None and (
+                isinstance(self.gps_epochs, bool)
+                or not isinstance(self.gps_epochs, (int, np.integer)) or self.gps_epochs < 1):
+            raise ValueError(f"gps_epochs must be None or an integer >= 1, got "
+                             f"{self.gps_epochs!r}")
+        if not isinstance(self.gps_fitted_scale, bool):
+            raise ValueError(f"gps_fitted_scale must be a bool, got {self.gps_fitted_scale!r}")
         if self.gps_iterations > 1 and f"SNN({self.epochs})" not in self.method_names:
             raise ValueError(f"gps_iterations > 1 guides the SNN of {self.epochs} epochs: add "
                              f"SNN to methods")
@@ -864,7 +892,10 @@ def _mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
     policy = trained["models"][name]
     if not isinstance(policy, SNNPolicy):
         raise TypeError(f"MDGPS guides an SNNPolicy, got {type(policy).__name__}")
-    scale = settings.precision_scale * trained["histories"]["SNN"].get("precision_scale", 1.0)
+    scale = settings.precision_scale * (trained["histories"]["SNN"].get("precision_scale", 1.0)
+                                        if settings.gps_fitted_scale else 1.0)
+    epochs = settings.epochs if settings.gps_epochs is None else settings.gps_epochs
+    history_of_targets: list[gps.DemoDataset] = [dataset]  # the S-step's data so far
 
     def seed_of(iteration: int, stage: int) -> np.random.SeedSequence:
         return np.random.SeedSequence(settings.seed,
@@ -899,6 +930,10 @@ def _mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
                 raise ArtifactError(f"{controllers_path} differs from the controllers that its "
                                     f"saved samples give again; delete {folder} to recompute "
                                     f"it, or rerun with --force to start the run afresh")
+            targets = quadrotor.episode_targets(
+                samples if settings.gps_target_covariances == "controllers"
+                else floor_target_covariances(samples, controllers))
+            history_of_targets.append(targets)
             if has_artifact(run, policy_path) and has_artifact(run, history_path):
                 policy = load_model(name, policy_path)
             else:
@@ -908,8 +943,9 @@ def _mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
                                     seed=int(seed_of(k, 1).generate_state(1)[0]),
                                     annealing=None, init_output=False)
                 start = time.perf_counter()
-                policy, history = quadrotor.s_step(policy, quadrotor.episode_targets(samples),
-                                                   trainer, settings.epochs, scale, progress)
+                policy, history = quadrotor.s_step(
+                    policy, history_of_targets if settings.gps_train_on == "all" else targets,
+                    trainer, epochs, scale, progress)
                 write_json_artifact(run, history_path, {**history.to_dict(),
                                                         "seconds": time.perf_counter() - start})
                 save_model(policy, run, policy_path)

@@ -58,6 +58,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MDGPS's KL step, nats per time step (0.2)")
     parser.add_argument("--gps-samples", type=int,
                         help="samples per local controller and MDGPS iteration (5)")
+    parser.add_argument("--gps-target-covariances", choices=("controllers", "floor"),
+                        help="the S-step's target covariances: the new controllers' own, or "
+                             "floored at the demonstrations' (floor)")
+    parser.add_argument("--gps-train-on", choices=("newest", "all"),
+                        help="the S-step's data: the newest samples, or the demonstrations and "
+                             "every iteration's samples so far (all)")
+    parser.add_argument("--gps-epochs", type=int,
+                        help="S-step epochs (default: the SNN's epochs, 15)")
+    parser.add_argument("--gps-fitted-scale", action=argparse.BooleanOptionalAction,
+                        default=None,
+                        help="whether the S-step's precisions carry the precision scale the "
+                             "first iteration's EM fitted (yes)")
     parser.add_argument("--gif", action="store_true",
                         help="also save a GIF of one test rollout per method (videos/)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -81,7 +93,10 @@ def run(args: argparse.Namespace) -> int:
                        ("start_offset", args.start_offset),
                        ("max_demo_crash_rate", args.max_demo_crash_rate),
                        ("gps_iterations", args.gps_iterations),
-                       ("gps_kl_step", args.gps_kl_step), ("gps_samples", args.gps_samples)):
+                       ("gps_kl_step", args.gps_kl_step), ("gps_samples", args.gps_samples),
+                       ("gps_target_covariances", args.gps_target_covariances),
+                       ("gps_train_on", args.gps_train_on), ("gps_epochs", args.gps_epochs),
+                       ("gps_fitted_scale", args.gps_fitted_scale)):
         if value is not None:
             overrides[key] = value
     if args.methods is not None:

@@ -457,6 +457,60 @@ def episode_targets(samples: DemoDataset) -> DemoDataset:
         crash_reasons=samples.crash_reasons, metadata=samples.metadata)
 
 
+
+def covariance_floor(covariances: np.ndarray, floors: np.ndarray) -> np.ndarray:
+    """The smallest covariances at least ``covariances`` and ``floors`` (Loewner order).
+
+    For ``A`` (a covariance) and ``B`` (its floor), both symmetric positive definite:
+    ``B^(1/2) max(I, B^(-1/2) A B^(-1/2)) B^(1/2)``, computed with ``B``'s Cholesky factor ``L``
+    in place of ``B^(1/2)``; the result ``C`` has ``C >= A`` and ``C >= B`` and equals ``B``
+    where ``A <= B``.
+
+    Args:
+        covariances: ``(..., m, m)``.
+        floors: the same shape.
+    """
+    covariances, floors = np.asarray(covariances, float), np.asarray(floors, float)
+    if covariances.shape != floors.shape or covariances.shape[-1:] != covariances.shape[-2:-1]:
+        raise ValueError(f"need covariances and floors of one shape (..., m, m), got "
+                         f"{covariances.shape} and {floors.shape}")
+    chol = np.linalg.cholesky(floors)
+    inverse = np.linalg.inv(chol)
+    whitened = inverse @ covariances @ np.swapaxes(inverse, -1, -2)
+    values, vectors = np.linalg.eigh(0.5 * (whitened + np.swapaxes(whitened, -1, -2)))
+    lifted = (vectors * np.maximum(values, 1.0)[..., None, :]) @ np.swapaxes(vectors, -1, -2)
+    floored = chol @ lifted @ np.swapaxes(chol, -1, -2)
+    return 0.5 * (floored + np.swapaxes(floored, -1, -2))
+
+
+def floor_target_covariances(samples: DemoDataset, floors: LocalControllers) -> DemoDataset:
+    """:meth:`QuadrotorSampler.dataset`'s samples with covariances floored by ``floors``'.
+
+    Sample ``i`` of controller ``c = metadata["controllers"][i]`` gets at step ``t`` the
+    :func:`covariance_floor` of its target covariance and
+    ``floors.controllers[c].covariance[t]``: with the demonstrations' controllers as the
+    floors, the S-step weights its targets no more than the first iteration weighted the
+    demonstrations, although each C-step's covariance is bounded by the policy's own.
+
+    Raises:
+        ValueError: ``samples`` has no ``controllers`` metadata, or their horizons differ.
+    """
+    indices = samples.metadata.get("controllers")
+    if not isinstance(indices, list) or len(indices) != len(samples):
+        raise ValueError("samples must come from QuadrotorSampler.dataset (controllers)")
+    covariances = []
+    for index, covariance in zip(indices, samples.action_covariances, strict=True):
+        floor = floors.controllers[index].covariance
+        if covariance.shape[0] > floor.shape[0]:
+            raise ValueError(f"a sample of controller {index} has {covariance.shape[0]} steps, "
+                             f"its floor {floor.shape[0]}")
+        covariances.append(covariance_floor(covariance, floor[:covariance.shape[0]]))
+    return DemoDataset(
+        observations=samples.observations, actions=samples.actions,
+        action_means=samples.action_means, action_covariances=covariances,
+        states=samples.states, condition_ids=samples.condition_ids, success=samples.success,
+        sides=samples.sides, crash_reasons=samples.crash_reasons, metadata=samples.metadata)
+
 # -- the global policy as MDGPS sees it ------------------------------------------------------------
 
 #: ``observations (B, obs_dim) -> (log weights (B, K), means (B, K, m), stds (B, K, m))``: a
@@ -630,8 +684,8 @@ def mdgps_phase(controllers: LocalControllers, sampler: QuadrotorSampler,
                       **phase_kwargs)
 
 
-def s_step(policy: SNNPolicy, dataset: DemoDataset, trainer: EMTrainer, epochs: int,
-           precision_scale: float = 1.0, progress: bool = False
+def s_step(policy: SNNPolicy, dataset: DemoDataset | Sequence[DemoDataset], trainer: EMTrainer,
+           epochs: int, precision_scale: float = 1.0, progress: bool = False
            ) -> tuple[SNNPolicy, TrainingHistory]:
     """MDGPS's S-step: EM training continued from ``policy`` on the new controllers' targets.
 
@@ -642,7 +696,8 @@ def s_step(policy: SNNPolicy, dataset: DemoDataset, trainer: EMTrainer, epochs: 
 
     Args:
         policy: the current global policy (left unchanged).
-        dataset: the targets (:func:`episode_targets`).
+        dataset: the targets (:func:`episode_targets`), or several datasets trained on together
+            (e.g. the demonstrations and every iteration's targets so far).
         trainer: an `snn_policy.EMTrainer` with ``annealing=None, init_output=False``.
         epochs: passes over the data.
         precision_scale: factor on the targets' precisions (e.g. the first iteration's
@@ -658,8 +713,11 @@ def s_step(policy: SNNPolicy, dataset: DemoDataset, trainer: EMTrainer, epochs: 
     if not (math.isfinite(precision_scale) and precision_scale > 0):
         raise ValueError(f"precision_scale must be a positive finite number, got "
                          f"{precision_scale!r}")
+    parts = [dataset] if isinstance(dataset, DemoDataset) else list(dataset)
+    if not parts:
+        raise ValueError("the S-step needs at least one dataset")
     model = copy.deepcopy(policy)
-    data = dataset.transitions()
+    data = (parts[0] if len(parts) == 1 else DemoDataset.concatenate(parts)).transitions()
     history = trainer.fit(model, data["observations"], data["action_means"],
                           target_precisions=data["action_precisions"] * precision_scale,
                           epochs=epochs, progress=progress)

@@ -227,6 +227,42 @@ def test_the_glue_refuses_what_cannot_work():
         quadrotor.s_step(None, None, EMTrainer(), epochs=1)
 
 
+
+def test_the_covariance_floor_is_the_least_upper_bound_of_both():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(2, 5, 4, 4))
+    covariances = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(4)
+    floors = b @ np.swapaxes(b, 1, 2) + 0.1 * np.eye(4)
+    floored = quadrotor.mdgps.covariance_floor(covariances, floors)
+    for bound in (covariances, floors):
+        assert np.linalg.eigvalsh(floored - bound).min() > -1e-9
+    assert np.allclose(quadrotor.mdgps.covariance_floor(0.1 * floors, floors), floors)
+    assert np.allclose(quadrotor.mdgps.covariance_floor(3 * floors, floors), 3 * floors)
+
+
+def test_floored_targets_take_each_controllers_demonstration_covariance():
+    floor = np.broadcast_to(np.diag([1.0, 2.0, 3.0, 4.0]), (3, 4, 4)).copy()
+    controller = gps.LinearGaussianController(np.zeros((3, 4, 12)), np.zeros((3, 4)), floor)
+    local = quadrotor.LocalControllers((controller,), [0], ["left"], np.zeros((1, 12)))
+    samples = gps.DemoDataset(observations=[np.zeros((3, 5))], actions=[np.zeros((3, 4))],
+                              action_means=[np.ones((3, 4))],
+                              action_covariances=[0.01 * floor], states=[np.zeros((4, 12))],
+                              condition_ids=[0], success=[True], metadata={"controllers": [0]})
+    floored = quadrotor.mdgps.floor_target_covariances(samples, local)
+    assert np.allclose(floored.action_covariances[0], floor)
+    assert np.array_equal(floored.action_means[0], samples.action_means[0])
+    with pytest.raises(ValueError, match="controllers"):
+        quadrotor.mdgps.floor_target_covariances(
+            gps.DemoDataset.concatenate([samples], metadata={}), local)
+
+
+@pytest.mark.parametrize("overrides", [{"gps_target_covariances": "policy"},
+                                       {"gps_train_on": "oldest"}, {"gps_epochs": 0},
+                                       {"gps_fitted_scale": 1}])
+def test_bad_s_step_settings_are_named(overrides):
+    with pytest.raises(ValueError, match=next(iter(overrides))):
+        Settings(**overrides)
+
 # -- end to end --------------------------------------------------------------------------------
 
 
