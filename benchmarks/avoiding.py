@@ -1,0 +1,108 @@
+"""D3IL's Avoiding task: every method on the same demonstrations, scored by D3IL's metrics.
+
+Per benchmark seed (a new draw of the 96 scripted demonstrations, 4 per mode, and new training
+and evaluation seeds), trains MLP, SNN, MDN-tuned, RSNN, Diffusion and Flow
+(`snnpc.tasks.avoiding.benchmark`) and flies 480 test rollouts of each in ``Avoiding-v0``;
+reports success rate and behaviour entropy (means over seeds with 95% intervals and the
+spread), training time and inference time per method. Writes into ``--out``: one result per
+(method, seed) as it finishes (an existing one is skipped, so a stopped run resumes), then
+``results.json``, ``results.md`` (the table) and ``paths.png`` (the first seed's paths per
+method), all atomically.
+
+    python benchmarks/avoiding.py --out runs/avoiding                  # 5 seeds, every method
+    python benchmarks/avoiding.py --seeds 3 --methods MLP SNN Diffusion --workers 2
+    python benchmarks/avoiding.py --quick --out /tmp/avoiding-quick    # seconds: a smoke run
+    python benchmarks/avoiding.py --n-per-mode 16 --epochs 25 --peer-epochs 25 --rsnn-epochs 1
+    python benchmarks/avoiding.py --select-snn --out runs/avoiding-select   # choose the SNN
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+
+from snnpc.runfolder import write_json_atomic
+from snnpc.tasks.avoiding.benchmark import (
+    METHODS,
+    BenchmarkSettings,
+    run_benchmark,
+    select_snn,
+)
+from snnpc.tasks.avoiding.demonstrations import collect_demonstrations
+
+# The SNN sizes scored by --select-snn, and the draw they are scored on: not a benchmark seed.
+SNN_CANDIDATES = (((64, 64), (5, 0)), ((64, 64), (0, 5)), ((64, 64), (3, 2)),
+                  ((64, 64), (2, 0)), ((20, 15), (5, 0)), ((20, 15), (0, 5)))
+SELECTION_DRAW = 100
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seeds", type=int, default=5,
+                        help="benchmark seeds 0..N-1 (default 5)")
+    parser.add_argument("--first-seed", type=int, default=0, help="first benchmark seed")
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny settings (1 demonstration per mode, small networks, few "
+                             "epochs, 48 rollouts): a smoke run, not a result")
+    parser.add_argument("--out", type=Path, default=Path("runs/avoiding"))
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes running (method, seed) pairs side by side")
+    parser.add_argument("--rollouts", type=int, default=None,
+                        help="test rollouts per method and seed (default 480; quick 48)")
+    parser.add_argument("--n-per-mode", type=int, default=None,
+                        help="demonstrations per mode (default 4, D3IL's 96 in all)")
+    parser.add_argument("--epochs", type=int, default=None,
+                        help="EM epochs of the MLP, SNN and MDN-tuned (default 100)")
+    parser.add_argument("--peer-epochs", type=int, default=None,
+                        help="training epochs of Diffusion and Flow (default 100)")
+    parser.add_argument("--rsnn-epochs", type=int, default=None,
+                        help="SMC-EM epochs of the RSNN (default 5)")
+    parser.add_argument("--select-snn", action="store_true",
+                        help="instead: score SNN sizes by held-out demonstrations' "
+                             "log-likelihood on a draw that is no benchmark seed")
+    parser.add_argument("--no-progress", action="store_true")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    overrides: dict[str, object] = {"methods": tuple(args.methods)}
+    for name, key in (("rollouts", "test_rollouts"), ("n_per_mode", "n_per_mode"),
+                      ("epochs", "epochs"), ("peer_epochs", "peer_epochs"),
+                      ("rsnn_epochs", "rsnn_epochs")):
+        if getattr(args, name) is not None:
+            overrides[key] = getattr(args, name)
+    settings = (BenchmarkSettings.quick(**overrides) if args.quick
+                else BenchmarkSettings(**overrides))
+    torch.set_num_threads(1)
+    if args.select_snn:
+        dataset = collect_demonstrations(settings.n_per_mode, seed=SELECTION_DRAW)
+        scores = select_snn(dataset, settings, SNN_CANDIDATES, seed=0,
+                            progress=not args.no_progress)
+        print("| hidden | Bernoulli units | configurations | held-out nats per step (last "
+              "epoch) | best (epoch) | precision scale |")
+        print("|---|---|---|---|---|---|")
+        for s in scores:
+            print(f"| {tuple(s['hidden_sizes'])} | {tuple(s['stochastic_sizes'])} | "
+                  f"{s['configurations']} | {s['validation_log_likelihood']:.2f} | "
+                  f"{s['best']:.2f} ({s['best_epoch']}) | {s['precision_scale']:.2f} |")
+        write_json_atomic(args.out / "snn_selection.json",
+                          {"draw": SELECTION_DRAW, "settings": settings.to_dict(),
+                           "scores": scores})
+        return {"scores": scores}
+    start = time.perf_counter()
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    report = run_benchmark(settings, seeds, args.out, workers=args.workers,
+                           progress=not args.no_progress)
+    print((args.out / "results.md").read_text())
+    print(f"wall time {time.perf_counter() - start:.0f} s; written: {args.out / 'results.json'}, "
+          f"{args.out / 'results.md'}, {args.out / 'paths.png'}")
+    return report
+
+
+if __name__ == "__main__":
+    main()

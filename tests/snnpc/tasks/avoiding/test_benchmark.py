@@ -1,0 +1,154 @@
+"""The Avoiding benchmark: a quick run of every method, its files, resuming, and the CLI."""
+
+import importlib.util
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from snnpc.tasks.avoiding.benchmark import (
+    METHODS,
+    ActorPredictor,
+    BenchmarkSettings,
+    SeedValues,
+    SettingsMismatchError,
+    result_path,
+    run_benchmark,
+)
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+ROOT = Path(__file__).resolve().parents[4]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("avoiding")
+    start = time.perf_counter()
+    report = run_benchmark(BenchmarkSettings.quick(), [0], out, progress=False)
+    return out, report, time.perf_counter() - start
+
+
+def in_unit_interval(value):
+    return 0.0 <= value <= 1.0
+
+
+def test_a_quick_run_of_every_method_writes_the_report(quick_run):
+    out, report, seconds = quick_run
+    assert seconds < 30
+    for name in ("results.json", "results.md", "paths.png", "settings.json"):
+        assert (out / name).stat().st_size > 0
+    assert json.loads((out / "results.json").read_text())["methods"].keys() == set(METHODS)
+    assert list(report["methods"]) == list(METHODS)
+    assert report["seeds"] == [0] and report["settings"]["test_rollouts"] == 48
+    table = (out / "results.md").read_text()
+    for method in METHODS:
+        assert f"| {method} |" in table
+        entry = report["methods"][method]
+        for key in ("success_rate", "entropy", "score"):
+            assert in_unit_interval(entry[key]["mean"]), (method, key)
+        low, high = entry["pooled"]["success_interval"]
+        assert 0 <= low <= entry["success_rate"]["mean"] + 1e-9 and low <= high <= 1
+        assert all(in_unit_interval(v) for v in entry["pooled"]["entropy_interval"])
+        assert entry["training_seconds"]["mean"] > 0
+        assert 0 < entry["inference_seconds"]["mean"] < 1
+        assert 0 <= min(entry["modes_reached"]) and max(entry["modes_reached"]) <= 24
+        assert result_path(out, method, 0).exists()
+        with np.load(result_path(out, method, 0).with_suffix(".npz")) as data:
+            assert len(data["successes"]) == len(data["lengths"]) == 48
+    results = {r["method"]: r for r in report["results"]}
+    for method in METHODS:
+        summary = results[method]["summary"]
+        assert summary["n_rollouts"] == 48
+        assert sum(summary["mode_counts"]) == round(48 * summary["success_rate"])
+        assert results[method]["demonstrations"]["trajectories"] == 24
+    # The same demonstrations for every method of a seed.
+    assert len({json.dumps(r["demonstrations"]) for r in results.values()}) == 1
+    # MDN-tuned records its grid; the RSNN started from the seed's saved SNN.
+    assert len(results["MDN-tuned"]["training"]["selection"]["scores"]) == 2
+    assert results["RSNN"]["training"]["snn_seconds"] == pytest.approx(
+        results["SNN"]["training"]["seconds"])
+
+
+def paths_of(out, method):
+    with np.load(result_path(out, method, 0).with_suffix(".npz")) as data:
+        return np.split(data["points"], np.cumsum(data["lengths"])[:-1])
+
+
+def test_the_stochastic_policies_spread_their_rollouts_and_the_mlp_does_not(quick_run):
+    """The real check that holds at quick sizes: every multi-modal method's draws reach the env.
+
+    The stronger check (the SNN and a peer succeed with more behaviour entropy than the MLP)
+    does not hold reliably here, nor at full size on every seed (docs/results.md, "D3IL's
+    Avoiding task": the MLP succeeds on 0 or all of its rollouts depending on the seed, the
+    feed-forward SNN's entropy is 0.00 on one of five seeds).
+    """
+    out, _, _ = quick_run
+    mlp = paths_of(out, "MLP")
+    assert all(np.array_equal(p, mlp[0]) for p in mlp)
+    for method in ("SNN", "MDN-tuned", "RSNN", "Diffusion", "Flow"):
+        paths = paths_of(out, method)
+        spread = max(np.abs(p[:n] - paths[0][:n]).max()
+                     for p in paths for n in [min(len(p), len(paths[0]))])
+        assert spread > 1e-4, method
+
+
+def test_a_second_run_resumes_without_training(quick_run):
+    out, report, _ = quick_run
+    stamps = {m: result_path(out, m, 0).stat().st_mtime_ns for m in METHODS}
+    start = time.perf_counter()
+    again = run_benchmark(BenchmarkSettings.quick(), [0], out, progress=False)
+    assert time.perf_counter() - start < 10
+    assert {m: result_path(out, m, 0).stat().st_mtime_ns for m in METHODS} == stamps
+    assert again["methods"] == report["methods"]
+    with pytest.raises(SettingsMismatchError, match="epochs"):
+        run_benchmark(BenchmarkSettings.quick(epochs=5), [0], out, progress=False)
+
+
+def test_the_cli_reports_from_a_finished_folder(quick_run, capsys, tmp_path):
+    out, report, _ = quick_run
+    out = Path(shutil.copytree(out, tmp_path / "copy"))
+    spec = importlib.util.spec_from_file_location("avoiding_cli", ROOT / "benchmarks" /
+                                                  "avoiding.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    loaded = module.main(["--quick", "--seeds", "1", "--methods", "MLP", "SNN", "--out",
+                          str(out), "--no-progress"])
+    assert list(loaded["methods"]) == ["MLP", "SNN"]
+    assert loaded["methods"]["SNN"] == report["methods"]["SNN"]
+    assert "| SNN |" in capsys.readouterr().out
+
+
+def test_seeds_and_settings():
+    assert len(set(vars(SeedValues.of(0)).values())) == 3
+    assert SeedValues.of(0) != SeedValues.of(1)
+    with pytest.raises(ValueError, match="methods"):
+        BenchmarkSettings(methods=("MLP", "PPO"))
+    with pytest.raises(ValueError, match="epochs"):
+        BenchmarkSettings(epochs=0)
+
+
+class Recorder:
+    def __init__(self):
+        self.resets = []
+
+    def reset(self, episode_ids):
+        self.resets.append(list(episode_ids))
+
+    def act(self, observations, active):
+        return np.full((len(observations), 2), 0.5)
+
+
+def test_actor_predictor_resets_all_episodes_together_and_clips():
+    actor = Recorder()
+    predictor = ActorPredictor(actor, np.full(2, -0.02), np.full(2, 0.02))
+    actions, state = predictor.predict(np.zeros((3, 4)), episode_start=np.ones(3, bool))
+    assert actor.resets == [[0, 1, 2]] and state is None
+    np.testing.assert_array_equal(actions, np.full((3, 2), 0.02, np.float32))
+    predictor.predict(np.zeros((3, 4)), episode_start=np.zeros(3, bool))
+    assert actor.resets == [[0, 1, 2]]
+    with pytest.raises(ValueError, match="all True"):
+        predictor.predict(np.zeros((3, 4)), episode_start=np.array([True, False, True]))
