@@ -197,7 +197,9 @@ class Trainer(ABC, Generic[ViewT, DataT]):
                 set from these covariances (see the class docs).
             epochs: passes over the data.
             validation: ``(inputs, targets)`` or ``(inputs, targets, target_precisions)``
-                held out; its mean log-likelihood is recorded after each epoch.
+                held out; its mean log-likelihood is recorded after each epoch (it is also
+                evaluated once before the first, so that a set that cannot be evaluated fails
+                before any work).
             progress: show a progress bar.
             early_stopping: patience in epochs: stop when the validation log-likelihood has
                 not improved for this many epochs; the model ends with its best-validation
@@ -209,6 +211,10 @@ class Trainer(ABC, Generic[ViewT, DataT]):
 
         Returns:
             The :class:`TrainingHistory` (nats per data point).
+
+        Raises:
+            FloatingPointError: an epoch diverged (a non-finite loss, weights or training
+                likelihood); the model keeps its weights from before that epoch.
         """
         view = self._view(model)
         epochs = check_positive_int(epochs, "epochs")
