@@ -7,7 +7,9 @@ reports success rate and behaviour entropy (means over seeds with 95% intervals 
 spread), training time and inference time per method. Writes into ``--out``: one result per
 (method, seed) as it finishes (an existing one is skipped, so a stopped run resumes), then
 ``results.json``, ``results.md`` (the table) and ``paths.png`` (the first seed's paths per
-method), all atomically.
+method), all atomically. ``--out`` is a run folder (`snnpc.runfolder`): locked while in use,
+every cached file checksummed, and a folder of other settings refused unless ``--force``
+(methods and seeds may change).
 
     python benchmarks/avoiding.py --out runs/avoiding                  # 5 seeds, every method
     python benchmarks/avoiding.py --seeds 3 --methods MLP SNN Diffusion --workers 2
@@ -19,12 +21,13 @@ method), all atomically.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import torch
 
-from snnpc.runfolder import write_json_atomic
+from snnpc.runfolder import RunFolderError, write_json_atomic
 from snnpc.tasks.avoiding.benchmark import (
     METHODS,
     BenchmarkSettings,
@@ -64,6 +67,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--select-snn", action="store_true",
                         help="instead: score SNN sizes by held-out demonstrations' "
                              "log-likelihood on a draw that is no benchmark seed")
+    parser.add_argument("--force", action="store_true",
+                        help="empty an --out folder of other settings and start afresh")
     parser.add_argument("--no-progress", action="store_true")
     return parser.parse_args(argv)
 
@@ -97,7 +102,7 @@ def main(argv: list[str] | None = None) -> dict:
     start = time.perf_counter()
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     report = run_benchmark(settings, seeds, args.out, workers=args.workers,
-                           progress=not args.no_progress)
+                           progress=not args.no_progress, force=args.force)
     print((args.out / "results.md").read_text())
     print(f"wall time {time.perf_counter() - start:.0f} s; written: {args.out / 'results.json'}, "
           f"{args.out / 'results.md'}, {args.out / 'paths.png'}")
@@ -105,4 +110,8 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except RunFolderError as error:  # not a bug: one line, as the snnpc command line does
+        print(f"avoiding.py: {error}", file=sys.stderr)
+        sys.exit(2)

@@ -15,6 +15,7 @@ from snnpc.runfolder import RunFolderError
 SUBCOMMANDS = {
     "demos": ("snnpc.commands.demos", "collect iLQG demonstrations in the PyBullet env"),
     "reproduce": ("snnpc.commands.reproduce", "reproduce the paper's Table 1 end to end"),
+    "benchmark": ("snnpc.commands.benchmark", "run a task x method x seed grid"),
     "export": ("snnpc.commands.export", "export demonstrations (as a Minari dataset)"),
 }
 

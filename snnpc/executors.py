@@ -1,6 +1,6 @@
 """Where a run's demonstrations and evaluation rollouts run: here, a process pool, Dask or Ray.
 
-`snnpc.pipeline.reproduce` (like `snnpc.pipeline.evaluate` and
+`snnpc.pipeline.reproduce` (like `snnpc.stages.evaluation.evaluate` and
 `snnpc.tasks.quadrotor.collect_demonstrations`) takes any `concurrent.futures.Executor`. This
 module opens the ones that ``snnpc reproduce --executor`` names (`ExecutorSpec`):
 

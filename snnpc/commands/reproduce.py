@@ -53,7 +53,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gps-iterations", type=int, metavar="K",
                         help="guided policy search iterations: 1 (the paper, the default) is "
                              "the supervised phase alone; 2..K run mirror-descent GPS on the "
-                             "SNN, one Table 1 row each")
+                             "--gps-methods, one Table 1 row each")
+    parser.add_argument("--gps-sampling", choices=("policy", "controllers"),
+                        help="what each MDGPS iteration samples: the current policy from each "
+                             "condition (on-policy) or the local controllers (policy)")
+    parser.add_argument("--gps-methods", nargs="+", metavar="KIND",
+                        help="the policies MDGPS guides, some of MLP SNN MDN (all three; those "
+                             "not in --methods are skipped)")
     parser.add_argument("--gps-kl-step", type=float,
                         help="MDGPS's KL step, nats per time step (0.2)")
     parser.add_argument("--gps-samples", type=int,
@@ -85,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
     `snnpc.runfolder.RunFolderError`, which `snnpc.cli.main` reports the same way.
     """
     # torch and PyBullet only when running
-    from snnpc.pipeline import DemoCrashRateError, Settings, reproduce
+    from snnpc.pipeline import Settings, reproduce
+    from snnpc.stages.demonstrations import DemoCrashRateError
 
     overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode}
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
@@ -94,6 +101,9 @@ def run(args: argparse.Namespace) -> int:
                        ("max_demo_crash_rate", args.max_demo_crash_rate),
                        ("gps_iterations", args.gps_iterations),
                        ("gps_kl_step", args.gps_kl_step), ("gps_samples", args.gps_samples),
+                       ("gps_sampling", args.gps_sampling),
+                       ("gps_methods", None if args.gps_methods is None
+                        else tuple(args.gps_methods)),
                        ("gps_target_covariances", args.gps_target_covariances),
                        ("gps_train_on", args.gps_train_on), ("gps_epochs", args.gps_epochs),
                        ("gps_fitted_scale", args.gps_fitted_scale)):

@@ -25,7 +25,7 @@ def no_work(monkeypatch):
     def demonstrations(*args, **kwargs):
         raise AssertionError("the run started its work")
 
-    monkeypatch.setattr(pipeline, "demonstrations", demonstrations)
+    monkeypatch.setattr("snnpc.stages.demonstrations.demonstrations", demonstrations)
 
 
 @pytest.fixture

@@ -20,10 +20,11 @@ import gps
 from snnpc import pipeline
 from snnpc.cli import main
 from snnpc.executors import ExecutorError, ExecutorSpec, RayExecutor, open_executor
+from snnpc.stages import evaluation, training
 
 # The quick run, with test rollouts in two groups of the evaluation (32 + 8), so that they are
 # two tasks on an executor.
-TEST_ROLLOUTS = pipeline.EVALUATION_BATCH + 8
+TEST_ROLLOUTS = evaluation.EVALUATION_BATCH + 8
 QUICK = ["reproduce", "--quick", "--test-rollouts", str(TEST_ROLLOUTS), "--no-progress"]
 
 
@@ -138,8 +139,8 @@ def test_workers_and_an_executor_are_refused_together(tmp_path):
     settings = pipeline.Settings.quick()
     with open_executor(ExecutorSpec("local"), workers=2) as pool:
         with pytest.raises(ValueError, match="either workers > 1 or an executor"):
-            pipeline.evaluate(settings, actor=None, test_states=np.zeros((4, 12)), workers=2,
-                              executor=pool)
+            evaluation.evaluate(settings, actor=None, test_states=np.zeros((4, 12)), workers=2,
+                                executor=pool)
         with pytest.raises(ValueError, match="either workers > 1 or an executor"):
             pipeline.reproduce(settings, tmp_path / "x", workers=2, executor=pool)
     assert not (tmp_path / "x").exists()
@@ -175,14 +176,14 @@ class LastFirstExecutor(Executor):
 
 
 def test_results_keep_the_order_of_the_test_states_not_of_completion():
-    settings = pipeline.Settings.quick(test_rollouts=2 * pipeline.EVALUATION_BATCH + 3,
+    settings = pipeline.Settings.quick(test_rollouts=2 * evaluation.EVALUATION_BATCH + 3,
                                        max_steps=20)
-    states = pipeline.test_conditions(settings, pipeline.Seeds.from_settings(settings))
-    snn = pipeline.build_models(settings, seed=0)["SNN"]
-    here = pipeline.evaluate(settings, pipeline.make_actor(snn, seed=7), states)
+    states = evaluation.test_conditions(settings, pipeline.Seeds.from_settings(settings))
+    snn = training.build_models(settings, seed=0)["SNN"]
+    here = evaluation.evaluate(settings, evaluation.make_actor(snn, seed=7), states)
     executor = LastFirstExecutor(expected=3)
-    elsewhere = pipeline.evaluate(settings, pipeline.make_actor(snn, seed=7), states,
-                                  executor=executor)
+    elsewhere = evaluation.evaluate(settings, evaluation.make_actor(snn, seed=7), states,
+                                    executor=executor)
     assert executor.finished == [2, 1, 0]
     assert [r.to_dict() for r in elsewhere] == [r.to_dict() for r in here]
     assert [r.condition for r in elsewhere] == list(range(settings.test_rollouts))

@@ -15,6 +15,7 @@ from snnpc import pipeline
 from snnpc.actors import SampleActor
 from snnpc.cli import main
 from snnpc.report import plot_training_curves
+from snnpc.stages import evaluation, training
 
 DEFAULT_ROWS = ["MLP", "SNN(1)", "SNN(3)", "MDN", "RSNN"]  # today's rows of a quick run
 PEERS = ["MDN-tuned", "Diffusion", "Flow"]
@@ -80,9 +81,9 @@ def test_a_quick_run_with_all_peers_writes_their_rows(peers_run):
 @pytest.mark.slow
 def test_the_saved_peers_load_as_their_classes(peers_run):
     folder = peers_run / "models" / "seed0"
-    diffusion = pipeline.load_model("Diffusion", folder / "Diffusion.pt")
-    flow = pipeline.load_model("Flow", folder / "Flow.pt")
-    tuned = pipeline.load_model("MDN-tuned", folder / "MDN-tuned.pt")
+    diffusion = training.load_model("Diffusion", folder / "Diffusion.pt")
+    flow = training.load_model("Flow", folder / "Flow.pt")
+    tuned = training.load_model("MDN-tuned", folder / "MDN-tuned.pt")
     assert isinstance(diffusion, GenerativePolicy) and diffusion.kind == "diffusion"
     assert isinstance(flow, GenerativePolicy) and flow.kind == "flow"
     assert isinstance(tuned, MDN)
@@ -100,9 +101,9 @@ def test_a_rerun_resumes_without_retraining(peers_run, monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("retrained on a resumed run")
 
-    monkeypatch.setattr(pipeline, "GenerativeTrainer", refuse)
-    monkeypatch.setattr(pipeline, "tune_mdn", refuse)
-    monkeypatch.setattr(pipeline.EMTrainer, "fit", refuse)
+    monkeypatch.setattr(training, "GenerativeTrainer", refuse)
+    monkeypatch.setattr(training, "tune_mdn", refuse)
+    monkeypatch.setattr(training.EMTrainer, "fit", refuse)
     stamps = {p: p.stat().st_mtime_ns for p in peers_run.rglob("*")
               if p.suffix in {".pt", ".npz"} or p.parent.name == "seed0"}
     before = json.loads((peers_run / "results.json").read_text())
@@ -113,14 +114,14 @@ def test_a_rerun_resumes_without_retraining(peers_run, monkeypatch):
 
 @pytest.mark.slow
 def test_the_peers_rollouts_do_not_depend_on_the_worker_count(peers_run):
-    settings = pipeline.Settings.quick(test_rollouts=pipeline.EVALUATION_BATCH + 3)
+    settings = pipeline.Settings.quick(test_rollouts=evaluation.EVALUATION_BATCH + 3)
     seeds = pipeline.Seeds.from_settings(settings)
-    states = pipeline.test_conditions(settings, seeds)
+    states = evaluation.test_conditions(settings, seeds)
     for name in PEERS:
-        model = pipeline.load_model(name, peers_run / "models" / "seed0" / f"{name}.pt")
+        model = training.load_model(name, peers_run / "models" / "seed0" / f"{name}.pt")
         results = [
-            [r.to_dict() for r in pipeline.evaluate(
-                settings, pipeline.make_actor(model, seed=7), states, workers=w)]
+            [r.to_dict() for r in evaluation.evaluate(
+                settings, evaluation.make_actor(model, seed=7), states, workers=w)]
             for w in (1, 2)
         ]
         assert results[0] == results[1], name
@@ -195,7 +196,7 @@ def test_bad_peer_settings_are_named(overrides, message):
 
 def test_the_peer_settings_divide_the_diffusion_timesteps():
     assert pipeline.Settings(diffusion_steps=4, methods=("Diffusion",)).diffusion_steps == 4
-    peers = pipeline.build_models(pipeline.Settings.quick(methods=("Diffusion", "Flow"),
+    peers = training.build_models(pipeline.Settings.quick(methods=("Diffusion", "Flow"),
                                                           diffusion_steps=8, flow_steps=3), 0)
     assert list(peers) == ["Diffusion", "Flow"]
     assert (peers["Diffusion"].model.n_steps, peers["Flow"].model.n_steps) == (8, 3)
@@ -204,9 +205,9 @@ def test_the_peer_settings_divide_the_diffusion_timesteps():
 def test_building_peers_leaves_the_other_models_and_the_global_generator_alone():
     base = pipeline.Settings.quick()
     with_peers = pipeline.Settings.quick(methods=ALL_KINDS)
-    first = pipeline.build_models(base, seed=3)
+    first = training.build_models(base, seed=3)
     after_base = torch.get_rng_state()
-    second = pipeline.build_models(with_peers, seed=3)
+    second = training.build_models(with_peers, seed=3)
     assert torch.equal(torch.get_rng_state(), after_base)
     assert "MDN-tuned" not in second  # tune_mdn builds it
     for kind, model in first.items():
@@ -225,7 +226,7 @@ def small_policy(kind="flow"):
 @pytest.mark.parametrize("kind", ["flow", "diffusion"])
 def test_the_sample_actor_draws_per_episode(kind):
     policy = small_policy(kind)
-    actor = pipeline.make_actor(policy, seed=5)
+    actor = evaluation.make_actor(policy, seed=5)
     assert isinstance(actor, SampleActor)
     obs = np.random.default_rng(0).uniform(-1, 1, (3, 3)).astype(np.float32)
     actor.reset([4, 9, 2])

@@ -10,6 +10,7 @@ import torch
 
 from snnpc import pipeline
 from snnpc.runfolder import ArtifactError, write_json_artifact
+from snnpc.stages import evaluation, training
 
 SETTINGS = pipeline.Settings.quick()
 SEEDS = pipeline.Seeds.from_settings(SETTINGS)
@@ -18,18 +19,18 @@ SEEDS = pipeline.Seeds.from_settings(SETTINGS)
 @pytest.fixture
 def cached_models(tmp_path):
     """A run folder whose seed 0 has every model and the histories cached: ``(run, models)``."""
-    built = pipeline.build_models(SETTINGS, seed=3)
-    models = {name: built[pipeline.method_kind(name)] for name in SETTINGS.method_names}
+    built = training.build_models(SETTINGS, seed=3)
+    models = {name: built[training.method_kind(name)] for name in SETTINGS.method_names}
     folder = tmp_path / "models" / "seed0"
     for name, model in models.items():
-        pipeline.save_model(model, tmp_path, folder / f"{name}.pt")
+        training.save_model(model, tmp_path, folder / f"{name}.pt")
     write_json_artifact(tmp_path, folder / "histories.json", {"MLP": {"loss": [1.0]}})
     return tmp_path, models
 
 
 def test_intact_cached_models_are_reused(cached_models):
     run, models = cached_models
-    trained = pipeline.train(SETTINGS, run, None, 0, SEEDS)  # no dataset: nothing is trained
+    trained = training.train(SETTINGS, run, None, 0, SEEDS)  # no dataset: nothing is trained
     assert trained["histories"] == {"MLP": {"loss": [1.0]}}
     for name, model in models.items():
         loaded = trained["models"][name].state_dict()
@@ -49,7 +50,7 @@ def test_a_corrupt_cached_model_is_an_error_naming_it(cached_models, damage):
     path.write_bytes(bytes(data))
     message = f"{re.escape(str(path))} is corrupt.*delete it.*--force"
     with pytest.raises(ArtifactError, match=message):
-        pipeline.train(SETTINGS, run, None, 0, SEEDS)
+        training.train(SETTINGS, run, None, 0, SEEDS)
 
 
 def test_malformed_cached_rollouts_are_an_error_naming_them(tmp_path):
@@ -57,4 +58,4 @@ def test_malformed_cached_rollouts_are_an_error_naming_them(tmp_path):
     write_json_artifact(tmp_path, path, {"rollouts": []})
     path.write_text('{"rollouts": [')  # was a bare JSONDecodeError
     with pytest.raises(ArtifactError, match=f"{re.escape(str(path))} is corrupt"):
-        pipeline.evaluate_seed(SETTINGS, tmp_path, {}, None, 0, SEEDS, progress=False)
+        evaluation.evaluate_seed(SETTINGS, tmp_path, {}, None, 0, SEEDS, progress=False)

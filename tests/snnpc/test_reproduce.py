@@ -84,15 +84,16 @@ def test_bad_option_is_a_clear_error_and_writes_nothing(tmp_path, capsys, option
 @pytest.mark.slow
 def test_evaluation_does_not_depend_on_the_worker_count(run):
     from snnpc import pipeline
+    from snnpc.stages import evaluation, training
 
-    settings = pipeline.Settings.quick(test_rollouts=pipeline.EVALUATION_BATCH + 3)
+    settings = pipeline.Settings.quick(test_rollouts=evaluation.EVALUATION_BATCH + 3)
     seeds = pipeline.Seeds.from_settings(settings)
-    states = pipeline.test_conditions(settings, seeds)
+    states = evaluation.test_conditions(settings, seeds)
     for name in ("MLP", "SNN(3)", "RSNN"):
-        model = pipeline.load_model(name, run / "models" / "seed0" / f"{name}.pt")
+        model = training.load_model(name, run / "models" / "seed0" / f"{name}.pt")
         results = [
-            [r.to_dict() for r in pipeline.evaluate(
-                settings, pipeline.make_actor(model, seed=7), states, workers=w)]
+            [r.to_dict() for r in evaluation.evaluate(
+                settings, evaluation.make_actor(model, seed=7), states, workers=w)]
             for w in (1, 2)
         ]
         assert results[0] == results[1], name

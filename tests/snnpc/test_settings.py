@@ -7,8 +7,10 @@ import pytest
 import gps
 from snnpc import pipeline
 from snnpc.cli import main
-from snnpc.pipeline import DemoCrashRateError, Settings
+from snnpc.pipeline import Settings
 from snnpc.runfolder import open_run_folder
+from snnpc.stages import demonstrations
+from snnpc.stages.demonstrations import DemoCrashRateError
 
 
 @pytest.mark.parametrize("offset", [3.0, 5.0])
@@ -58,7 +60,7 @@ CRASHING = ["obstacle", "out_of_bounds", None, None, None]  # crash rate 0.4
 def collected(monkeypatch):
     """Make the pipeline's collection return the dataset put in the list it yields."""
     made: list[gps.DemoDataset] = []
-    monkeypatch.setattr(pipeline.quadrotor, "collect_demonstrations",
+    monkeypatch.setattr(demonstrations.quadrotor, "collect_demonstrations",
                         lambda *args, **kwargs: made[0])
     return made
 
@@ -71,7 +73,7 @@ def test_demonstrations_that_crash_too_often_are_refused_collected_and_cached(
     with open_run_folder(tmp_path / "run", settings.to_dict()) as run:
         for attempt in ("collected", "loaded from the run folder"):
             with pytest.raises(DemoCrashRateError) as raised:
-                pipeline.demonstrations(settings, run, seeds, progress=False)
+                demonstrations.demonstrations(settings, run, seeds, progress=False)
             message = str(raised.value)
             for part in ("2 of 5 demonstrations", "obstacle 1, out_of_bounds 1",
                          "crash rate 0.40 exceeds max_demo_crash_rate = 0.2",
@@ -88,8 +90,8 @@ def test_demonstrations_within_the_threshold_are_used(tmp_path, collected, reaso
     collected.append(demos(reasons))
     settings = Settings.quick(max_demo_crash_rate=threshold)
     with open_run_folder(tmp_path / "run", settings.to_dict()) as run:
-        dataset = pipeline.demonstrations(settings, run, pipeline.Seeds.from_settings(settings),
-                                          progress=False)
+        dataset = demonstrations.demonstrations(
+            settings, run, pipeline.Seeds.from_settings(settings), progress=False)
     assert dataset.crash_reasons == tuple(reasons)
 
 

@@ -11,6 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from snnpc import pipeline
+from snnpc.stages import evaluation
 from snnpc.workers import POLL_INTERVAL, process_pool
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -86,9 +87,9 @@ def test_evaluation_runs_its_workers_in_the_watched_pool(monkeypatch):
     def fake_chunk(job: tuple) -> list:
         return []
 
-    monkeypatch.setattr(pipeline, "process_pool", fake_pool)
-    monkeypatch.setattr(pipeline, "_rollout_chunk", fake_chunk)
+    monkeypatch.setattr(evaluation, "process_pool", fake_pool)
+    monkeypatch.setattr(evaluation, "_rollout_chunk", fake_chunk)
     settings = pipeline.Settings.quick()
-    assert pipeline.evaluate(settings, actor=None, test_states=np.zeros((40, 12)),
-                             workers=2) == []
+    assert evaluation.evaluate(settings, actor=None, test_states=np.zeros((40, 12)),
+                               workers=2) == []
     assert made == [2]

@@ -7,7 +7,7 @@ evaluation seed (`evaluate_policy`'s reset and bootstrap draws, and the actors' 
 generators). Every method of a seed is trained on the same demonstrations.
 
 The methods (`METHODS`), built and trained as the quadrotor pipeline builds and trains its
-Table-1 rows (`snnpc.pipeline.build_models` and `train`), on the controllers' mean actions:
+Table-1 rows (`snnpc.stages.training.build_models` and `train`), on the controllers' mean actions:
 
 - ``"MLP"``: SB3's ``ActorCriticPolicy`` fitted by `EMTrainer` (weighted least squares, the
   demonstrations' precisions); acts with its mean.
@@ -16,26 +16,31 @@ Table-1 rows (`snnpc.pipeline.build_models` and `train`), on the controllers' me
 - ``"MDN-tuned"``: `tune_mdn` (components x learning rates scored by the log-likelihood of
   whole held-out demonstrations), acting as the SNN.
 - ``"RSNN"``: `RecurrentSNNPolicy` started from the seed's trained SNN
-  (`snnpc.pipeline.warm_start`, with a persistence prior) and fine-tuned by `SMCEMTrainer` on
+  (`snnpc.stages.training.warm_start`, with a persistence prior) and fine-tuned by `SMCEMTrainer` on
   the trajectories; carries its sampled units through the episode.
 - ``"Diffusion"``, ``"Flow"``: `GenerativePolicy` fitted by `GenerativeTrainer` (no
   precisions: a denoising loss has no per-sample weights); one sample per step.
 
-The acting rule is `snnpc.pipeline.make_actor`'s, the same as in the quadrotor's Table 1,
+The acting rule is `snnpc.stages.evaluation.make_actor`'s, the same as in the quadrotor's Table 1,
 adapted to `evaluate_policy`'s SB3-style ``predict`` by `ActorPredictor`.
 
-`run_benchmark` writes, under its output folder, one result file per (method, seed) as it
-finishes (``runs/METHOD/seedS.json``, with the rollouts' paths in ``seedS.npz`` and the model
-in ``models/METHOD/seedS.zip``), skips those that exist (so an interrupted run resumes), and
-then ``results.json``, ``results.md`` and ``paths.png``; every file is written atomically.
+`run_benchmark` runs in a run folder with `snnpc.runfolder`'s rules (locked while in use; its
+``settings.json`` refuses a run of other settings unless ``force``; the methods and seeds may
+change). It writes one result file per (method, seed) as it finishes (``runs/METHOD/seedS.json``,
+with the rollouts' paths in ``seedS.npz`` and the model in ``models/METHOD/seedS.zip``), each a
+checksummed artifact; it reuses those that match their checksums (so an interrupted run
+resumes), and then writes ``results.json``, ``results.md`` and ``paths.png``. Every file is
+written atomically.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import json
 import math
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future
@@ -67,8 +72,16 @@ from snn_policy import (
 from snn_policy.io import write_atomic
 from snn_policy.model_selection import validation_split
 from snnpc.evaluation import BatchActor, mean_interval, wilson_interval
-from snnpc.pipeline import make_actor, warm_start
-from snnpc.runfolder import write_json_atomic, write_text_atomic
+from snnpc.runfolder import (
+    has_artifact,
+    open_run_folder,
+    write_artifact,
+    write_json_artifact,
+    write_json_atomic,
+    write_text_atomic,
+)
+from snnpc.stages.evaluation import make_actor
+from snnpc.stages.training import warm_start
 from snnpc.tasks.avoiding.demonstrations import collect_demonstrations
 from snnpc.tasks.avoiding.metrics import (
     AvoidingEvaluation,
@@ -415,7 +428,7 @@ def evaluate_model(model: nn.Module, settings: BenchmarkSettings,
 
 
 def result_path(out: Path, method: str, seed: int) -> Path:
-    """The result file of one (method, seed); its existence marks the pair as done."""
+    """The result file of one (method, seed); written last, it marks the pair as done."""
     return Path(out) / "runs" / method / f"seed{seed}.json"
 
 
@@ -424,22 +437,18 @@ def model_path(out: Path, method: str, seed: int) -> Path:
     return Path(out) / "models" / method / f"seed{seed}.zip"
 
 
-def save_evaluation(path: Path, evaluation: AvoidingEvaluation) -> None:
-    """The rollouts' outcomes and paths, as a ``.npz``, atomically."""
+def evaluation_bytes(evaluation: AvoidingEvaluation) -> bytes:
+    """The rollouts' outcomes and paths as the bytes of a compressed ``.npz``."""
     lengths = np.array([len(p) for p in evaluation.paths])
     buffer = io.BytesIO()
     np.savez_compressed(buffer, successes=evaluation.successes, modes=evaluation.modes,
                         crashed=np.array([r is not None for r in evaluation.crash_reasons]),
                         lengths=lengths, points=np.concatenate(evaluation.paths))
-
-    def write(tmp: str) -> None:
-        Path(tmp).write_bytes(buffer.getvalue())
-
-    write_atomic(path, write)
+    return buffer.getvalue()
 
 
 def load_evaluation(path: Path, summary: dict[str, Any]) -> AvoidingEvaluation:
-    """The evaluation that `save_evaluation` wrote, with its summary's metrics."""
+    """The evaluation that `run_method` saved at ``path``, with its summary's metrics."""
     with np.load(path) as data:
         successes, modes, crashed = data["successes"], data["modes"], data["crashed"]
         paths = np.split(data["points"], np.cumsum(data["lengths"])[:-1])
@@ -452,38 +461,55 @@ def load_evaluation(path: Path, summary: dict[str, Any]) -> AvoidingEvaluation:
         crash_reasons=["obstacle" if c else None for c in crashed], paths=list(paths))
 
 
-def _save_model(model: nn.Module, path: Path) -> None:
-    write_atomic(path, lambda tmp: model.save(tmp))  # type: ignore[operator]
+@dataclass(frozen=True)
+class MethodOutcome:
+    """One (method, seed) computed, as the bytes of its files: `store_method` writes them.
+
+    A worker process computes it and the run's process writes it, so that only one process
+    records checksums in the run folder's ``checksums.json``.
+    """
+
+    result: dict[str, Any]
+    model: bytes
+    rollouts: bytes
 
 
-def run_method(method: str, seed: int, settings: BenchmarkSettings, out: Path,
-               progress: bool = False) -> dict[str, Any]:
-    """Train and evaluate one (method, seed), or load its result if it exists.
+def is_done(out: Path, method: str, seed: int) -> bool:
+    """Whether the run folder ``out`` holds the complete (method, seed): result and rollouts.
 
-    Writes the model, the rollouts (``.npz``) and then the result (``.json``), each
-    atomically; the result file comes last, so its existence means the pair is complete.
-    The RSNN starts from the seed's saved SNN when there is one (else it trains the same SNN
-    itself, from the same seed).
-
-    Returns:
-        The result: ``method``, ``seed``, the seeds, the evaluation's ``summary``, ``timings``
-        (training, evaluation and one action's inference, in s) and the ``training`` record.
+    Raises:
+        snnpc.runfolder.ArtifactError: one of them is corrupt or was not written by the run.
     """
     path = result_path(out, method, seed)
-    if path.exists():
-        return dict(json.loads(path.read_text()))
+    return has_artifact(out, path) and has_artifact(out, path.with_suffix(".npz"))
+
+
+def compute_method(method: str, seed: int, settings: BenchmarkSettings, out: Path,
+                   progress: bool = False) -> MethodOutcome:
+    """Train and evaluate one (method, seed); write nothing.
+
+    The RSNN starts from the seed's SNN saved in ``out`` when there is one (else it trains
+    the same SNN itself, from the same seed).
+
+    Returns:
+        The result (``method``, ``seed``, the seeds, the demonstrations' sizes, the
+        evaluation's ``summary``, ``timings`` in s: training, evaluation and one batch-1
+        action; the ``training`` record), the saved model's and the rollouts' bytes.
+    """
     dataset = demonstrations(settings, seed)
     snn, snn_history = None, None
     if method == "RSNN":
         snn_file, snn_result = model_path(out, "SNN", seed), result_path(out, "SNN", seed)
-        if snn_file.exists() and snn_result.exists():
+        if has_artifact(out, snn_file) and has_artifact(out, snn_result):
             snn = SNNPolicy.load(str(snn_file), device="cpu").eval()
             snn_history = json.loads(snn_result.read_text())["training"]
     model, record = train_method(method, settings, dataset, seed, snn, snn_history,
                                  progress)
-    _save_model(model, model_path(out, method, seed))
+    with tempfile.TemporaryDirectory() as folder:
+        saved = Path(folder) / "model.zip"
+        model.save(str(saved))  # type: ignore[operator]
+        model_bytes = saved.read_bytes()
     evaluation, timings = evaluate_model(model, settings, seed)
-    save_evaluation(path.with_suffix(".npz"), evaluation)
     result = {"method": method, "seed": seed, "seeds": dataclasses.asdict(SeedValues.of(seed)),
               "demonstrations": {"trajectories": len(dataset),
                                  "transitions": int(sum(len(o) for o in
@@ -492,14 +518,47 @@ def run_method(method: str, seed: int, settings: BenchmarkSettings, out: Path,
               "summary": evaluation.summary(),
               "timings": {"training_seconds": record["seconds"], **timings},
               "training": record}
-    write_json_atomic(path, result)
-    return result
+    return MethodOutcome(result, model_bytes, evaluation_bytes(evaluation))
 
 
-def _run_job(args: tuple[str, int, BenchmarkSettings, str]) -> dict[str, Any]:
+def store_method(out: Path, outcome: MethodOutcome) -> None:
+    """Write one computed (method, seed) into the run folder ``out`` as checksummed artifacts.
+
+    The model, the rollouts (``.npz``), then the result (``.json``), each atomically
+    (`snnpc.runfolder.write_artifact`): the result comes last, so it marks the pair complete.
+    """
+    method, seed = outcome.result["method"], outcome.result["seed"]
+    path = result_path(out, method, seed)
+    for target, content in ((model_path(out, method, seed), outcome.model),
+                            (path.with_suffix(".npz"), outcome.rollouts)):
+        write_artifact(out, target, functools.partial(_write_bytes, content=content))
+    write_json_artifact(out, path, outcome.result)
+
+
+def _write_bytes(path: str, content: bytes) -> None:
+    Path(path).write_bytes(content)
+
+
+def run_method(method: str, seed: int, settings: BenchmarkSettings, out: Path,
+               progress: bool = False) -> dict[str, Any]:
+    """Train, evaluate and store one (method, seed) in the run folder ``out``, or load it.
+
+    Returns:
+        The result (see `compute_method`).
+
+    Raises:
+        snnpc.runfolder.ArtifactError: a file of the pair is corrupt or was not written by
+            the run.
+    """
+    if not is_done(out, method, seed):
+        store_method(out, compute_method(method, seed, settings, out, progress))
+    return dict(json.loads(result_path(out, method, seed).read_text()))
+
+
+def _compute_job(args: tuple[str, int, BenchmarkSettings, str]) -> MethodOutcome:
     method, seed, settings, out = args
     torch.set_num_threads(1)
-    return run_method(method, seed, settings, Path(out))
+    return compute_method(method, seed, settings, Path(out))
 
 
 # -- the whole run ------------------------------------------------------------------------------
@@ -617,7 +676,7 @@ def _run_jobs(settings: BenchmarkSettings, seeds: Sequence[int], out: Path, work
               ) -> list[dict[str, Any]]:
     """Every (method, seed) result of `run_benchmark`, run or loaded."""
     jobs = [(m, s) for s in seeds for m in settings.methods]
-    done = {job for job in jobs if result_path(out, *job).exists()}
+    done = {job for job in jobs if is_done(out, *job)}
     results: list[dict[str, Any]] = []
     with tqdm(total=len(jobs), desc="avoiding benchmark", disable=not progress) as bar:
         def finish(result: dict[str, Any]) -> None:
@@ -638,90 +697,83 @@ def _run_jobs(settings: BenchmarkSettings, seeds: Sequence[int], out: Path, work
                 finish(run_method(method, seed, settings, out))
         else:
             # RSNN jobs wait for their seed's SNN (its saved model); all others go at once.
+            # The workers compute; this process stores, so only it writes checksums.json.
             with process_pool(workers) as pool:
-                futures: dict[tuple[str, int], Future[dict[str, Any]]] = {}
+                futures: dict[tuple[str, int], Future[MethodOutcome]] = {}
                 waiting = [j for j in pending if j[0] == "RSNN" and ("SNN", j[1]) in pending]
                 for job in pending:
                     if job not in waiting:
-                        futures[job] = pool.submit(_run_job, (*job, settings, str(out)))
+                        futures[job] = pool.submit(_compute_job, (*job, settings, str(out)))
                 collected: set[tuple[str, int]] = set()
                 while len(collected) < len(pending):
                     for job, future in list(futures.items()):
                         if job in collected or not future.done():
                             continue
                         collected.add(job)
-                        finish(future.result())
+                        store_method(out, future.result())
+                        finish(run_method(*job, settings, out))
                         for rsnn in [w for w in waiting if ("SNN", w[1]) == job]:
                             waiting.remove(rsnn)
-                            futures[rsnn] = pool.submit(_run_job, (*rsnn, settings, str(out)))
+                            futures[rsnn] = pool.submit(_compute_job,
+                                                        (*rsnn, settings, str(out)))
                     time.sleep(0.2)
     return results
+
+
+def folder_settings(settings: BenchmarkSettings) -> dict[str, Any]:
+    """What a run folder records in its ``settings.json``: the settings but the methods.
+
+    A run may add or leave out methods, or seeds, in the same folder (each (method, seed) has
+    its own files); nothing else may differ.
+    """
+    return {k: v for k, v in settings.to_dict().items() if k != "methods"}
 
 
 def run_benchmark(settings: BenchmarkSettings, seeds: Sequence[int], out: Path,
                   workers: int = 1, progress: bool = True,
                   max_paths: int | None = 100,
-                  on_result: Callable[[dict[str, Any]], None] | None = None
-                  ) -> dict[str, Any]:
-    """Run (or resume) every (method, seed) and write the report into ``out``.
+                  on_result: Callable[[dict[str, Any]], None] | None = None,
+                  force: bool = False) -> dict[str, Any]:
+    """Run (or resume) every (method, seed) in the run folder ``out`` and write its report.
+
+    ``out`` follows `snnpc.runfolder`'s rules: it is locked while the run uses it, records
+    `folder_settings` in ``settings.json`` (a folder of other settings is refused, unless
+    ``force``), and every (method, seed)'s files are checksummed artifacts, reused only when
+    they match their checksums.
 
     Args:
         settings: what to run.
         seeds: the benchmark seeds.
-        out: the output folder (created if missing).
+        out: the run folder (created if missing).
         workers: processes (`snnpc.workers.process_pool`) running (method, seed) pairs side
             by side; 1: here. A seed's RSNN waits for its SNN, whose saved model it starts
             from.
         progress: show a progress bar over the pairs.
         max_paths: paths drawn per method in ``paths.png`` (those of the first seed).
         on_result: called with each pair's result as it comes.
+        force: empty a run folder of other settings and start afresh.
 
     Returns:
         The content of ``results.json``: the settings, the seeds, per method the aggregate
         (`aggregate`) and every pair's result, and the run's wall time.
-    """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    check_settings(out, settings)
-    start = time.perf_counter()
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # restored below
-    try:
-        results = _run_jobs(settings, seeds, out, workers, progress, on_result)
-    finally:
-        torch.set_num_threads(threads)
-    report = write_report(settings, seeds, out, results, max_paths)
-    report["wall_seconds"] = time.perf_counter() - start
-    report["workers"] = workers
-    write_json_atomic(out / "results.json", report)
-    return report
-
-
-class SettingsMismatchError(ValueError):
-    """The output folder holds results of other settings."""
-
-
-def check_settings(out: Path, settings: BenchmarkSettings) -> None:
-    """Record the settings in ``out/settings.json``, or refuse a folder made with others.
-
-    The methods may differ (a run may add or leave out methods); nothing else may.
 
     Raises:
-        SettingsMismatchError: ``out`` holds results of other settings.
+        snnpc.runfolder.RunFolderError: ``out`` cannot be used (not writable, not a run
+            folder, other settings, locked by another run) or a cached file is corrupt.
     """
-    path = Path(out) / "settings.json"
-    mine = {k: v for k, v in json.loads(json.dumps(settings.to_dict())).items()
-            if k != "methods"}
-    if path.exists():
-        theirs = {k: v for k, v in json.loads(path.read_text()).items() if k != "methods"}
-        if theirs != mine:
-            changed = sorted(k for k in mine.keys() | theirs.keys()
-                             if mine.get(k) != theirs.get(k))
-            raise SettingsMismatchError(
-                f"{out} holds results of other settings (differing: {', '.join(changed)}); "
-                f"use another --out folder, or delete it to start afresh")
-        return
-    write_json_atomic(path, mine)
+    start = time.perf_counter()
+    with open_run_folder(Path(out), folder_settings(settings), force=force) as run:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # restored below
+        try:
+            results = _run_jobs(settings, seeds, run, workers, progress, on_result)
+        finally:
+            torch.set_num_threads(threads)
+        report = write_report(settings, seeds, run, results, max_paths)
+        report["wall_seconds"] = time.perf_counter() - start
+        report["workers"] = workers
+        write_json_atomic(run / "results.json", report)
+    return report
 
 
 def write_report(settings: BenchmarkSettings, seeds: Sequence[int], out: Path,
@@ -797,16 +849,19 @@ __all__ = [
     "METHODS",
     "ActorPredictor",
     "BenchmarkSettings",
+    "MethodOutcome",
     "SeedValues",
-    "SettingsMismatchError",
     "aggregate",
+    "compute_method",
     "demonstrations",
     "evaluate_model",
+    "folder_settings",
     "markdown_table",
     "pooled_entropy_interval",
     "run_benchmark",
     "run_method",
     "select_snn",
+    "store_method",
     "train_method",
     "write_report",
 ]

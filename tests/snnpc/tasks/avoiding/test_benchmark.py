@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from snnpc.runfolder import ArtifactError, RunFolderError, RunFolderLockedError
 from snnpc.tasks.avoiding.benchmark import (
     METHODS,
     ActorPredictor,
     BenchmarkSettings,
     SeedValues,
-    SettingsMismatchError,
     result_path,
     run_benchmark,
 )
@@ -104,7 +104,7 @@ def test_a_second_run_resumes_without_training(quick_run):
     assert time.perf_counter() - start < 10
     assert {m: result_path(out, m, 0).stat().st_mtime_ns for m in METHODS} == stamps
     assert again["methods"] == report["methods"]
-    with pytest.raises(SettingsMismatchError, match="epochs"):
+    with pytest.raises(RunFolderError, match="epochs"):
         run_benchmark(BenchmarkSettings.quick(epochs=5), [0], out, progress=False)
 
 
@@ -152,3 +152,41 @@ def test_actor_predictor_resets_all_episodes_together_and_clips():
     assert actor.resets == [[0, 1, 2]]
     with pytest.raises(ValueError, match="all True"):
         predictor.predict(np.zeros((3, 4)), episode_start=np.array([True, False, True]))
+
+
+def test_the_run_folder_checksums_every_pair_and_refuses_a_corrupt_one(quick_run, tmp_path):
+    out, _, _ = quick_run
+    manifest = json.loads((out / "checksums.json").read_text())["sha256"]
+    for method in METHODS:
+        for suffix in (".json", ".npz"):
+            assert f"runs/{method}/seed0{suffix}" in manifest
+        assert f"models/{method}/seed0.zip" in manifest
+    copy = Path(shutil.copytree(out, tmp_path / "copy"))
+    npz = result_path(copy, "MLP", 0).with_suffix(".npz")
+    npz.write_bytes(npz.read_bytes() + b"\0")
+    with pytest.raises(ArtifactError, match=r"seed0\.npz is corrupt"):
+        run_benchmark(BenchmarkSettings.quick(), [0], copy, progress=False)
+
+
+def test_a_folder_in_use_is_refused(held_run):
+    folder, _ = held_run
+    with pytest.raises(RunFolderLockedError, match="in use"):
+        run_benchmark(BenchmarkSettings.quick(methods=("MLP",)), [0], folder, progress=False)
+    assert sorted(p.name for p in folder.iterdir()) == ["marker.txt", "settings.json",
+                                                        "snnpc.lock"]
+
+
+def test_two_workers_store_what_one_process_computes(quick_run, tmp_path):
+    """The workers compute, the run's process writes: the same results and checksummed files.
+
+    Each pair is trained and evaluated on the same batch shapes in either case, from the same
+    seeds, so its summary is compared exactly.
+    """
+    _, report, _ = quick_run
+    methods = ("SNN", "RSNN")
+    parallel = run_benchmark(BenchmarkSettings.quick(methods=methods), [0], tmp_path / "w2",
+                             workers=2, progress=False)
+    one = {r["method"]: r["summary"] for r in report["results"]}
+    assert {r["method"]: r["summary"] for r in parallel["results"]} == {m: one[m] for m in methods}
+    manifest = json.loads((tmp_path / "w2" / "checksums.json").read_text())["sha256"]
+    assert len(manifest) == 3 * len(methods)

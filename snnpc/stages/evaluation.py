@@ -1,0 +1,177 @@
+"""Stage 3 of the run: each trained model flown in PyBullet from fresh test conditions.
+
+The test conditions are drawn like the training conditions with a disjoint seed
+(`test_conditions`). Each model flies with its actor (`make_actor`): the MLP acts with its mean;
+the stochastic models draw their configuration at every step and act with its mean; the
+recurrent SNN carries its sampled units through the episode. The rollouts and metrics are
+`snnpc.evaluation`'s; this stage runs them here, on a process pool or on an executor, and caches
+them in the run folder (`evaluate_seed`). `record_videos` saves one test flight of each model as
+a GIF.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from concurrent.futures import Executor, as_completed
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
+from torch import nn
+from tqdm.auto import tqdm
+
+from snn_policy import ConditionalGaussianMixture, GenerativePolicy, RecurrentSNNPolicy, SNNPolicy
+from snnpc.actors import ComponentActor, MeanActor, RecurrentActor, SampleActor
+from snnpc.evaluation import BatchActor, PolicyRollout, run_rollouts, summarize
+from snnpc.pipeline import ENV_ID, Seeds, Settings
+from snnpc.runfolder import has_artifact, write_json_artifact
+from snnpc.stages.parallelism import check_parallelism
+from snnpc.tasks import quadrotor
+from snnpc.workers import process_pool
+
+EVALUATION_BATCH = 32  # test episodes flown in lockstep (one PyBullet client each)
+
+
+def make_actor(model: nn.Module, seed: int) -> BatchActor:
+    """The evaluation actor for a trained model, by the model's type.
+
+    Raises:
+        TypeError: no actor flies this kind of model.
+    """
+    if isinstance(model, RecurrentSNNPolicy):
+        return RecurrentActor(model, seed=seed)
+    if isinstance(model, GenerativePolicy):
+        return SampleActor(model, seed=seed)
+    if isinstance(model, SNNPolicy):
+        return ComponentActor(policy=model, seed=seed)
+    if isinstance(model, ConditionalGaussianMixture):
+        return ComponentActor(mixture=model, seed=seed)
+    if isinstance(model, ActorCriticPolicy):
+        return MeanActor(model)
+    raise TypeError(f"no evaluation actor for a {type(model).__name__}")
+
+
+def _rollout_chunk(args: tuple) -> list[PolicyRollout]:
+    """One task of `evaluate`: ``(actor, states, episode ids, env kwargs, max steps)``."""
+    actor, states, ids, env_kwargs, max_steps = args
+    torch.set_num_threads(1)
+    return run_rollouts(actor, states, env_kwargs, max_steps, episode_ids=ids,
+                        batch_size=EVALUATION_BATCH)
+
+
+def evaluate(settings: Settings, actor: BatchActor, test_states: np.ndarray, workers: int = 1,
+             progress: bool = False, desc: str = "evaluate",
+             executor: Executor | None = None) -> list[PolicyRollout]:
+    """Rollouts of ``actor`` from every test state: here, on a process pool or on ``executor``.
+
+    The episodes are cut into consecutive groups of `EVALUATION_BATCH`, flown in lockstep,
+    whatever runs them; elsewhere than here each group is one task. So every episode meets the
+    same batch, the actor seeds its draws from the episode's index, and the rollouts come back
+    in the order of ``test_states``: the results do not depend on the worker count or the
+    executor. The pool's workers exit when this process dies (`snnpc.workers.process_pool`).
+
+    Args:
+        settings: the run's settings (env, episode limit).
+        actor: what flies; pickled into every task.
+        test_states: initial states, shape ``(n, 12)``.
+        workers: processes of a pool made for this call; 1: this process, or ``executor``.
+        progress: show a progress bar over episodes.
+        desc: the progress bar's label.
+        executor: any `concurrent.futures.Executor` (a Dask or Ray one, see `snnpc.executors`)
+            to fly the groups on; then ``workers`` stays 1.
+
+    Returns:
+        One rollout per test state, in their order.
+    """
+    check_parallelism(workers, executor)
+    env_kwargs = settings.env_kwargs
+    ids = np.arange(len(test_states))
+    if executor is None and workers == 1:
+        return run_rollouts(actor, test_states, env_kwargs, settings.max_steps,
+                            episode_ids=ids.tolist(), batch_size=EVALUATION_BATCH,
+                            progress=progress, desc=desc)
+    groups = [ids[i:i + EVALUATION_BATCH] for i in range(0, len(ids), EVALUATION_BATCH)]
+    jobs = [(actor, test_states[g], g.tolist(), env_kwargs, settings.max_steps) for g in groups]
+    if executor is not None:
+        return _run_chunks(executor, jobs, len(ids), progress, desc)
+    with process_pool(workers) as pool:
+        return _run_chunks(pool, jobs, len(ids), progress, desc)
+
+
+def _run_chunks(executor: Executor, jobs: Sequence[tuple], total: int, progress: bool,
+                desc: str) -> list[PolicyRollout]:
+    """The rollouts of `_rollout_chunk` over ``jobs`` on ``executor``, in the jobs' order.
+
+    The progress bar follows the tasks as they finish; the results are read in the order they
+    were submitted. When one fails, the others are cancelled and its error raised.
+    """
+    futures = [executor.submit(_rollout_chunk, job) for job in jobs]
+    try:
+        with tqdm(total=total, desc=desc, disable=not progress, leave=False) as bar:
+            for future in as_completed(futures):
+                bar.update(len(future.result()))
+    except BaseException:
+        for future in futures:
+            future.cancel()
+        raise
+    return [rollout for future in futures for rollout in future.result()]
+
+
+def test_conditions(settings: Settings, seeds: Seeds) -> np.ndarray:
+    """Fresh initial states, drawn like the training conditions with a disjoint seed."""
+    env = gym.make(ENV_ID, **settings.env_kwargs)
+    states = quadrotor.sample_conditions(env.unwrapped, settings.test_rollouts,
+                                         seeds.test_conditions)
+    env.close()
+    return np.asarray(states)
+
+
+def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
+                  test_states: np.ndarray, seed_index: int, seeds: Seeds, workers: int = 1,
+                  progress: bool = True,
+                  executor: Executor | None = None) -> dict[str, dict[str, Any]]:
+    """Evaluate every model of one seed, or load its cached rollouts.
+
+    Each model is flown by `evaluate` (``workers`` and ``executor`` as there). The summaries
+    are always computed afresh from the rollouts (so a resumed run never reports stale
+    metrics).
+    """
+    folder = run / "evaluation" / f"seed{seed_index}"
+    results = {}
+    for name in tqdm(settings.method_names, desc=f"evaluate seed {seed_index}",
+                     disable=not progress):
+        path = folder / f"{name}.json"
+        if has_artifact(run, path):
+            saved = json.loads(path.read_text())["rollouts"]
+            rollouts = [PolicyRollout.from_dict(r) for r in saved]
+        else:
+            actor = make_actor(models[name], seeds.evaluation[seed_index])
+            rollouts = evaluate(settings, actor, test_states, workers, progress, desc=name,
+                                executor=executor)
+            write_json_artifact(run, path, {"rollouts": [r.to_dict() for r in rollouts]})
+        results[name] = {"summary": summarize(rollouts),
+                         "rollouts": [r.to_dict() for r in rollouts]}
+    return results
+
+
+def record_videos(settings: Settings, run: Path, models: dict[str, nn.Module],
+                  test_states: np.ndarray, seeds: Seeds, progress: bool = True) -> None:
+    """One GIF per method (``videos/NAME.gif``): its first test rollout of seed 0.
+
+    The rollout starts from the same initial state with the same draws as in evaluation (flown
+    alone, so float rounding in the batched forward pass can make it differ slightly from the
+    evaluated flight).
+    """
+    from snnpc.video import record_rollout  # PIL only when asked for
+
+    for name in tqdm(settings.method_names, desc="videos", disable=not progress):
+        path = run / "videos" / f"{name}.gif"
+        if not path.exists():
+            actor = make_actor(models[name], seeds.evaluation[0])
+            record_rollout(actor, test_states[0], path, episode_id=0,
+                           env_kwargs=settings.env_kwargs,
+                           max_steps=settings.max_steps)

@@ -1,0 +1,282 @@
+"""Stage 2 of the run: every Table-1 model of one seed, trained (or loaded) and saved.
+
+Every model is trained by the same `snn_policy.EMTrainer` on the same transitions (controller
+mean actions as targets, the inverse control covariances as per-sample precisions): MLP (SB3's
+``ActorCriticPolicy``, the paper's deterministic network), SNN (`SNNPolicy` with Bernoulli
+units, checkpoints at 5, 10 and 15 epochs as in Table 1) and MDN (mixture density network,
+maximum likelihood). The recurrent SNN (RSNN) is trained by SMC-EM (the paper's Algorithm 1) on
+the demonstration trajectories; the multi-modal peers (MDN-tuned, Diffusion, Flow) as `train`
+says. The models are saved in the run folder (`save_model`, `load_model`).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy, BaseModel
+from stable_baselines3.common.utils import ConstantSchedule
+from torch import nn
+
+import gps
+from snn_policy import (
+    MDN,
+    ConditionalGaussianMixture,
+    EMTrainer,
+    GenerativeHistory,
+    GenerativePolicy,
+    GenerativeTrainer,
+    NormalizedFlattenExtractor,
+    RecurrentSNN,
+    RecurrentSNNPolicy,
+    SMCEMTrainer,
+    SNNPolicy,
+    TrainingHistory,
+    tune_mdn,
+)
+from snn_policy.annealing import DEFAULT_ANNEALING
+from snn_policy.model_selection import validation_split
+from snnpc.pipeline import ENV_ID, Seeds, Settings
+from snnpc.runfolder import has_artifact, write_artifact, write_json_artifact
+
+
+def _spaces(settings: Settings) -> tuple[spaces.Box, spaces.Box]:
+    env = gym.make(ENV_ID, **settings.env_kwargs)
+    observation_space, action_space = env.observation_space, env.action_space
+    env.close()
+    if not (isinstance(observation_space, spaces.Box) and isinstance(action_space, spaces.Box)):
+        raise ValueError(f"{ENV_ID} needs Box observation and action spaces, got "
+                         f"{observation_space} and {action_space}")
+    return observation_space, action_space
+
+
+def build_models(settings: Settings, seed: int) -> dict[str, nn.Module]:
+    """The untrained model of each kind in ``settings.methods``, initialized from ``seed``.
+
+    In the order of `snnpc.pipeline.METHOD_KINDS` (the order `train` fits them in). MLP, SNN,
+    MDN and RSNN are always drawn in that order from torch's global generator seeded with
+    ``seed`` (those not asked for are dropped), so each starts the same whichever others run;
+    the diffusion and flow policies are drawn after, each from its own generator seeded with
+    ``seed``, leaving the global one as it was. ``"MDN-tuned"`` has none here: `tune_mdn`
+    builds it.
+    """
+    observation_space, action_space = _spaces(settings)
+    schedule = ConstantSchedule(0.0)  # no RL here; PPO fine-tuning sets its own
+    torch.manual_seed(seed)
+    mlp = ActorCriticPolicy(
+        observation_space, action_space, schedule,
+        net_arch=dict(pi=list(settings.hidden_sizes), vf=[64, 64]), activation_fn=nn.Sigmoid,
+        features_extractor_class=NormalizedFlattenExtractor,
+    )
+    snn = SNNPolicy(
+        observation_space, action_space, schedule, hidden_sizes=settings.hidden_sizes,
+        stochastic_sizes=settings.snn_stochastic_sizes, activation="sigmoid",
+    )
+    mdn = MDN(
+        int(np.prod(observation_space.shape)), int(np.prod(action_space.shape)),
+        settings.hidden_sizes, settings.mdn_components, activation="sigmoid",
+    )
+    models = {"MLP": mlp, "SNN": snn, "MDN": mdn}
+    if settings.rsnn:
+        models["RSNN"] = RecurrentSNNPolicy(
+            observation_space, action_space, hidden_sizes=settings.hidden_sizes,
+            stochastic_sizes=settings.snn_stochastic_sizes, activation="sigmoid",
+        )
+    models = {kind: model for kind, model in models.items() if kind in settings.methods}
+    peers = {"Diffusion": ("diffusion", settings.diffusion_steps),
+             "Flow": ("flow", settings.flow_steps)}
+    for kind, (model_kind, n_steps) in peers.items():
+        if kind in settings.methods:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                models[kind] = GenerativePolicy(
+                    observation_space, action_space, kind=model_kind,
+                    network_kwargs=dict(hidden_sizes=settings.peer_hidden_sizes,
+                                        n_steps=n_steps),
+                    noise_seed=seed)
+    return models
+
+
+# The class of each method's model, by the method's kind (its row name without the epoch).
+MODEL_CLASSES: dict[str, type[BaseModel] | type[ConditionalGaussianMixture]] = {
+    "MLP": ActorCriticPolicy, "SNN": SNNPolicy, "MDN": MDN, "RSNN": RecurrentSNNPolicy,
+    "MDN-tuned": MDN, "Diffusion": GenerativePolicy, "Flow": GenerativePolicy,
+}
+
+
+def method_kind(name: str) -> str:
+    """The kind of a Table-1 row: ``"SNN"`` for ``SNN(e)``, else the name itself."""
+    return name.split("(")[0]
+
+
+def save_model(model: nn.Module, run: Path, path: Path) -> None:
+    """Save as a checksummed artifact of run folder ``run``, atomically, as its ``save`` does.
+
+    That is SB3's format for policies, and constructor arguments and weights for bare networks
+    (see `snnpc.runfolder.write_artifact` for the checksum).
+
+    Raises:
+        TypeError: ``model`` is neither an SB3 policy nor an `snn_policy` mixture network.
+    """
+    if not isinstance(model, (BaseModel, ConditionalGaussianMixture)):
+        raise TypeError(f"cannot save a {type(model).__name__}: not an SB3 policy or an "
+                        f"snn_policy mixture network")
+    write_artifact(run, path, lambda tmp: model.save(str(tmp)))
+
+
+def load_model(name: str, path: Path) -> nn.Module:
+    """The model of row ``name`` that :func:`save_model` wrote, on the CPU."""
+    return MODEL_CLASSES[method_kind(name)].load(str(path), device="cpu")
+
+
+def warm_start(recurrent: RecurrentSNNPolicy, feed_forward: SNNPolicy,
+               persistence: float = 0.0) -> None:
+    """Make ``recurrent`` a copy of the trained ``feed_forward`` policy.
+
+    The same features normalization and SNN weights, recurrent weights zero but for the
+    Bernoulli units' ``persistence`` (see `snn_policy.RecurrentSNN.from_snn`).
+    """
+    recurrent.rsnn.load_state_dict(
+        RecurrentSNN.from_snn(feed_forward.snn, persistence=persistence).state_dict())
+    recurrent.features_extractor.load_state_dict(
+        feed_forward.pi_features_extractor.state_dict())
+
+
+def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: int, seeds: Seeds,
+          progress: bool = True) -> dict[str, Any]:
+    """Train (or load) every model of one seed.
+
+    MLP, SNN and MDN by `EMTrainer` on the transitions (the controllers' mean actions, weighted
+    by their precisions), the RSNN by `SMCEMTrainer` on the trajectories. The peers:
+
+    - ``"Diffusion"``, ``"Flow"``: `GenerativeTrainer` on the controllers' mean actions, with
+      no precisions (a denoising loss has no per-sample weights); their histories hold
+      ``loss`` (normalized units), not ``train_log_likelihood``.
+    - ``"MDN-tuned"``: `tune_mdn` with the MDN's other settings, its grid point chosen by the
+      log-likelihood of whole demonstration conditions held out of the training data (the
+      test conditions never enter), then trained on all of it; its history also records the
+      ``selection`` (every grid point's score, the chosen components and lr, the held-out
+      conditions).
+
+    Returns:
+        ``{"models": {row name: model}, "histories": {kind: history dict}}``.
+    """
+    folder = run / "models" / f"seed{seed_index}"
+    names = settings.method_names
+    paths = {name: folder / f"{name}.pt" for name in names}
+    histories_path = folder / "histories.json"
+    if all(has_artifact(run, p) for p in [*paths.values(), histories_path]):
+        return {"models": {n: load_model(n, p) for n, p in paths.items()},
+                "histories": json.loads(histories_path.read_text())}
+
+    data = dataset.transitions()
+    inputs, targets = data["observations"], data["action_means"]
+    precisions = data["action_precisions"] * settings.precision_scale
+    seed = seeds.training[seed_index]
+    trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
+                        weight_decay=settings.weight_decay, batch_size=settings.batch_size,
+                        seed=seed)
+    # A warm-started RSNN is fine-tuned: its output layer and the modes its SNN found stay
+    # (no data-driven output start, no annealing); from scratch it gets the defaults.
+    warm = settings.rsnn_warm_start
+    smc_trainer = SMCEMTrainer(n_samples=settings.n_samples, resample=0.5,
+                               unroll=settings.rsnn_unroll, lr=settings.rsnn_lr,
+                               weight_decay=settings.weight_decay,
+                               batch_size=settings.rsnn_batch_size, seed=seed,
+                               annealing=None if warm else DEFAULT_ANNEALING,
+                               init_output=not warm)
+    sequence_precisions = [np.linalg.inv(c) * settings.precision_scale
+                           for c in dataset.action_covariances]
+    models: dict[str, nn.Module] = {}
+    histories: dict[str, dict[str, Any]] = {}
+    for kind, model in build_models(settings, seed).items():
+        snapshots: dict[int, nn.Module] = {}
+
+        def keep(epoch: int, history, kind=kind, model=model, snapshots=snapshots) -> None:
+            if kind == "SNN" and epoch in settings.checkpoints:
+                snapshots[epoch] = copy.deepcopy(model)
+
+        start = time.perf_counter()
+        history: TrainingHistory | GenerativeHistory
+        if isinstance(model, RecurrentSNNPolicy):
+            if settings.rsnn_warm_start:
+                feed_forward = models[f"SNN({settings.epochs})"]
+                if not isinstance(feed_forward, SNNPolicy):
+                    raise TypeError(f"the RSNN warm start needs an SNNPolicy, got "
+                                    f"{type(feed_forward).__name__}")
+                warm_start(model, feed_forward, settings.rsnn_persistence)
+            # The precision scale the SNN's EM fitted (1 without annealing).
+            fitted = histories.get("SNN", {}).get("precision_scale", 1.0)
+            history = smc_trainer.fit(model, list(dataset.observations),
+                                      list(dataset.action_means),
+                                      [fitted * p for p in sequence_precisions],
+                                      epochs=settings.rsnn_epochs, normalize_inputs=True,
+                                      progress=progress)
+        elif isinstance(model, GenerativePolicy):
+            history = GenerativeTrainer(
+                lr=settings.peer_lr, batch_size=settings.peer_batch_size, seed=seed,
+            ).fit(model, inputs, targets, epochs=settings.peer_epochs, normalize_inputs=True,
+                  progress=progress)
+        else:
+            history = trainer.fit(model, inputs, targets, target_precisions=precisions,
+                                  epochs=settings.epochs, normalize_inputs=True,
+                                  progress=progress, callback=keep)
+        record = history.to_dict()
+        record["seconds"] = time.perf_counter() - start
+        histories[kind] = record
+        if kind == "SNN":
+            models.update({f"SNN({e})": m.eval() for e, m in snapshots.items()})
+        else:
+            models[kind] = model.eval()
+    if "MDN-tuned" in settings.methods:
+        start = time.perf_counter()
+        models["MDN-tuned"], histories["MDN-tuned"] = _tune_mdn(
+            settings, inputs, targets, precisions,
+            dataset.condition_ids[data["trajectory_index"]], seed, progress)
+        histories["MDN-tuned"]["seconds"] = time.perf_counter() - start
+    for name, model in models.items():
+        save_model(model, run, paths[name])
+    write_json_artifact(run, histories_path, histories)
+    return {"models": models, "histories": histories}
+
+
+def _tune_mdn(settings: Settings, inputs: np.ndarray, targets: np.ndarray,
+              precisions: np.ndarray, conditions: np.ndarray, seed: int,
+              progress: bool) -> tuple[MDN, dict[str, Any]]:
+    """The MDN-tuned row: `tune_mdn` on the transitions, whole conditions held out.
+
+    Args:
+        settings: the run's settings (the grids; the MDN's layers, epochs and EM settings).
+        inputs: the training transitions' observations.
+        targets: their controllers' mean actions.
+        precisions: their precisions, as the MDN's.
+        conditions: the demonstration condition of each transition (the held-out groups).
+        seed: the training seed.
+        progress: show the trainers' progress bars.
+
+    Returns:
+        The chosen MDN, trained on all the transitions, and its history with ``selection``.
+    """
+    fraction = 0.2  # tune_mdn's default share of the groups held out
+    selection = tune_mdn(
+        inputs, targets, precisions, hidden_sizes=settings.hidden_sizes,
+        components=settings.mdn_components_grid, learning_rates=settings.mdn_lr_grid,
+        groups=conditions, validation_fraction=fraction, epochs=settings.epochs, seed=seed,
+        normalize_inputs=True, mdn_kwargs=dict(activation="sigmoid"),
+        trainer_kwargs=dict(n_samples=settings.n_samples, weight_decay=settings.weight_decay,
+                            batch_size=settings.batch_size),
+        progress=progress)
+    _, held_out = validation_split(len(conditions), fraction, seed, conditions)
+    record = selection.history.to_dict()
+    chosen = selection.to_dict()
+    del chosen["history"]
+    record["selection"] = {**chosen,
+                           "validation_conditions": np.unique(conditions[held_out]).tolist()}
+    return selection.model.eval(), record
