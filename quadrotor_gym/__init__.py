@@ -1,7 +1,10 @@
 """Gymnasium environments for quadrotor obstacle avoidance on PyBullet.
 
 Importing this package registers ``QuadrotorObstacle-v0``; ``gym.make(
-"quadrotor_gym:QuadrotorObstacle-v0")`` imports it on demand.
+"quadrotor_gym:QuadrotorObstacle-v0")`` imports it on demand. ``gym.make_vec(
+"QuadrotorObstacle-v0", num_envs=N)`` makes N vehicles in one PyBullet world
+(`quadrotor_gym.vector_env`, the registered ``vector_entry_point``; ``backend="analytic"`` for
+the analytic twin).
 """
 
 from gymnasium.envs.registration import register, registry
@@ -20,5 +23,6 @@ if "QuadrotorObstacle-v0" not in registry:
     register(
         id="QuadrotorObstacle-v0",
         entry_point="quadrotor_gym.obstacle_env:QuadrotorObstacleEnv",
+        vector_entry_point="quadrotor_gym.vector_env:make_vector_env",
         max_episode_steps=MAX_EPISODE_STEPS,
     )

@@ -138,6 +138,90 @@ def _to_body(rotation: Sequence[float], vector: Sequence[float]) -> list[float]:
             r[2] * vx + r[5] * vy + r[8] * vz]
 
 
+def build_course(client: int, obstacles: Sequence[tuple[float, float, float]],
+                 gravity: float) -> tuple[int, list[int]]:
+    """Set up a PyBullet world for the course: physics settings, the ground and the cylinders.
+
+    The single env and `quadrotor_gym.vector_env.PyBulletVectorEnv` build their worlds with it
+    (and `add_vehicle`), so both simulate the same scene.
+
+    Args:
+        client: the PyBullet client, freshly connected.
+        obstacles: ``(x, y, radius)`` per cylinder, m.
+        gravity: gravitational acceleration, m/s^2.
+
+    Returns:
+        The ground's body id and the cylinders' body ids, all in the world collision group.
+    """
+    pb.setGravity(0, 0, -gravity, physicsClientId=client)
+    pb.setPhysicsEngineParameter(
+        fixedTimeStep=1.0 / PHYSICS_HZ,
+        numSubSteps=0,
+        deterministicOverlappingPairs=1,
+        physicsClientId=client,
+    )
+    ground_shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=client)
+    ground_visual = pb.createVisualShape(
+        pb.GEOM_BOX, halfExtents=[30, 30, 0.01], rgbaColor=[0.85, 0.85, 0.8, 1],
+        physicsClientId=client,
+    )
+    ground = pb.createMultiBody(
+        0, ground_shape, ground_visual, basePosition=[0, 0, 0], physicsClientId=client
+    )
+    pb.setCollisionFilterGroupMask(ground, -1, _WORLD_GROUP, -1, physicsClientId=client)
+    obstacle_ids = []
+    for x, y, radius in obstacles:
+        shape = pb.createCollisionShape(
+            pb.GEOM_CYLINDER, radius=radius, height=OBSTACLE_HEIGHT, physicsClientId=client
+        )
+        visual = pb.createVisualShape(
+            pb.GEOM_CYLINDER, radius=radius, length=OBSTACLE_HEIGHT,
+            rgbaColor=[0.8, 0.3, 0.2, 1], physicsClientId=client,
+        )
+        body = pb.createMultiBody(
+            0, shape, visual, basePosition=[x, y, OBSTACLE_HEIGHT / 2], physicsClientId=client
+        )
+        pb.setCollisionFilterGroupMask(body, -1, _WORLD_GROUP, -1, physicsClientId=client)
+        obstacle_ids.append(body)
+    return ground, obstacle_ids
+
+
+def add_vehicle(client: int, params: QuadrotorParams, altitude: float) -> int:
+    """Add one vehicle to a world `build_course` set up.
+
+    The vehicle is a flat cylinder (``collision_radius``, ``collision_height``) with the
+    vehicle's mass and inertia, no damping, never asleep, in the vehicle collision group: it
+    collides with the world group only, so vehicles in one world never touch each other, and
+    laser rays that test the world group never see a vehicle.
+
+    Args:
+        client: the PyBullet client.
+        params: the vehicle's parameters.
+        altitude: the height it is created at, m (reset moves it).
+
+    Returns:
+        Its body id.
+    """
+    p = params
+    body_shape = pb.createCollisionShape(
+        pb.GEOM_CYLINDER, radius=p.collision_radius, height=p.collision_height,
+        physicsClientId=client,
+    )
+    body_visual = pb.createVisualShape(
+        pb.GEOM_CYLINDER, radius=p.collision_radius, length=p.collision_height,
+        rgbaColor=[0.2, 0.3, 0.8, 1], physicsClientId=client,
+    )
+    body = pb.createMultiBody(
+        p.mass, body_shape, body_visual, basePosition=[0, 0, altitude], physicsClientId=client,
+    )
+    pb.setCollisionFilterGroupMask(body, -1, _VEHICLE_GROUP, _WORLD_GROUP, physicsClientId=client)
+    pb.changeDynamics(
+        body, -1, localInertiaDiagonal=list(p.inertia), linearDamping=0.0, angularDamping=0.0,
+        activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=client,
+    )
+    return body
+
+
 class QuadrotorObstacleEnv(gym.Env):
     """A quadrotor flies along +x past vertical cylinders, sensing them with a planar laser.
 
@@ -445,58 +529,10 @@ class QuadrotorObstacleEnv(gym.Env):
         # it early. It runs at most once, so it never disconnects a later env that PyBullet
         # gave the same client id.
         self._disconnect = weakref.finalize(self, pb.disconnect, physicsClientId=cid)
-        pb.setGravity(0, 0, -self.params.gravity, physicsClientId=cid)
-        pb.setPhysicsEngineParameter(
-            fixedTimeStep=1.0 / PHYSICS_HZ,
-            numSubSteps=0,
-            deterministicOverlappingPairs=1,
-            physicsClientId=cid,
-        )
-        ground_shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
-        ground_visual = pb.createVisualShape(
-            pb.GEOM_BOX, halfExtents=[30, 30, 0.01], rgbaColor=[0.85, 0.85, 0.8, 1],
-            physicsClientId=cid,
-        )
-        self._ground = pb.createMultiBody(
-            0, ground_shape, ground_visual, basePosition=[0, 0, 0], physicsClientId=cid
-        )
-        pb.setCollisionFilterGroupMask(self._ground, -1, _WORLD_GROUP, -1, physicsClientId=cid)
-        self._obstacle_ids = []
-        for x, y, radius in self.obstacles:
-            shape = pb.createCollisionShape(
-                pb.GEOM_CYLINDER, radius=radius, height=OBSTACLE_HEIGHT, physicsClientId=cid
-            )
-            visual = pb.createVisualShape(
-                pb.GEOM_CYLINDER, radius=radius, length=OBSTACLE_HEIGHT,
-                rgbaColor=[0.8, 0.3, 0.2, 1], physicsClientId=cid,
-            )
-            body = pb.createMultiBody(
-                0, shape, visual, basePosition=[x, y, OBSTACLE_HEIGHT / 2], physicsClientId=cid
-            )
-            pb.setCollisionFilterGroupMask(body, -1, _WORLD_GROUP, -1, physicsClientId=cid)
-            self._obstacle_ids.append(body)
-        p = self.params
-        body_shape = pb.createCollisionShape(
-            pb.GEOM_CYLINDER, radius=p.collision_radius, height=p.collision_height,
-            physicsClientId=cid,
-        )
-        body_visual = pb.createVisualShape(
-            pb.GEOM_CYLINDER, radius=p.collision_radius, length=p.collision_height,
-            rgbaColor=[0.2, 0.3, 0.8, 1], physicsClientId=cid,
-        )
-        self._drone = pb.createMultiBody(
-            p.mass, body_shape, body_visual, basePosition=[0, 0, self.cruise_altitude],
-            physicsClientId=cid,
-        )
-        pb.setCollisionFilterGroupMask(self._drone, -1, _VEHICLE_GROUP, _WORLD_GROUP,
-                                       physicsClientId=cid)
-        pb.changeDynamics(
-            self._drone, -1, localInertiaDiagonal=list(p.inertia), linearDamping=0.0,
-            angularDamping=0.0, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
-            physicsClientId=cid,
-        )
-        self._rotor_positions = [list(r) for r in p.rotor_positions]
-        self._yaw_mixer = p.mixer[2].tolist()
+        self._ground, self._obstacle_ids = build_course(cid, self.obstacles, self.params.gravity)
+        self._drone = add_vehicle(cid, self.params, self.cruise_altitude)
+        self._rotor_positions = [list(r) for r in self.params.rotor_positions]
+        self._yaw_mixer = self.params.mixer[2].tolist()
 
     # -- gymnasium API -------------------------------------------------------------------
 

@@ -1,7 +1,8 @@
 """Evaluate a policy in QuadrotorObstacle-v0 from given initial states, and score the rollouts.
 
-Rollouts run in lockstep: one env (one PyBullet client) per initial state, one batched policy
-call per control step for every env still flying. The metrics are those of the paper's Table 1
+Rollouts run in lockstep: one `quadrotor_gym.vector_env.PyBulletVectorEnv` (all vehicles of a
+group in one PyBullet world, each flown exactly as a single env flies it), one batched policy
+call per control step for every vehicle still flying. The metrics are those of the paper's Table 1
 and the ones a reviewer asks for today: crash, left, right and success rates, the normalized
 side entropy over successful rollouts, time to goal, and lateral oscillation before the
 obstacle, each with a 95% interval over rollouts.
@@ -15,9 +16,10 @@ from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 from tqdm.auto import tqdm
 
-from quadrotor_gym import QuadrotorObstacleEnv
+from quadrotor_gym.vector_env import PyBulletVectorEnv
 
 # Lateral speed below which the sign of v_y is not counted (m/s): hover noise is not a swerve.
 OSCILLATION_DEADBAND = 0.05
@@ -82,10 +84,29 @@ def run_rollouts(
 ) -> list[PolicyRollout]:
     """Fly ``actor`` from each of ``initial_states`` (n, 12) until success, crash or ``max_steps``.
 
-    Episodes run in consecutive groups of ``batch_size``, in lockstep on a pool of that many
-    envs (one PyBullet client each, reused by reset), so memory stays bounded and every
-    episode meets the same batch, whatever else runs. ``episode_ids`` (default 0..n-1) name
-    the rollouts; the actor seeds its own draws from them.
+    Episodes run in consecutive groups of ``batch_size``, in lockstep, each group in one
+    `PyBulletVectorEnv` (its vehicles in one PyBullet world; a vehicle whose episode ended
+    waits, parked clear of every contact, for the group to finish), so memory stays bounded
+    and every episode meets the same batch, whatever else runs. Each vehicle flies exactly as a
+    `quadrotor_gym.QuadrotorObstacleEnv` of its own would. ``episode_ids`` (default 0..n-1)
+    name the rollouts; the actor seeds its own draws from them.
+
+    Args:
+        actor: the policy.
+        initial_states: (n, 12) start states (`quadrotor_gym.dynamics` convention).
+        env_kwargs: the env's constructor arguments.
+        max_steps: the longest episode, control steps.
+        episode_ids: (n,) the rollouts' ids.
+        batch_size: vehicles flown together, >= 1.
+        progress: show a progress bar.
+        desc: the progress bar's label.
+
+    Returns:
+        One `PolicyRollout` per initial state, in their order.
+
+    Raises:
+        ValueError: for initial states not of shape (n, 12), ``episode_ids`` not of length n,
+            or ``batch_size`` < 1.
     """
     initial_states = np.asarray(initial_states, dtype=float)
     if initial_states.ndim != 2 or initial_states.shape[1] != 12:
@@ -96,69 +117,60 @@ def run_rollouts(
         raise ValueError(f"need {n} episode_ids, got {len(episode_ids)}")
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    envs: list[QuadrotorObstacleEnv] = []
     rollouts: list[PolicyRollout] = []
-    try:
-        for _ in range(min(n, batch_size)):
-            envs.append(QuadrotorObstacleEnv(**(env_kwargs or {})))
-        bar = tqdm(total=n, desc=desc, disable=not progress, leave=False)
-        for start in range(0, n, batch_size):
-            group = slice(start, min(n, start + batch_size))
-            rollouts += _run_group(actor, envs, initial_states[group], episode_ids[group],
+    bar = tqdm(total=n, desc=desc, disable=not progress, leave=False)
+    for start in range(0, n, batch_size):
+        group = slice(start, min(n, start + batch_size))
+        env = PyBulletVectorEnv(group.stop - group.start, max_episode_steps=None,
+                                autoreset_mode=AutoresetMode.DISABLED, **(env_kwargs or {}))
+        try:
+            rollouts += _run_group(actor, env, initial_states[group], episode_ids[group],
                                    max_steps)
-            bar.update(group.stop - group.start)
-        bar.close()
-    finally:
-        for env in envs:
+        finally:
             env.close()
+        bar.update(group.stop - group.start)
+    bar.close()
     return rollouts
 
 
-def _run_group(actor: BatchActor, envs: list[QuadrotorObstacleEnv], initial_states: np.ndarray,
+def _run_group(actor: BatchActor, env: PyBulletVectorEnv, initial_states: np.ndarray,
                episode_ids: list[int], max_steps: int) -> list[PolicyRollout]:
-    """One lockstep group: ``len(initial_states) <= len(envs)`` episodes."""
+    """One lockstep group: an episode per vehicle of ``env`` from ``initial_states``."""
     n = len(initial_states)
-    envs = envs[:n]
-    first_observations: list[np.ndarray] = []
-    paths: list[list[np.ndarray]] = []
-    lateral: list[list[float]] = []
-    infos: list[dict[str, Any]] = []
-    for env, x0 in zip(envs, initial_states, strict=True):
-        obs, info = env.reset(options={"initial_state": x0})
-        first_observations.append(obs)
-        paths.append([info["position"]])
-        lateral.append([info["velocity"][1]])
-        infos.append(info)
-    observations = np.stack(first_observations)
+    observations, info = env.reset(options={"initial_state": initial_states})
+    paths: list[list[np.ndarray]] = [[position] for position in info["position"]]
+    lateral: list[list[float]] = [[float(v)] for v in info["velocity"][:, 1]]
+    outcomes = [(False, None, None)] * n  # success, crash reason, side of the last step
     active = np.ones(n, dtype=bool)
     steps = np.zeros(n, dtype=int)
     actor.reset(episode_ids)
     for _ in range(max_steps):
         actions = np.asarray(actor.act(observations, active), dtype=np.float32)
+        # Rows of finished episodes are ignored, whatever the actor put there.
+        actions = np.where(active[:, None], np.clip(actions, -1, 1), 0).astype(np.float32)
+        observations, _, terminated, _, info = env.step(actions)
         for j in np.flatnonzero(active):
-            obs, _, terminated, _, info = envs[j].step(np.clip(actions[j], -1, 1))
-            observations[j] = obs
-            paths[j].append(info["position"])
-            lateral[j].append(info["velocity"][1])
-            infos[j] = info
-            steps[j] += 1
-            active[j] = not terminated
+            paths[j].append(info["position"][j])
+            lateral[j].append(float(info["velocity"][j, 1]))
+            outcomes[j] = (bool(info["success"][j]), info["crash_reason"][j], info["side"][j])
+        steps[active] += 1
+        active &= ~terminated
         if not active.any():
             break
-    first_obstacle_x = envs[0].obstacles[0][0] if envs[0].obstacles else math.inf
+    first_obstacle_x = env.obstacles[0][0] if env.obstacles else math.inf
     rollouts = []
     for i in range(n):
         path = np.array(paths[i])
         before = path[:, 0] < first_obstacle_x
-        info = infos[i]
+        success, crash_reason, side = outcomes[i]
         rollouts.append(
             PolicyRollout(
                 condition=episode_ids[i],
-                success=bool(info["success"]),
-                crash_reason=info["crash_reason"],
-                side=info["side"],
+                success=success,
+                crash_reason=crash_reason,
+                side=side,
                 steps=int(steps[i]),
-                time_to_goal=steps[i] / envs[i].control_hz if info["success"] else None,
+                time_to_goal=steps[i] / env.control_hz if success else None,
                 oscillation=count_sign_changes(np.array(lateral[i])[before]),
                 positions=path,
             )

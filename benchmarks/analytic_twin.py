@@ -1,0 +1,165 @@
+"""Steps per second of the analytic twin (N = 1024) against the single PyBullet env, one core.
+
+Both run in this process, pinned to one core with one thread everywhere (OpenMP, MKL,
+OpenBLAS, torch), interleaved over several rounds (the best round counts, as these machines
+are noisy), in the rotor and the velocity action mode:
+
+- twin: `quadrotor_gym.analytic_twin.AnalyticVectorEnv` with 1024 vehicles (the registered
+  ``vector_entry_point`` with ``backend="analytic"``), uniformly random actions, autoreset
+  included; env steps per second = vehicles x vector steps / time;
+- baseline: one `QuadrotorObstacleEnv` (PyBullet), the same kind of actions, resets included.
+
+Issue #14's target: the twin at least 100x the baseline's steps per second. Both clocks are
+printed: wall time, and this process's CPU time, which other jobs sharing the core do not
+inflate (the process is single-threaded, so on an idle core the two agree).
+
+With ``--agreement`` it measures instead how far the twin's states are from PyBullet's on the
+same actions from the same starts (the table of docs/analytic_twin.md): flights from the env's
+start draws, in an open course (no cylinder, wide bounds, so that no contact or crash rule
+intervenes), under actions about hover (rotor mode: the attitude loop's thrusts on PyBullet's
+state at each control step, which keep the vehicle up; velocity mode: random set points).
+
+    python benchmarks/analytic_twin.py [--envs 1024] [--steps 200] [--rounds 3]
+    python benchmarks/analytic_twin.py --agreement [--flights 32]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_name] = "1"  # before numpy loads its BLAS
+
+import argparse  # noqa: E402 (after the thread settings)
+import time  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+import quadrotor_gym  # noqa: E402, F401 (registers QuadrotorObstacle-v0)
+from quadrotor_gym import AttitudeController, QuadrotorObstacleEnv  # noqa: E402
+
+MODES = ("rotor", "velocity")
+
+
+def twin_steps_per_second(env: gym.vector.VectorEnv, actions: np.ndarray) -> tuple[float, float]:
+    """Env steps per wall and per CPU second over ``actions`` (steps, N, 4), autoreset included."""
+    env.reset(seed=0)
+    wall, cpu = time.perf_counter(), time.process_time()
+    for batch in actions:
+        env.step(batch)
+    steps = actions.shape[0] * actions.shape[1]
+    return steps / (time.perf_counter() - wall), steps / (time.process_time() - cpu)
+
+
+def single_steps_per_second(env: gym.Env, actions: np.ndarray) -> tuple[float, float]:
+    """Steps per wall and per CPU second over ``actions`` (steps, 4), resets included."""
+    env.reset(seed=0)
+    wall, cpu = time.perf_counter(), time.process_time()
+    for action in actions:
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+    return len(actions) / (time.perf_counter() - wall), len(actions) / (time.process_time() - cpu)
+
+
+def speed(args: argparse.Namespace) -> None:
+    rng = np.random.default_rng(0)
+    print(f"QuadrotorObstacle-v0, one core, uniformly random actions, best of {args.rounds} "
+          f"rounds: twin {args.envs} vehicles x {args.steps} steps, PyBullet "
+          f"{args.single_steps} steps")
+    for mode in MODES:
+        twin = gym.make_vec("QuadrotorObstacle-v0", num_envs=args.envs,
+                            vectorization_mode="vector_entry_point", backend="analytic",
+                            action_mode=mode)
+        single = QuadrotorObstacleEnv(action_mode=mode)
+        # The single env gets a TimeLimit of its own: the same 300-step episodes as the twin.
+        limited = gym.wrappers.TimeLimit(single, max_episode_steps=300)
+        twin_actions = rng.uniform(-1, 1, (args.steps, args.envs, 4))
+        single_actions = rng.uniform(-1, 1, (args.single_steps, 4))
+        twin_best, single_best = np.zeros(2), np.zeros(2)  # (wall, CPU)
+        for _ in range(args.rounds):
+            twin_best = np.maximum(twin_best, twin_steps_per_second(twin, twin_actions))
+            single_best = np.maximum(single_best,
+                                     single_steps_per_second(limited, single_actions))
+        twin.close()
+        limited.close()
+        for clock, i in (("wall", 0), ("CPU", 1)):
+            print(f"  {mode:8s} ({clock:4s}): twin {twin_best[i]:10,.0f} steps/s, PyBullet "
+                  f"{single_best[i]:7,.0f} steps/s, ratio {twin_best[i] / single_best[i]:6.1f}x "
+                  "(target >= 100)")
+
+
+def agreement(args: argparse.Namespace) -> None:
+    horizons = (1, 10, 100)
+    course = {"n_obstacles": 0, "lateral_bound": 50.0, "max_altitude": 7.9, "max_tilt": np.pi}
+    rng = np.random.default_rng(0)
+    print(f"State difference twin - PyBullet after k steps on the same actions, {args.flights} "
+          "flights from the env's start draws (max over flights; median in brackets)")
+    print("| mode | k | position (m) | angles (rad) | velocity (m/s) | body rates (rad/s) |")
+    print("|---|---|---|---|---|---|")
+    for mode in MODES:
+        single = QuadrotorObstacleEnv(action_mode=mode, **course)
+        twin = gym.make_vec("QuadrotorObstacle-v0", num_envs=args.flights,
+                            vectorization_mode="vector_entry_point", backend="analytic",
+                            max_episode_steps=None, action_mode=mode, **course)
+        hold = AttitudeController(single.params)
+        starts, actions, reference = [], [], []
+        for flight in range(args.flights):
+            _, info = single.reset(seed=flight)
+            states, applied = [info["state"]], []
+            for _ in range(horizons[-1]):
+                if mode == "rotor":  # rotor levels of the attitude loop holding a level hover
+                    set_point = hold.hover_action + np.r_[0.0, rng.uniform(-0.1, 0.1, 3)]
+                    thrusts = hold.rotor_thrusts(states[-1], set_point)
+                    action = 2.0 * thrusts / single.params.max_thrust - 1.0
+                else:
+                    action = rng.uniform(-1, 1, 4)
+                _, _, terminated, truncated, info = single.step(action)
+                assert not (terminated or truncated), "the open course ends no flight"
+                states.append(info["state"])
+                applied.append(action)
+            starts.append(states[0])
+            actions.append(applied)
+            reference.append(states)
+        actions_array, reference_array = np.array(actions), np.array(reference)
+        _, info = twin.reset(options={"initial_state": np.array(starts)})
+        twin_states = [info["state"]]
+        for k in range(horizons[-1]):
+            _, _, terminated, truncated, info = twin.step(actions_array[:, k])
+            assert not (terminated | truncated).any()
+            twin_states.append(info["state"])
+        difference = np.abs(np.array(twin_states).transpose(1, 0, 2) - reference_array)
+        for k in horizons:
+            cells = []
+            for block in (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)):
+                worst = difference[:, k, block].max(axis=1)
+                cells.append(f"{worst.max():.1e} ({np.median(worst):.1e})")
+            print(f"| {mode} | {k} | " + " | ".join(cells) + " |")
+        single.close()
+        twin.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", type=int, default=1024, help="vehicles of the twin")
+    parser.add_argument("--steps", type=int, default=200, help="twin vector steps per round")
+    parser.add_argument("--single-steps", type=int, default=5000,
+                        help="PyBullet env steps per round")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--agreement", action="store_true",
+                        help="measure the state difference to PyBullet instead")
+    parser.add_argument("--flights", type=int, default=32, help="flights for --agreement")
+    args = parser.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    torch.set_num_threads(1)
+    if args.agreement:
+        agreement(args)
+    else:
+        speed(args)
+
+
+if __name__ == "__main__":
+    main()
