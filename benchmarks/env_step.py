@@ -11,8 +11,12 @@ counts, as these machines are noisy):
   the env run's actions and resets, so the physics and the rays do the same work.
 
 It also times ``reset()`` (moving the body, never rebuilding the world), and the env in the
-``"attitude"`` action mode, whose onboard loop reads PyBullet's state at every physics step
-(random set points about hover; reported against the rotor-mode env).
+``"attitude"`` and ``"velocity"`` action modes, whose onboard loops read PyBullet's state at
+every physics step (random set points about hover, ``hover + 0.3 U(-1, 1)``; reported against
+the rotor-mode env, in the same rounds).
+
+Rates are per second of this process's CPU time (other jobs on the core inflate it less than
+wall-clock time, which is printed too for the env).
 
     python benchmarks/env_step.py [--steps 20000] [--rounds 5]
 """
@@ -27,22 +31,24 @@ import numpy as np
 import pybullet as pb
 
 from quadrotor_gym import QuadrotorObstacleEnv
+from quadrotor_gym.obstacle_env import ACTION_MODES
 
 
 def env_steps_per_second(
     env: QuadrotorObstacleEnv, actions: np.ndarray
-) -> tuple[float, dict[int, list[float]]]:
-    """Steps/s over ``actions`` (n, 4), resetting whenever an episode ends; and the resets as
-    ``{step: start position}``."""
+) -> tuple[float, float, dict[int, list[float]]]:
+    """Steps per CPU second and per wall second over ``actions`` (n, 4), resetting whenever an
+    episode ends; and the resets as ``{step: start position}``."""
     env.reset(seed=0)
     resets = {}
-    start = time.perf_counter()
+    cpu, wall = time.process_time(), time.perf_counter()
     for i, action in enumerate(actions):
         _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             _, info = env.reset()
             resets[i] = info["position"].tolist()
-    return len(actions) / (time.perf_counter() - start), resets
+    return (len(actions) / (time.process_time() - cpu),
+            len(actions) / (time.perf_counter() - wall), resets)
 
 
 def floor_steps_per_second(
@@ -61,7 +67,7 @@ def floor_steps_per_second(
     torques = [[0.0, 0.0, float(yaw_mixer @ t)] for t in thrusts]
     rotors = [list(r) for r in env.params.rotor_positions]
     offsets = [(env.laser_range * c, env.laser_range * s) for c, s in env._beam_directions]
-    start = time.perf_counter()
+    start = time.process_time()
     for i, (thrust, torque) in enumerate(zip(thrusts, torques, strict=True)):
         forces = [[0.0, 0.0, t] for t in thrust]
         for _ in range(env.dynamics.substeps):
@@ -78,14 +84,14 @@ def floor_steps_per_second(
             pb.resetBasePositionAndOrientation(drone, resets[i], [0, 0, 0, 1],
                                                physicsClientId=cid)
             pb.resetBaseVelocity(drone, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
-    return len(actions) / (time.perf_counter() - start)
+    return len(actions) / (time.process_time() - start)
 
 
 def reset_milliseconds(env: QuadrotorObstacleEnv, n: int = 2000) -> float:
-    start = time.perf_counter()
+    start = time.process_time()
     for i in range(n):
         env.reset(seed=i)
-    return (time.perf_counter() - start) / n * 1e3
+    return (time.process_time() - start) / n * 1e3
 
 
 def main() -> None:
@@ -96,29 +102,37 @@ def main() -> None:
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
 
-    env = QuadrotorObstacleEnv()
+    envs = {mode: QuadrotorObstacleEnv(action_mode=mode) for mode in ACTION_MODES}
+    env = envs["rotor"]
     actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 4)).astype(np.float32)
-    env_best, floor_best, resets = 0.0, 0.0, {}
-    for _ in range(args.rounds):
-        rate, resets = env_steps_per_second(env, actions)
-        env_best = max(env_best, rate)
-        floor_best = max(floor_best, floor_steps_per_second(env, actions, resets))
+    mode_actions = {mode: actions if mode == "rotor" else
+                    (envs[mode].dynamics.hover_action + 0.3 * actions).astype(np.float32)
+                    for mode in ACTION_MODES}
+    best = {mode: (0.0, 0.0) for mode in ACTION_MODES}
+    floor_best, resets = 0.0, {}
+    for _ in range(args.rounds):  # all modes and the floor in every round: the same conditions
+        for mode in ACTION_MODES:
+            cpu, wall, mode_resets = env_steps_per_second(envs[mode], mode_actions[mode])
+            best[mode] = (max(best[mode][0], cpu), max(best[mode][1], wall))
+            if mode == "rotor":
+                resets = mode_resets
+                floor_best = max(floor_best, floor_steps_per_second(env, actions, resets))
     reset_ms = min(reset_milliseconds(env) for _ in range(args.rounds))
-    env.close()
-    attitude_env = QuadrotorObstacleEnv(action_mode="attitude")
-    set_points = attitude_env.dynamics.hover_action + 0.3 * actions
-    attitude_best = max(env_steps_per_second(attitude_env, set_points)[0]
-                        for _ in range(args.rounds))
-    attitude_env.close()
+    for each in envs.values():
+        each.close()
 
+    env_best, env_wall = best["rotor"]
     print(f"QuadrotorObstacle-v0 (30 Hz control, 240 Hz physics, 40 beams, one core), "
-          f"best of {args.rounds} rounds of {args.steps} steps")
-    print(f"  env   : {env_best:8.0f} steps/s  ({len(resets)} resets per round)")
+          f"best of {args.rounds} rounds of {args.steps} steps, per CPU second")
+    print(f"  env   : {env_best:8.0f} steps/s  ({env_wall:.0f} per wall-clock second; "
+          f"{len(resets)} resets per round)")
     print(f"  floor : {floor_best:8.0f} steps/s  (bare PyBullet loop, same substeps and rays)")
     print(f"  ratio : {floor_best / env_best:8.2f}x  floor/env (target <= 1.5)")
     print(f"  reset : {reset_ms:8.3f} ms     (target < 2)")
-    print(f"  attitude mode env: {attitude_best:8.0f} steps/s  "
-          f"({env_best / attitude_best:.2f}x the rotor-mode env's time per step)")
+    for mode in ACTION_MODES[1:]:
+        rate, wall = best[mode]
+        print(f"  {mode} mode env: {rate:8.0f} steps/s, {rate / env_best:.2f}x the rotor-mode "
+              f"env's ({wall / env_wall:.2f}x per wall-clock second; target >= 0.8x)")
 
 
 if __name__ == "__main__":

@@ -107,9 +107,9 @@ def main() -> None:
         print(f"vehicle steps per {clock} second:")
         print(f"  {'mode':9} {'vector':>8} {'loop':>8} {'sync':>8}  vector/loop  vector/sync")
         for mode, rates in best.items():
-            vector, loop, sync = rates["vector"][k], rates["loop"][k], rates["sync"][k]
-            print(f"  {mode:9} {vector:8.0f} {loop:8.0f} {sync:8.0f}  {vector / loop:10.2f}x  "
-                  f"{vector / sync:10.2f}x")
+            ours, looped, synced = rates["vector"][k], rates["loop"][k], rates["sync"][k]
+            print(f"  {mode:9} {ours:8.0f} {looped:8.0f} {synced:8.0f}  {ours / looped:10.2f}x  "
+                  f"{ours / synced:10.2f}x")
         rotor = best["rotor"]["vector"][k]
         print("  vector env, " + ", ".join(
             f"{mode} mode {best[mode]['vector'][k] / rotor:.2f}x" for mode in ACTION_MODES[1:])

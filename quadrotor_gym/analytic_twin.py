@@ -12,10 +12,11 @@ and large sweeps; Table 1's headline numbers stay on PyBullet. Make it with::
 
 The module's kernels are pure functions over whole batches (no state of their own):
 
-- `laser_scan`: N x n_beams horizontal beams against the vertical cylinders, exactly.
-- `step_states`: `QuadrotorDynamics.step` for a batch, in a column layout with the onboard
-  loops unrolled over columns (the same arithmetic, to round-off; at N = 1024 1.2-1.4x as
-  fast as the model's own batched step in the rotor mode, 1.7-2x with an onboard loop).
+- `laser_scan`: N x n_beams horizontal beams against the vertical cylinders, exactly
+  (`BeamFan` holds what depends on the beams alone).
+- `step_states`: `QuadrotorDynamics.step` for a batch, equal to it to round-off, on the state
+  stored quantity by quantity (`advance_rows`, in place) and written for few numpy calls: at
+  N = 1024 a numpy call's overhead outweighs its arithmetic on this project's machines.
 - `onboard_loop`: the attitude or velocity loop's rotor thrusts under actions held over a
   control step, as a function of the state (``controller.rotor_thrusts``, batched).
 
@@ -64,6 +65,8 @@ def laser_scan(states: np.ndarray, beam_angles: np.ndarray, obstacles: np.ndarra
     The beams are evenly spaced (as the env's ``laser_angles``, a ``linspace``), so the beams
     that can meet a cylinder are those in an angular window about its bearing, found by
     arithmetic: the exact test and root run on those few (vehicle, beam) pairs only.
+    (`BeamFan` holds what depends on the angles alone; ``BeamFan(angles).scan(...)`` is this
+    function.)
 
     Args:
         states: (N, 12) vehicle states (`quadrotor_gym.dynamics` convention); x, y, z and yaw
@@ -80,67 +83,121 @@ def laser_scan(states: np.ndarray, beam_angles: np.ndarray, obstacles: np.ndarra
     Raises:
         ValueError: if the beam angles are not evenly spaced.
     """
-    states = np.asarray(states, dtype=float)
-    angles = np.asarray(beam_angles, dtype=float)
-    n_beams = angles.shape[0]
-    first = angles[0]
-    spacing = (angles[-1] - first) / (n_beams - 1) if n_beams > 1 else 1.0
-    if np.abs(angles - (first + spacing * np.arange(n_beams))).max() > 1e-12:
-        raise ValueError(f"beam_angles must be evenly spaced, got {angles.tolist()}")
-    scan = np.full((states.shape[0], n_beams), float(laser_range))
-    x, y, z, yaw = states[:, 0], states[:, 1], states[:, 2], states[:, 5]
-    cos_beam, sin_beam = np.cos(angles), np.sin(angles)
-    in_height = (z >= 0.0) & (z < obstacle_height)
-    # A bearing is in [-pi, pi] and a window's half-angle at most pi / 2: the windows, whole
-    # turns apart, that can hold beams (usually a turn earlier, none, a turn later), in beams.
-    reach = 1.5 * np.pi
-    shifts = np.arange(np.ceil((angles.min() - reach) / (2.0 * np.pi)),
-                       np.floor((angles.max() + reach) / (2.0 * np.pi)) + 1.0)
-    turns = shifts[:, None] * (2.0 * np.pi / spacing)
-    for cx, cy, radius in np.asarray(obstacles, dtype=float).reshape(-1, 3):
-        fx, fy = x - cx, y - cy
-        c = fx * fx + fy * fy - radius * radius  # >= 0 outside the cylinder
-        # Outside it, at its heights, and near enough: a hit is at least d - r away.
-        rows = np.flatnonzero(in_height & (c >= 0.0)
-                              & (c < laser_range * (laser_range + 2.0 * radius)))
-        if not len(rows):
-            continue
-        fx, fy, c, heading = fx[rows], fy[rows], c[rows], yaw[rows]
-        cos_yaw, sin_yaw = np.cos(heading), np.sin(heading)
-        # (p - c) in the heading's frame; the beam at angle a has (p - c) . d = half_b =
-        # forward cos a + left sin a = -|p - c| cos(a - bearing), and meets the circle iff
-        # half_b <= 0 and half_b^2 >= c, i.e. |a - bearing| <= asin(r / |p - c|).
-        forward, left = fx * cos_yaw + fy * sin_yaw, fy * cos_yaw - fx * sin_yaw
-        centre = (np.arctan2(-left, -forward) - first) / spacing + turns  # (turns, k) beams
-        # Widened by 1e-9 rad, far above the round-off of the bearing and the half-angle, so
-        # that the windows hold every beam the exact test below keeps.
-        half = ((np.arcsin(np.minimum(radius / np.sqrt(fx * fx + fy * fy), 1.0)) + 1e-9)
-                / abs(spacing))
-        low = np.maximum(np.ceil(centre - half), 0.0).astype(np.intp).ravel()
-        high = np.minimum(np.floor(centre + half), n_beams - 1.0).astype(np.intp).ravel()
-        count = np.maximum(high - low + 1, 0)
-        # The (vehicle, beam) pairs of all windows: count[w] consecutive beams from low[w].
-        starts = np.repeat(low - np.cumsum(count) + count, count)
-        beam = np.arange(len(starts)) + starts
-        row = np.repeat(np.tile(np.arange(len(rows)), len(shifts)), count)
-        half_b = forward[row] * cos_beam[beam] + left[row] * sin_beam[beam]
-        hit = (half_b <= 0.0) & (half_b * half_b >= c[row])  # the exact test
-        row, beam, half_b = row[hit], beam[hit], half_b[hit]
-        t = -half_b - np.sqrt(half_b * half_b - c[row])  # the nearer root
-        row = rows[row]
-        scan[row, beam] = np.minimum(scan[row, beam], t)
-    return scan
+    return BeamFan(beam_angles).scan(states, obstacles, laser_range, obstacle_height)
+
+
+class BeamFan:
+    """Evenly spaced horizontal beams, and what `laser_scan` computes from their angles alone.
+
+    Args:
+        beam_angles: (B,) evenly spaced beam angles from the heading, rad (any first angle and
+            spacing).
+
+    Raises:
+        ValueError: if the beam angles are not evenly spaced.
+    """
+
+    def __init__(self, beam_angles: np.ndarray) -> None:
+        angles = np.asarray(beam_angles, dtype=float)
+        n_beams = angles.shape[0]
+        first = angles[0]
+        spacing = (angles[-1] - first) / (n_beams - 1) if n_beams > 1 else 1.0
+        if np.abs(angles - (first + spacing * np.arange(n_beams))).max() > 1e-12:
+            raise ValueError(f"beam_angles must be evenly spaced, got {angles.tolist()}")
+        self.n_beams, self.first, self.spacing = n_beams, float(first), float(spacing)
+        self.cos, self.sin = np.cos(angles), np.sin(angles)
+        # A bearing is in [-pi, pi] and a window's half-angle at most pi / 2: the windows,
+        # whole turns apart, that can hold beams (usually a turn earlier, none, a turn later),
+        # as offsets in beams.
+        reach = 1.5 * np.pi
+        shifts = np.arange(np.ceil((angles.min() - reach) / (2.0 * np.pi)),
+                           np.floor((angles.max() + reach) / (2.0 * np.pi)) + 1.0)
+        self.turns = shifts[:, None] * (2.0 * np.pi / spacing)
+
+    def scan(self, states: np.ndarray, obstacles: np.ndarray, laser_range: float,
+             obstacle_height: float = OBSTACLE_HEIGHT) -> np.ndarray:
+        """`laser_scan` of these beams.
+
+        Args:
+            states: (N, 12) vehicle states; x, y, z and yaw are used.
+            obstacles: (M, 3) cylinders as (x, y, radius) in m; M may be 0.
+            laser_range: the beams' length, m (> 0).
+            obstacle_height: the cylinders' height above the ground, m.
+
+        Returns:
+            (N, B) distances in m, ``laser_range`` where a beam hits nothing within range.
+        """
+        states = np.asarray(states, dtype=float)
+        n, n_beams, spacing = states.shape[0], self.n_beams, self.spacing
+        scan = np.full((n, n_beams), float(laser_range))
+        flat = scan.reshape(-1)  # a view: (vehicle, beam) is entry vehicle * B + beam
+        cylinders = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        if not len(cylinders):
+            return scan
+        x, y, z, yaw = states[:, 0], states[:, 1], states[:, 2], states[:, 5]
+        in_height = (z >= 0.0) & (z < obstacle_height)
+        cos_yaw, sin_yaw = np.cos(yaw), np.sin(yaw)
+        for cx, cy, radius in cylinders:
+            fx, fy = x - cx, y - cy
+            distance2 = fx * fx + fy * fy
+            c = distance2 - radius * radius  # >= 0 outside the cylinder
+            # Outside it, at its heights, and near enough: a hit is at least d - r away.
+            near = in_height & (c >= 0.0) & (c < laser_range * (laser_range + 2.0 * radius))
+            rows = np.flatnonzero(near)
+            if not len(rows):
+                continue
+            cos_k, sin_k = cos_yaw, sin_yaw
+            if len(rows) < n:  # gather the vehicles near it (all of them: no copies)
+                fx, fy, c, distance2 = fx[rows], fy[rows], c[rows], distance2[rows]
+                cos_k, sin_k = cos_yaw[rows], sin_yaw[rows]
+            # (p - c) in the heading's frame; the beam at angle a has (p - c) . d = half_b =
+            # forward cos a + left sin a = -|p - c| cos(a - bearing), and meets the circle iff
+            # half_b <= 0 and half_b^2 >= c, i.e. |a - bearing| <= asin(r / |p - c|).
+            forward, left = fx * cos_k + fy * sin_k, fy * cos_k - fx * sin_k
+            centre = (np.arctan2(-left, -forward) - self.first) / spacing  # in beams
+            # Widened by 1e-9 rad, far above the round-off of the bearing and the half-angle,
+            # so that the windows hold every beam the exact test below keeps.
+            half = ((np.arcsin(np.minimum(radius / np.sqrt(distance2), 1.0)) + 1e-9)
+                    / abs(spacing))
+            low = np.maximum(np.ceil((centre - half) + self.turns), 0.0)  # (turns, k)
+            count = np.minimum(np.floor((centre + half) + self.turns), n_beams - 1.0) - low + 1.0
+            windows = np.flatnonzero(count > 0.0)  # the windows that hold a beam
+            if not len(windows):
+                continue
+            count = count.ravel()[windows].astype(np.intp)
+            first_beam = low.ravel()[windows].astype(np.intp)
+            # The (vehicle, beam) pairs of those windows: count[w] consecutive beams from
+            # first_beam[w]; a window's vehicle is its index modulo k.
+            ends = np.cumsum(count)
+            beam = np.repeat(first_beam - ends + count, count) + np.arange(ends[-1])
+            row = np.repeat(windows % len(rows), count)
+            half_b = forward[row] * self.cos[beam] + left[row] * self.sin[beam]
+            # The exact test, half_b <= 0 and half_b^2 >= c (so the root's argument >= 0).
+            discriminant = half_b * half_b - c[row]
+            hit = (half_b <= 0.0) & (discriminant >= 0.0)
+            # A (vehicle, beam) pair is in one window at most (a window spans under a turn).
+            index = (row if len(rows) == n else rows[row]) * n_beams + beam
+            index, half_b, discriminant = index[hit], half_b[hit], discriminant[hit]
+            t = -half_b - np.sqrt(discriminant)  # the nearer root
+            flat[index] = np.minimum(flat[index], t)
+        return scan
 
 
 def step_states(dynamics: QuadrotorDynamics, states: np.ndarray,
                 actions: np.ndarray) -> np.ndarray:
     """`QuadrotorDynamics.step` for a batch: the states one control step later.
 
-    The same substeps as the model (its ``_substep`` and ``_rotor_effects`` run here, on the
-    state stored column by column, so that each of the 12 quantities is one contiguous array),
-    with the onboard loop's thrusts recomputed at every physics step by `onboard_loop`.
-    Agrees with ``dynamics.step(states, actions)`` to round-off: the arithmetic is the model's
-    except for the summation order of the onboard loop's rotor allocation.
+    The model's substeps (its ``_substep`` and ``_rotor_effects``) run on the state stored
+    quantity by quantity, (12, N), each of the 12 a contiguous array updated in place, with
+    the onboard loop's thrusts recomputed at every physics step by `onboard_loop`. The
+    equations are the model's, regrouped for few numpy calls (`advance_rows`), so the floats
+    differ by round-off: constants are folded (``h`` into the rotor torques' and gyroscopic
+    terms, ``m K`` in the velocity loop, the clips of the loops' set points), the rotor
+    products are summed by matrix products in another order, and the sines and cosines of the
+    Euler angles come from the tangent of the half angle (numpy vectorizes ``tan`` but not
+    float64 ``sin`` and ``cos``: 3 of its calls cost about what one ``sin`` does), a few units
+    in the last place off numpy's. It agrees with ``dynamics.step(states, actions)`` to 1e-12
+    (``tests/quadrotor_gym/test_analytic_twin.py``).
 
     Args:
         dynamics: the model (rotor, attitude or velocity action mode).
@@ -160,95 +217,233 @@ def step_states(dynamics: QuadrotorDynamics, states: np.ndarray,
             or actions.shape != (states.shape[0], ACTION_DIM)):
         raise ValueError(f"expected states (N, {STATE_DIM}) and actions (N, {ACTION_DIM}), got "
                          f"{states.shape} and {actions.shape}")
-    x = np.array(states, order="F")
+    rows = np.array(states.T, order="C")
+    advance_rows(dynamics, rows, actions)
+    return rows.T
+
+
+def advance_rows(dynamics: QuadrotorDynamics, rows: np.ndarray, actions: np.ndarray) -> None:
+    """`step_states` in place, on states stored quantity by quantity.
+
+    Args:
+        dynamics: the model (rotor, attitude or velocity action mode).
+        rows: (12, N) C-ordered states (row ``k`` is state component ``k`` of every vehicle),
+            overwritten with the states one control step later.
+        actions: (N, 4) actions (clipped to [-1, 1] as the model clips them).
+    """
+    h, n = dynamics.physics_dt, rows.shape[1]
+    # Rotor thrusts (4, N) -> total thrust over mass, and the rotor torques' angular
+    # acceleration times h (`QuadrotorDynamics._rotor_effects`), as one (4, 4) product.
+    effects_matrix = np.vstack([np.full(4, 1.0 / dynamics.params.mass),
+                                h * dynamics._mixer_alpha])
+    effects = np.empty((4, n))
+    substep = _physics_step(rows, h, dynamics._gyro, dynamics.params.gravity, effects)
     if dynamics.controller is None:  # thrusts held over the control step
-        thrust_accel, rotor_alpha = dynamics._rotor_effects(dynamics.thrusts(None, actions))
-    else:
-        thrusts = onboard_loop(dynamics.controller, actions)
-    for _ in range(dynamics.substeps):
-        if dynamics.controller is not None:  # the loop, on the current state
-            thrust_accel, rotor_alpha = dynamics._rotor_effects(thrusts(x))
-        dynamics._substep(x, thrust_accel, rotor_alpha)
-    return x
+        np.matmul(effects_matrix, dynamics.thrusts(None, actions).T, out=effects)
+        for _ in range(dynamics.substeps):
+            substep()
+        return
+    loop = onboard_loop(dynamics.controller, actions)
+    for _ in range(dynamics.substeps):  # the loop, on the current state
+        np.matmul(effects_matrix, loop(rows), out=effects)
+        substep()
+
+
+def _physics_step(s: np.ndarray, h: float, gyro: tuple[float, float, float], gravity: float,
+                  effects: np.ndarray) -> Callable[[], None]:
+    """`QuadrotorDynamics._substep` on the states ``s``, in place, as a function of nothing.
+
+    Its arithmetic regrouped to run as few numpy calls as it can (at N = 1024 a call's
+    overhead outweighs its arithmetic): every view and buffer is made here once, and most
+    calls update two or three rows at a time. Sines and cosines come from the tangent of the
+    half angle (see `step_states`). Equal to the model's substep to round-off.
+
+    Args:
+        s: (12, N) C-ordered states, updated in place by each call.
+        h: the physics step, s.
+        gyro: the gyroscopic coefficients of the rates' equations.
+        gravity: m/s^2.
+        effects: (4, N) the total thrust over mass (m/s^2), then h times the rotor torques'
+            angular acceleration (rad/s), read at each call.
+
+    Returns:
+        One physics step of ``s`` under ``effects``.
+    """
+    n = s.shape[1]
+    accel, h_alpha = effects[0], effects[1:4]
+    position, angles, velocity, rates = s[0:3], s[3:6], s[6:9], s[9:12]
+    p, q, r = rates
+    # Constants broadcast to (3, N) beforehand: numpy broadcasts a (3, 1) array slowly.
+    h_gyro = np.repeat(h * np.array(gyro)[:, None], n, axis=1)
+    half_tan, change = np.empty((3, n)), np.empty((3, n))
+    # sin and cos of roll, pitch, yaw, interleaved: (sr, cr, sp, cp, sy, cy).
+    trig = np.empty((6, n))
+    sines, cosines = trig[0::2], trig[1::2]
+    sr, cr, sp, cp = trig[0], trig[1], trig[2], trig[3]
+    sr_cr, cr_sr, sy_cy, cy_sy = trig[0:2], trig[1::-1], trig[4:6], trig[5:3:-1]
+    sp_cr, pair, other = np.empty(n), np.empty((2, n)), np.empty((2, n))
+    # The rates p, q, r, p, q: rows 1-3 are (q, r, p), rows 2-4 (r, p, q).
+    cycle = np.empty((5, n))
+
+    def substep() -> None:
+        # t = tan(a / 2): cos a = 2 / (1 + t^2) - 1, sin a = 2 t / (1 + t^2).
+        np.multiply(angles, 0.5, out=half_tan)
+        np.tan(half_tan, out=half_tan)
+        np.multiply(half_tan, half_tan, out=cosines)
+        np.add(cosines, 1.0, out=cosines)
+        np.divide(2.0, cosines, out=cosines)
+        np.multiply(half_tan, cosines, out=sines)
+        np.subtract(cosines, 1.0, out=cosines)
+        # v += h (a (cy sp cr + sy sr, sy sp cr - cy sr, cp cr) - g e3)
+        np.multiply(sp, cr, out=sp_cr)
+        np.multiply(cy_sy, sp_cr, out=change[0:2])
+        np.multiply(sy_cy, sr, out=pair)
+        np.add(change[0], pair[0], out=change[0])
+        np.subtract(change[1], pair[1], out=change[1])
+        np.multiply(cp, cr, out=change[2])
+        np.multiply(change, accel, out=change)
+        np.subtract(change[2], gravity, out=change[2])
+        np.multiply(change, h, out=change)
+        np.add(velocity, change, out=velocity)
+        # w += h alpha + h (kx q r, ky r p, kz p q), on the rates before the update
+        cycle[0:3] = rates
+        cycle[3:5] = rates[0:2]
+        np.multiply(h_gyro, cycle[1:4], out=change)
+        np.multiply(change, cycle[2:5], out=change)
+        np.add(change, h_alpha, out=change)
+        np.add(rates, change, out=rates)
+        # position += h v, on the new velocity
+        np.multiply(velocity, h, out=change)
+        np.add(position, change, out=position)
+        # (roll, pitch, yaw) += h (p + sp / cp e, cr q - sr r, e / cp), e = sr q + cr r, on
+        # the new rates
+        np.multiply(sr_cr, q, out=pair)  # sr q, cr q
+        np.multiply(cr_sr, r, out=other)  # cr r, sr r
+        np.add(pair[0], other[0], out=change[2])  # e
+        np.subtract(pair[1], other[1], out=change[1])
+        np.divide(sp, cp, out=change[0])
+        np.multiply(change[0], change[2], out=change[0])
+        np.add(change[0], p, out=change[0])
+        np.divide(change[2], cp, out=change[2])
+        np.multiply(change, h, out=change)
+        np.add(angles, change, out=angles)
+
+    return substep
 
 
 def onboard_loop(controller: AttitudeController | VelocityController,
                  actions: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     """The onboard loop under actions held over a control step: thrusts as a function of state.
 
-    ``onboard_loop(controller, u)(x)`` is ``controller.rotor_thrusts(x, u)`` for a batch, with
-    the arithmetic that depends on the actions alone (set points, the yaw frame's sine and
-    cosine) done once per control step instead of at every physics step.
+    ``onboard_loop(controller, u)(s)`` is ``controller.rotor_thrusts(s.T, u).T`` to round-off,
+    for a batch stored quantity by quantity, with the arithmetic that depends on the actions
+    alone (set points, the yaw frame's sine and cosine) done once per control step instead of
+    at every physics step, and every operation written into buffers made once, on the three
+    axes at a time where their expressions agree. The attitude loop's operations are the
+    controller's (the allocation's matrix product aside); the velocity loop's are regrouped
+    (``m K (v_sp - v) + m g`` as ``offset - m K v``, and its clips of the collective and the
+    tilt set points as clips to their bounds).
 
     Args:
         controller: the attitude or the velocity loop.
         actions: (N, 4) actions, clipped to [-1, 1].
 
     Returns:
-        A function of the states (N, 12) (column-contiguous for speed) giving the rotor thrusts
-        (N, 4) in N, in [0, T_max].
+        A function of the states (12, N) (`advance_rows`' layout) giving the rotor thrusts
+        (4, N) in N, in [0, T_max]: a buffer that the next call overwrites.
     """
     a = np.ascontiguousarray(np.clip(np.asarray(actions, dtype=float), -1.0, 1.0).T)  # (4, N)
+    n = a.shape[1]
+    wrench, thrusts, targets = np.empty((4, n)), np.empty((4, n)), np.empty((3, n))
     if isinstance(controller, AttitudeController):
-        collective = (a[0] + 1.0) * 2.0 * controller.params.max_thrust
-        angle = controller.max_angle
-        targets = (a[1] * angle, a[2] * angle, a[3] * angle)
-        return lambda x: _attitude_thrusts(controller, x, collective, targets)
+        wrench[0] = (a[0] + 1.0) * 2.0 * controller.params.max_thrust  # the collective
+        np.multiply(a[1:4], controller.max_angle, out=targets)
+        work = np.empty((4, 3, n))
+        work[2], work[3] = controller._kp[:, None], controller._kd[:, None]
+        return lambda s: _attitude_thrusts(controller, s, targets, wrench, thrusts, work)
     inner, params = controller._inner, controller.params
     m, g, top, angle = params.mass, params.gravity, params.max_thrust, inner.max_angle
-    kx, ky, kz = controller.gain
-    set_vx, set_vy = a[0] * controller.max_speed, a[1] * controller.max_speed
-    set_vz, yaw = a[2] * controller.max_climb, a[3] * angle
-    c, s = np.cos(yaw), np.sin(yaw)
+    # The desired force m K (v_sp - v) + m g e3 as offset - mk v, the constants per vehicle
+    # (3, N) (see advance_rows).
+    mk = np.repeat(m * np.array(controller.gain)[:, None], n, axis=1)
+    offset = mk * np.stack([a[0] * controller.max_speed, a[1] * controller.max_speed,
+                            a[2] * controller.max_climb])
+    offset[2] += m * g
+    targets[2] = a[3] * angle  # the yaw set point
+    c, s = np.cos(targets[2]), np.sin(targets[2])
+    # turned: the force's horizontal part in the yaw set point's frame, and its vertical part;
+    # tilt: the arctan2 arguments of roll and pitch.
+    force, turned, rotated, squares, tilt = (np.empty((3, n)), np.empty((3, n)),
+                                              np.empty((2, n)), np.empty((3, n)),
+                                              np.empty((2, n)))
+    work = np.empty((4, 3, n))
+    work[2], work[3] = inner._kp[:, None], inner._kd[:, None]
+    collective, fx, fy, fz = wrench[0], turned[0], turned[1], turned[2]
+    roll_pitch = targets[0:2]
 
-    def thrusts(x: np.ndarray) -> np.ndarray:
+    def loop(x: np.ndarray) -> np.ndarray:
         # VelocityController's desired force, in the yaw set point's frame, and the attitude
-        # set point pointing the thrust axis along it (the arithmetic of its
-        # _set_point_and_jacobians), handed on clipped as AttitudeController clips it.
-        force_x = m * (kx * (set_vx - x[:, 6]))
-        force_y = m * (ky * (set_vy - x[:, 7]))
-        force_z = np.maximum(m * (kz * (set_vz - x[:, 8])) + m * g, 0.2 * m * g)  # the floor
-        fx, fy = c * force_x + s * force_y, c * force_y - s * force_x
-        rho2 = fx * fx + force_z * force_z
-        rho, norm = np.sqrt(rho2), np.sqrt(rho2 + fy * fy)
-        collective = (_clip_unit(norm / (2.0 * top) - 1.0) + 1.0) * 2.0 * top
-        roll = _clip_unit(np.arctan2(-fy, rho) / angle) * angle
-        pitch = _clip_unit(np.arctan2(fx, force_z) / angle) * angle
-        return _attitude_thrusts(inner, x, collective, (roll, pitch, yaw))
+        # set point pointing the thrust axis along it (its _set_point_and_jacobians), handed
+        # on clipped as AttitudeController clips it.
+        np.multiply(mk, x[6:9], out=force)
+        np.subtract(offset, force, out=force)
+        np.maximum(force[2], 0.2 * m * g, out=fz)  # the floor
+        np.multiply(c, force[0:2], out=turned[0:2])  # c force_x, c force_y
+        np.multiply(s, force[1::-1], out=rotated)  # s force_y, s force_x
+        np.add(fx, rotated[0], out=fx)
+        np.subtract(fy, rotated[1], out=fy)
+        np.multiply(turned, turned, out=squares)
+        rho2 = squares[0]
+        np.add(rho2, squares[2], out=rho2)  # fx^2 + fz^2
+        np.add(rho2, squares[1], out=squares[1])  # rho2 + fy^2
+        np.sqrt(squares[0:2], out=squares[0:2])  # rho, |F|
+        # The collective (clip(|F| / (2 T_max) - 1, -1, 1) + 1) 2 T_max, for |F| >= 0.
+        np.minimum(squares[1], 4.0 * top, out=collective)
+        np.negative(fy, out=tilt[0])  # roll = arctan2(-fy, rho), pitch = arctan2(fx, fz)
+        tilt[1] = fx
+        squares[1] = fz
+        np.arctan2(tilt, squares[0:2], out=roll_pitch)
+        # clip(angle_sp / max_angle, -1, 1) max_angle
+        np.maximum(roll_pitch, -angle, out=roll_pitch)
+        np.minimum(roll_pitch, angle, out=roll_pitch)
+        return _attitude_thrusts(inner, x, targets, wrench, thrusts, work)
 
-    return thrusts
+    return loop
 
 
-def _attitude_thrusts(controller: AttitudeController, x: np.ndarray, collective: np.ndarray,
-                      targets: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
-    """The attitude loop's rotor thrusts (N, 4), as ``AttitudeController.rotor_thrusts``.
+def _attitude_thrusts(controller: AttitudeController, x: np.ndarray, targets: np.ndarray,
+                      wrench: np.ndarray, thrusts: np.ndarray, work: np.ndarray) -> np.ndarray:
+    """The attitude loop's rotor thrusts (4, N), as ``AttitudeController.rotor_thrusts``.
 
     A PD law on the Euler-angle error (the yaw error wrapped to [-pi, pi], half to even) and
-    the rotor allocation, clipped to ``[0, T_max]``.
+    the rotor allocation, clipped to ``[0, T_max]``, in its order of operations.
 
     Args:
         controller: the attitude loop.
-        x: (N, 12) states.
-        collective: (N,) collective thrust set point, N.
-        targets: roll, pitch and yaw set points, each (N,), rad.
+        x: (12, N) states, quantity by quantity.
+        targets: (3, N) roll, pitch and yaw set points, rad.
+        wrench: (4, N) buffer holding the collective thrust set point (N) in its first row;
+            the torque set points are written into the others.
+        thrusts: (4, N) buffer the thrusts are written into.
+        work: (4, 3, N): scratch space, then the loop's gains ``_kp`` and ``_kd`` per vehicle.
+
+    Returns:
+        ``thrusts``.
     """
-    (kpx, kpy, kpz), (kdx, kdy, kdz), _ = controller._float_constants
-    error_yaw = targets[2] - x[:, 5]
-    error_yaw -= (2.0 * np.pi) * np.round(error_yaw / (2.0 * np.pi))
-    wrench = np.stack([
-        collective,
-        kpx * (targets[0] - x[:, 3]) - kdx * x[:, 9],
-        kpy * (targets[1] - x[:, 4]) - kdy * x[:, 10],
-        kpz * error_yaw - kdz * x[:, 11],
-    ])  # (4, N)
-    thrusts = controller._allocation_inverse @ wrench
+    error, scratch, kp, kd = work
+    np.subtract(targets, x[3:6], out=error)
+    yaw, turns = error[2], scratch[2]
+    np.divide(yaw, 2.0 * np.pi, out=turns)
+    np.rint(turns, out=turns)  # np.round's half to even
+    turns *= 2.0 * np.pi
+    yaw -= turns
+    torque = wrench[1:4]
+    np.multiply(kp, error, out=torque)
+    np.multiply(kd, x[9:12], out=scratch)
+    torque -= scratch  # kp * error - kd * rates
+    np.matmul(controller._allocation_inverse, wrench, out=thrusts)
     np.maximum(thrusts, 0.0, out=thrusts)
-    return np.minimum(thrusts, controller.params.max_thrust, out=thrusts).T
-
-
-def _clip_unit(values: np.ndarray) -> np.ndarray:
-    """``np.clip(values, -1, 1)`` (the same values, NaN included), without its overhead."""
-    return np.minimum(np.maximum(values, -1.0), 1.0)
+    return np.minimum(thrusts, controller.params.max_thrust, out=thrusts)
 
 
 class AnalyticVectorEnv(QuadrotorVectorEnvBase):
@@ -276,10 +471,12 @@ class AnalyticVectorEnv(QuadrotorVectorEnvBase):
                  **env_kwargs: Any) -> None:
         super().__init__(num_envs, max_episode_steps, autoreset_mode, **env_kwargs)
         self._cylinders = np.array(self.obstacles, dtype=float).reshape(-1, 3)
-        self._held = np.zeros((self.num_envs, STATE_DIM), order="F")  # the model's states
+        self._fan = BeamFan(self.laser_angles)
+        # The model's states, quantity by quantity (`advance_rows`' layout): (12, N).
+        self._rows = np.zeros((STATE_DIM, self.num_envs))
 
     def _place(self, indices: np.ndarray, states: np.ndarray) -> np.ndarray:
-        self._held[indices] = states
+        self._rows[:, indices] = states.T
         return np.array(states, dtype=float)
 
     def _advance(self, actions: np.ndarray) -> np.ndarray:
@@ -288,11 +485,12 @@ class AnalyticVectorEnv(QuadrotorVectorEnvBase):
         # A diverging row (e.g. from rates of 1e300 rad/s) overflows to inf and NaN; the base
         # class ends its episode as "diverged", so numpy's warnings about it say nothing new.
         with np.errstate(over="ignore", invalid="ignore"):
-            self._held = step_states(self.dynamics, self._held, actions)
-        return self._held.copy()
+            advance_rows(self.dynamics, self._rows, actions)
+        # Column-contiguous, as the base class's per-vehicle finiteness test runs fastest.
+        return self._rows.copy().T
 
     def _laser(self, states: np.ndarray) -> np.ndarray:
-        return laser_scan(states, self.laser_angles, self._cylinders, self.laser_range)
+        return self._fan.scan(states, self._cylinders, self.laser_range)
 
     def _contacts(self) -> list[str | None]:
         return [None] * self.num_envs

@@ -138,6 +138,31 @@ def _to_body(rotation: Sequence[float], vector: Sequence[float]) -> list[float]:
             r[2] * vx + r[5] * vy + r[8] * vz]
 
 
+def body_state(client: int, body: int) -> tuple[list[float], Sequence[float], Sequence[float]]:
+    """A vehicle's 12-dim state as PyBullet holds it, as Python floats.
+
+    The single env and `quadrotor_gym.vector_env.PyBulletVectorEnv` read every state with it
+    (at every physics step in the attitude and velocity modes), so both get the same floats.
+
+    Args:
+        client: the PyBullet client.
+        body: the vehicle's body id.
+
+    Returns:
+        The state (12 floats, `quadrotor_gym.dynamics` convention: position, ZYX Euler angles,
+        world velocity, body rates), Bullet's quaternion (x, y, z, w) and the row-major
+        body-to-world rotation matrix (9 floats). The body rates are `_to_body`'s, inlined.
+    """
+    # Positional arguments: PyBullet parses them faster than keywords.
+    position, quaternion = pb.getBasePositionAndOrientation(body, client)
+    velocity, (wx, wy, wz) = pb.getBaseVelocity(body, client)
+    r = pb.getMatrixFromQuaternion(quaternion)
+    state = [*position, *pb.getEulerFromQuaternion(quaternion), *velocity,
+             r[0] * wx + r[3] * wy + r[6] * wz, r[1] * wx + r[4] * wy + r[7] * wz,
+             r[2] * wx + r[5] * wy + r[8] * wz]
+    return state, quaternion, r
+
+
 def build_course(client: int, obstacles: Sequence[tuple[float, float, float]],
                  gravity: float) -> tuple[int, list[int]]:
     """Set up a PyBullet world for the course: physics settings, the ground and the cylinders.
@@ -595,19 +620,38 @@ class QuadrotorObstacleEnv(gym.Env):
             raise ResetNeeded("call reset() before step()")
         values = [min(1.0, max(-1.0, v)) for v in _real_vector("action", action, 4)]
         x_before = self._state_list[0]
-        cid, drone, link_frame = self._client, self._drone, pb.LINK_FRAME
+        # PyBullet's calls take positional arguments here: it parses them faster than keywords.
+        cid, drone, frame = self._client, self._drone, pb.LINK_FRAME
+        force, torque, simulate = pb.applyExternalForce, pb.applyExternalTorque, pb.stepSimulation
+        p0, p1, p2, p3 = self._rotor_positions
+        m0, m1, m2, m3 = self._yaw_mixer
+        # Each thrust at its rotor and the rotors' drag torque at the body, before each physics
+        # step (Bullet clears external forces after every step). The drag torque is summed from
+        # 0.0 in the rotors' order.
         if self.controller is None:  # thrusts held over the control step
-            forces, torque = self._rotor_wrench([(v + 1.0) * self._half_max_thrust
-                                                 for v in values])
-        for substep in range(self.dynamics.substeps):
-            if self.controller is not None:  # the onboard loop, on the current physics state
-                state = self._physics_state()[0] if substep else self._state_list
-                forces, torque = self._rotor_wrench(
-                    self.controller.rotor_thrusts_single(state, values))
-            for force, position in zip(forces, self._rotor_positions, strict=True):
-                pb.applyExternalForce(drone, -1, force, position, link_frame, physicsClientId=cid)
-            pb.applyExternalTorque(drone, -1, torque, link_frame, physicsClientId=cid)
-            pb.stepSimulation(physicsClientId=cid)
+            t0, t1, t2, t3 = [(v + 1.0) * self._half_max_thrust for v in values]
+            f0, f1, f2, f3 = [0.0, 0.0, t0], [0.0, 0.0, t1], [0.0, 0.0, t2], [0.0, 0.0, t3]
+            drag = [0.0, 0.0, 0.0 + m0 * t0 + m1 * t1 + m2 * t2 + m3 * t3]
+            for _ in range(self.dynamics.substeps):
+                force(drone, -1, f0, p0, frame, cid)
+                force(drone, -1, f1, p1, frame, cid)
+                force(drone, -1, f2, p2, frame, cid)
+                force(drone, -1, f3, p3, frame, cid)
+                torque(drone, -1, drag, frame, cid)
+                simulate(cid)
+        else:  # the onboard loop, on the current physics state
+            loop, state = self.controller.hold(values), self._state_list
+            for substep in range(self.dynamics.substeps):
+                if substep:
+                    state = self._physics_state()[0]
+                t0, t1, t2, t3 = loop(state)
+                force(drone, -1, [0.0, 0.0, t0], p0, frame, cid)
+                force(drone, -1, [0.0, 0.0, t1], p1, frame, cid)
+                force(drone, -1, [0.0, 0.0, t2], p2, frame, cid)
+                force(drone, -1, [0.0, 0.0, t3], p3, frame, cid)
+                torque(drone, -1, [0.0, 0.0, 0.0 + m0 * t0 + m1 * t1 + m2 * t2 + m3 * t3], frame,
+                       cid)
+                simulate(cid)
         if not self._read_state():  # progress and tilt of a non-finite state mean nothing
             obs, info = self._observe("diverged", success=False)
             return obs, -self.crash_penalty, True, False, info
@@ -735,32 +779,12 @@ class QuadrotorObstacleEnv(gym.Env):
 
     # -- internals -----------------------------------------------------------------------
 
-    def _rotor_wrench(self, thrusts: list[float]) -> tuple[list[list[float]], list[float]]:
-        """Body-frame forces at the rotors and the rotors' drag torque on the body.
+    def _physics_state(self) -> tuple[list[float], Sequence[float], Sequence[float]]:
+        """`body_state` of the vehicle: state, quaternion, rotation at the current physics step.
 
-        Args:
-            thrusts: rotor thrusts (4 floats, N).
-
-        Returns:
-            The forces (4 x 3, N) and the torque (3, N m), applied before each physics step
-            (Bullet clears external forces after every step).
+        The onboard loops read it at every physics step.
         """
-        yaw = sum(m * t for m, t in zip(self._yaw_mixer, thrusts, strict=True))
-        return [[0.0, 0.0, t] for t in thrusts], [0.0, 0.0, yaw]
-
-    def _physics_state(self) -> tuple[list[float], Sequence[float], list[float]]:
-        """The 12-dim state of the current physics step as Python floats.
-
-        The state follows the `quadrotor_gym.dynamics` convention and comes with the quaternion
-        and the row-major rotation matrix (the onboard loops call it at every physics step).
-        """
-        cid = self._client
-        position, quaternion = pb.getBasePositionAndOrientation(self._drone, physicsClientId=cid)
-        velocity, angular = pb.getBaseVelocity(self._drone, physicsClientId=cid)
-        r = pb.getMatrixFromQuaternion(quaternion)
-        state = [*position, *pb.getEulerFromQuaternion(quaternion), *velocity,
-                 *_to_body(r, angular)]
-        return state, quaternion, r
+        return body_state(self._client, self._drone)
 
     def _read_state(self) -> bool:
         """Read the vehicle's state from PyBullet into ``_state`` (12,) if it is finite.

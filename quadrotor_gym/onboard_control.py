@@ -47,6 +47,7 @@ attitude loop:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +55,12 @@ import numpy as np
 from quadrotor_gym.params import IRIS, QuadrotorParams
 
 EULER, VELOCITY, RATES = slice(3, 6), slice(6, 9), slice(9, 12)
+_TWO_PI = 2.0 * math.pi  # the yaw error's wrap, as `math.remainder` takes it
+
+
+def _clip_unit(v: float) -> float:
+    """``min(1.0, max(-1.0, v))`` of Python floats, NaN to -1.0 as those give it."""
+    return (v if v < 1.0 else 1.0) if v > -1.0 else -1.0
 
 
 @dataclass(frozen=True)
@@ -75,6 +82,7 @@ class AttitudeController:
     _kd: np.ndarray = field(init=False, repr=False, compare=False)
     _allocation_inverse: np.ndarray = field(init=False, repr=False, compare=False)
     _float_constants: tuple = field(init=False, repr=False, compare=False)
+    _loop: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not 0 < self.max_angle < math.pi / 2:
@@ -93,6 +101,10 @@ class AttitudeController:
         # The float path's constants, converted once (it runs at every physics step).
         object.__setattr__(self, "_float_constants", (
             self._kp.tolist(), self._kd.tolist(), self._allocation_inverse.tolist()))
+        # Flat, for the hot paths: the gains, the allocation's rows, max_angle and T_max.
+        object.__setattr__(self, "_loop", (
+            *self._kp.tolist(), *self._kd.tolist(), *self._allocation_inverse.ravel().tolist(),
+            self.max_angle, self.params.max_thrust))
 
     @property
     def hover_action(self) -> np.ndarray:
@@ -123,23 +135,70 @@ class AttitudeController:
         d_u = (inv * du_scale) * (np.abs(u) < 1.0)[..., None, :]
         return active * d_x, active * d_u
 
-    def rotor_thrusts_single(self, x: list[float], u: list[float]) -> list[float]:
+    def rotor_thrusts_single(self, x: Sequence[float], u: Sequence[float]) -> list[float]:
         """`rotor_thrusts` for one state (12 floats) on Python floats.
 
-        The env and the model's fast path run it at every physics step.
+        The model's fast path runs it at every physics step; the env runs `hold`, which gives the
+        same floats. It agrees with `rotor_thrusts` to round-off (its sums run in another order).
         """
-        a0, a1 = min(1.0, max(-1.0, u[0])), min(1.0, max(-1.0, u[1]))
-        a2, a3 = min(1.0, max(-1.0, u[2])), min(1.0, max(-1.0, u[3]))
-        (kx, ky, kz), (dx, dy, dz), rows = self._float_constants
-        angle, top = self.max_angle, self.params.max_thrust
-        error_yaw = math.remainder(a3 * angle - x[5], 2.0 * math.pi)
+        return self._thrusts_single(x, u[0], u[1], u[2], _clip_unit(u[3]) * self.max_angle)
+
+    def hold(self, u: Sequence[float]) -> Callable[[Sequence[float]], list[float]]:
+        """The loop with the action ``u`` (4 floats) held, as a function of the state.
+
+        What depends on the action alone (its clipping and scaling, and the collective
+        thrust's share of each rotor) is done here, once per control step; the function does
+        the rest at each physics step. ``hold(u)(x)`` is ``rotor_thrusts_single(x, u)``, bit for
+        bit: the same operations on the same floats in the same order.
+
+        Args:
+            u: the action, 4 floats (clipped to [-1, 1]).
+
+        Returns:
+            A function from a state (12 floats, `quadrotor_gym.dynamics` convention; it reads
+            the Euler angles and the body rates) to the four rotor thrusts in newtons.
+        """
+        a0, a1, a2, a3 = (_clip_unit(v) for v in u)
+        kx, ky, kz, dx, dy, dz, *rows, angle, top = self._loop
+        r00, r01, r02, r03, r10, r11, r12, r13, r20, r21, r22, r23, r30, r31, r32, r33 = rows
+        roll, pitch, yaw = a1 * angle, a2 * angle, a3 * angle
         w0 = (a0 + 1.0) * 2.0 * top
-        w1 = kx * (a1 * angle - x[3]) - dx * x[9]
-        w2 = ky * (a2 * angle - x[4]) - dy * x[10]
-        w3 = kz * error_yaw - dz * x[11]
-        # The allocation, unrolled (a hot path: the env runs it at every physics step).
-        return [min(top, max(0.0, r0 * w0 + r1 * w1 + r2 * w2 + r3 * w3))
-                for r0, r1, r2, r3 in rows]
+        c0, c1, c2, c3 = r00 * w0, r10 * w0, r20 * w0, r30 * w0
+        remainder, two_pi = math.remainder, _TWO_PI
+
+        def thrusts(x: Sequence[float]) -> list[float]:
+            w1 = kx * (roll - x[3]) - dx * x[9]
+            w2 = ky * (pitch - x[4]) - dy * x[10]
+            w3 = kz * remainder(yaw - x[5], two_pi) - dz * x[11]
+            t0 = c0 + r01 * w1 + r02 * w2 + r03 * w3
+            t1 = c1 + r11 * w1 + r12 * w2 + r13 * w3
+            t2 = c2 + r21 * w1 + r22 * w2 + r23 * w3
+            t3 = c3 + r31 * w1 + r32 * w2 + r33 * w3
+            # min(top, max(0.0, t)), as conditional expressions (calls cost more here).
+            return [(t0 if t0 < top else top) if t0 > 0.0 else 0.0,
+                    (t1 if t1 < top else top) if t1 > 0.0 else 0.0,
+                    (t2 if t2 < top else top) if t2 > 0.0 else 0.0,
+                    (t3 if t3 < top else top) if t3 > 0.0 else 0.0]
+
+        return thrusts
+
+    def _thrusts_single(self, x: Sequence[float], a0: float, a1: float, a2: float,
+                        yaw: float) -> list[float]:
+        """The loop on floats: set point ``a0, a1, a2`` (unclipped), ``yaw`` set point in rad."""
+        (kx, ky, kz, dx, dy, dz, r00, r01, r02, r03, r10, r11, r12, r13, r20, r21, r22, r23,
+         r30, r31, r32, r33, angle, top) = self._loop
+        w0 = (_clip_unit(a0) + 1.0) * 2.0 * top
+        w1 = kx * (_clip_unit(a1) * angle - x[3]) - dx * x[9]
+        w2 = ky * (_clip_unit(a2) * angle - x[4]) - dy * x[10]
+        w3 = kz * math.remainder(yaw - x[5], _TWO_PI) - dz * x[11]
+        t0 = r00 * w0 + r01 * w1 + r02 * w2 + r03 * w3
+        t1 = r10 * w0 + r11 * w1 + r12 * w2 + r13 * w3
+        t2 = r20 * w0 + r21 * w1 + r22 * w2 + r23 * w3
+        t3 = r30 * w0 + r31 * w1 + r32 * w2 + r33 * w3
+        return [(t0 if t0 < top else top) if t0 > 0.0 else 0.0,
+                (t1 if t1 < top else top) if t1 > 0.0 else 0.0,
+                (t2 if t2 < top else top) if t2 > 0.0 else 0.0,
+                (t3 if t3 < top else top) if t3 > 0.0 else 0.0]
 
     def _raw_thrusts(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         a = np.clip(u, -1.0, 1.0)
@@ -207,23 +266,48 @@ class VelocityController:
         dt_dx, dt_ds = self._inner.jacobians(x, set_point)
         return dt_dx + dt_ds @ ds_dx, dt_ds @ ds_du
 
-    def rotor_thrusts_single(self, x: list[float], u: list[float]) -> list[float]:
-        """`rotor_thrusts` for one state (12 floats) on Python floats."""
-        a = [min(1.0, max(-1.0, v)) for v in u]
+    def rotor_thrusts_single(self, x: Sequence[float], u: Sequence[float]) -> list[float]:
+        """`rotor_thrusts` for one state (12 floats) on Python floats: ``hold(u)(x)``."""
+        return self.hold(u)(x)
+
+    def hold(self, u: Sequence[float]) -> Callable[[Sequence[float]], list[float]]:
+        """Both loops with the action ``u`` (4 floats) held, as a function of the state.
+
+        What depends on the action alone (its clipping and scaling, the yaw set point's
+        rotation) is done here, once per control step; the function does the rest at each
+        physics step.
+
+        Args:
+            u: the action, 4 floats (clipped to [-1, 1]).
+
+        Returns:
+            A function from a state (12 floats, `quadrotor_gym.dynamics` convention; it reads
+            the Euler angles, the world velocity and the body rates) to the four rotor thrusts
+            in newtons.
+        """
+        a0, a1, a2, a3 = (_clip_unit(v) for v in u)
         m, g = self.params.mass, self.params.gravity
         kx, ky, kz = self.gain
-        fx = m * kx * (a[0] * self.max_speed - x[6])
-        fy = m * ky * (a[1] * self.max_speed - x[7])
-        fz = max(m * (kz * (a[2] * self.max_climb - x[8]) + g), 0.2 * m * g)
-        yaw = a[3] * self._inner.max_angle
+        mkx, mky, floor = m * kx, m * ky, 0.2 * m * g
+        vx, vy, vz = a0 * self.max_speed, a1 * self.max_speed, a2 * self.max_climb
+        yaw = a3 * self._inner.max_angle
         c, s = math.cos(yaw), math.sin(yaw)
-        fx, fy = c * fx + s * fy, -s * fx + c * fy
-        rho = math.hypot(fx, fz)
-        norm = math.hypot(rho, fy)
-        scale = 1.0 / self._inner.max_angle
-        set_point = [norm / (2.0 * self.params.max_thrust) - 1.0, math.atan2(-fy, rho) * scale,
-                     math.atan2(fx, fz) * scale, a[3]]
-        return self._inner.rotor_thrusts_single(x, set_point)
+        minus_s = -s
+        scale, two_top = 1.0 / self._inner.max_angle, 2.0 * self.params.max_thrust
+        hypot, atan2, inner = math.hypot, math.atan2, self._inner._thrusts_single
+
+        def thrusts(x: Sequence[float]) -> list[float]:
+            fx = mkx * (vx - x[6])
+            fy = mky * (vy - x[7])
+            fz = m * (kz * (vz - x[8]) + g)
+            if floor > fz:  # max(fz, floor): the vertical force floor
+                fz = floor
+            fx, fy = c * fx + s * fy, minus_s * fx + c * fy
+            rho = hypot(fx, fz)
+            return inner(x, hypot(rho, fy) / two_top - 1.0, atan2(-fy, rho) * scale,
+                         atan2(fx, fz) * scale, yaw)
+
+        return thrusts
 
     def _set_point_and_jacobians(self, x: np.ndarray, u: np.ndarray, derivatives: bool):
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])

@@ -69,7 +69,7 @@ from __future__ import annotations
 
 import math
 import weakref
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any, cast
 
 import numpy as np
@@ -80,19 +80,14 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from quadrotor_gym.dynamics import (
-    ACTION_DIM,
-    STATE_DIM,
-    quaternion_from_euler,
-    rotation_matrix,
-)
+from quadrotor_gym.dynamics import ACTION_DIM, STATE_DIM
 from quadrotor_gym.obstacle_env import (
     _WORLD_GROUP,
     MAX_BEAMS,
     QuadrotorObstacleEnv,
     _integer,
-    _to_body,
     add_vehicle,
+    body_state,
     build_course,
 )
 
@@ -107,6 +102,15 @@ _PARKING = [0.0, 0.0, 1.0e4]
 _AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED)
 _INFO_KEYS = ("position", "quaternion", "velocity", "angular_velocity", "state", "laser",
               "crashed", "crash_reason", "success", "side")
+# The base class keeps crash reasons and sides as small integer codes, one array per step, and
+# makes the infos' object arrays from them by indexing these tables (code 0: None).
+_CRASH_REASONS = np.array([None, "obstacle", "ground", "altitude", "out_of_bounds", "flip",
+                           "diverged"], dtype=object)
+_CRASH_CODES = {name: code for code, name in enumerate(_CRASH_REASONS) if name is not None}
+_SIDES = np.array([None, "left", "right"], dtype=object)
+_LEFT, _RIGHT = 1, 2
+# Start draws taken from a vehicle's generator at a time (`QuadrotorVectorEnvBase._draw_starts`).
+_PREDRAWN = 16
 
 
 class QuadrotorVectorEnvBase(VectorEnv):
@@ -129,7 +133,7 @@ class QuadrotorVectorEnvBase(VectorEnv):
       episodes have ended) where they are.
     - ``_laser(states (k, 12)) -> (k, n_beams)``: raw laser distances in m (``laser_range``
       where nothing is hit), beams from each vehicle's centre in its horizontal plane at
-      ``laser_angles`` from its yaw.
+      ``laser_angles`` from its yaw; a new array (``info["laser"]`` is it).
     - ``_contacts() -> list[str | None]``: per vehicle ``"ground"``, ``"obstacle"`` or None, from
       the backend's contact detection after the last `_advance` (the geometric rules of the
       single env follow in any case).
@@ -210,16 +214,30 @@ class QuadrotorVectorEnvBase(VectorEnv):
         # The bounds of the single env's start draw: y, then the world velocity.
         self._start_high = np.array([self.start_offset, *[self.start_velocity] * 3])
         self._start_low = -self._start_high
+        self._start_range = self._start_high - self._start_low  # as Generator.uniform has it
         n = self.num_envs
         self._generators: list[np.random.Generator | None] = [None] * n
+        # Each vehicle's next _PREDRAWN uniform 4-vectors from its generator, and which is next
+        # (_PREDRAWN: none left).
+        self._units = np.zeros((n, _PREDRAWN, 4))
+        self._next_unit = np.full(n, _PREDRAWN)
         self._states = np.zeros((n, STATE_DIM))  # the last finite state of each vehicle
-        self._sides = np.full(n, None, dtype=object)
+        self._side_codes = np.zeros(n, dtype=np.int8)  # the side passed, in `_SIDES`' codes
         self._elapsed = np.zeros(n, dtype=np.int64)
         # Whose episode ended on the last step; and whose rows `_advance` is to fly: a backend
         # may leave the others where they are (a finished vehicle waits for its reset).
         self._finished = np.zeros(n, dtype=bool)
         self._flying = np.ones(n, dtype=bool)
         self._observations = np.zeros((n, *observation_space.shape), dtype=np.float32)
+        # For `_observe` on all N rows: the proprioception's bounds per vehicle, quantity by
+        # quantity (10, N) (numpy broadcasts a (10, 1) array slowly), and the flat indices that
+        # gather state columns 0-2, 6-8 and 9-11 of an (N, 12) array (one call, where a copy
+        # of the strided block copies row by row).
+        self._proprio_bounds = (np.repeat(self._proprio_low[:, None], n, axis=1),
+                                np.repeat(self._proprio_high[:, None], n, axis=1))
+        self._column_index = {first: (STATE_DIM * np.arange(n)[:, None]
+                                      + np.arange(first, first + 3)).ravel()
+                              for first in (0, 6, 9)}
         self._ready = False  # reset has placed every vehicle
 
     # -- gymnasium API -------------------------------------------------------------------
@@ -278,6 +296,7 @@ class QuadrotorVectorEnvBase(VectorEnv):
         for i in indices:
             if seeds[i] is not None:
                 self._generators[i] = seeding.np_random(seeds[i])[0]
+                self._next_unit[i] = _PREDRAWN  # the old generator's draws are void
         if "initial_state" in options:
             starts = _real_array("initial_state", options["initial_state"], (n, STATE_DIM))
             starts = starts[indices]
@@ -291,10 +310,10 @@ class QuadrotorVectorEnvBase(VectorEnv):
                              "simulation")
         self._ready = True
         self._states[indices] = placed
-        self._sides[indices] = None
+        self._side_codes[indices] = 0
         self._elapsed[indices] = 0
         self._finished[indices] = False
-        crash = np.full(len(indices), None, dtype=object)
+        crash = np.zeros(len(indices), dtype=np.int8)
         success = np.zeros(len(indices), dtype=bool)
         observations, infos = self._observe(indices, placed, crash, success)
         self._observations[indices] = observations
@@ -323,7 +342,8 @@ class QuadrotorVectorEnvBase(VectorEnv):
         if not self._ready:
             raise ResetNeeded("call reset() before step()")
         n = self.num_envs
-        actions = np.clip(_real_array("actions", actions, (n, ACTION_DIM)), -1.0, 1.0)
+        actions = _real_array("actions", actions, (n, ACTION_DIM))
+        np.minimum(np.maximum(actions, -1.0, out=actions), 1.0, out=actions)  # np.clip's values
         finished = self._finished
         flying = ~finished
         self._flying = flying
@@ -333,21 +353,30 @@ class QuadrotorVectorEnvBase(VectorEnv):
         finite = np.isfinite(advanced).all(axis=1)
         updated = flying & finite
         diverged = flying & ~finite
-        self._states[updated] = advanced[updated]
+        if updated.all():
+            self._states[:] = advanced
+        else:  # all rows, then the others back (cheaper than a masked copy)
+            kept = ~updated
+            held = self._states[kept]
+            self._states[:] = advanced
+            self._states[kept] = held
 
         states = self._states
-        rotation = rotation_matrix(states[:, 3:6])
-        crash = self._crash_reasons(states, rotation, contacts)
-        crash[diverged] = "diverged"
-        crash[finished] = None
-        crashed = crash != None  # noqa: E711
+        # The crash rules and the reward need the (2, 2) entry of each body-to-world rotation
+        # alone, cos(pitch) cos(roll) (`_rotations`' arithmetic); the full observation needs
+        # the whole rotations of the states it shows, after the resets (`_observe`).
+        cos_tilt = np.cos(states[:, 4]) * np.cos(states[:, 3])
+        crash = self._crash_codes(states, cos_tilt, contacts)
+        crash[diverged] = _CRASH_CODES["diverged"]
+        np.multiply(crash, flying, out=crash)  # none for the finished
+        crashed = crash != 0
         x, y = states[:, 0], states[:, 1]
         success = updated & ~crashed & (x >= self.goal_x)
         if self.obstacles:
-            passed = (updated & (self._sides == None)  # noqa: E711
-                      & (x >= self.obstacles[0][0]))
-            self._sides[passed] = np.where(y[passed] >= self.obstacles[0][1], "left", "right")
-        tilt = np.arccos(np.clip(rotation[:, 2, 2], -1.0, 1.0))
+            passed = updated & (self._side_codes == 0) & (x >= self.obstacles[0][0])
+            self._side_codes[passed] = np.where(y[passed] >= self.obstacles[0][1], _LEFT,
+                                                _RIGHT)
+        tilt = np.arccos(np.minimum(np.maximum(cos_tilt, -1.0), 1.0))  # np.clip's values
         deviation = actions - self._hover_action
         control = (deviation[:, 0] ** 2 + deviation[:, 1] ** 2 + deviation[:, 2] ** 2
                    + deviation[:, 3] ** 2)
@@ -364,44 +393,62 @@ class QuadrotorVectorEnvBase(VectorEnv):
             indices = np.flatnonzero(finished)
             # A drawn start is level at cruise altitude: always finite.
             self._states[indices] = self._place(indices, self._draw_starts(indices))
-            self._sides[indices] = None
+            self._side_codes[indices] = 0
             self._elapsed[indices] = 0
-            rotation[indices] = rotation_matrix(self._states[indices, 3:6])
             shown |= finished
-        indices = np.flatnonzero(shown)
-        self._observations[indices], infos = self._observe(
-            indices, self._states[indices], crash[indices], success[indices], rotation[indices])
+        if shown.all():  # every row (always so in NEXT_STEP mode): no gathering
+            _, infos = self._observe(None, states, crash, success)  # into self._observations
+        else:
+            indices = np.flatnonzero(shown)
+            self._observations[indices], infos = self._observe(
+                indices, states[indices], crash[indices], success[indices])
         self._finished = (terminated | truncated) | (finished & ~shown)
         return self._observations.copy(), rewards, terminated, truncated, infos
 
     # -- shared logic --------------------------------------------------------------------
 
     def _draw_starts(self, indices: np.ndarray) -> np.ndarray:
-        """Start states (k, 12) of ``indices``, drawn as the single env's reset draws them."""
+        """Start states (k, 12) of ``indices`` (distinct), drawn as the single env draws them.
+
+        The single env's reset draws ``generator.uniform(low, high)`` with 4-vectors, that is
+        ``low + (high - low) * u`` with ``u`` the generator's next 4 doubles. Here each
+        vehicle's generator gives its next `_PREDRAWN` ``u`` at once, in the same order (one
+        call every `_PREDRAWN` resets), and the arithmetic runs on the whole batch: the same
+        numbers as the single env's, from far fewer generator calls.
+        """
+        generators, units, next_unit = self._generators, self._units, self._next_unit
+        for i in indices[next_unit[indices] == _PREDRAWN]:  # those with no draw left
+            if generators[i] is None:
+                generators[i] = seeding.np_random()[0]
+            units[i] = cast(np.random.Generator, generators[i]).random((_PREDRAWN, 4))
+            next_unit[i] = 0
+        draws = self._start_low + self._start_range * units[indices, next_unit[indices]]
+        next_unit[indices] += 1
         starts = np.zeros((len(indices), STATE_DIM))
-        for row, i in enumerate(indices):
-            generator = self._generators[i]
-            if generator is None:
-                generator = self._generators[i] = seeding.np_random()[0]
-            draw = generator.uniform(self._start_low, self._start_high)
-            starts[row, 1], starts[row, 6:9] = draw[0], draw[1:]
-            starts[row, 2] = self.cruise_altitude
+        starts[:, 1], starts[:, 6:9] = draws[:, 0], draws[:, 1:]
+        starts[:, 2] = self.cruise_altitude
         return starts
 
-    def _crash_reasons(self, states: np.ndarray, rotation: np.ndarray,
-                       contacts: list[str | None]) -> np.ndarray:
-        """Per vehicle the single env's crash reason (object array of str or None), in its order.
+    def _crash_codes(self, states: np.ndarray, cos_tilt: np.ndarray,
+                     contacts: list[str | None]) -> np.ndarray:
+        """Per vehicle the single env's crash reason, as a code of `_CRASH_REASONS` (0: none).
 
-        Contact first (``contacts``), then the geometric rules: inside a cylinder's reach,
-        ground, altitude, out of bounds, flip (``rotation`` (N, 3, 3), the body-to-world
-        rotations of ``states`` (N, 12)).
+        Contact first (``contacts``), then the geometric rules, in the single env's order:
+        inside a cylinder's reach, ground, altitude, out of bounds, flip.
+
+        Args:
+            states: (N, 12) the vehicles' states.
+            cos_tilt: (N,) the cosine of each one's tilt (its rotation's (2, 2) entry).
+            contacts: N contact reasons from the backend (``"ground"``, ``"obstacle"``, None).
+
+        Returns:
+            (N,) int8 codes.
         """
         x, y, z = states[:, 0], states[:, 1], states[:, 2]
         radius = self.params.collision_radius
         inside = np.zeros(len(states), dtype=bool)
         for ox, oy, orad in self.obstacles:
             inside |= (x - ox) ** 2 + (y - oy) ** 2 <= (orad + radius) ** 2
-        cos_tilt = rotation[:, 2, 2]
         rules = [
             ("obstacle", inside),
             ("ground", z <= 0.5 * self.params.collision_height),
@@ -409,45 +456,69 @@ class QuadrotorVectorEnvBase(VectorEnv):
             ("out_of_bounds", (np.abs(y) > self.lateral_bound) | (x < -2.0)),
             ("flip", cos_tilt < math.cos(self.max_tilt)),
         ]
-        reasons = np.full(len(states), None, dtype=object)
+        codes = np.zeros(len(states), dtype=np.int8)
         for name, hit in reversed(rules):  # the first rule that holds wins
-            reasons[hit] = name
-        touching = np.array([c is not None for c in contacts], dtype=bool)
-        reasons[touching] = np.array(contacts, dtype=object)[touching]
-        return reasons
+            codes[hit] = _CRASH_CODES[name]
+        if contacts.count(None) < len(contacts):  # (list.count: no Python loop otherwise)
+            touching = [i for i, contact in enumerate(contacts) if contact is not None]
+            codes[touching] = [_CRASH_CODES[cast(str, contacts[i])] for i in touching]
+        return codes
 
-    def _observe(self, indices: np.ndarray, states: np.ndarray, crash: np.ndarray,
-                 success: np.ndarray, rotation: np.ndarray | None = None,
-                 ) -> tuple[np.ndarray, dict[str, Any]]:
+    def _observe(self, indices: np.ndarray | None, states: np.ndarray, crash: np.ndarray,
+                 success: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         """Observations (k, obs_dim) and infos (masked to ``indices``) of vehicles ``indices``.
 
         Args:
-            indices: (k,) the vehicles.
+            indices: (k,) the vehicles, or None for all N (then k = N).
             states: (k, 12) their states.
-            crash: (k,) their crash reasons (str or None).
+            crash: (k,) their crash reasons' codes (`_CRASH_REASONS`).
             success: (k,) whether each reached the goal.
-            rotation: (k, 3, 3) their body-to-world rotations, if known.
+
+        Returns:
+            The observations, float32 (for ``indices`` None: ``self._observations``, written
+            over), and the infos.
         """
         laser = self._laser(states)
-        observations = laser / self.laser_range
+        n, k = self.num_envs, len(states)
+        observations = (self._observations if indices is None
+                        else np.empty((k, *self._observations.shape[1:]), dtype=np.float32))
+        # Computed in float64 and rounded to float32 as they are written (as astype would):
+        # the laser over its range, then angles, body velocity, rates and altitude, clipped to
+        # the space (np.clip's values), built quantity by quantity.
         if self.obs_mode == "full":
-            if rotation is None:
-                rotation = rotation_matrix(states[:, 3:6])
-            body_velocity = np.einsum("kji,kj->ki", rotation, states[:, 6:9])
-            proprio = np.concatenate([states[:, 3:6], body_velocity, states[:, 9:12],
-                                      states[:, 2:3]], axis=1)
-            observations = np.concatenate(
-                [observations, np.clip(proprio, self._proprio_low, self._proprio_high)], axis=1)
-        n = self.num_envs
+            body_velocity = np.einsum("kji,kj->ki", _rotations(states[:, 3:6]), states[:, 6:9])
+            proprio = np.empty((len(self._proprio_low), k))
+            proprio[0:3], proprio[3:6] = states[:, 3:6].T, body_velocity.T
+            proprio[6:9], proprio[9] = states[:, 9:12].T, states[:, 2]
+            low, high = (self._proprio_bounds if k == n else
+                         (np.repeat(bound[:, None], k, axis=1)
+                          for bound in (self._proprio_low, self._proprio_high)))
+            np.minimum(np.maximum(proprio, low, out=proprio), high, out=proprio)
+            observations[:, self.n_beams:] = proprio.T
+            np.divide(laser, self.laser_range, out=observations[:, :self.n_beams],
+                      casting="same_kind")
+        else:
+            np.divide(laser, self.laser_range, out=observations, casting="same_kind")
+        sides = self._side_codes if indices is None else self._side_codes[indices]
+        # Each an array of its own: the state's parts are copied out of it.
+        flat = np.ascontiguousarray(states).reshape(-1)
+        parts = {first: (flat[self._column_index[first]].reshape(n, 3) if k == n
+                         else states[:, first:first + 3].copy()) for first in (0, 6, 9)}
         values = {
-            "position": states[:, 0:3], "quaternion": quaternion_from_euler(states[:, 3:6]),
-            "velocity": states[:, 6:9], "angular_velocity": states[:, 9:12],
-            "state": states, "laser": laser, "crashed": crash != None,  # noqa: E711
-            "crash_reason": crash, "success": success, "side": self._sides[indices],
+            "position": parts[0], "quaternion": _quaternions(states[:, 3:6]),
+            "velocity": parts[6], "angular_velocity": parts[9],
+            "state": states.copy(), "laser": laser, "crashed": crash != 0,
+            "crash_reason": _CRASH_REASONS[crash], "success": success, "side": _SIDES[sides],
         }
+        if indices is None:  # every row
+            mask = np.ones(n, dtype=bool)
+            infos: dict[str, Any] = {}
+            for key in _INFO_KEYS:
+                infos[key], infos[f"_{key}"] = values[key], mask.copy()
+            return observations, infos
         mask = np.zeros(n, dtype=bool)
         mask[indices] = True
-        infos: dict[str, Any] = {}
+        infos = {}
         for key in _INFO_KEYS:
             value = values[key]
             if value.dtype == object:
@@ -457,7 +528,7 @@ class QuadrotorVectorEnvBase(VectorEnv):
             array[indices] = value
             infos[key] = array
             infos[f"_{key}"] = mask.copy()
-        return observations.astype(np.float32), infos
+        return observations, infos
 
     # -- backend hooks -------------------------------------------------------------------
 
@@ -472,6 +543,44 @@ class QuadrotorVectorEnvBase(VectorEnv):
 
     def _contacts(self) -> list[str | None]:
         raise NotImplementedError
+
+
+def _rotations(euler: np.ndarray) -> np.ndarray:
+    """`quadrotor_gym.dynamics.rotation_matrix` of (k, 3) angles: the same (k, 3, 3) numbers.
+
+    Its expressions, operation for operation, written into one array instead of stacked.
+    """
+    cr, cp, cy = np.cos(euler[:, 0]), np.cos(euler[:, 1]), np.cos(euler[:, 2])
+    sr, sp, sy = np.sin(euler[:, 0]), np.sin(euler[:, 1]), np.sin(euler[:, 2])
+    cy_sp, sy_sp = cy * sp, sy * sp
+    rotation = np.empty((len(euler), 3, 3))
+    rotation[:, 0, 0] = cy * cp
+    rotation[:, 0, 1] = cy_sp * sr - sy * cr
+    rotation[:, 0, 2] = cy_sp * cr + sy * sr
+    rotation[:, 1, 0] = sy * cp
+    rotation[:, 1, 1] = sy_sp * sr + cy * cr
+    rotation[:, 1, 2] = sy_sp * cr - cy * sr
+    rotation[:, 2, 0] = -sp
+    rotation[:, 2, 1] = cp * sr
+    rotation[:, 2, 2] = cp * cr
+    return rotation
+
+
+def _quaternions(euler: np.ndarray) -> np.ndarray:
+    """`quadrotor_gym.dynamics.quaternion_from_euler` of (k, 3) angles: the same (k, 4) numbers.
+
+    Its expressions, operation for operation, written into one array instead of stacked.
+    """
+    half = 0.5 * euler
+    cr, cp, cy = np.cos(half[:, 0]), np.cos(half[:, 1]), np.cos(half[:, 2])
+    sr, sp, sy = np.sin(half[:, 0]), np.sin(half[:, 1]), np.sin(half[:, 2])
+    cr_cp, sr_cp, cr_sp, sr_sp = cr * cp, sr * cp, cr * sp, sr * sp
+    quaternion = np.empty((len(euler), 4))
+    quaternion[:, 0] = sr_cp * cy - cr_sp * sy
+    quaternion[:, 1] = cr_sp * cy + sr_cp * sy
+    quaternion[:, 2] = cr_cp * sy - sr_sp * cy
+    quaternion[:, 3] = cr_cp * cy + sr_sp * sy
+    return quaternion
 
 
 def _real_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -550,26 +659,14 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
         """Disconnect from the PyBullet server (`close` calls it once)."""
         self._disconnect()
 
-    def _read_lists(self, indices: Iterable[int]) -> list[list[float]]:
-        """The states of vehicles ``indices`` as Python floats (k x 12).
+    def _read(self, indices: Sequence[int] | np.ndarray) -> np.ndarray:
+        """The states (k, 12) of vehicles ``indices``, read as the single env reads its own.
 
-        Read as the single env reads its own (`QuadrotorObstacleEnv._physics_state`).
+        (`quadrotor_gym.obstacle_env.body_state`); they are kept as the states read last.
         """
         cid, bodies = self._client, self._vehicles
-        pose, velocities = pb.getBasePositionAndOrientation, pb.getBaseVelocity
-        matrix, euler = pb.getMatrixFromQuaternion, pb.getEulerFromQuaternion
-        states = []
-        for i in indices:
-            # Positional arguments: PyBullet parses them faster than keywords.
-            position, quaternion = pose(bodies[i], cid)
-            velocity, angular = velocities(bodies[i], cid)
-            states.append([*position, *euler(quaternion), *velocity,
-                           *_to_body(matrix(quaternion), angular)])
-        return states
-
-    def _read(self, indices: Sequence[int] | np.ndarray) -> np.ndarray:
-        """The states (k, 12) of vehicles ``indices``, as `_read_lists` reads them."""
-        states = np.array(self._read_lists(indices)).reshape(len(indices), STATE_DIM)
+        states = np.array([body_state(cid, bodies[i])[0] for i in indices])
+        states = states.reshape(len(indices), STATE_DIM)
         self._held[indices] = states
         return states
 
@@ -588,7 +685,7 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
 
     def _advance(self, actions: np.ndarray) -> np.ndarray:
         cid, frame, bodies = self._client, pb.LINK_FRAME, self._vehicles
-        force, torque, step = pb.applyExternalForce, pb.applyExternalTorque, pb.stepSimulation
+        force, torque, simulate = pb.applyExternalForce, pb.applyExternalTorque, pb.stepSimulation
         p0, p1, p2, p3 = self._rotor_positions
         m0, m1, m2, m3 = self._yaw_mixer
         controller = self.controller
@@ -600,27 +697,41 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
             self._parked[i] = True
         flying = np.flatnonzero(self._flying).tolist()
         bodies = [bodies[i] for i in flying]
-        if controller is None:  # thrusts held over the control step
-            thrusts = ((actions[flying] + 1.0) * self._half_max_thrust).tolist()
+        # Each vehicle gets the single env's wrench, computed with the same floating-point
+        # operations (`QuadrotorObstacleEnv.step`): each thrust at its rotor, the drag torque
+        # (summed from 0.0 in the rotors' order) at the body. PyBullet's calls take positional
+        # arguments: it parses them faster than keywords.
+        if controller is None:  # thrusts, and so the wrenches, held over the control step
+            wrenches = [([0.0, 0.0, t0], [0.0, 0.0, t1], [0.0, 0.0, t2], [0.0, 0.0, t3],
+                         [0.0, 0.0, 0.0 + m0 * t0 + m1 * t1 + m2 * t2 + m3 * t3])
+                        for t0, t1, t2, t3 in
+                        ((actions[flying] + 1.0) * self._half_max_thrust).tolist()]
+            for _ in range(self.dynamics.substeps):
+                for body, (f0, f1, f2, f3, drag) in zip(bodies, wrenches, strict=True):
+                    force(body, -1, f0, p0, frame, cid)
+                    force(body, -1, f1, p1, frame, cid)
+                    force(body, -1, f2, p2, frame, cid)
+                    force(body, -1, f3, p3, frame, cid)
+                    torque(body, -1, drag, frame, cid)
+                simulate(cid)
         else:
-            set_points, states = actions[flying].tolist(), self._held[flying].tolist()
-        for substep in range(self.dynamics.substeps):
-            if controller is not None:
-                # The onboard loop on the current physics state, on Python floats as in the
-                # single env: bit for bit its thrusts (round-off in the state would reach the
-                # laser, whose hits move by up to millimetres with it).
+            # The onboard loop of each vehicle on its current physics state, on Python floats
+            # as in the single env (`hold`): bit for bit its thrusts (round-off in the state
+            # would reach the laser, whose hits move by up to millimetres with it).
+            loops = [controller.hold(u) for u in actions[flying].tolist()]
+            states = self._held[flying].tolist()
+            for substep in range(self.dynamics.substeps):
                 if substep:
-                    states = self._read_lists(flying)
-                thrusts = [controller.rotor_thrusts_single(state, set_point)
-                           for state, set_point in zip(states, set_points, strict=True)]
-            for body, (t0, t1, t2, t3) in zip(bodies, thrusts, strict=True):
-                # The single env's wrench: each thrust at its rotor, the drag torque at the body.
-                force(body, -1, [0.0, 0.0, t0], p0, frame, cid)
-                force(body, -1, [0.0, 0.0, t1], p1, frame, cid)
-                force(body, -1, [0.0, 0.0, t2], p2, frame, cid)
-                force(body, -1, [0.0, 0.0, t3], p3, frame, cid)
-                torque(body, -1, [0.0, 0.0, m0 * t0 + m1 * t1 + m2 * t2 + m3 * t3], frame, cid)
-            step(cid)
+                    states = [body_state(cid, body)[0] for body in bodies]
+                for body, loop, state in zip(bodies, loops, states, strict=True):
+                    t0, t1, t2, t3 = loop(state)
+                    force(body, -1, [0.0, 0.0, t0], p0, frame, cid)
+                    force(body, -1, [0.0, 0.0, t1], p1, frame, cid)
+                    force(body, -1, [0.0, 0.0, t2], p2, frame, cid)
+                    force(body, -1, [0.0, 0.0, t3], p3, frame, cid)
+                    torque(body, -1, [0.0, 0.0, 0.0 + m0 * t0 + m1 * t1 + m2 * t2 + m3 * t3],
+                           frame, cid)
+                simulate(cid)
         self._read(flying)
         return self._held.copy()
 

@@ -2,10 +2,12 @@
 
 Rollouts run in lockstep: one `quadrotor_gym.vector_env.PyBulletVectorEnv` (all vehicles of a
 group in one PyBullet world, each flown exactly as a single env flies it), one batched policy
-call per control step for every vehicle still flying. The metrics are those of the paper's Table 1
-and the ones a reviewer asks for today: crash, left, right and success rates, the normalized
-side entropy over successful rollouts, time to goal, and lateral oscillation before the
-obstacle, each with a 95% interval over rollouts.
+call per control step for every vehicle still flying; or, with ``backend="analytic"``, one
+`quadrotor_gym.analytic_twin.AnalyticVectorEnv` (the same task on the analytic model, see
+docs/analytic_twin.md), for comparison: Table 1 is PyBullet's. The metrics are those of the
+paper's Table 1 and the ones a reviewer asks for today: crash, left, right and success rates,
+the normalized side entropy over successful rollouts, time to goal, and lateral oscillation
+before the obstacle, each with a 95% interval over rollouts.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from tqdm.auto import tqdm
 
-from quadrotor_gym.vector_env import PyBulletVectorEnv
+from quadrotor_gym.vector_env import BACKENDS, QuadrotorVectorEnvBase, make_vector_env
 
 # Lateral speed below which the sign of v_y is not counted (m/s): hover noise is not a swerve.
 OSCILLATION_DEADBAND = 0.05
@@ -81,14 +83,16 @@ def run_rollouts(
     batch_size: int = 32,
     progress: bool = False,
     desc: str = "evaluate",
+    backend: str = "pybullet",
 ) -> list[PolicyRollout]:
     """Fly ``actor`` from each of ``initial_states`` (n, 12) until success, crash or ``max_steps``.
 
     Episodes run in consecutive groups of ``batch_size``, in lockstep, each group in one
-    `PyBulletVectorEnv` (its vehicles in one PyBullet world; a vehicle whose episode ended
-    waits, parked clear of every contact, for the group to finish), so memory stays bounded
-    and every episode meets the same batch, whatever else runs. Each vehicle flies exactly as a
-    `quadrotor_gym.QuadrotorObstacleEnv` of its own would. ``episode_ids`` (default 0..n-1)
+    `quadrotor_gym.vector_env.PyBulletVectorEnv` (its vehicles in one PyBullet world; a
+    vehicle whose episode ended waits, parked clear of every contact, for the group to finish),
+    so memory stays bounded and every episode meets the same batch, whatever else runs. Each
+    vehicle flies exactly as a `quadrotor_gym.QuadrotorObstacleEnv` of its own would (with
+    ``backend="analytic"``: as the analytic twin flies it). ``episode_ids`` (default 0..n-1)
     name the rollouts; the actor seeds its own draws from them.
 
     Args:
@@ -100,13 +104,16 @@ def run_rollouts(
         batch_size: vehicles flown together, >= 1.
         progress: show a progress bar.
         desc: the progress bar's label.
+        backend: the simulator, ``"pybullet"`` (PyBullet) or ``"analytic"`` (the
+            analytic twin, `quadrotor_gym.analytic_twin.AnalyticVectorEnv`, built with the
+            same ``env_kwargs``).
 
     Returns:
         One `PolicyRollout` per initial state, in their order.
 
     Raises:
         ValueError: for initial states not of shape (n, 12), ``episode_ids`` not of length n,
-            or ``batch_size`` < 1.
+            ``batch_size`` < 1 or an unknown ``backend``.
     """
     initial_states = np.asarray(initial_states, dtype=float)
     if initial_states.ndim != 2 or initial_states.shape[1] != 12:
@@ -117,12 +124,15 @@ def run_rollouts(
         raise ValueError(f"need {n} episode_ids, got {len(episode_ids)}")
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}: expected one of {BACKENDS}")
     rollouts: list[PolicyRollout] = []
     bar = tqdm(total=n, desc=desc, disable=not progress, leave=False)
     for start in range(0, n, batch_size):
         group = slice(start, min(n, start + batch_size))
-        env = PyBulletVectorEnv(group.stop - group.start, max_episode_steps=None,
-                                autoreset_mode=AutoresetMode.DISABLED, **(env_kwargs or {}))
+        env = make_vector_env(group.stop - group.start, backend=backend,
+                              max_episode_steps=None, autoreset_mode=AutoresetMode.DISABLED,
+                              **(env_kwargs or {}))
         try:
             rollouts += _run_group(actor, env, initial_states[group], episode_ids[group],
                                    max_steps)
@@ -133,7 +143,7 @@ def run_rollouts(
     return rollouts
 
 
-def _run_group(actor: BatchActor, env: PyBulletVectorEnv, initial_states: np.ndarray,
+def _run_group(actor: BatchActor, env: QuadrotorVectorEnvBase, initial_states: np.ndarray,
                episode_ids: list[int], max_steps: int) -> list[PolicyRollout]:
     """One lockstep group: an episode per vehicle of ``env`` from ``initial_states``."""
     n = len(initial_states)

@@ -9,6 +9,7 @@ from gymnasium.vector import AutoresetMode
 
 from quadrotor_gym import AttitudeController, QuadrotorObstacleEnv
 from quadrotor_gym.analytic_twin import AnalyticVectorEnv, laser_scan, step_states
+from quadrotor_gym.dynamics import quaternion_from_euler, rotation_matrix
 from quadrotor_gym.obstacle_env import OBSTACLE_HEIGHT
 
 # PyBullet casts a ray at a cylinder with Bullet's btGjkConvexCast, which stops advancing
@@ -217,6 +218,54 @@ def test_starts_are_the_single_envs_draws():
         # The single env's start is PyBullet's read-back of the drawn state (to round-off).
         np.testing.assert_allclose(infos["state"][i], info["state"], rtol=0, atol=1e-15)
     single.close()
+    env.close()
+
+
+def test_starts_follow_the_single_envs_draws_over_many_resets():
+    # Vehicle i's k-th start is the k-th of a single env seeded s + i, for more resets than
+    # the base class takes from a generator at a time (16), whichever vehicles reset together;
+    # a new seed starts that vehicle over, the others go on.
+    env = AnalyticVectorEnv(2)
+    singles = [QuadrotorObstacleEnv(), QuadrotorObstacleEnv()]
+
+    def expect(infos, mask, seeds=(None, None)):
+        for i in np.flatnonzero(mask):
+            _, info = singles[i].reset(seed=seeds[i])
+            # The single env's start is PyBullet's read-back of the drawn state (round-off).
+            np.testing.assert_allclose(infos["state"][i], info["state"], rtol=0, atol=1e-15)
+
+    _, infos = env.reset(seed=5)
+    expect(infos, [True, True], (5, 6))
+    for k in range(40):
+        mask = np.array([True, k % 3 == 0])
+        _, infos = env.reset(options={"reset_mask": mask})
+        expect(infos, mask)
+    _, infos = env.reset(seed=[7, None])
+    expect(infos, [True, True], (7, None))
+    _, infos = env.reset(options={"reset_mask": np.array([True, False])})
+    expect(infos, [True, False])
+    for single in singles:
+        single.close()
+    env.close()
+
+
+def test_observations_and_infos_are_the_reference_functions_of_the_state():
+    # The base class builds them on numpy from the state with its own copies of
+    # quadrotor_gym.dynamics' rotation_matrix and quaternion_from_euler: the same floats.
+    env = AnalyticVectorEnv(64)
+    rng = np.random.default_rng(4)
+    env.reset(seed=0)
+    for _ in range(20):
+        obs, _, _, _, infos = env.step(rng.uniform(-1, 1, (64, 4)))
+    state = infos["state"]
+    assert (infos["quaternion"] == quaternion_from_euler(state[:, 3:6])).all()
+    body_velocity = np.einsum("kji,kj->ki", rotation_matrix(state[:, 3:6]), state[:, 6:9])
+    proprio = np.concatenate([state[:, 3:6], body_velocity, state[:, 9:12], state[:, 2:3]],
+                             axis=1)
+    low, high = env.single_observation_space.low[40:], env.single_observation_space.high[40:]
+    expected = np.concatenate([infos["laser"] / env.laser_range,
+                               np.clip(proprio, low.astype(float), high.astype(float))], axis=1)
+    assert (obs == expected.astype(np.float32)).all()
     env.close()
 
 

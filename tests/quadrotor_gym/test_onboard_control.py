@@ -94,6 +94,34 @@ def test_single_state_path_matches_batched(controller):
 
 
 @pytest.mark.parametrize("controller", [CONTROLLER, VELOCITY], ids=["attitude", "velocity"])
+def test_held_loop_is_the_single_state_path_bit_for_bit(controller):
+    """``hold(u)(x)`` (the env's loop) gives the floats of ``rotor_thrusts_single(x, u)``.
+
+    Exactly: the env's trajectories are compared bit for bit with the model's fast path and the
+    vector env's, and the laser turns an ulp into millimetres. Also where the paths branch:
+    actions beyond [-1, 1], saturated and vanishing thrusts, yaw errors wrapped past pi, the
+    vertical force floor, and a NaN state (no thrust, as min/max gave it).
+    """
+    rng = np.random.default_rng(4)
+    x, u = random_inputs(rng, 200)
+    u[:60] *= 3.0  # clipped actions; thrusts at T_max and at 0
+    x[60:100, 5] = rng.choice([-1.0, 1.0], 40) * rng.uniform(3.2, 9.0, 40)  # wrapped yaw errors
+    x[100:110, 8] = 6.0  # climbing far faster than asked: the vertical force floor
+    x[110] = np.nan
+    held = np.array([controller.hold(ui)(xi) for xi, ui in zip(x.tolist(), u.tolist(),
+                                                                 strict=True)])
+    single = np.array([controller.rotor_thrusts_single(xi, ui)
+                       for xi, ui in zip(x.tolist(), u.tolist(), strict=True)])
+    np.testing.assert_array_equal(held.view(np.int64), single.view(np.int64))  # the bits
+    np.testing.assert_array_equal(held[110], 0.0)
+    assert (held == IRIS.max_thrust).any() and (held[:110] == 0.0).any()
+    assert ((held > 0) & (held < IRIS.max_thrust)).mean() > 0.3
+    # Against the batched numpy path, independent code: to round-off (its sums run in another
+    # order; thrusts are about 1-7 N, so 1e-12 N is a few hundred ulps).
+    np.testing.assert_allclose(held[:110], controller.rotor_thrusts(x[:110], u[:110]), atol=1e-12)
+
+
+@pytest.mark.parametrize("controller", [CONTROLLER, VELOCITY], ids=["attitude", "velocity"])
 def test_jacobians_match_finite_differences_and_vanish_when_saturated(controller):
     x, u = random_inputs(np.random.default_rng(1), 12)
     u[0] = [0.99, 0.5, 0.5, 0.0]  # attitude: near full collective, some rotors saturate

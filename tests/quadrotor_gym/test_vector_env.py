@@ -113,6 +113,36 @@ def test_vehicles_fly_as_single_envs(action_mode, obs_mode):
     assert truncations >= 1
 
 
+@pytest.mark.parametrize("action_mode", ACTION_MODES)
+def test_states_and_laser_are_the_single_envs_bit_for_bit(action_mode):
+    """Not one ulp apart: each vehicle gets the single env's forces from the same float code.
+
+    The onboard loop is the single env's (`hold`, on the state read by the same
+    `body_state`), the wrench the same floats, and Bullet steps each body on its own; the laser
+    casts the same beams. Saturating actions and a start heading back (yaw 3.1 rad: yaw errors
+    wrap past pi) take the loops through their branches. (Observations and rewards are made on
+    numpy from the state, so they agree only to round-off: see the test above.)
+    """
+    kwargs = {"action_mode": action_mode}
+    starts = np.stack([level(y=0.2, vx=0.5), level(x=1.0, y=-0.25), level(x=0.5)])
+    starts[2, 5] = 3.1
+    rng = np.random.default_rng(9)
+    env = PyBulletVectorEnv(len(starts), max_episode_steps=30, **kwargs)
+    actions = random_actions(env, rng, 40)
+    actions[::4] = rng.uniform(-1.5, 1.5, actions[::4].shape)
+    first, reference = single_rollouts(kwargs, starts, 11, actions, 30)
+    _, info = env.reset(seed=11, options={"initial_state": starts})
+    results = [(info, first)]
+    for row in actions:
+        results.append((env.step(row)[-1], reference[len(results) - 1]))
+    env.close()
+    for info, single in results:
+        for i, result in enumerate(single):
+            np.testing.assert_array_equal(info["state"][i], result[-1]["state"])
+            np.testing.assert_array_equal(info["laser"][i], result[-1]["laser"])
+    assert any((info["laser"] < env.laser_range).any() for info, _ in results)  # hits compared
+
+
 def test_seeded_starts_are_single_envs_seeded_s_plus_i():
     env = PyBulletVectorEnv(3, start_velocity=0.5)
     single = QuadrotorObstacleEnv(start_velocity=0.5)
