@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from gps.controller import LinearGaussianController
 from gps.kl import trajectory_kl
@@ -94,17 +93,17 @@ def kl_regularized_lqr(dynamics: LinearGaussianDynamics, cost: CostDerivatives,
     K = np.empty((dynamics.horizon, m, n))
     k = np.empty((dynamics.horizon, m))
     covariance = np.empty((dynamics.horizon, m, m))
+    F = np.concatenate([dynamics.A, dynamics.B], axis=2)
     for t in range(dynamics.horizon - 1, -1, -1):
-        F = np.hstack([dynamics.A[t], dynamics.B[t]])
-        Q = H[t] + F.T @ Vxx @ F
-        q = g[t] + F.T @ (Vx + Vxx @ dynamics.c[t])
-        try:
-            factor = scipy.linalg.cho_factor(Q[n:, n:], lower=True)
+        Q = H[t] + F[t].T @ Vxx @ F[t]
+        q = g[t] + F[t].T @ (Vx + Vxx @ dynamics.c[t])
+        try:  # Quu's Cholesky factor L: inv(Quu) = inv(L)' inv(L), m x m (small)
+            inverse = np.linalg.inv(np.linalg.cholesky(Q[n:, n:]))
         except np.linalg.LinAlgError:
             return None
-        K[t] = -scipy.linalg.cho_solve(factor, Q[n:, :n])
-        k[t] = -scipy.linalg.cho_solve(factor, q[n:])
-        covariance[t] = scipy.linalg.cho_solve(factor, np.eye(m))
+        covariance[t] = inverse.T @ inverse
+        K[t] = -covariance[t] @ Q[n:, :n]
+        k[t] = -covariance[t] @ q[n:]
         Vxx = Q[:n, :n] + Q[:n, n:] @ K[t]
         Vxx = 0.5 * (Vxx + Vxx.T)
         Vx = q[:n] + Q[:n, n:] @ k[t]

@@ -366,7 +366,7 @@ class Settings:
 
     @property
     def gps_kinds(self) -> tuple[str, ...]:
-        """The kinds MDGPS guides: those of ``gps_methods`` in ``methods``, in ``methods``' order."""
+        """The kinds MDGPS guides: those of ``gps_methods`` in ``methods``, in that order."""
         return tuple(kind for kind in self.methods if kind in self.gps_methods)
 
     @property

@@ -50,7 +50,7 @@ def gps_method_name(settings: Settings, iteration: int, kind: str = "SNN") -> st
     return f"{first_method_name(settings, kind)} it{iteration}"
 
 
-def _initial_controllers(settings: Settings, run: Path, dataset: gps.DemoDataset,
+def initial_controllers(settings: Settings, run: Path, dataset: gps.DemoDataset,
                          executor: Executor | None, progress: bool
                          ) -> quadrotor.LocalControllers:
     """The demonstrations' iLQG controllers (``gps/controllers_it1.npz``), re-solved once."""
@@ -63,7 +63,7 @@ def _initial_controllers(settings: Settings, run: Path, dataset: gps.DemoDataset
     return controllers
 
 
-def _mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
+def mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
                 controllers: quadrotor.LocalControllers, trained: dict[str, Any],
                 seed_index: int, kind: str, progress: bool, executor: Executor | None = None
                 ) -> tuple[dict[int, nn.Module], list[dict]]:
@@ -200,7 +200,7 @@ def gps_policy_search(settings: Settings, run: Path, dataset: gps.DemoDataset,
                       ) -> dict[str, Any]:
     """Iterations 2 to ``settings.gps_iterations``: MDGPS after the supervised phase.
 
-    Per seed and guided kind (``settings.gps_kinds``), from its trained policy (`_mdgps_seed`):
+    Per seed and guided kind (``settings.gps_kinds``), from its trained policy (`mdgps_seed`):
     the demonstrations' iLQG controllers, one per condition and side (re-solved once,
     ``gps/controllers_it1.npz``), are the local controllers; each iteration samples the policy
     from every condition, each sample going to the controller of the side it passed
@@ -238,7 +238,7 @@ def gps_policy_search(settings: Settings, run: Path, dataset: gps.DemoDataset,
     from snnpc.report import aggregate, table1_markdown  # matplotlib only when reporting
 
     start = time.perf_counter()
-    controllers = _initial_controllers(settings, run, dataset, executor, progress)
+    controllers = initial_controllers(settings, run, dataset, executor, progress)
     kinds = settings.gps_kinds
     per_seed_rows, per_seed_evaluations = [], []
     for r in range(settings.n_seeds):
@@ -247,7 +247,7 @@ def gps_policy_search(settings: Settings, run: Path, dataset: gps.DemoDataset,
         evaluations: dict[str, dict[str, Any]] = {}
         for kind in kinds:
             first = first_method_name(settings, kind)
-            policies, records = _mdgps_seed(settings, run, dataset, controllers, trained, r,
+            policies, records = mdgps_seed(settings, run, dataset, controllers, trained, r,
                                             kind, progress, executor)
             summary = results["methods"][first]["per_seed"][r]
             rows.append({"iteration": 1, "policy": first, "method": first, "sampling": None,

@@ -3,7 +3,8 @@
 It holds the task's trajectory cost for iLQG (:mod:`.cost`), its demonstrations
 (:mod:`.demonstrations`: initial conditions, two-mode solves on the analytic model, rollouts in
 PyBullet) and the glue of mirror-descent GPS (:mod:`.mdgps`: local controllers per condition
-and side, the sampler, the component-following policy, the S-step).
+and side, the samplers of the controllers and of the policy, the component-following policy,
+the S-step).
 """
 
 from snnpc.tasks.quadrotor.cost import LateralGuidance, ObstacleAvoidanceCost, ObstacleCostWeights
@@ -23,6 +24,7 @@ from snnpc.tasks.quadrotor.demonstrations import (
 from snnpc.tasks.quadrotor.mdgps import (
     ComponentFollowingPolicy,
     LocalControllers,
+    QuadrotorPolicySampler,
     QuadrotorSampler,
     SampleOutcome,
     demo_settings,
@@ -45,6 +47,7 @@ __all__ = [
     "LocalControllers",
     "ObstacleAvoidanceCost",
     "ObstacleCostWeights",
+    "QuadrotorPolicySampler",
     "QuadrotorSampler",
     "SampleOutcome",
     "collect_demonstrations",

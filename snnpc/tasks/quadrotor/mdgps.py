@@ -6,17 +6,19 @@
   :func:`~snnpc.tasks.quadrotor.solve_condition` from what a demonstrations file records
   (:meth:`LocalControllers.solve`), so both modes of every condition are kept and never merged;
   saved and loaded as plain arrays;
-- **the sampler** (:class:`QuadrotorSampler`): flies a controller in the PyBullet env from its
+- **the samplers**: :class:`QuadrotorSampler` flies a controller in the PyBullet env from its
   condition's initial state (:func:`~snnpc.tasks.quadrotor.rollout_controller`), ``N`` times,
-  and keeps the episodes' outcomes (side, crash, success); it can also replay samples saved
+  and keeps the episodes' outcomes (side, crash, success); :class:`QuadrotorPolicySampler`
+  (on-policy MDGPS) flies the global policy from each condition's initial state instead and
+  assigns each sample to the controller of the side it passed. Both can replay samples saved
   before, so a resumed run draws nothing twice;
 - **the cost and dynamics** (:func:`mdgps_phase`): the demonstrations' own
   `~snnpc.tasks.quadrotor.ObstacleAvoidanceCost`, and the env's analytic
   `quadrotor_gym.QuadrotorDynamics` (exact Jacobians) linearized along the samples, or
   linear-Gaussian dynamics fitted to them;
-- **the global policy** (:class:`ComponentFollowingPolicy`): a trained mixture policy (the SNN,
-  the MDN) as a `gps.GaussianPolicy` that follows, along each local controller's samples, the
-  one configuration those samples took;
+- **the global policy** (:class:`ComponentFollowingPolicy`): a trained policy (the SNN, the
+  MDN, or the MLP as a mixture of one Gaussian) as a `gps.GaussianPolicy` that follows, along
+  each local controller's samples, the one configuration those samples took;
 - **the S-step** (:func:`s_step`): the project's EM training (`snn_policy.EMTrainer`), continued
   from the current policy, on the new controllers' mean actions weighted by their precisions
   (:func:`episode_targets`).
@@ -24,18 +26,20 @@
 **Fixed-length samples.** MDGPS needs ``T`` steps (the controllers' horizon) from every sample,
 while an episode ends at the goal line (about 130 of 150 steps), at a crash or at the env's
 time limit. A sample is therefore the episode's first ``T`` steps and, when the episode ended
-sooner, its continuation in the same PyBullet world with the same controller and noise: the
-vehicle flies on past the goal line, or stays where it crashed, in the simulator. The local
-models and the cost see all ``T`` steps; the S-step trains on the steps of the episode only
-(:func:`episode_targets`), as the first iteration did on the demonstrations.
+sooner, its continuation in the same PyBullet world with the same controller (or policy) and
+noise: the vehicle flies on past the goal line, or stays where it crashed (the policy's samples
+hold the crashed state, see :func:`_fly_policy`). The local models and the cost see all ``T``
+steps; the S-step trains on the steps of the episode only (:func:`episode_targets`), as the
+first iteration did on the demonstrations.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -63,8 +67,9 @@ from snnpc.tasks.quadrotor.demonstrations import (
 
 if TYPE_CHECKING:  # torch and snn_policy only when a policy is linearized or trained
     import torch
+    from torch import nn
 
-    from snn_policy import ConditionalGaussianMixture, EMTrainer, SNNPolicy, TrainingHistory
+    from snn_policy import EMTrainer, TrainingHistory
 
 _CONTROLLER_MEMBERS = ("K", "k", "covariance", "condition_ids", "sides", "initial_states")
 
@@ -437,6 +442,344 @@ class QuadrotorSampler:
                 f"{self.env_id}, {self.env_kwargs})")
 
 
+# -- sampling the global policy (on-policy MDGPS) -----------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _PolicyFlight:
+    """One condition's policy samples of an iteration (picklable, for an executor)."""
+
+    env_id: str
+    env_kwargs: dict[str, Any]
+    model: nn.Module
+    x0: np.ndarray
+    n_samples: int
+    horizon: int
+    seed: np.random.SeedSequence
+
+
+def _fly_round(mixture: MixtureFunction, envs: Sequence[gym.Env],
+               rngs: Sequence[np.random.Generator], x0: np.ndarray, horizon: int
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[SampleOutcome]]:
+    """One lockstep round of :func:`_fly_policy`: one sample per env, ``rngs[i]`` env ``i``'s."""
+    action_space = envs[0].action_space
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(f"need a Box action space, got {action_space}")
+    low, high = action_space.low.astype(float), action_space.high.astype(float)
+    count = len(envs)
+    first = [env.reset(options={"initial_state": x0}) for env in envs]
+    infos = [info for _, info in first]
+    observation = np.array([np.asarray(o, dtype=float) for o, _ in first])
+    states = np.empty((count, horizon + 1, len(infos[0]["state"])))
+    states[:, 0] = [info["state"] for info in infos]
+    actions = np.empty((count, horizon, low.shape[0]))
+    observations = np.empty((count, horizon, observation.shape[1]))
+    outcomes: list[SampleOutcome | None] = [None] * count
+    held = np.zeros(count, dtype=bool)
+    for t in range(horizon):
+        log_weights, means, stds = mixture(observation)
+        weights = np.exp(log_weights - log_weights.max(axis=1, keepdims=True))
+        cdf = np.cumsum(weights / weights.sum(axis=1, keepdims=True), axis=1)
+        observations[:, t] = observation
+        for i, (env, rng) in enumerate(zip(envs, rngs, strict=True)):
+            k = min(int(np.searchsorted(cdf[i], rng.random(), side="right")), cdf.shape[1] - 1)
+            actions[i, t] = np.clip(means[i, k] + stds[i, k] * rng.standard_normal(
+                means.shape[2]), low, high)
+            if held[i]:  # crashed: the vehicle stays where it crashed
+                states[i, t + 1] = states[i, t]
+                continue
+            if outcomes[i] is None:
+                obs, _, terminated, truncated, info = env.step(actions[i, t])
+                if terminated or truncated:
+                    outcomes[i] = SampleOutcome(length=t + 1, success=bool(info["success"]),
+                                                side=info["side"],
+                                                crash_reason=info["crash_reason"])
+            else:  # past the episode's end: no wrapper checks its order
+                obs, _, _, _, info = env.unwrapped.step(actions[i, t])
+            held[i] = info["crash_reason"] is not None
+            observation[i], infos[i] = obs, info
+            states[i, t + 1] = info["state"]
+    final = [SampleOutcome(length=horizon, success=bool(info["success"]), side=info["side"],
+                           crash_reason=info["crash_reason"]) if outcome is None
+             else outcome  # None: still flying after T steps
+             for outcome, info in zip(outcomes, infos, strict=True)]
+    return states, actions, observations, final
+
+
+#: Envs (PyBullet worlds) of one :func:`_fly_policy` task, each flying its share of the samples
+#: one after another: the policy sees up to this many observations per call, and a task builds
+#: no more worlds (about 0.2 s each).
+LOCKSTEP = 5
+
+
+def _fly_policy(task: _PolicyFlight) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                             list[SampleOutcome], list[str]]:
+    """Fly ``task.model`` ``n_samples`` times from ``x0``, each continued to ``horizon`` steps.
+
+    The samples fly in rounds of up to `LOCKSTEP` in lockstep, one env (PyBullet world) each,
+    reset from ``x0`` at every round, so the policy sees a round's observations in one batch
+    per step. The action of sample ``i`` at each step is drawn from the policy's mixture at
+    its observation: a configuration from its weights (inverse CDF of one uniform), then that
+    configuration's Gaussian (its mean plus its std times standard normal draws), clipped to
+    the action space; all from sample ``i``'s generator, the ``i``-th child of ``task.seed``.
+    After a crash the vehicle stays where it crashed (the state is held, and the policy keeps
+    acting on the last observation) instead of tumbling on in PyBullet, whose states after
+    contact (a flipped vehicle near the Euler angles' singularity) would make the analytic
+    model's Jacobians, and so the C-step's local model, meaningless.
+
+    Returns:
+        ``states (N, T + 1, n)``, ``actions (N, T, m)``, ``observations (N, T, obs_dim)``,
+        each sample's :class:`SampleOutcome` and the side it is assigned to: the side the env
+        says it passed, or for one that did not pass the first cylinder (a crash before it,
+        or too slow), the side of the cylinder's axis its last episode state lies on.
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    mixture = policy_mixture(task.model)
+    rngs = [np.random.default_rng(child) for child in task.seed.spawn(task.n_samples)]
+    envs = [gym.make(task.env_id, **task.env_kwargs)
+            for _ in range(min(LOCKSTEP, task.n_samples))]
+    try:
+        obstacles = getattr(envs[0].unwrapped, "obstacles", ())
+        axis = float(obstacles[0][1]) if obstacles else 0.0
+        rounds = [_fly_round(mixture, envs[:len(rngs[first:first + len(envs)])],
+                             rngs[first:first + len(envs)], task.x0, task.horizon)
+                  for first in range(0, task.n_samples, len(envs))]
+    finally:
+        for env in envs:
+            env.close()
+    states, actions, observations = (np.concatenate([r[i] for r in rounds]) for i in range(3))
+    outcomes = [o for r in rounds for o in r[3]]
+    sides = [o.side if o.side is not None
+             else ("left" if states[i, o.length, 1] >= axis else "right")
+             for i, o in enumerate(outcomes)]
+    return states, actions, observations, outcomes, sides
+
+
+class QuadrotorPolicySampler:
+    """The on-policy MDGPS sampler: ``(condition, policy) -> (gps.TrajectorySamples, assignment)``.
+
+    The global policy (a :class:`ComponentFollowingPolicy` made by
+    :meth:`ComponentFollowingPolicy.of`, whose ``model`` it flies) is flown from each
+    condition's initial state ``n_samples`` times per local controller of that condition (a
+    condition with both sides draws ``2 n_samples``, as the controllers' sampler would), each
+    sample continued to the horizon ``T`` in the same world when its episode ended sooner (see
+    the module docstring and :func:`_fly_policy`). Each sample is assigned to the controller of
+    its condition and the side it passed (or, when it did not pass the cylinder, the side it was
+    on at its episode's end); one of a side that its condition has no controller of is
+    assigned to none (``-1``) and not trained on. Call :meth:`begin` before each MDGPS
+    iteration: its seed makes condition ``c``'s draws come from
+    ``SeedSequence(seed.entropy, spawn_key=seed.spawn_key + (c,))``, so they do not depend on
+    the executor, and a saved samples dataset (:meth:`dataset`) given as ``replay`` is returned
+    instead of new flights.
+
+    Args:
+        controllers: the local controllers (their conditions, sides and initial states).
+        n_samples: samples per local controller of a condition and iteration, ``>= 1``.
+        env_id: the env's registered id.
+        executor: any `concurrent.futures.Executor` to fly the conditions on, one task each,
+            all submitted at an iteration's first call; None flies them here.
+        **env_kwargs: the env's keyword arguments (those of the demonstrations).
+
+    Attributes:
+        outcomes: per condition sampled in the current iteration, its samples'
+            :class:`SampleOutcome`, in the order drawn.
+        assigned_sides: per condition, the side each sample was assigned by.
+    """
+
+    def __init__(self, controllers: LocalControllers, n_samples: int,
+                 env_id: str = "QuadrotorObstacle-v0", executor: Executor | None = None,
+                 **env_kwargs: Any) -> None:
+        if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
+            raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
+        self.local, self.n_samples = controllers, n_samples
+        self.env_id, self.env_kwargs, self.executor = env_id, dict(env_kwargs), executor
+        self.conditions = {int(c): [i for i in range(len(controllers))
+                                    if controllers.condition_ids[i] == c]
+                           for c in np.unique(controllers.condition_ids)}
+        self._seed: np.random.SeedSequence | None = None
+        self._replay: DemoDataset | None = None
+        self._pending: dict[int, Future] = {}
+        self._latest: list[TrajectorySamples] = []
+        self.outcomes: dict[int, list[SampleOutcome]] = {}
+        self.assigned_sides: dict[int, list[str]] = {}
+
+    def begin(self, seed: np.random.SeedSequence, replay: DemoDataset | None = None) -> None:
+        """Start an iteration: draws from ``seed``, or the saved samples ``replay``."""
+        if not isinstance(seed, np.random.SeedSequence):
+            raise TypeError(f"seed must be a numpy.random.SeedSequence, got {seed!r}")
+        for future in self._pending.values():
+            future.cancel()
+        self._seed, self._replay, self._pending = seed, replay, {}
+        self._latest, self.outcomes, self.assigned_sides = [], {}, {}
+
+    def _task(self, condition: int, model: nn.Module) -> _PolicyFlight:
+        assert self._seed is not None
+        first = self.conditions[condition][0]
+        return _PolicyFlight(
+            env_id=self.env_id, env_kwargs=self.env_kwargs, model=model,
+            x0=self.local.initial_states[first],
+            n_samples=self.n_samples * len(self.conditions[condition]),
+            horizon=self.local.horizon,
+            seed=np.random.SeedSequence(self._seed.entropy,
+                                        spawn_key=(*self._seed.spawn_key, condition)))
+
+    def __call__(self, condition: int, policy: ComponentFollowingPolicy
+                 ) -> tuple[TrajectorySamples, np.ndarray]:
+        """Condition ``condition``'s policy samples this iteration, and their controllers.
+
+        Args:
+            condition: one of the controllers' condition ids.
+            policy: a :class:`ComponentFollowingPolicy` with its ``model`` (its mixture is
+                what flies).
+
+        Returns:
+            ``N`` samples of ``T`` steps (``states (N, T + 1, 12)``, ``actions (N, T, 4)``,
+            the observations), drawn or replayed, and each one's controller index (``-1``:
+            none).
+
+        Raises:
+            RuntimeError: :meth:`begin` was not called.
+            ValueError: an unknown condition, or a policy without its model.
+        """
+        if self._seed is None:
+            raise RuntimeError("call begin(seed) before sampling")
+        if condition not in self.conditions:
+            raise ValueError(f"condition must be one of {sorted(self.conditions)}, got "
+                             f"{condition!r}")
+        if self._replay is not None:
+            return self._replayed(condition)
+        model = getattr(policy, "model", None)
+        if model is None:
+            raise ValueError("the policy sampler flies the policy's network: pass a "
+                             "ComponentFollowingPolicy made by ComponentFollowingPolicy.of")
+        if self.executor is not None and not self._pending:
+            self._pending = {c: self.executor.submit(_fly_policy, self._task(c, model))
+                             for c in self.conditions}
+        flown = (self._pending[condition].result() if self._pending
+                 else _fly_policy(self._task(condition, model)))
+        states, actions, observations, outcomes, sides = flown
+        samples = TrajectorySamples(states, actions, observations,
+                                    success=np.array([o.success for o in outcomes]))
+        return self._keep(condition, samples, outcomes, sides)
+
+    def _keep(self, condition: int, samples: TrajectorySamples, outcomes: list[SampleOutcome],
+              sides: list[str]) -> tuple[TrajectorySamples, np.ndarray]:
+        """Record a condition's samples; their controllers (``-1``: none of that side)."""
+        of_side = {self.local.sides[i]: i for i in self.conditions[condition]}
+        self._latest.append(samples)
+        self.outcomes[condition], self.assigned_sides[condition] = outcomes, sides
+        return samples, np.array([of_side.get(side, -1) for side in sides], dtype=np.int64)
+
+    def _replayed(self, condition: int) -> tuple[TrajectorySamples, np.ndarray]:
+        replay = self._replay
+        assert replay is not None
+        metadata = replay.metadata
+        controllers, order = metadata["controllers"], metadata["samples"]
+        rows = sorted((order[i], i) for i, c in enumerate(controllers)
+                      if int(self.local.condition_ids[c]) == condition)
+        dropped = [(entry["sample"], entry) for entry in metadata.get("unassigned", [])
+                   if entry["condition"] == condition]
+        if not rows:
+            raise ValueError(f"the replayed samples hold none of condition {condition}")
+        lengths = metadata["episode_lengths"]
+        drawn = {s: SampleOutcome(length=int(lengths[i]), success=bool(replay.success[i]),
+                                  side=replay.sides[i], crash_reason=replay.crash_reasons[i])
+                 for s, i in rows}
+        drawn.update({s: SampleOutcome(length=e["length"], success=e["success"],
+                                       side=e["side"], crash_reason=e["crash_reason"])
+                      for s, e in dropped})
+        assigned = metadata["assigned_sides"]
+        sides = {s: assigned[i] for s, i in rows} | {s: e["assigned_side"] for s, e in dropped}
+        picked = [i for _, i in rows]
+        samples = TrajectorySamples(np.stack([replay.states[i] for i in picked]),
+                                    np.stack([replay.actions[i] for i in picked]),
+                                    np.stack([replay.observations[i] for i in picked]),
+                                    success=np.array([drawn[s].success for s, _ in rows]))
+        self._latest.append(samples)
+        self.outcomes[condition] = [drawn[s] for s in sorted(drawn)]
+        self.assigned_sides[condition] = [sides[s] for s in sorted(sides)]
+        return samples, np.array([controllers[i] for i in picked], dtype=np.int64)
+
+    def actions_for(self, observations: np.ndarray) -> np.ndarray:
+        """The executed actions ``(N, T, m)`` of this iteration's samples ``observations``.
+
+        Each of the ``N`` trajectories is looked up among the samples drawn (or replayed) so
+        far this iteration, so a controller's share of a condition's samples is found too.
+
+        Raises:
+            ValueError: some trajectory is none of this iteration's samples.
+        """
+        observations = np.asarray(observations)
+        found = []
+        for trajectory in observations:
+            match = next((batch.actions[j] for batch in self._latest
+                          for j in range(len(batch))
+                          if batch.observations[j].shape == trajectory.shape
+                          and np.array_equal(batch.observations[j], trajectory)), None)
+            if match is None:
+                raise ValueError("these observations are none of this iteration's samples: "
+                                 "the component-following policy needs their actions")
+            found.append(match)
+        return np.stack(found)
+
+    def dataset(self, targets: DemoDataset, metadata: dict[str, Any] | None = None
+                ) -> DemoDataset:
+        """This iteration's samples with the phase's targets, as a dataset to save.
+
+        Args:
+            targets: the phase's output (`gps.PhaseOutput.dataset`): the assigned samples'
+                ``T`` steps with their new controllers' means and covariances, with metadata
+                ``controllers`` and ``samples`` (each one's controller, and its index among
+                its condition's samples).
+            metadata: more metadata to keep (e.g. the iteration).
+
+        Returns:
+            The same trajectories with their episodes' outcomes: ``condition_ids``, ``sides``,
+            ``crash_reasons`` and ``success`` from the env, and in ``metadata`` the env id and
+            kwargs, ``sampling`` (``"policy"``), ``controllers``, ``samples``,
+            ``assigned_sides``, ``episode_lengths`` and ``unassigned`` (the outcome of every
+            sample assigned to no controller, which is not saved).
+        """
+        indices, order = targets.metadata["controllers"], targets.metadata["samples"]
+        pairs = [(int(self.local.condition_ids[c]), s) for c, s in zip(indices, order,
+                                                                        strict=True)]
+        missing = [pair for pair in pairs if pair[0] not in self.outcomes]
+        if missing:
+            raise ValueError(f"targets hold samples of conditions {sorted(set(missing))} that "
+                             f"this iteration did not draw")
+        outcomes = [self.outcomes[c][s] for c, s in pairs]
+        kept = set(pairs)
+        unassigned = [{"condition": c, "sample": s, "assigned_side": self.assigned_sides[c][s],
+                       **dataclasses.asdict(o)}
+                      for c in sorted(self.outcomes) for s, o in enumerate(self.outcomes[c])
+                      if (c, s) not in kept]
+        return DemoDataset(
+            observations=targets.observations, actions=targets.actions,
+            action_means=targets.action_means, action_covariances=targets.action_covariances,
+            states=targets.states, condition_ids=[c for c, _ in pairs],
+            success=[o.success for o in outcomes], sides=[o.side for o in outcomes],
+            crash_reasons=[o.crash_reason for o in outcomes],
+            metadata={**(metadata or {}), "generator": "snnpc.tasks.quadrotor.mdgps",
+                      "env_id": self.env_id, "env_kwargs": self.env_kwargs,
+                      "sampling": "policy", "controllers": list(indices),
+                      "samples": list(order),
+                      "assigned_sides": [self.assigned_sides[c][s] for c, s in pairs],
+                      "episode_lengths": [o.length for o in outcomes],
+                      "unassigned": unassigned})
+
+    def close(self) -> None:
+        """Cancel what is still pending on the executor (the envs are the tasks' own)."""
+        for future in self._pending.values():
+            future.cancel()
+        self._pending = {}
+
+    def __repr__(self) -> str:
+        return (f"QuadrotorPolicySampler({len(self.conditions)} conditions, n_samples="
+                f"{self.n_samples}, {self.env_id}, {self.env_kwargs})")
+
+
 def episode_targets(samples: DemoDataset) -> DemoDataset:
     """The S-step's data: each sample of :meth:`QuadrotorSampler.dataset` cut to its episode.
 
@@ -518,44 +861,62 @@ def floor_target_covariances(samples: DemoDataset, floors: LocalControllers) -> 
 MixtureFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
-def policy_mixture(model: SNNPolicy | ConditionalGaussianMixture) -> MixtureFunction:
+def policy_mixture(model: nn.Module) -> MixtureFunction:
     """A trained model's exact action mixture (`snn_policy.ConditionalGaussianMixture.mixture`).
 
     An `snn_policy.SNNPolicy` is fed through its features extractor (the observation
     normalization) as when it acts; a bare `snn_policy.SNN` or `snn_policy.MDN` takes the
-    observations as they are. Computed without gradients, returned as float64.
+    observations as they are (it normalizes them itself); an SB3 ``ActorCriticPolicy`` with a
+    diagonal Gaussian action distribution (``MlpPolicy``, the MLP row) is a mixture of one
+    component, its mean action and ``exp(log_std)``. Computed without gradients, returned as
+    float64.
 
     Raises:
-        TypeError: ``model`` is neither.
+        TypeError: ``model`` is none of these.
     """
     import torch
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
 
     from snn_policy import ConditionalGaussianMixture, SNNPolicy
 
-    if isinstance(model, SNNPolicy):
+    if isinstance(model, ActorCriticPolicy) and not isinstance(model, SNNPolicy) and not (
+            isinstance(model.action_dist, DiagGaussianDistribution)):
+        raise TypeError(f"need an SB3 policy with a DiagGaussian action distribution, got "
+                        f"{type(model.action_dist).__name__}")
+    if isinstance(model, ActorCriticPolicy):
         policy = model
 
-        def inputs(x: torch.Tensor) -> torch.Tensor:
+        def actor(x: torch.Tensor) -> torch.Tensor:
             features = policy.extract_features(x, policy.pi_features_extractor)
             if not isinstance(features, torch.Tensor):
                 raise ValueError("the policy's actor and critic must share one features "
                                  "extractor")
             return policy.mlp_extractor.forward_actor(features)
 
-        network: ConditionalGaussianMixture = policy.snn
-    elif isinstance(model, ConditionalGaussianMixture):
-        network = model
+        if isinstance(policy, SNNPolicy):
+            snn = policy.snn
 
-        def inputs(x: torch.Tensor) -> torch.Tensor:
-            return x
+            def network(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                return snn.mixture(actor(x))
+        else:
+            def network(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                means = policy.action_net(actor(x))[:, None]
+                return (means.new_zeros(means.shape[:2]), means,
+                        policy.log_std.exp().expand_as(means))
+    elif isinstance(model, ConditionalGaussianMixture):
+        bare = model
+
+        def network(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            return bare.mixture(x)
     else:
-        raise TypeError(f"need an SNNPolicy or a ConditionalGaussianMixture, got "
-                        f"{type(model).__name__}")
+        raise TypeError(f"need an SNNPolicy or a ConditionalGaussianMixture (or an SB3 "
+                        f"Gaussian policy), got {type(model).__name__}")
 
     @torch.no_grad()
     def mixture(observations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
-        log_weights, means, stds = network.mixture(inputs(x))
+        log_weights, means, stds = network(x)
         return (log_weights.double().numpy(), means.double().numpy(),
                 stds.double().numpy())
 
@@ -581,23 +942,36 @@ class ComponentFollowingPolicy:
     over the ``N`` samples ``n`` and steps ``t`` of one call (`gps.MDGPSPhase` calls once per
     local controller, with all its samples), and reports that component's mean and
     covariance at every step. A left controller is then compared with the policy's left
-    mode, a right one with its right mode.
+    mode, a right one with its right mode. With on-policy sampling the samples are the
+    policy's own, split by the side they passed (:class:`QuadrotorPolicySampler`), so the
+    component followed is the one the policy itself used on that side. The MLP is a mixture
+    of one component, which is then always the one followed; the MDN's components play the
+    SNN's configurations.
 
     Args:
         mixture: the policy's mixture (:func:`policy_mixture`).
         actions_of: ``observations (N, T, obs_dim) -> executed actions (N, T, m)`` for a
             :meth:`prob` called without actions (e.g. :meth:`QuadrotorSampler.actions_for`).
+        model: the network ``mixture`` was made from (:meth:`of`), which
+            :class:`QuadrotorPolicySampler` flies; None when only linearized.
 
     Attributes:
         chosen: the configuration chosen at each call so far, in order.
     """
 
     def __init__(self, mixture: MixtureFunction,
-                 actions_of: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+                 actions_of: Callable[[np.ndarray], np.ndarray] | None = None,
+                 model: nn.Module | None = None) -> None:
         if not callable(mixture):
             raise ValueError(f"mixture must be callable, got {mixture!r}")
-        self.mixture, self.actions_of = mixture, actions_of
+        self.mixture, self.actions_of, self.model = mixture, actions_of, model
         self.chosen: list[int] = []
+
+    @classmethod
+    def of(cls, model: nn.Module, actions_of: Callable[[np.ndarray], np.ndarray] | None = None
+           ) -> ComponentFollowingPolicy:
+        """The policy of a trained network (:func:`policy_mixture`), which it keeps as ``model``."""
+        return cls(policy_mixture(model), actions_of, model)
 
     def follow(self, observations: np.ndarray, actions: np.ndarray
                ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
@@ -661,32 +1035,47 @@ class ComponentFollowingPolicy:
 # -- the phase, the S-step and the records ---------------------------------------------------------
 
 
-def mdgps_phase(controllers: LocalControllers, sampler: QuadrotorSampler,
+def mdgps_phase(controllers: LocalControllers, sampler: QuadrotorSampler | None,
                 settings: DemoSettings, kl_step: float, fitted_dynamics: bool = False,
-                **phase_kwargs: Any) -> MDGPSPhase:
+                policy_sampler: QuadrotorPolicySampler | None = None, **phase_kwargs: Any
+                ) -> MDGPSPhase:
     """`gps.MDGPSPhase` for the quadrotor: its cost and (by default) its analytic model.
 
     Args:
         controllers: the initial local controllers.
-        sampler: their sampler.
+        sampler: their sampler (``None`` with a ``policy_sampler``: the phase then samples the
+            policy at every iteration it is called for, and cannot run iteration 0).
         settings: the demonstrations' settings (the cost's weights, speed reference, margin).
         kl_step: ``> 0``, nats per step (see `gps.MDGPSPhase`).
         fitted_dynamics: fit linear-Gaussian dynamics to the samples instead of linearizing
             the env's `quadrotor_gym.QuadrotorDynamics` along them.
+        policy_sampler: with one, the phase samples the global policy (``sampling="policy"``,
+            the controllers' conditions as its conditions); without, the controllers.
         **phase_kwargs: more `gps.MDGPSPhase` arguments (``eta``, ``step_bounds``, ...).
     """
-    scene = sampler.env.unwrapped
-    dynamics = getattr(scene, "dynamics", None)
-    if dynamics is None:
-        raise ValueError(f"the sampler's env {sampler.env_id} has no analytic dynamics")
-    return MDGPSPhase(controllers.controllers, sampler, obstacle_cost(sampler.env, settings),
-                      kl_step=kl_step, dynamics=None if fitted_dynamics else dynamics,
+    if sampler is None and policy_sampler is None:
+        raise ValueError("mdgps_phase needs a sampler of the controllers or a policy_sampler")
+    env_id, env_kwargs = ((sampler.env_id, sampler.env_kwargs) if sampler is not None else
+                          (policy_sampler.env_id, policy_sampler.env_kwargs))  # type: ignore
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        dynamics = getattr(env.unwrapped, "dynamics", None)
+        if dynamics is None:
+            raise ValueError(f"the sampler's env {env_id} has no analytic dynamics")
+        cost = obstacle_cost(env, settings)
+    finally:
+        env.close()
+    return MDGPSPhase(controllers.controllers, sampler, cost, kl_step=kl_step,
+                      dynamics=None if fitted_dynamics else dynamics,
+                      sampling="controllers" if policy_sampler is None else "policy",
+                      policy_sampler=policy_sampler,
+                      conditions=controllers.condition_ids.tolist(),
                       **phase_kwargs)
 
 
-def s_step(policy: SNNPolicy, dataset: DemoDataset | Sequence[DemoDataset], trainer: EMTrainer,
+def s_step(policy: nn.Module, dataset: DemoDataset | Sequence[DemoDataset], trainer: EMTrainer,
            epochs: int, precision_scale: float = 1.0, progress: bool = False
-           ) -> tuple[SNNPolicy, TrainingHistory]:
+           ) -> tuple[nn.Module, TrainingHistory]:
     """MDGPS's S-step: EM training continued from ``policy`` on the new controllers' targets.
 
     A copy of ``policy`` is fitted to ``dataset.transitions()``: the mean actions as targets,
@@ -695,7 +1084,9 @@ def s_step(policy: SNNPolicy, dataset: DemoDataset | Sequence[DemoDataset], trai
     policy), so ``trainer`` must not reset them.
 
     Args:
-        policy: the current global policy (left unchanged).
+        policy: the current global policy, any model `snn_policy.EMTrainer` trains (the SNN's
+            `snn_policy.SNNPolicy`, the MLP's SB3 ``MlpPolicy``, the `snn_policy.MDN`); left
+            unchanged.
         dataset: the targets (:func:`episode_targets`), or several datasets trained on together
             (e.g. the demonstrations and every iteration's targets so far).
         trainer: an `snn_policy.EMTrainer` with ``annealing=None, init_output=False``.
@@ -730,34 +1121,54 @@ def iteration_record(record: MDGPSIteration, outcomes: dict[int, list[SampleOutc
 
     Args:
         record: the phase's record of the iteration.
-        outcomes: the sampler's outcomes of it.
-        chosen: the configuration the policy followed for each controller.
+        outcomes: the sampler's outcomes of it (per controller, or per condition for the
+            policy's samples).
+        chosen: the configuration the policy followed for each controller that had a C-step,
+            in their order.
         iteration: the iteration's number in the run (the first, supervised one is 1).
 
     Returns:
-        ``iteration``; ``cost`` (mean total cost of the samples, over controllers) and
-        ``costs`` (per controller); ``crash_rate`` and ``success_rate`` of the samples'
+        ``iteration``; ``sampling`` (``"controllers"`` or ``"policy"``); ``cost`` (mean total
+        cost of the samples, over the controllers that got some) and ``costs`` (per
+        controller, ``None`` where none); ``crash_rate`` and ``success_rate`` of the samples'
         episodes; ``kl``, ``kl_bound`` and ``eta`` (means over the C-steps, nats and cost
-        units per nat) with ``kls``, ``kl_bounds`` and ``etas`` per controller;
-        ``step_multiplier``, ``predicted_improvement``, ``actual_improvement``; ``components``
-        (``chosen``).
+        units per nat) with ``kls``, ``kl_bounds`` and ``etas`` per controller (``None``
+        where it kept its controller); ``kept`` (those controllers: no sample this
+        iteration), ``sample_counts`` (per controller) and ``unassigned`` (samples of no
+        controller); ``step_multiplier``, ``predicted_improvement``,
+        ``actual_improvement``; ``components`` (per controller, ``chosen``, ``None`` where
+        kept).
     """
     episodes = [o for index in sorted(outcomes) for o in outcomes[index]]
-    kls = [step.kl for step in record.c_steps]
-    bounds = [step.kl_bound for step in record.c_steps]
-    etas = [step.eta for step in record.c_steps]
+    steps = record.c_steps
+    kls = [None if step is None else step.kl for step in steps]
+    bounds = [None if step is None else step.kl_bound for step in steps]
+    etas = [None if step is None else step.eta for step in steps]
+    components: list[int | None] = []
+    followed = iter(chosen)
+    for step in steps:
+        components.append(None if step is None else int(next(followed)))
+
+    def mean(values: Sequence[float | None]) -> float | None:
+        present = [v for v in values if v is not None]
+        return float(np.mean(present)) if present else None
+
+    costs = [None if not math.isfinite(c) else float(c) for c in record.costs]
+    counts = ([] if record.sample_counts is None else
+              [int(c) for c in record.sample_counts])
     return {
-        "iteration": iteration,
-        "cost": float(np.mean(record.costs)), "costs": record.costs.tolist(),
+        "iteration": iteration, "sampling": record.sampling,
+        "cost": mean(costs), "costs": costs,
         "crash_rate": float(np.mean([o.crash_reason is not None for o in episodes])),
         "success_rate": float(np.mean([o.success for o in episodes])),
-        "kl": float(np.mean(kls)) if kls else None, "kls": kls,
-        "kl_bound": float(np.mean(bounds)) if bounds else None, "kl_bounds": bounds,
-        "eta": float(np.mean(etas)) if etas else None, "etas": etas,
+        "kl": mean(kls), "kls": kls, "kl_bound": mean(bounds), "kl_bounds": bounds,
+        "eta": mean(etas), "etas": etas,
+        "kept": list(record.kept), "sample_counts": counts,
+        "unassigned": len(episodes) - sum(counts) if counts else 0,
         "step_multiplier": record.step_multiplier,
         "predicted_improvement": record.predicted_improvement,
         "actual_improvement": record.actual_improvement,
-        "components": list(chosen),
+        "components": components,
     }
 
 
@@ -766,35 +1177,45 @@ def plot_iterations(path: Path, rows: Sequence[dict[str, Any]]) -> None:
 
     Args:
         path: the PNG to write.
-        rows: per iteration, ``iteration`` and ``cost``, ``crash_rate`` (of the samples),
-            ``kl``, ``kl_bound`` and ``policy_crash_rate`` (of the policy's test rollouts);
-            ``None`` where an iteration has no value (the first has no C-step).
+        rows: per policy and iteration, ``iteration``, ``policy`` (the guided policy's first
+            row, e.g. ``SNN(15)``: one line each; absent: one policy) and ``cost``,
+            ``crash_rate`` (of the samples), ``kl``, ``kl_bound`` and ``policy_crash_rate``
+            (of the policy's test rollouts); ``None`` where an iteration has no value (the
+            first has no C-step).
     """
     # matplotlib (and torch, which snnpc.runfolder loads) only when reporting
     from matplotlib.figure import Figure
 
     from snnpc.runfolder import write_atomic
 
-    def series(key: str) -> tuple[list[int], list[float]]:
-        pairs = [(row["iteration"], row[key]) for row in rows if row.get(key) is not None]
+    policies = list(dict.fromkeys(row.get("policy", "") for row in rows))
+
+    def series(policy: str, key: str) -> tuple[list[int], list[float]]:
+        pairs = [(row["iteration"], row[key]) for row in rows
+                 if row.get("policy", "") == policy and row.get(key) is not None]
         return [i for i, _ in pairs], [float(v) for _, v in pairs]
 
-    fig = Figure(figsize=(10, 3.2))
+    fig = Figure(figsize=(10, 3.4))
     cost_ax, crash_ax, kl_ax = fig.subplots(1, 3)
-    cost_ax.plot(*series("cost"), "o-", color="tab:blue")
+    for n, policy in enumerate(policies):
+        color = f"C{n}"
+        label = f"{policy} " if policy else ""
+        cost_ax.plot(*series(policy, "cost"), "o-", color=color, label=policy or None)
+        crash_ax.plot(*series(policy, "crash_rate"), "o-", color=color,
+                      label=f"{label}samples")
+        crash_ax.plot(*series(policy, "policy_crash_rate"), "s--", color=color,
+                      label=f"{label}policy (test)")
+        kl_ax.plot(*series(policy, "kl"), "o-", color=color, label=f"{label}KL(p || pi_lin)")
+        kl_ax.plot(*series(policy, "kl_bound"), ":", color=color, label=f"{label}bound")
     cost_ax.set(xlabel="iteration", ylabel="mean total cost of the samples",
                 title="trajectory cost")
-    crash_ax.plot(*series("crash_rate"), "o-", color="tab:red", label="samples")
-    crash_ax.plot(*series("policy_crash_rate"), "s--", color="tab:purple", label="policy (test)")
     crash_ax.set(xlabel="iteration", ylabel="crash rate", ylim=(-0.05, 1.05),
                  title="crashes")
-    crash_ax.legend(fontsize=7)
-    kl_ax.plot(*series("kl"), "o-", color="tab:green", label="KL(p || pi_lin)")
-    kl_ax.plot(*series("kl_bound"), "k:", label="bound")
     kl_ax.set(xlabel="iteration", ylabel="nats per trajectory", title="C-step KL")
-    kl_ax.legend(fontsize=7)
     for ax in (cost_ax, crash_ax, kl_ax):
-        ax.set_xticks([row["iteration"] for row in rows])
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6)
+        ax.set_xticks(sorted({row["iteration"] for row in rows}))
         ax.tick_params(labelsize=7)
     fig.suptitle("mirror-descent guided policy search, per iteration (means over seeds)",
                  fontsize=9)
@@ -803,18 +1224,27 @@ def plot_iterations(path: Path, rows: Sequence[dict[str, Any]]) -> None:
 
 
 def iterations_markdown(rows: Sequence[dict[str, Any]]) -> str:
-    """The per-iteration table (markdown) of :func:`plot_iterations`'s rows."""
+    """The per-iteration table (markdown) of :func:`plot_iterations`'s rows.
+
+    A row's ``sampling`` (``"policy"`` or ``"controllers"``) says what its samples came
+    from; the header says so when all agree.
+    """
 
     def cell(value: Any, fmt: str) -> str:
         return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)
                                         ) else format(value, fmt)
 
+    modes = {row["sampling"] for row in rows if row.get("sampling") is not None}
+    source = {"policy": "the global policy from each condition's start (on-policy; each "
+                        "sample assigned to the local controller of the side it passed)",
+              "controllers": "the local controllers"}
+    sampled = source[modes.pop()] if len(modes) == 1 else "the local controllers or the policy"
     lines = ["## Guided policy search, per iteration", "",
-             "Iteration 1 is the supervised phase on the demonstrations; each later one samples "
-             "the local controllers, runs the C-step (KL to the policy's followed component "
-             "within the bound) and fits the policy to the new controllers. Sample cost and "
-             "crash rate are of the controllers sampled that iteration; KL in nats per "
-             "trajectory, means over controllers and seeds.", "",
+             f"Iteration 1 is the supervised phase on the demonstrations; each later one samples "
+             f"{sampled}, runs the C-step (KL to the policy's followed component within the "
+             f"bound) and fits the policy to the new controllers' actions at the samples' "
+             f"states. Sample cost and crash rate are of that iteration's samples; KL in nats "
+             f"per trajectory, means over controllers and seeds.", "",
              "| iteration | policy | sample cost | sample %crash | KL | KL bound | eta "
              "| step multiplier | policy %crash | policy side entropy |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -829,4 +1259,3 @@ def iterations_markdown(rows: Sequence[dict[str, Any]]) -> str:
             f"| {cell(None if policy_crash is None else 100 * policy_crash, '.1f')} "
             f"| {cell(row.get('policy_side_entropy'), '.2f')} |")
     return "\n".join(lines) + "\n"
-

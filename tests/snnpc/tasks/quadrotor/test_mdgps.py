@@ -190,7 +190,8 @@ def test_samples_are_the_env_episodes_continued_to_the_horizon_and_replay_exactl
     (["--gps-kl-step", "0"], "gps_kl_step must be a positive finite number"),
     (["--gps-kl-step", "-0.5"], "gps_kl_step must be a positive finite number"),
     (["--gps-samples", "1"], "gps_samples must be an integer >= 2"),
-    (["--gps-iterations", "2", "--methods", "MLP"], "gps_iterations > 1 guides the SNN"),
+    (["--gps-iterations", "2", "--methods", "MLP", "--gps-methods", "SNN"],
+     "gps_iterations > 1 guides the SNN of gps_methods"),
 ])
 def test_bad_gps_options_are_clear_errors_and_write_nothing(tmp_path, capsys, option, message):
     out = tmp_path / "x"
@@ -271,11 +272,18 @@ def quick(out, *options):
     return json.loads((out / "results.json").read_text())
 
 
+GUIDED = ("--gps-iterations", "2", "--gps-methods", "SNN", "--gps-sampling", "controllers")
+
+
 @pytest.fixture(scope="module")
 def iterated(tmp_path_factory):
-    """``--quick --gps-iterations 2`` (about 10 s): the tests that use it are slow."""
+    """``--quick --gps-iterations 2``, the SNN guided from its local controllers' samples.
+
+    About 10 s: the tests that use it are slow. The policy-sampling default and the other
+    policy kinds are tested in ``tests/snnpc/test_mdgps_pipeline.py``.
+    """
     out = tmp_path_factory.mktemp("runs") / "gps2"
-    quick(out, "--gps-iterations", "2")
+    quick(out, *GUIDED)
     return out
 
 
@@ -304,8 +312,8 @@ def test_two_iterations_record_each_iteration_and_plot_them(iterated):
     assert rows_of_table1 == ["MLP", "SNN(1)", "SNN(3)", "SNN(3) it2", "MDN", "RSNN"]
     assert "## Guided policy search, per iteration" in table
     assert (iterated / "gps_iterations.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    folder = iterated / "gps" / "seed0" / "it2"
-    for name in ("samples.npz", "controllers.npz", "SNN.pt", "history.json", "record.json",
+    folder = iterated / "gps" / "seed0" / "it2" / "SNN"
+    for name in ("samples.npz", "controllers.npz", "policy.pt", "history.json", "record.json",
                  "evaluation.json"):
         assert (folder / name).stat().st_size > 0, name
     samples = gps.DemoDataset.load(folder / "samples.npz")
@@ -321,7 +329,7 @@ def test_a_rerun_reuses_every_cached_iteration(iterated):
               if p.is_file() and p.name not in ("results.json", "table1.md")
               and p.suffix != ".png"}
     before = json.loads((iterated / "results.json").read_text())
-    after = quick(iterated, "--gps-iterations", "2")
+    after = quick(iterated, *GUIDED)
     now = {p for p in iterated.rglob("*") if p.is_file()}
     assert {p: p.stat().st_mtime_ns for p in cached} == cached  # nothing rewritten
     assert now - set(cached) == {iterated / name for name in (

@@ -1,0 +1,95 @@
+"""One mirror-descent GPS iteration on the paper's 15 conditions against the demonstration stage.
+
+In one run folder (a temporary directory), with the pipeline's own stages and one pool of
+``--workers`` processes for both:
+
+- baseline: the demonstration stage (`snnpc.stages.demonstrations.demonstrations`): 15
+  conditions x 5 rollouts, iLQG on both sides of each, rolled out in PyBullet;
+- then, not timed against it: the supervised phase (`snnpc.stages.training.train`, the policy to
+  guide) and the local controllers re-solved from the demonstrations (once per run,
+  `snnpc.stages.policy_search.initial_controllers`; printed apart);
+- one MDGPS iteration of the policy exactly as ``snnpc reproduce --gps-iterations 2`` runs it
+  (`snnpc.stages.policy_search.mdgps_seed`): sampling (the policy's samples flown on the pool
+  with ``--sampling policy``), local models, C-steps, and the S-step (its seconds from the
+  iteration's ``history.json``); the rest of the iteration is sampling, models and C-steps.
+
+It prints each part's seconds and the ratio of the iteration to the demonstration stage; the
+budget (issue #13) is 2x. The test evaluation of the new policy is not part of an iteration.
+
+    python benchmarks/mdgps_iteration.py [--workers 2] [--method SNN] [--sampling policy]
+        [--conditions 15] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from snnpc.pipeline import Seeds, Settings
+from snnpc.runfolder import open_run_folder
+from snnpc.stages.demonstrations import demonstrations
+from snnpc.stages.policy_search import initial_controllers, mdgps_seed
+from snnpc.stages.training import train
+from snnpc.workers import process_pool
+
+BUDGET = 2.0  # one iteration / the demonstration stage (issue #13)
+
+
+def main() -> None:
+    """Time the demonstration stage and one MDGPS iteration in one run; print the ratio."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--workers", type=int, default=2, help="pool processes (2)")
+    parser.add_argument("--method", choices=("MLP", "SNN", "MDN"), default="SNN",
+                        help="the policy to guide (SNN)")
+    parser.add_argument("--sampling", choices=("policy", "controllers"), default="policy",
+                        help="what the iteration samples (policy)")
+    parser.add_argument("--conditions", type=int, default=15, help="conditions (15)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed (0)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    settings = Settings(seed=args.seed, n_conditions=args.conditions, obs_mode="laser",
+                        action_mode="velocity", start_offset=0.3, methods=(args.method,),
+                        gps_iterations=2, gps_sampling=args.sampling,
+                        gps_methods=(args.method,))
+    seeds = Seeds.from_settings(settings)
+    print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+          f"{args.workers} workers; {args.conditions} conditions x {settings.n_rollouts} "
+          f"rollouts; {args.method}, sampling {args.sampling!r}, {settings.gps_samples} samples "
+          f"per controller")
+    with tempfile.TemporaryDirectory() as folder, process_pool(args.workers) as pool, \
+            open_run_folder(Path(folder) / "run", settings.to_dict()) as run:
+        start = time.perf_counter()
+        dataset = demonstrations(settings, run, seeds, progress=False, executor=pool)
+        demos = time.perf_counter() - start
+        start = time.perf_counter()
+        trained = train(settings, run, dataset, 0, seeds, progress=False)
+        training = time.perf_counter() - start
+        start = time.perf_counter()
+        controllers = initial_controllers(settings, run, dataset, pool, progress=False)
+        solving = time.perf_counter() - start
+        start = time.perf_counter()
+        mdgps_seed(settings, run, dataset, controllers, trained, 0, args.method, False, pool)
+        iteration = time.perf_counter() - start
+        history = run / "gps" / "seed0" / "it2" / args.method / "history.json"
+        s_step = json.loads(history.read_text())["seconds"]
+    ratio = iteration / demos
+    print(f"demonstration stage (baseline)       {demos:7.1f} s")
+    print(f"supervised phase (all epochs)        {training:7.1f} s   (not compared)")
+    print(f"local controllers re-solved (once)   {solving:7.1f} s   (not compared)")
+    print(f"one MDGPS iteration                  {iteration:7.1f} s   "
+          f"{ratio:.2f}x the demonstration stage (budget {BUDGET:g}x: "
+          f"{'met' if ratio <= BUDGET else 'NOT met'})")
+    print(f"  sampling, local models, C-steps    {iteration - s_step:7.1f} s   "
+          f"{(iteration - s_step) / demos:.2f}x")
+    print(f"  S-step                             {s_step:7.1f} s   {s_step / demos:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
