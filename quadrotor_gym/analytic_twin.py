@@ -338,11 +338,11 @@ def onboard_loop(controller: AttitudeController | VelocityController,
     ``onboard_loop(controller, u)(s)`` is ``controller.rotor_thrusts(s.T, u).T`` to round-off,
     for a batch stored quantity by quantity, with the arithmetic that depends on the actions
     alone (set points, the yaw frame's sine and cosine) done once per control step instead of
-    at every physics step, and every operation written into buffers made once, on the three
-    axes at a time where their expressions agree. The attitude loop's operations are the
-    controller's (the allocation's matrix product aside); the velocity loop's are regrouped
-    (``m K (v_sp - v) + m g`` as ``offset - m K v``, and its clips of the collective and the
-    tilt set points as clips to their bounds).
+    at every physics step, and every operation written into buffers made once, on two or three
+    rows at a time where the expressions agree. The arithmetic is regrouped for few numpy
+    calls: the attitude loop's PD law and rotor allocation as one matrix product (see
+    `_attitude_loop`), the velocity loop's ``m K (v_sp - v) + m g`` as ``offset - m K v``, and
+    its clips of the collective and the tilt set points as clips to their bounds.
 
     Args:
         controller: the attitude or the velocity loop.
@@ -354,13 +354,12 @@ def onboard_loop(controller: AttitudeController | VelocityController,
     """
     a = np.ascontiguousarray(np.clip(np.asarray(actions, dtype=float), -1.0, 1.0).T)  # (4, N)
     n = a.shape[1]
-    wrench, thrusts, targets = np.empty((4, n)), np.empty((4, n)), np.empty((3, n))
+    # The attitude loop's inputs: the collective, the roll, pitch and yaw set points.
+    collective, targets = np.empty(n), np.empty((3, n))
     if isinstance(controller, AttitudeController):
-        wrench[0] = (a[0] + 1.0) * 2.0 * controller.params.max_thrust  # the collective
+        collective[:] = (a[0] + 1.0) * 2.0 * controller.params.max_thrust
         np.multiply(a[1:4], controller.max_angle, out=targets)
-        work = np.empty((4, 3, n))
-        work[2], work[3] = controller._kp[:, None], controller._kd[:, None]
-        return lambda s: _attitude_thrusts(controller, s, targets, wrench, thrusts, work)
+        return _attitude_loop(controller, collective, targets)
     inner, params = controller._inner, controller.params
     m, g, top, angle = params.mass, params.gravity, params.max_thrust, inner.max_angle
     # The desired force m K (v_sp - v) + m g e3 as offset - mk v, the constants per vehicle
@@ -371,15 +370,13 @@ def onboard_loop(controller: AttitudeController | VelocityController,
     offset[2] += m * g
     targets[2] = a[3] * angle  # the yaw set point
     c, s = np.cos(targets[2]), np.sin(targets[2])
-    # turned: the force's horizontal part in the yaw set point's frame, and its vertical part;
-    # tilt: the arctan2 arguments of roll and pitch.
-    force, turned, rotated, squares, tilt = (np.empty((3, n)), np.empty((3, n)),
-                                              np.empty((2, n)), np.empty((3, n)),
-                                              np.empty((2, n)))
-    work = np.empty((4, 3, n))
-    work[2], work[3] = inner._kp[:, None], inner._kd[:, None]
-    collective, fx, fy, fz = wrench[0], turned[0], turned[1], turned[2]
-    roll_pitch = targets[0:2]
+    # turned: (fx, -fy, fz, rho), the force's horizontal part in the yaw set point's frame
+    # (its lateral part negated), its vertical part, and the norm of (fx, fz), laid out so
+    # that the arguments of roll = arctan2(-fy, rho) and pitch = arctan2(fx, fz) are views.
+    force, turned, rotated, squares = (np.empty((3, n)), np.empty((4, n)), np.empty((2, n)),
+                                       np.empty((3, n)))
+    roll_pitch, tilt_y, tilt_x = targets[0:2], turned[1::-1], turned[3:1:-1]
+    attitude = _attitude_loop(inner, collective, targets)
 
     def loop(x: np.ndarray) -> np.ndarray:
         # VelocityController's desired force, in the yaw set point's frame, and the attitude
@@ -387,63 +384,65 @@ def onboard_loop(controller: AttitudeController | VelocityController,
         # on clipped as AttitudeController clips it.
         np.multiply(mk, x[6:9], out=force)
         np.subtract(offset, force, out=force)
-        np.maximum(force[2], 0.2 * m * g, out=fz)  # the floor
+        np.maximum(force[2], 0.2 * m * g, out=turned[2])  # the floor
         np.multiply(c, force[0:2], out=turned[0:2])  # c force_x, c force_y
         np.multiply(s, force[1::-1], out=rotated)  # s force_y, s force_x
-        np.add(fx, rotated[0], out=fx)
-        np.subtract(fy, rotated[1], out=fy)
-        np.multiply(turned, turned, out=squares)
-        rho2 = squares[0]
-        np.add(rho2, squares[2], out=rho2)  # fx^2 + fz^2
-        np.add(rho2, squares[1], out=squares[1])  # rho2 + fy^2
-        np.sqrt(squares[0:2], out=squares[0:2])  # rho, |F|
+        np.add(turned[0], rotated[0], out=turned[0])  # fx
+        np.subtract(rotated[1], turned[1], out=turned[1])  # -fy
+        np.multiply(turned[0:3], turned[0:3], out=squares)
+        np.add(squares[0], squares[2], out=turned[3])  # rho^2 = fx^2 + fz^2
+        np.add(turned[3], squares[1], out=squares[1])  # |F|^2 = rho^2 + fy^2
+        np.sqrt(turned[3], out=turned[3])
+        np.sqrt(squares[1], out=squares[1])
         # The collective (clip(|F| / (2 T_max) - 1, -1, 1) + 1) 2 T_max, for |F| >= 0.
         np.minimum(squares[1], 4.0 * top, out=collective)
-        np.negative(fy, out=tilt[0])  # roll = arctan2(-fy, rho), pitch = arctan2(fx, fz)
-        tilt[1] = fx
-        squares[1] = fz
-        np.arctan2(tilt, squares[0:2], out=roll_pitch)
+        np.arctan2(tilt_y, tilt_x, out=roll_pitch)
         # clip(angle_sp / max_angle, -1, 1) max_angle
         np.maximum(roll_pitch, -angle, out=roll_pitch)
         np.minimum(roll_pitch, angle, out=roll_pitch)
-        return _attitude_thrusts(inner, x, targets, wrench, thrusts, work)
+        return attitude(x)
 
     return loop
 
 
-def _attitude_thrusts(controller: AttitudeController, x: np.ndarray, targets: np.ndarray,
-                      wrench: np.ndarray, thrusts: np.ndarray, work: np.ndarray) -> np.ndarray:
+def _attitude_loop(controller: AttitudeController, collective: np.ndarray,
+                   targets: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     """The attitude loop's rotor thrusts (4, N), as ``AttitudeController.rotor_thrusts``.
 
     A PD law on the Euler-angle error (the yaw error wrapped to [-pi, pi], half to even) and
-    the rotor allocation, clipped to ``[0, T_max]``, in its order of operations.
+    the rotor allocation, clipped to ``[0, T_max]``: the allocation's inverse times (collective,
+    kp error - kd rates) as one (4, 7) matrix times (collective, error, rates).
 
     Args:
         controller: the attitude loop.
-        x: (12, N) states, quantity by quantity.
-        targets: (3, N) roll, pitch and yaw set points, rad.
-        wrench: (4, N) buffer holding the collective thrust set point (N) in its first row;
-            the torque set points are written into the others.
-        thrusts: (4, N) buffer the thrusts are written into.
-        work: (4, 3, N): scratch space, then the loop's gains ``_kp`` and ``_kd`` per vehicle.
+        collective: (N,) the collective thrust set point, N, read at each call.
+        targets: (3, N) roll, pitch and yaw set points, rad, read at each call.
 
     Returns:
-        ``thrusts``.
+        A function of the states (12, N) giving the rotor thrusts (4, N): a buffer that the
+        next call overwrites.
     """
-    error, scratch, kp, kd = work
-    np.subtract(targets, x[3:6], out=error)
-    yaw, turns = error[2], scratch[2]
-    np.divide(yaw, 2.0 * np.pi, out=turns)
-    np.rint(turns, out=turns)  # np.round's half to even
-    turns *= 2.0 * np.pi
-    yaw -= turns
-    torque = wrench[1:4]
-    np.multiply(kp, error, out=torque)
-    np.multiply(kd, x[9:12], out=scratch)
-    torque -= scratch  # kp * error - kd * rates
-    np.matmul(controller._allocation_inverse, wrench, out=thrusts)
-    np.maximum(thrusts, 0.0, out=thrusts)
-    return np.minimum(thrusts, controller.params.max_thrust, out=thrusts)
+    inverse = controller._allocation_inverse
+    gains = np.hstack([inverse[:, :1], inverse[:, 1:] * controller._kp,
+                       -inverse[:, 1:] * controller._kd])  # (4, 7)
+    n = collective.shape[0]
+    inputs, thrusts, turns = np.empty((7, n)), np.empty((4, n)), np.empty(n)
+    error, yaw = inputs[1:4], inputs[3]
+    top = controller.params.max_thrust
+
+    def thrusts_of(x: np.ndarray) -> np.ndarray:
+        inputs[0] = collective
+        np.subtract(targets, x[3:6], out=error)
+        np.divide(yaw, 2.0 * np.pi, out=turns)
+        np.rint(turns, out=turns)  # np.round's half to even
+        np.multiply(turns, 2.0 * np.pi, out=turns)
+        np.subtract(yaw, turns, out=yaw)
+        inputs[4:7] = x[9:12]
+        np.matmul(gains, inputs, out=thrusts)
+        np.maximum(thrusts, 0.0, out=thrusts)
+        return np.minimum(thrusts, top, out=thrusts)
+
+    return thrusts_of
 
 
 class AnalyticVectorEnv(QuadrotorVectorEnvBase):
