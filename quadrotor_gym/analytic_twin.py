@@ -225,28 +225,61 @@ def step_states(dynamics: QuadrotorDynamics, states: np.ndarray,
 def advance_rows(dynamics: QuadrotorDynamics, rows: np.ndarray, actions: np.ndarray) -> None:
     """`step_states` in place, on states stored quantity by quantity.
 
+    ``ControlStep(dynamics, rows)(actions)``; make the `ControlStep` once to step the same
+    array again and again.
+
     Args:
         dynamics: the model (rotor, attitude or velocity action mode).
         rows: (12, N) C-ordered states (row ``k`` is state component ``k`` of every vehicle),
             overwritten with the states one control step later.
         actions: (N, 4) actions (clipped to [-1, 1] as the model clips them).
     """
-    h, n = dynamics.physics_dt, rows.shape[1]
-    # Rotor thrusts (4, N) -> total thrust over mass, and the rotor torques' angular
-    # acceleration times h (`QuadrotorDynamics._rotor_effects`), as one (4, 4) product.
-    effects_matrix = np.vstack([np.full(4, 1.0 / dynamics.params.mass),
-                                h * dynamics._mixer_alpha])
-    effects = np.empty((4, n))
-    substep = _physics_step(rows, h, dynamics._gyro, dynamics.params.gravity, effects)
-    if dynamics.controller is None:  # thrusts held over the control step
-        np.matmul(effects_matrix, dynamics.thrusts(None, actions).T, out=effects)
-        for _ in range(dynamics.substeps):
-            substep()
-        return
-    loop = onboard_loop(dynamics.controller, actions)
-    for _ in range(dynamics.substeps):  # the loop, on the current state
-        np.matmul(effects_matrix, loop(rows), out=effects)
-        substep()
+    ControlStep(dynamics, rows)(actions)
+
+
+class ControlStep:
+    """`QuadrotorDynamics.step` of the states held in one (12, N) array, in place.
+
+    What does not change from step to step (the substep's views and buffers, the onboard
+    loop's per-vehicle gains and buffers) is made here once; each call then costs only the
+    numpy calls of its arithmetic (see `step_states` for how it differs from the model's).
+
+    Args:
+        dynamics: the model (rotor, attitude or velocity action mode).
+        rows: (12, N) C-ordered states, quantity by quantity, advanced in place by each call.
+    """
+
+    def __init__(self, dynamics: QuadrotorDynamics, rows: np.ndarray) -> None:
+        h, n = dynamics.physics_dt, rows.shape[1]
+        self.dynamics, self.rows = dynamics, rows
+        # Rotor thrusts (4, N) -> total thrust over mass, and the rotor torques' angular
+        # acceleration times h (`QuadrotorDynamics._rotor_effects`), as one (4, 4) product.
+        self._effects_matrix = np.vstack([np.full(4, 1.0 / dynamics.params.mass),
+                                          h * dynamics._mixer_alpha])
+        self._effects = np.empty((4, n))
+        self._substep = _physics_step(rows, h, dynamics._gyro, dynamics.params.gravity,
+                                      self._effects)
+        controller = dynamics.controller
+        self._loop: _AttitudeLoop | _VelocityLoop | None = (
+            None if controller is None else _AttitudeLoop(controller, n)
+            if isinstance(controller, AttitudeController) else _VelocityLoop(controller, n))
+
+    def __call__(self, actions: np.ndarray) -> None:
+        """Advance the states by one control step under ``actions`` (N, 4), clipped to [-1, 1].
+
+        Args:
+            actions: (N, 4) actions.
+        """
+        substeps, effects = self.dynamics.substeps, self._effects
+        if self._loop is None:  # thrusts held over the control step
+            np.matmul(self._effects_matrix, self.dynamics.thrusts(None, actions).T, out=effects)
+            for _ in range(substeps):
+                self._substep()
+            return
+        self._loop.set_actions(actions)
+        for _ in range(substeps):  # the loop, on the current state
+            np.matmul(self._effects_matrix, self._loop(self.rows), out=effects)
+            self._substep()
 
 
 def _physics_step(s: np.ndarray, h: float, gyro: tuple[float, float, float], gravity: float,
@@ -284,49 +317,51 @@ def _physics_step(s: np.ndarray, h: float, gyro: tuple[float, float, float], gra
     sp_cr, pair, other = np.empty(n), np.empty((2, n)), np.empty((2, n))
     # The rates p, q, r, p, q: rows 1-3 are (q, r, p), rows 2-4 (r, p, q).
     cycle = np.empty((5, n))
+    half, one, two, g, step = (np.array(v) for v in (0.5, 1.0, 2.0, gravity, h))
 
     def substep() -> None:
+        # Outputs passed positionally and scalars as 0-d arrays: both spare numpy work per call.
         # t = tan(a / 2): cos a = 2 / (1 + t^2) - 1, sin a = 2 t / (1 + t^2).
-        np.multiply(angles, 0.5, out=half_tan)
-        np.tan(half_tan, out=half_tan)
-        np.multiply(half_tan, half_tan, out=cosines)
-        np.add(cosines, 1.0, out=cosines)
-        np.divide(2.0, cosines, out=cosines)
-        np.multiply(half_tan, cosines, out=sines)
-        np.subtract(cosines, 1.0, out=cosines)
+        np.multiply(angles, half, half_tan)
+        np.tan(half_tan, half_tan)
+        np.multiply(half_tan, half_tan, cosines)
+        np.add(cosines, one, cosines)
+        np.divide(two, cosines, cosines)
+        np.multiply(half_tan, cosines, sines)
+        np.subtract(cosines, one, cosines)
         # v += h (a (cy sp cr + sy sr, sy sp cr - cy sr, cp cr) - g e3)
-        np.multiply(sp, cr, out=sp_cr)
-        np.multiply(cy_sy, sp_cr, out=change[0:2])
-        np.multiply(sy_cy, sr, out=pair)
-        np.add(change[0], pair[0], out=change[0])
-        np.subtract(change[1], pair[1], out=change[1])
-        np.multiply(cp, cr, out=change[2])
-        np.multiply(change, accel, out=change)
-        np.subtract(change[2], gravity, out=change[2])
-        np.multiply(change, h, out=change)
-        np.add(velocity, change, out=velocity)
+        np.multiply(sp, cr, sp_cr)
+        np.multiply(cy_sy, sp_cr, change[0:2])
+        np.multiply(sy_cy, sr, pair)
+        np.add(change[0], pair[0], change[0])
+        np.subtract(change[1], pair[1], change[1])
+        np.multiply(cp, cr, change[2])
+        np.multiply(change, accel, change)
+        np.subtract(change[2], g, change[2])
+        np.multiply(change, step, change)
+        np.add(velocity, change, velocity)
         # w += h alpha + h (kx q r, ky r p, kz p q), on the rates before the update
         cycle[0:3] = rates
         cycle[3:5] = rates[0:2]
-        np.multiply(h_gyro, cycle[1:4], out=change)
-        np.multiply(change, cycle[2:5], out=change)
-        np.add(change, h_alpha, out=change)
-        np.add(rates, change, out=rates)
+        np.multiply(h_gyro, cycle[1:4], change)
+        np.multiply(change, cycle[2:5], change)
+        np.add(change, h_alpha, change)
+        np.add(rates, change, rates)
         # position += h v, on the new velocity
-        np.multiply(velocity, h, out=change)
-        np.add(position, change, out=position)
+        np.multiply(velocity, step, change)
+        np.add(position, change, position)
         # (roll, pitch, yaw) += h (p + sp / cp e, cr q - sr r, e / cp), e = sr q + cr r, on
         # the new rates
-        np.multiply(sr_cr, q, out=pair)  # sr q, cr q
-        np.multiply(cr_sr, r, out=other)  # cr r, sr r
-        np.add(pair[0], other[0], out=change[2])  # e
-        np.subtract(pair[1], other[1], out=change[1])
-        np.divide(sp, cp, out=change[0])
-        np.multiply(change[0], change[2], out=change[0])
-        np.add(change[0], p, out=change[0])
-        np.divide(change[2], cp, out=change[2])
-        np.multiply(change, h, out=change)
-        np.add(angles, change, out=angles)
+        np.multiply(sr_cr, q, pair)  # sr q, cr q
+        np.multiply(cr_sr, r, other)  # cr r, sr r
+        np.add(pair[0], other[0], change[2])  # e
+        np.subtract(pair[1], other[1], change[1])
+        np.divide(sp, cp, change[0])
+        np.multiply(change[0], change[2], change[0])
+        np.add(change[0], p, change[0])
+        np.divide(change[2], cp, change[2])
+        np.multiply(change, step, change)
+        np.add(angles, change, angles)
 
     return substep
 
@@ -340,9 +375,9 @@ def onboard_loop(controller: AttitudeController | VelocityController,
     alone (set points, the yaw frame's sine and cosine) done once per control step instead of
     at every physics step, and every operation written into buffers made once, on two or three
     rows at a time where the expressions agree. The arithmetic is regrouped for few numpy
-    calls: the attitude loop's PD law and rotor allocation as one matrix product (see
-    `_attitude_loop`), the velocity loop's ``m K (v_sp - v) + m g`` as ``offset - m K v``, and
-    its clips of the collective and the tilt set points as clips to their bounds.
+    calls: the attitude loop's PD law and rotor allocation as one matrix product, the velocity
+    loop's ``m K (v_sp - v) + m g`` as ``offset - m K v``, and its clips of the collective and
+    the tilt set points as clips to their bounds.
 
     Args:
         controller: the attitude or the velocity loop.
@@ -352,97 +387,123 @@ def onboard_loop(controller: AttitudeController | VelocityController,
         A function of the states (12, N) (`advance_rows`' layout) giving the rotor thrusts
         (4, N) in N, in [0, T_max]: a buffer that the next call overwrites.
     """
-    a = np.ascontiguousarray(np.clip(np.asarray(actions, dtype=float), -1.0, 1.0).T)  # (4, N)
-    n = a.shape[1]
-    # The attitude loop's inputs: the collective, the roll, pitch and yaw set points.
-    collective, targets = np.empty(n), np.empty((3, n))
-    if isinstance(controller, AttitudeController):
-        collective[:] = (a[0] + 1.0) * 2.0 * controller.params.max_thrust
-        np.multiply(a[1:4], controller.max_angle, out=targets)
-        return _attitude_loop(controller, collective, targets)
-    inner, params = controller._inner, controller.params
-    m, g, top, angle = params.mass, params.gravity, params.max_thrust, inner.max_angle
-    # The desired force m K (v_sp - v) + m g e3 as offset - mk v, the constants per vehicle
-    # (3, N) (see advance_rows).
-    mk = np.repeat(m * np.array(controller.gain)[:, None], n, axis=1)
-    offset = mk * np.stack([a[0] * controller.max_speed, a[1] * controller.max_speed,
-                            a[2] * controller.max_climb])
-    offset[2] += m * g
-    targets[2] = a[3] * angle  # the yaw set point
-    c, s = np.cos(targets[2]), np.sin(targets[2])
-    # turned: (fx, -fy, fz, rho), the force's horizontal part in the yaw set point's frame
-    # (its lateral part negated), its vertical part, and the norm of (fx, fz), laid out so
-    # that the arguments of roll = arctan2(-fy, rho) and pitch = arctan2(fx, fz) are views.
-    force, turned, rotated, squares = (np.empty((3, n)), np.empty((4, n)), np.empty((2, n)),
-                                       np.empty((3, n)))
-    roll_pitch, tilt_y, tilt_x = targets[0:2], turned[1::-1], turned[3:1:-1]
-    attitude = _attitude_loop(inner, collective, targets)
-
-    def loop(x: np.ndarray) -> np.ndarray:
-        # VelocityController's desired force, in the yaw set point's frame, and the attitude
-        # set point pointing the thrust axis along it (its _set_point_and_jacobians), handed
-        # on clipped as AttitudeController clips it.
-        np.multiply(mk, x[6:9], out=force)
-        np.subtract(offset, force, out=force)
-        np.maximum(force[2], 0.2 * m * g, out=turned[2])  # the floor
-        np.multiply(c, force[0:2], out=turned[0:2])  # c force_x, c force_y
-        np.multiply(s, force[1::-1], out=rotated)  # s force_y, s force_x
-        np.add(turned[0], rotated[0], out=turned[0])  # fx
-        np.subtract(rotated[1], turned[1], out=turned[1])  # -fy
-        np.multiply(turned[0:3], turned[0:3], out=squares)
-        np.add(squares[0], squares[2], out=turned[3])  # rho^2 = fx^2 + fz^2
-        np.add(turned[3], squares[1], out=squares[1])  # |F|^2 = rho^2 + fy^2
-        np.sqrt(turned[3], out=turned[3])
-        np.sqrt(squares[1], out=squares[1])
-        # The collective (clip(|F| / (2 T_max) - 1, -1, 1) + 1) 2 T_max, for |F| >= 0.
-        np.minimum(squares[1], 4.0 * top, out=collective)
-        np.arctan2(tilt_y, tilt_x, out=roll_pitch)
-        # clip(angle_sp / max_angle, -1, 1) max_angle
-        np.maximum(roll_pitch, -angle, out=roll_pitch)
-        np.minimum(roll_pitch, angle, out=roll_pitch)
-        return attitude(x)
-
+    n = np.shape(actions)[0]
+    loop = (_AttitudeLoop(controller, n) if isinstance(controller, AttitudeController)
+            else _VelocityLoop(controller, n))
+    loop.set_actions(actions)
     return loop
 
 
-def _attitude_loop(controller: AttitudeController, collective: np.ndarray,
-                   targets: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-    """The attitude loop's rotor thrusts (4, N), as ``AttitudeController.rotor_thrusts``.
+class _AttitudeLoop:
+    """`onboard_loop` of an `AttitudeController` for N vehicles, its buffers made once.
 
     A PD law on the Euler-angle error (the yaw error wrapped to [-pi, pi], half to even) and
-    the rotor allocation, clipped to ``[0, T_max]``: the allocation's inverse times (collective,
-    kp error - kd rates) as one (4, 7) matrix times (collective, error, rates).
-
-    Args:
-        controller: the attitude loop.
-        collective: (N,) the collective thrust set point, N, read at each call.
-        targets: (3, N) roll, pitch and yaw set points, rad, read at each call.
-
-    Returns:
-        A function of the states (12, N) giving the rotor thrusts (4, N): a buffer that the
-        next call overwrites.
+    the rotor allocation, clipped to ``[0, T_max]``: the allocation's inverse times
+    (collective, kp error - kd rates), as one (4, 7) matrix times (collective, error, rates).
+    ``collective`` (N,) and ``targets`` (3, N, roll, pitch and yaw set points) are its inputs,
+    which `set_actions` (or the velocity loop) writes.
     """
-    inverse = controller._allocation_inverse
-    gains = np.hstack([inverse[:, :1], inverse[:, 1:] * controller._kp,
-                       -inverse[:, 1:] * controller._kd])  # (4, 7)
-    n = collective.shape[0]
-    inputs, thrusts, turns = np.empty((7, n)), np.empty((4, n)), np.empty(n)
-    error, yaw = inputs[1:4], inputs[3]
-    top = controller.params.max_thrust
 
-    def thrusts_of(x: np.ndarray) -> np.ndarray:
-        inputs[0] = collective
-        np.subtract(targets, x[3:6], out=error)
-        np.divide(yaw, 2.0 * np.pi, out=turns)
-        np.rint(turns, out=turns)  # np.round's half to even
-        np.multiply(turns, 2.0 * np.pi, out=turns)
-        np.subtract(yaw, turns, out=yaw)
-        inputs[4:7] = x[9:12]
-        np.matmul(gains, inputs, out=thrusts)
-        np.maximum(thrusts, 0.0, out=thrusts)
-        return np.minimum(thrusts, top, out=thrusts)
+    def __init__(self, controller: AttitudeController, n: int) -> None:
+        inverse = controller._allocation_inverse
+        self._gains = np.hstack([inverse[:, :1], inverse[:, 1:] * controller._kp,
+                                 -inverse[:, 1:] * controller._kd])  # (4, 7)
+        self._inputs, self._thrusts, self._turns = np.empty((7, n)), np.empty((4, n)), np.empty(n)
+        self.collective, self.targets = self._inputs[0], np.empty((3, n))
+        self._error, self._yaw = self._inputs[1:4], self._inputs[3]
+        self._controller = controller
+        # Scalars as 0-d arrays: numpy handles them faster than Python floats.
+        self._turn, self._zero = np.array(2.0 * np.pi), np.array(0.0)
+        self._top = np.array(controller.params.max_thrust)
 
-    return thrusts_of
+    def set_actions(self, actions: np.ndarray) -> None:
+        """Hold attitude set points: ``actions`` (N, 4), clipped to [-1, 1]."""
+        a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0).T
+        controller = self._controller
+        self.collective[:] = (a[0] + 1.0) * 2.0 * controller.params.max_thrust
+        np.multiply(a[1:4], controller.max_angle, out=self.targets)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """The rotor thrusts (4, N) at the states ``x`` (12, N)."""
+        # Outputs passed positionally where numpy allows it (not to maximum and minimum).
+        yaw, turns, thrusts = self._yaw, self._turns, self._thrusts
+        np.subtract(self.targets, x[3:6], self._error)
+        np.divide(yaw, self._turn, turns)
+        np.rint(turns, turns)  # np.round's half to even
+        np.multiply(turns, self._turn, turns)
+        np.subtract(yaw, turns, yaw)
+        self._inputs[4:7] = x[9:12]
+        np.matmul(self._gains, self._inputs, thrusts)
+        np.maximum(thrusts, self._zero, out=thrusts)
+        return np.minimum(thrusts, self._top, out=thrusts)
+
+
+class _VelocityLoop:
+    """`onboard_loop` of a `VelocityController` for N vehicles, its buffers made once.
+
+    VelocityController's desired force ``m K (v_sp - v) + m g e3`` (as ``offset - m K v``, its
+    vertical part floored at ``0.2 m g``), in the yaw set point's frame, and the attitude set
+    point pointing the thrust axis along it (its ``_set_point_and_jacobians``), handed on
+    clipped to the attitude loop as AttitudeController clips it.
+    """
+
+    def __init__(self, controller: VelocityController, n: int) -> None:
+        self._controller = controller
+        self._attitude = _AttitudeLoop(controller._inner, n)
+        params = controller.params
+        self._mk = np.repeat(params.mass * np.array(controller.gain)[:, None], n, axis=1)
+        self._offset, self._force = np.empty((3, n)), np.empty((3, n))
+        # turned: (fx, -fy, fz, rho), the force's horizontal part in the yaw set point's frame
+        # (its lateral part negated), its vertical part, and the norm of (fx, fz), laid out
+        # so that the arguments of roll = arctan2(-fy, rho) and pitch = arctan2(fx, fz) are
+        # views.
+        self._turned, self._rotated, self._squares = (np.empty((4, n)), np.empty((2, n)),
+                                                      np.empty((3, n)))
+        self._cos, self._sin = np.empty(n), np.empty(n)
+        # Scalars as 0-d arrays (see _AttitudeLoop): the vertical force's floor, the largest
+        # collective, and the tilt set points' bounds.
+        angle = controller._inner.max_angle
+        self._floor, self._most = (np.array(0.2 * params.mass * params.gravity),
+                                   np.array(4.0 * params.max_thrust))
+        self._tilt_low, self._tilt_high = np.array(-angle), np.array(angle)
+
+    def set_actions(self, actions: np.ndarray) -> None:
+        """Hold velocity set points: ``actions`` (N, 4), clipped to [-1, 1]."""
+        a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0).T
+        controller, params = self._controller, self._controller.params
+        np.multiply(self._mk, np.stack([a[0] * controller.max_speed,
+                                        a[1] * controller.max_speed,
+                                        a[2] * controller.max_climb]), out=self._offset)
+        self._offset[2] += params.mass * params.gravity
+        yaw = self._attitude.targets[2]
+        np.multiply(a[3], controller._inner.max_angle, out=yaw)  # the yaw set point
+        np.cos(yaw, out=self._cos)
+        np.sin(yaw, out=self._sin)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """The rotor thrusts (4, N) at the states ``x`` (12, N)."""
+        # Outputs passed positionally where numpy allows it (not to maximum and minimum).
+        force, turned, rotated, squares = self._force, self._turned, self._rotated, self._squares
+        roll_pitch = self._attitude.targets[0:2]
+        np.multiply(self._mk, x[6:9], force)
+        np.subtract(self._offset, force, force)
+        np.maximum(force[2], self._floor, out=turned[2])  # the floor
+        np.multiply(self._cos, force[0:2], turned[0:2])  # c force_x, c force_y
+        np.multiply(self._sin, force[1::-1], rotated)  # s force_y, s force_x
+        np.add(turned[0], rotated[0], turned[0])  # fx
+        np.subtract(rotated[1], turned[1], turned[1])  # -fy
+        np.multiply(turned[0:3], turned[0:3], squares)
+        np.add(squares[0], squares[2], turned[3])  # rho^2 = fx^2 + fz^2
+        np.add(turned[3], squares[1], squares[1])  # |F|^2 = rho^2 + fy^2
+        np.sqrt(turned[3], turned[3])
+        np.sqrt(squares[1], squares[1])
+        # The collective (clip(|F| / (2 T_max) - 1, -1, 1) + 1) 2 T_max, for |F| >= 0.
+        np.minimum(squares[1], self._most, out=self._attitude.collective)
+        np.arctan2(turned[1::-1], turned[3:1:-1], roll_pitch)
+        # clip(angle_sp / max_angle, -1, 1) max_angle
+        np.maximum(roll_pitch, self._tilt_low, out=roll_pitch)
+        np.minimum(roll_pitch, self._tilt_high, out=roll_pitch)
+        return self._attitude(x)
 
 
 class AnalyticVectorEnv(QuadrotorVectorEnvBase):
@@ -471,8 +532,10 @@ class AnalyticVectorEnv(QuadrotorVectorEnvBase):
         super().__init__(num_envs, max_episode_steps, autoreset_mode, **env_kwargs)
         self._cylinders = np.array(self.obstacles, dtype=float).reshape(-1, 3)
         self._fan = BeamFan(self.laser_angles)
-        # The model's states, quantity by quantity (`advance_rows`' layout): (12, N).
+        # The model's states, quantity by quantity (`advance_rows`' layout): (12, N), and
+        # their control step.
         self._rows = np.zeros((STATE_DIM, self.num_envs))
+        self._control_step = ControlStep(self.dynamics, self._rows)
 
     def _place(self, indices: np.ndarray, states: np.ndarray) -> np.ndarray:
         self._rows[:, indices] = states.T
@@ -484,7 +547,7 @@ class AnalyticVectorEnv(QuadrotorVectorEnvBase):
         # A diverging row (e.g. from rates of 1e300 rad/s) overflows to inf and NaN; the base
         # class ends its episode as "diverged", so numpy's warnings about it say nothing new.
         with np.errstate(over="ignore", invalid="ignore"):
-            advance_rows(self.dynamics, self._rows, actions)
+            self._control_step(actions)
         # Column-contiguous, as the base class's per-vehicle finiteness test runs fastest.
         return self._rows.copy().T
 

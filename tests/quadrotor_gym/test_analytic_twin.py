@@ -289,7 +289,7 @@ def test_autoreset_is_next_step():
 
 # The twin against PyBullet's single env on the same actions from the same starts, 10 steps.
 # Measured here (8 flights, max over the 10 steps): rotor mode under the attitude loop's
-# thrusts (near hover): position 2.5e-7 m, angles 1.3e-5 rad, velocity 2.3e-6 m/s, rates 7e-16
+# thrusts (near hover): position 2.5e-7 m, angles 1.3e-5 rad, velocity 2.3e-6 m/s, rates 6e-16
 # rad/s; velocity mode under random set points: 2.2e-5 m, 1.0e-3 rad, 2.7e-4 m/s, 1.6e-3 rad/s.
 # Tolerances: the model's documented one-step error against PyBullet (quadrotor_gym.dynamics:
 # position 1e-5 m, angles 2e-3 rad, velocity 5e-4 m/s, rates 1e-9 rad/s) where it holds over
