@@ -158,7 +158,8 @@ class AttitudeController:
             A function from a state (12 floats, `quadrotor_gym.dynamics` convention; it reads
             the Euler angles and the body rates) to the four rotor thrusts in newtons.
         """
-        a0, a1, a2, a3 = (_clip_unit(v) for v in u)
+        u0, u1, u2, u3 = u
+        a0, a1, a2, a3 = _clip_unit(u0), _clip_unit(u1), _clip_unit(u2), _clip_unit(u3)
         kx, ky, kz, dx, dy, dz, *rows, angle, top = self._loop
         r00, r01, r02, r03, r10, r11, r12, r13, r20, r21, r22, r23, r30, r31, r32, r33 = rows
         roll, pitch, yaw = a1 * angle, a2 * angle, a3 * angle
@@ -187,9 +188,13 @@ class AttitudeController:
         """The loop on floats: set point ``a0, a1, a2`` (unclipped), ``yaw`` set point in rad."""
         (kx, ky, kz, dx, dy, dz, r00, r01, r02, r03, r10, r11, r12, r13, r20, r21, r22, r23,
          r30, r31, r32, r33, angle, top) = self._loop
-        w0 = (_clip_unit(a0) + 1.0) * 2.0 * top
-        w1 = kx * (_clip_unit(a1) * angle - x[3]) - dx * x[9]
-        w2 = ky * (_clip_unit(a2) * angle - x[4]) - dy * x[10]
+        # _clip_unit, inlined (the velocity loop calls this at every physics step).
+        a0 = (a0 if a0 < 1.0 else 1.0) if a0 > -1.0 else -1.0
+        a1 = (a1 if a1 < 1.0 else 1.0) if a1 > -1.0 else -1.0
+        a2 = (a2 if a2 < 1.0 else 1.0) if a2 > -1.0 else -1.0
+        w0 = (a0 + 1.0) * 2.0 * top
+        w1 = kx * (a1 * angle - x[3]) - dx * x[9]
+        w2 = ky * (a2 * angle - x[4]) - dy * x[10]
         w3 = kz * math.remainder(yaw - x[5], _TWO_PI) - dz * x[11]
         t0 = r00 * w0 + r01 * w1 + r02 * w2 + r03 * w3
         t1 = r10 * w0 + r11 * w1 + r12 * w2 + r13 * w3
@@ -275,7 +280,8 @@ class VelocityController:
 
         What depends on the action alone (its clipping and scaling, the yaw set point's
         rotation) is done here, once per control step; the function does the rest at each
-        physics step.
+        physics step, with the same operations on the same floats in the same order as the
+        loop computed whole at each step: the env's trajectories depend on every bit of it.
 
         Args:
             u: the action, 4 floats (clipped to [-1, 1]).
@@ -285,7 +291,8 @@ class VelocityController:
             the Euler angles, the world velocity and the body rates) to the four rotor thrusts
             in newtons.
         """
-        a0, a1, a2, a3 = (_clip_unit(v) for v in u)
+        u0, u1, u2, u3 = u
+        a0, a1, a2, a3 = _clip_unit(u0), _clip_unit(u1), _clip_unit(u2), _clip_unit(u3)
         m, g = self.params.mass, self.params.gravity
         kx, ky, kz = self.gain
         mkx, mky, floor = m * kx, m * ky, 0.2 * m * g
