@@ -96,33 +96,33 @@ def _integer(name: str, value: Any, ok: Callable[[int], bool], expected: str) ->
     return int(value)
 
 
-def _real_vector(name: str, value: Any, size: int) -> list[float]:
-    """An action or a state, checked to be a finite real vector.
+def _real_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """An action or a state (or a batch of them), checked to be a finite real array.
 
     Args:
         name: what the value is, for the error message.
         value: an array-like.
-        size: the required length.
+        shape: the required shape, e.g. ``(4,)`` for one action, ``(N, 12)`` for N states.
 
     Returns:
-        The ``size`` entries as Python floats (the env's per-step work is on floats).
+        The value as a float64 array (a copy).
 
     Raises:
-        ValueError: if it is ragged, not real (complex, strings, objects), not of shape
-            ``(size,)`` or not finite.
+        ValueError: if it is ragged, not real (complex, strings, objects), not of ``shape``
+            or not finite.
     """
     try:
         array = np.asarray(value)
     except ValueError as error:  # ragged nested sequences
-        raise ValueError(f"{name} must be an array of shape ({size},), got {value!r}") from error
+        raise ValueError(f"{name} must be an array of shape {shape}, got {value!r}") from error
     if array.dtype.kind not in "biuf":
         raise ValueError(f"{name} must hold real numbers, got dtype {array.dtype}: {value!r}")
-    if array.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},), got shape {array.shape}")
-    values: list[float] = array.astype(float, copy=False).tolist()
-    if not all(map(math.isfinite, values)):
-        raise ValueError(f"{name} must be finite, got {values}")
-    return values
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got shape {array.shape}")
+    array = array.astype(float)
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} must be finite, got {array.tolist()}")
+    return array
 
 
 def _to_body(rotation: Sequence[float], vector: Sequence[float]) -> list[float]:
@@ -580,7 +580,7 @@ class QuadrotorObstacleEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}: expected 'initial_state'")
         if "initial_state" in options:
-            state = np.array(_real_vector("initial_state", options["initial_state"], STATE_DIM))
+            state = _real_array("initial_state", options["initial_state"], (STATE_DIM,))
         else:
             state = np.zeros(STATE_DIM)
             offset, velocity = self.start_offset, self.start_velocity
@@ -618,7 +618,7 @@ class QuadrotorObstacleEnv(gym.Env):
         """
         if self._state_list is None:
             raise ResetNeeded("call reset() before step()")
-        values = [min(1.0, max(-1.0, v)) for v in _real_vector("action", action, 4)]
+        values = [min(1.0, max(-1.0, v)) for v in _real_array("action", action, (4,)).tolist()]
         x_before = self._state_list[0]
         # PyBullet's calls take positional arguments here: it parses them faster than keywords.
         cid, drone, frame = self._client, self._drone, pb.LINK_FRAME

@@ -86,6 +86,7 @@ from quadrotor_gym.obstacle_env import (
     MAX_BEAMS,
     QuadrotorObstacleEnv,
     _integer,
+    _real_array,
     add_vehicle,
     body_state,
     build_course,
@@ -581,34 +582,6 @@ def _quaternions(euler: np.ndarray) -> np.ndarray:
     quaternion[:, 2] = cr_cp * sy - sr_sp * cy
     quaternion[:, 3] = cr_cp * cy + sr_sp * sy
     return quaternion
-
-
-def _real_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """An action batch or a state batch, checked to be a finite real array of ``shape``.
-
-    Args:
-        name: what the value is, for the error message.
-        value: an array-like.
-        shape: the required shape.
-
-    Returns:
-        The value as a float64 array (a copy).
-
-    Raises:
-        ValueError: if it is ragged, not real, not of ``shape`` or not finite.
-    """
-    try:
-        array = np.asarray(value)
-    except ValueError as error:  # ragged nested sequences
-        raise ValueError(f"{name} must be an array of shape {shape}, got {value!r}") from error
-    if array.dtype.kind not in "biuf":
-        raise ValueError(f"{name} must hold real numbers, got dtype {array.dtype}")
-    if array.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got shape {array.shape}")
-    array = array.astype(float)
-    if not np.isfinite(array).all():
-        raise ValueError(f"{name} must be finite, got {array.tolist()}")
-    return array
 
 
 class PyBulletVectorEnv(QuadrotorVectorEnvBase):

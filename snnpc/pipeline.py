@@ -39,7 +39,7 @@ from quadrotor_gym.obstacle_env import (  # importing it registers the env
 )
 from snn_policy import DiffusionModel
 from snnpc.runfolder import open_run_folder
-from snnpc.workers import process_pool
+from snnpc.workers import check_parallelism, process_pool
 
 ENV_ID = "QuadrotorObstacle-v0"
 # The kinds of Table 1's rows (`Settings.methods`): the paper's, then the multi-modal peers.
@@ -445,7 +445,6 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
     from snnpc.report import write_report
     from snnpc.stages.demonstrations import demonstrations
     from snnpc.stages.evaluation import evaluate_seed, record_videos, test_conditions
-    from snnpc.stages.parallelism import check_parallelism
     from snnpc.stages.policy_search import gps_policy_search
     from snnpc.stages.training import train
 

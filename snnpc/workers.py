@@ -20,7 +20,7 @@ import multiprocessing
 import os
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor
 
 POLL_INTERVAL = 1.0  # seconds between two checks of the parent
 
@@ -52,3 +52,20 @@ def exit_with_parent(poll_interval: float = POLL_INTERVAL) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def check_parallelism(workers: int, executor: Executor | None) -> None:
+    """Refuse a worker count below 1, or one above 1 beside an executor.
+
+    Args:
+        workers: processes of a pool of the caller's; 1: no pool.
+        executor: the caller's executor, if any.
+
+    Raises:
+        ValueError: ``workers`` < 1, or ``workers`` > 1 with an executor.
+    """
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if executor is not None and workers != 1:
+        raise ValueError(f"pass either workers > 1 or an executor, not both (workers = "
+                         f"{workers}, executor {type(executor).__name__})")

@@ -8,9 +8,6 @@ In the order they run:
   cached.
 - `policy_search`: mirror-descent GPS iterations after the supervised phase.
 
-`parallelism` holds the check on where a stage's tasks run (here, on a process pool or on an
-executor).
-
 Each stage takes the run's `snnpc.pipeline.Settings` and `snnpc.pipeline.Seeds`, writes its
 outputs into the run folder atomically and reads them back instead of recomputing them.
 """

@@ -13,8 +13,8 @@ from pathlib import Path
 import gps
 from snnpc.pipeline import ENV_ID, Seeds, Settings
 from snnpc.runfolder import has_artifact, write_artifact
-from snnpc.stages.parallelism import check_parallelism
 from snnpc.tasks import quadrotor
+from snnpc.workers import check_parallelism
 
 
 class DemoCrashRateError(RuntimeError):

@@ -29,9 +29,8 @@ from snnpc.actors import ComponentActor, MeanActor, RecurrentActor, SampleActor
 from snnpc.evaluation import BatchActor, PolicyRollout, run_rollouts, summarize
 from snnpc.pipeline import ENV_ID, Seeds, Settings
 from snnpc.runfolder import has_artifact, write_json_artifact
-from snnpc.stages.parallelism import check_parallelism
 from snnpc.tasks import quadrotor
-from snnpc.workers import process_pool
+from snnpc.workers import check_parallelism, process_pool
 
 EVALUATION_BATCH = 32  # test episodes flown in lockstep (one PyBullet client each)
 
