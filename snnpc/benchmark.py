@@ -50,7 +50,12 @@ import numpy as np
 from scipy import stats
 from tqdm.auto import tqdm
 
-from snnpc.evaluation import PolicyRollout, side_entropy, wilson_interval
+from snnpc.evaluation import (
+    PolicyRollout,
+    entropy_bootstrap_interval,
+    side_entropy,
+    wilson_interval,
+)
 from snnpc.pipeline import METHOD_KINDS, Settings, reproduce
 from snnpc.runfolder import (
     ArtifactError,
@@ -313,52 +318,6 @@ def seeds_interval(values: Sequence[float]) -> tuple[float, float, float]:
     return (mean, mean - half, mean + half)
 
 
-def entropy_bootstrap_interval(outcomes: Sequence[tuple[np.ndarray, np.ndarray]],
-                               entropy: Callable[[np.ndarray], float],
-                               bootstrap: int = BOOTSTRAP, seed: int = 0
-                               ) -> tuple[float, float]:
-    """Basic-bootstrap 95% interval of the mean entropy over seeds, rollouts pooled.
-
-    Each resample draws every seed's rollouts with replacement, apart from the other seeds',
-    computes each seed's entropy over its resampled successful rollouts, and averages the
-    seeds whose entropy is defined (finite). The interval is the basic (reverse-percentile)
-    one, ``2 * estimate - (97.5th, 2.5th percentile)``, clipped to [0, 1]: a resample holds
-    fewer distinct rollouts than the data, so the plug-in entropy of resamples is biased low,
-    and the percentile interval can miss the estimate altogether; the basic one corrects for
-    that shift (as `snnpc.tasks.avoiding.benchmark.pooled_entropy_interval` does). At the
-    bounds it degenerates: every seed's rollouts in one outcome give [0, 0], and a perfectly
-    even split of the quadrotor's two sides gives [1, 1].
-
-    Args:
-        outcomes: per seed ``(successes (n,) bool, labels (n,) int)`` (see `seed_record`).
-        entropy: a task's entropy of the labels ``(k,)`` of k successful rollouts.
-        bootstrap: resamples.
-        seed: seed of the resampling.
-
-    Returns:
-        ``(low, high)``; NaN when no seed has a defined entropy.
-    """
-    estimates = [entropy(labels[successes]) for successes, labels in outcomes]
-    finite_estimates = [v for v in estimates if math.isfinite(v)]
-    if not finite_estimates:
-        return (math.nan, math.nan)
-    estimate = float(np.mean(finite_estimates))
-    rng = np.random.default_rng(seed)
-    draws = []
-    for _ in range(bootstrap):
-        values = []
-        for successes, labels in outcomes:
-            index = rng.integers(0, len(successes), len(successes))
-            values.append(entropy(labels[index][successes[index]]))
-        finite = [v for v in values if math.isfinite(v)]
-        if finite:
-            draws.append(float(np.mean(finite)))
-    if not draws:
-        return (math.nan, math.nan)
-    low, high = np.percentile(draws, [2.5, 97.5])
-    return (float(np.clip(2 * estimate - high, 0, 1)), float(np.clip(2 * estimate - low, 0, 1)))
-
-
 def quadrotor_entropy(labels: np.ndarray) -> float:
     """The quadrotor's side entropy of successful rollouts' sides (0 = left, 1 = right)."""
     return side_entropy([SIDES[int(label)] for label in labels])
@@ -417,7 +376,7 @@ def aggregate_method(task: str, seeds: Sequence[int],
         "entropy": {"mean": mean, "interval_across_seeds": [low, high], "per_seed": entropies,
                     "seeds_defined": len(defined),
                     "interval_pooled_rollouts": list(entropy_bootstrap_interval(
-                        outcomes, TASK_ENTROPY[task]))},
+                        outcomes, TASK_ENTROPY[task], BOOTSTRAP))},
         "crash_rate": None, "inference_seconds": None}
     if task == "quadrotor":
         entry["crash_rate"] = _rate(records, "crash_rate",
@@ -606,7 +565,6 @@ __all__ = [
     "GridError",
     "GridSettings",
     "aggregate_method",
-    "entropy_bootstrap_interval",
     "markdown_report",
     "plot_grid",
     "run_avoiding_seed",

@@ -13,7 +13,7 @@ before the obstacle, each with a 95% interval over rollouts.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -270,3 +270,50 @@ def summarize(rollouts: Sequence[PolicyRollout], bootstrap: int = 1000,
             crash_reasons[r.crash_reason] = crash_reasons.get(r.crash_reason, 0) + 1
     summary["crash_reasons"] = crash_reasons
     return summary
+
+
+def entropy_bootstrap_interval(outcomes: Sequence[tuple[np.ndarray, np.ndarray]],
+                               entropy: Callable[[np.ndarray], float],
+                               bootstrap: int = 1000, seed: int = 0
+                               ) -> tuple[float, float]:
+    """Basic-bootstrap 95% interval of the mean entropy over seeds, rollouts pooled.
+
+    Each resample draws every seed's rollouts with replacement, apart from the other seeds',
+    computes each seed's entropy over its resampled successful rollouts, and averages the
+    seeds whose entropy is defined (finite). The interval is the basic (reverse-percentile)
+    one, ``2 * estimate - (97.5th, 2.5th percentile)``, clipped to [0, 1]: a resample holds
+    fewer distinct rollouts than the data, so the plug-in entropy of resamples is biased low,
+    and the percentile interval can miss the estimate altogether; the basic one corrects for
+    that shift (as `snnpc.tasks.avoiding.metrics.entropy_interval` does for one seed). At the
+    bounds it degenerates: every seed's rollouts in one outcome give [0, 0], and a perfectly
+    even split of the quadrotor's two sides gives [1, 1].
+
+    Args:
+        outcomes: per seed ``(successes (n,) bool, labels (n,) int)``: per rollout, whether it
+            succeeded and its outcome's label (a side, a mode).
+        entropy: a task's entropy of the labels ``(k,)`` of k successful rollouts.
+        bootstrap: resamples.
+        seed: seed of the resampling.
+
+    Returns:
+        ``(low, high)``; NaN when no seed has a defined entropy.
+    """
+    estimates = [entropy(labels[successes]) for successes, labels in outcomes]
+    finite_estimates = [v for v in estimates if math.isfinite(v)]
+    if not finite_estimates:
+        return (math.nan, math.nan)
+    estimate = float(np.mean(finite_estimates))
+    rng = np.random.default_rng(seed)
+    draws = []
+    for _ in range(bootstrap):
+        values = []
+        for successes, labels in outcomes:
+            index = rng.integers(0, len(successes), len(successes))
+            values.append(entropy(labels[index][successes[index]]))
+        finite = [v for v in values if math.isfinite(v)]
+        if finite:
+            draws.append(float(np.mean(finite)))
+    if not draws:
+        return (math.nan, math.nan)
+    low, high = np.percentile(draws, [2.5, 97.5])
+    return (float(np.clip(2 * estimate - high, 0, 1)), float(np.clip(2 * estimate - low, 0, 1)))

@@ -223,7 +223,8 @@ def test_the_pooled_entropy_interval_matches_the_delta_method():
     standard error |log((1 - p) / p)| sqrt(p (1 - p) / n) / log 24; the mean of two seeds has
     that over sqrt(2). The bootstrap's 95% interval spans about 2 x 1.96 of it.
     """
-    from snnpc.benchmark import avoiding_entropy, entropy_bootstrap_interval
+    from snnpc.benchmark import avoiding_entropy
+    from snnpc.evaluation import entropy_bootstrap_interval
 
     n, p = 2000, 0.3
     labels = np.array([0] * int(p * n) + [5] * (n - int(p * n)))

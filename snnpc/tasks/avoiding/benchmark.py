@@ -71,7 +71,12 @@ from snn_policy import (
 )
 from snn_policy.io import write_atomic
 from snn_policy.model_selection import validation_split
-from snnpc.evaluation import BatchActor, mean_interval, wilson_interval
+from snnpc.evaluation import (
+    BatchActor,
+    entropy_bootstrap_interval,
+    mean_interval,
+    wilson_interval,
+)
 from snnpc.runfolder import (
     has_artifact,
     open_run_folder,
@@ -597,23 +602,6 @@ def aggregate(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> dict
     return table
 
 
-def pooled_entropy_interval(evaluations: Sequence[AvoidingEvaluation],
-                            bootstrap: int = 2000, seed: int = 0) -> tuple[float, float]:
-    """The bootstrap interval of the mean entropy over seeds (each seed resampled apart)."""
-    rng = np.random.default_rng(seed)
-    draws = []
-    estimate = float(np.mean([e.entropy for e in evaluations]))
-    for _ in range(bootstrap):
-        values = []
-        for e in evaluations:
-            index = rng.integers(0, e.n_rollouts, e.n_rollouts)
-            ok = e.successes[index]
-            values.append(behaviour_entropy(e.modes[index][ok]))
-        draws.append(np.mean(values))
-    low, high = np.percentile(draws, [2.5, 97.5])
-    return (float(np.clip(2 * estimate - high, 0, 1)), float(np.clip(2 * estimate - low, 0, 1)))
-
-
 def _cell(stats: dict[str, Any], digits: int = 2) -> str:
     low, high = stats["interval"]
     return (f"{stats['mean']:.{digits}f} [{max(low, 0.0):.{digits}f}, "
@@ -793,8 +781,9 @@ def write_report(settings: BenchmarkSettings, seeds: Sequence[int], out: Path,
         successes = int(sum(int(e.successes.sum()) for e in runs))
         total = int(sum(e.n_rollouts for e in runs))
         entry["pooled"] = {"success_interval": list(wilson_interval(successes, total)),
-                           "entropy_interval": list(pooled_entropy_interval(
-                               runs, bootstrap=min(settings.bootstrap, 500)))}
+                           "entropy_interval": list(entropy_bootstrap_interval(
+                               [(e.successes, e.modes) for e in runs], behaviour_entropy,
+                               bootstrap=min(settings.bootstrap, 500)))}
     report = {"env_id": ENV_ID, "n_modes": N_MODES, "settings": settings.to_dict(),
               "seeds": list(seeds), "methods": table,
               "results": sorted(results, key=lambda r: (r["seed"], settings.methods.index(
@@ -857,7 +846,6 @@ __all__ = [
     "evaluate_model",
     "folder_settings",
     "markdown_table",
-    "pooled_entropy_interval",
     "run_benchmark",
     "run_method",
     "select_snn",
