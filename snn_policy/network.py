@@ -27,6 +27,10 @@ from snn_policy.layers import HybridLayer, check_activation
 
 LEARNED = "learned"
 FORMAT_VERSION = 1
+#: Std of the initial weights from a hidden layer's Bernoulli units into the next hidden layer
+#: (see :meth:`HybridNetwork.initialize_output`): large enough that the next layer responds to
+#: the configurations non-additively.
+BERNOULLI_FAN_OUT_STD = 1.0
 
 SelfSavableNetwork = TypeVar("SelfSavableNetwork", bound="SavableNetwork")
 
@@ -217,6 +221,14 @@ class HybridNetwork(SavableNetwork):
         (with the default small weights they start on top of each other, and EM then stays
         at the symmetric solution; see :mod:`snn_policy.annealing`).
 
+        The weights from the Bernoulli units of every other hidden layer into the next hidden
+        layer are drawn from N(0, ``BERNOULLI_FAN_OUT_STD``^2). With the default small weights
+        the next layer is nearly linear in the units' states, so the configurations' means are
+        nearly additive, ``f(x) + sum_j w_j h_j``: k units then place their 2^k means as a
+        projected hypercube, whose inner corners no data can reach (on a ring of data, 2 of 8
+        configurations sat at its centre). Unit-scale weights give every configuration its
+        own hidden pattern, so the output layer can place each mean on its own.
+
         Args:
             mean: the targets' mean, ``(d,)``.
             std: the targets' std, ``(d,)``.
@@ -233,6 +245,13 @@ class HybridNetwork(SavableNetwork):
                                       device=mean.device).to(mean.dtype) * 2 - 1
                 ladder = 0.5 ** torch.arange(units, dtype=mean.dtype, device=mean.device)
                 self.output.weight[:, :units] = signs * std[:, None] * ladder
+            layers = self.hidden_layers
+            for layer, following in zip(layers[:-1], layers[1:], strict=True):
+                if layer.n_stochastic:
+                    weight = following.linear.weight[:, :layer.n_stochastic]
+                    weight.copy_(BERNOULLI_FAN_OUT_STD * torch.randn(
+                        weight.shape, generator=generator, dtype=weight.dtype,
+                        device=weight.device))
 
     @property
     def hidden_layers(self) -> list[HybridLayer]:
