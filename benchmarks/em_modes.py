@@ -16,6 +16,7 @@ and counted as keeping its mode when every action of the rollout has the sign of
 
     python benchmarks/em_modes.py                 # every probe, 5 seeds (about 20 minutes)
     python benchmarks/em_modes.py --probes two_modes four_modes --seeds 2
+    python benchmarks/em_modes.py --probes ring inverse --fan-out-std 1 --output-std predicted
 """
 
 from __future__ import annotations
@@ -162,15 +163,25 @@ def make_probes() -> dict[str, Probe]:
     return probes
 
 
-def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000) -> dict[str, float]:
-    """Train one model on one draw; its held-out nats, between-mode share and mode shares."""
+def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000,
+              fan_out_std: float | None = None, output_std: str = "learned") -> dict[str, float]:
+    """Train one model on one draw; its held-out nats, between-mode share and mode shares.
+
+    ``fan_out_std`` (SNN only: `SNN.initialize_bernoulli_fan_out` before training, drawn from
+    a generator seeded ``seed + 1``) and ``output_std`` (the SNN's) are the options that
+    ``docs/em.md`` measures; the defaults are the plain run.
+    """
     rng = np.random.default_rng(seed)
     x, y = (a.astype(np.float32) for a in probe.draw(n_train, rng))
     xt, yt = (a.astype(np.float32) for a in probe.draw(4000, np.random.default_rng(10_000 + seed)))
     torch.manual_seed(seed)
     d = y.shape[1]
     if method == "SNN":
-        model: SNN | MDN = SNN(1, d, probe.hidden, probe.stochastic, activation=probe.activation)
+        snn = SNN(1, d, probe.hidden, probe.stochastic, activation=probe.activation,
+                  output_std=output_std)
+        if fan_out_std is not None:
+            snn.initialize_bernoulli_fan_out(torch.Generator().manual_seed(seed + 1), fan_out_std)
+        model: SNN | MDN = snn
     else:
         model = MDN(1, d, probe.hidden, 2 ** sum(probe.stochastic), activation=probe.activation)
     trainer = EMTrainer(lr=3e-3, batch_size=100, seed=seed)
@@ -226,7 +237,12 @@ def main() -> None:
     parser.add_argument("--probes", nargs="+", default=[*probes, "sequence"],
                         choices=[*probes, "sequence"])
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--fan-out-std", type=float, default=None,
+                        help="SNN option: initialize_bernoulli_fan_out with this std")
+    parser.add_argument("--output-std", choices=["learned", "predicted"], default="learned",
+                        help="SNN option: its output std")
     args = parser.parse_args()
+    snn_options = {"fan_out_std": args.fan_out_std, "output_std": args.output_std}
     torch.set_num_threads(1)
     print("| probe | method | held-out nats | true | gap to MDN | between | worst mode share "
           "error | fails |")
@@ -240,7 +256,8 @@ def main() -> None:
                   f"{interval(keeps)} (min {min(keeps):.3f}) |")
             continue
         probe = probes[name]
-        results = {m: [run_probe(probe, m, s) for s in tqdm(range(args.seeds), desc=f"{name} {m}")]
+        results = {m: [run_probe(probe, m, s, **(snn_options if m == "SNN" else {}))
+                       for s in tqdm(range(args.seeds), desc=f"{name} {m}")]
                    for m in ("MDN", "SNN")}
         for method, runs in results.items():
             gaps = [r["nats"] - m["nats"] for r, m in zip(runs, results["MDN"], strict=True)]

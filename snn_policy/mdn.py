@@ -11,10 +11,14 @@ from snn_policy.checks import check_positive_int
 from snn_policy.components import Components
 from snn_policy.layers import check_activation
 from snn_policy.mixture import ConditionalGaussianMixture
-from snn_policy.network import LEARNED, check_output_std, hybrid_layers, register_log_std
-
-PREDICTED = "predicted"
-LOG_STD_MIN, LOG_STD_MAX = -7.0, 5.0
+from snn_policy.network import (
+    LOG_STD_MAX,
+    LOG_STD_MIN,
+    PREDICTED,
+    check_output_std,
+    hybrid_layers,
+    register_log_std,
+)
 
 
 class MDN(ConditionalGaussianMixture):
@@ -56,11 +60,7 @@ class MDN(ConditionalGaussianMixture):
             raise ValueError("hidden_sizes must be non-empty")
         self.n_components = check_positive_int(n_components, "n_components")
         self.activation = check_activation(activation)
-        if output_std != PREDICTED and isinstance(output_std, str) and output_std != LEARNED:
-            raise ValueError(
-                f"output_std must be 'predicted', 'learned' or a float > 0, got {output_std!r}"
-            )
-        self.output_std = output_std if output_std == PREDICTED else check_output_std(output_std)
+        self.output_std = check_output_std(output_std)
         self.log_std_init = float(log_std_init)
         self.layers = hybrid_layers(self.input_dim, self.hidden_sizes,
                                     (0,) * len(self.hidden_sizes), self.activation)

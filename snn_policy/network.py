@@ -13,6 +13,7 @@ constructor's arguments (``_get_constructor_parameters``) and the state dict, in
 from __future__ import annotations
 
 import inspect
+import itertools
 import math
 import os
 from collections.abc import Sequence
@@ -26,21 +27,26 @@ from snn_policy.io import write_atomic
 from snn_policy.layers import HybridLayer, check_activation
 
 LEARNED = "learned"
+PREDICTED = "predicted"
+#: The clamp of a predicted log std (SNN and MDN heads).
+LOG_STD_MIN, LOG_STD_MAX = -7.0, 5.0
 FORMAT_VERSION = 1
-#: Std of the initial weights from a hidden layer's Bernoulli units into the next hidden layer
-#: (see :meth:`HybridNetwork.initialize_output`): large enough that the next layer responds to
-#: the configurations non-additively.
+#: Std of the weights from a hidden layer's Bernoulli units into the next hidden layer that
+#: :meth:`HybridNetwork.initialize_bernoulli_fan_out` draws: large enough that the next layer
+#: responds to the configurations non-additively.
 BERNOULLI_FAN_OUT_STD = 1.0
 
 SelfSavableNetwork = TypeVar("SelfSavableNetwork", bound="SavableNetwork")
 
 
 def check_output_std(output_std: float | str) -> float | str:
-    """Return ``"learned"`` or a positive finite float, else raise ``ValueError``."""
-    if output_std == LEARNED:
-        return LEARNED
+    """Return ``"learned"``, ``"predicted"`` or a positive finite float, else ``ValueError``."""
+    if output_std in (LEARNED, PREDICTED):
+        return str(output_std)
     if isinstance(output_std, str) or not math.isfinite(float(output_std)) or output_std <= 0:
-        raise ValueError(f"output_std must be 'learned' or a float > 0, got {output_std!r}")
+        raise ValueError(
+            f"output_std must be 'learned', 'predicted' or a float > 0, got {output_std!r}"
+        )
     return float(output_std)
 
 
@@ -78,11 +84,12 @@ def register_log_std(
     Args:
         module: the network.
         output_dim: d.
-        output_std: ``"learned"`` (a parameter starting at ``log_std_init``) or a fixed
+        output_std: ``"learned"`` or ``"predicted"`` (a parameter starting at
+            ``log_std_init``; for ``"predicted"`` the base that a head adds to) or a fixed
             float (a buffer holding its log).
         log_std_init: the learned log std's initial value.
     """
-    if output_std == LEARNED:
+    if output_std in (LEARNED, PREDICTED):
         module.log_std = nn.Parameter(torch.full((output_dim,), float(log_std_init)))
     else:
         module.register_buffer("log_std", torch.full((output_dim,), math.log(float(output_std))))
@@ -215,19 +222,13 @@ class HybridNetwork(SavableNetwork):
     ) -> None:
         """Start the output from the targets: a data-driven initialization for EM.
 
-        The output bias is set to the targets' ``mean``, a learned log std to ``log std``,
+        The output bias is set to the targets' ``mean``, a learned log std to ``log std``
+        (a predicted std's head restarts at zero, so the std starts the same for every input),
         and the weights from the last hidden layer's Bernoulli units to the output are drawn
         from N(0, std^2), so that the configurations' means start spread over the targets
         (with the default small weights they start on top of each other, and EM then stays
         at the symmetric solution; see :mod:`snn_policy.annealing`).
 
-        The weights from the Bernoulli units of every other hidden layer into the next hidden
-        layer are drawn from N(0, ``BERNOULLI_FAN_OUT_STD``^2). With the default small weights
-        the next layer is nearly linear in the units' states, so the configurations' means are
-        nearly additive, ``f(x) + sum_j w_j h_j``: k units then place their 2^k means as a
-        projected hypercube, whose inner corners no data can reach (on a ring of data, 2 of 8
-        configurations sat at its centre). Unit-scale weights give every configuration its
-        own hidden pattern, so the output layer can place each mean on its own.
 
         Args:
             mean: the targets' mean, ``(d,)``.
@@ -239,19 +240,43 @@ class HybridNetwork(SavableNetwork):
             log_std = self.learned_log_std()
             if log_std is not None:
                 log_std.copy_(torch.log(std))
+            if self.log_std_head is not None:
+                self.log_std_head.weight.zero_()
+                self.log_std_head.bias.zero_()
             units = self.stochastic_sizes[-1]
             if units:
                 signs = torch.randint(0, 2, (self.output_dim, units), generator=generator,
                                       device=mean.device).to(mean.dtype) * 2 - 1
                 ladder = 0.5 ** torch.arange(units, dtype=mean.dtype, device=mean.device)
                 self.output.weight[:, :units] = signs * std[:, None] * ladder
-            layers = self.hidden_layers
-            for layer, following in zip(layers[:-1], layers[1:], strict=True):
+
+    def initialize_bernoulli_fan_out(
+        self, generator: torch.Generator, std: float = BERNOULLI_FAN_OUT_STD
+    ) -> None:
+        """Draw the weights from Bernoulli units into the next hidden layer from N(0, std^2).
+
+        An option (the trainers do not call it): call it before training. With PyTorch's
+        default small weights the layer after a stochastic layer is nearly linear in the
+        units' states, so the configurations' means are nearly additive, ``f(x) + sum_j w_j
+        h_j``: k units place their 2^k means as a projected hypercube, and on a ring of data
+        two of eight configurations sat at its centre, where no data reaches them.
+        Unit-scale weights give every configuration its own hidden pattern, so the output
+        layer can place each mean on its own. What it measures like, on the probes and on
+        Table 1, is in ``docs/em.md``; Bernoulli units in the last hidden layer have no next
+        layer and are left alone.
+
+        Args:
+            generator: source of the draws.
+            std: the weights' std, > 0.
+        """
+        if not (math.isfinite(std) and std > 0):
+            raise ValueError(f"fan-out std must be a finite number > 0, got {std!r}")
+        with torch.no_grad():
+            for layer, following in itertools.pairwise(self.hidden_layers):
                 if layer.n_stochastic:
                     weight = following.linear.weight[:, :layer.n_stochastic]
-                    weight.copy_(BERNOULLI_FAN_OUT_STD * torch.randn(
-                        weight.shape, generator=generator, dtype=weight.dtype,
-                        device=weight.device))
+                    weight.copy_(std * torch.randn(weight.shape, generator=generator,
+                                                   dtype=weight.dtype, device=weight.device))
 
     @property
     def hidden_layers(self) -> list[HybridLayer]:
@@ -310,6 +335,26 @@ class HybridNetwork(SavableNetwork):
                                     self.activation)
 
     def _init_gaussian_output(self) -> None:
-        """Create ``output`` (last hidden layer to the Gaussian mean) and ``log_std``."""
+        """Create ``output``, ``log_std`` and ``log_std_head``.
+
+        ``output`` maps the last hidden layer to the Gaussian mean. For
+        ``output_std="predicted"``, ``log_std_head`` maps it to an offset of the log std,
+        starting at zero; otherwise it is None.
+        """
         self.output = nn.Linear(self.hidden_sizes[-1], self.output_dim)
         register_log_std(self, self.output_dim, self.output_std, self.log_std_init)
+        self.log_std_head: nn.Linear | None = None
+        if self.output_std == PREDICTED:
+            self.log_std_head = nn.Linear(self.hidden_sizes[-1], self.output_dim)
+            nn.init.zeros_(self.log_std_head.weight)
+            nn.init.zeros_(self.log_std_head.bias)
+
+    def _output_log_std(self, hidden: torch.Tensor) -> torch.Tensor:
+        """The output log std: ``log_std`` ``(d,)``, or with a head ``(..., d)``.
+
+        With a head it is ``log_std + log_std_head(hidden)`` for the last hidden layer's
+        outputs ``hidden`` ``(..., n)``, clamped to [LOG_STD_MIN, LOG_STD_MAX].
+        """
+        if self.log_std_head is None:
+            return self.log_std
+        return (self.log_std + self.log_std_head(hidden)).clamp(LOG_STD_MIN, LOG_STD_MAX)

@@ -154,10 +154,12 @@ class SNNPolicy(ActorCriticPolicy):
         hidden_sizes: SNN units per hidden layer.
         stochastic_sizes: Bernoulli units per hidden layer (same length as hidden_sizes).
         activation: SNN deterministic-unit activation: ``"sigmoid"``, ``"tanh"``, ``"relu"``.
-        output_std: ``"learned"`` (state-independent std per action dim) or a fixed float. A
-            learned std is fitted by ``EMTrainer`` (or, with ``target_precisions``, set from
-            the demonstrations' covariances), so ``predict(..., deterministic=False)`` samples
-            with the demonstrations' noise.
+        output_std: ``"learned"`` (state-independent std per action dim), ``"predicted"``
+            (a std per observation and configuration: the learned one plus a linear head on
+            the last hidden layer, see :class:`~snn_policy.SNN`) or a fixed float. A learned
+            std is fitted by ``EMTrainer`` (or, with ``target_precisions``, set from the
+            demonstrations' covariances, the head staying at zero), so ``predict(...,
+            deterministic=False)`` samples with the demonstrations' noise.
         log_std_init: initial log std of the learned std.
         max_enumeration_bits: largest number of Bernoulli units for which the action
             distribution is enumerated exactly (above it: estimated log-probabilities).

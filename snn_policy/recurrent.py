@@ -30,6 +30,7 @@ from torch import nn
 from snn_policy.checks import ArrayLike, as_tensor, check_positive_int
 from snn_policy.network import (
     LEARNED,
+    PREDICTED,
     HybridNetwork,
     bit_configurations,
 )
@@ -104,6 +105,11 @@ class RecurrentSNN(HybridNetwork):
         self.input_dim = check_positive_int(input_dim, "input_dim")
         self.output_dim = check_positive_int(output_dim, "output_dim")
         self.recurrent = bool(recurrent)
+        if output_std == PREDICTED:
+            raise ValueError(
+                "RecurrentSNN has no predicted std (output_std='predicted'); use 'learned' "
+                "or a float"
+            )
         self.input_normalizer = InputNormalizer(self.input_dim)
         self._init_hybrid_layers(hidden_sizes, stochastic_sizes, activation, output_std,
                                   log_std_init, max_enumeration_bits)

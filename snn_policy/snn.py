@@ -42,10 +42,15 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
         stochastic_sizes: Bernoulli units per hidden layer (same length), e.g. ``(0, 2)``.
         activation: ``"sigmoid"`` (the paper), ``"tanh"`` or ``"relu"``, for the
             deterministic units.
-        output_std: a float (fixed std of every output dimension, in y units) or
-            ``"learned"`` (one state-independent std per output dimension, a parameter). Data with
+        output_std: a float (fixed std of every output dimension, in y units),
+            ``"learned"`` (one state-independent std per output dimension, a parameter) or
+            ``"predicted"`` (a std per input, configuration and output dimension: the
+            learned log std plus a linear head on the last hidden layer, starting at zero,
+            clamped to [-7, 5]; with Bernoulli units before a deterministic layer each
+            configuration then has its own std, as an MDN's components do). Data with
             per-sample precisions (``target_precisions``) replaces it in the likelihood; the
-            trainers then set a learned std from the targets' covariances after training, so
+            trainers then set a learned std from the targets' covariances after training (a
+            predicted std's head gets no gradient then and stays at zero), so
             :meth:`sample` and :meth:`mixture` always use a std fitted to the data (learned
             without precisions, set from them with), never the untouched initial value.
         log_std_init: initial log std when ``output_std="learned"``.
@@ -105,8 +110,8 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
             M sampled (not exhaustive) components.
         """
         x = self.input_normalizer(self._inputs(inputs))
-        means, log_prior = self._propagate(x, uniforms=uniforms)
-        return Components(means, self.log_std, log_prior, exhaustive=self.n_stochastic == 0)
+        means, log_std, log_prior = self._propagate(x, uniforms=uniforms)
+        return Components(means, log_std, log_prior, exhaustive=self.n_stochastic == 0)
 
     def mode(self, inputs: ArrayLike) -> torch.Tensor:
         """Mean of the most probable configuration, shape ``(B, output_dim)``.
@@ -129,33 +134,36 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
     ) -> Components:
         k = self.n_stochastic
         if k == 0:
-            means, log_prior = self._propagate(inputs)
-            return Components(means, self.log_std, log_prior, exhaustive=True)
+            means, log_std, log_prior = self._propagate(inputs)
+            return Components(means, log_std, log_prior, exhaustive=True)
         if n_samples is None:
             values = self.configurations()[:, None, :]
-            means, log_prior = self._propagate(inputs, values=values)
-            return Components(means, self.log_std, log_prior, exhaustive=True)
+            means, log_std, log_prior = self._propagate(inputs, values=values)
+            return Components(means, log_std, log_prior, exhaustive=True)
         uniforms = torch.rand(
             (n_samples, inputs.shape[0], k),
             generator=generator,
             dtype=inputs.dtype,
             device=inputs.device,
         )
-        means, log_prior = self._propagate(inputs, uniforms=uniforms)
-        return Components(means, self.log_std, log_prior, exhaustive=False)
+        means, log_std, log_prior = self._propagate(inputs, uniforms=uniforms)
+        return Components(means, log_std, log_prior, exhaustive=False)
 
     def _propagate(self, inputs: torch.Tensor, values: torch.Tensor | None = None,
-                   uniforms: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Means ``(S, B, d)`` and log p(h|x) ``(S, B)`` for given or uniform-driven states.
+                   uniforms: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Means, log stds and log p(h|x) for given or uniform-driven states.
 
-        ``values`` / ``uniforms`` have shape ``(S, B or 1, k)``; with k = 0, S = 1.
+        Means are ``(S, B, d)``, log stds ``(d,)`` (or ``(S, B, d)`` when predicted), log
+        p(h|x) ``(S, B)``. ``values`` / ``uniforms`` have shape ``(S, B or 1, k)``; with
+        k = 0, S = 1.
         """
         out, log_prior = inputs, inputs.new_zeros(())
         states = self._layer_states(values, uniforms)
         for layer, (layer_values, layer_uniforms) in zip(self.hidden_layers, states, strict=True):
             out, log_prob = layer(out, values=layer_values, uniforms=layer_uniforms)
             log_prior = log_prior + log_prob
-        means = self.output(out)
+        means, log_std = self.output(out), self._output_log_std(out)
         if self.n_stochastic == 0:
-            return means[None], log_prior[None]
-        return means, log_prior
+            return means[None], log_std if log_std.ndim == 1 else log_std[None], log_prior[None]
+        return means, log_std, log_prior

@@ -19,6 +19,7 @@ def networks():
     torch.manual_seed(0)
     return [
         SNN(3, 2, (6, 5), (0, 2), activation="tanh", output_std=0.3, max_enumeration_bits=4),
+        SNN(3, 2, (6, 5), (2, 0), output_std="predicted", log_std_init=-0.5),
         MDN(3, 2, (6,), 3, activation="relu", output_std="learned", log_std_init=-1.0),
         RecurrentSNN(3, 2, (6, 5), (2, 0), activation="tanh", log_std_init=-0.5,
                      recurrent=True, max_enumeration_bits=9),

@@ -281,7 +281,7 @@ def test_clear_errors_for_bad_inputs_and_configurations():
         SNN(3, 2, (4, 4), (1,))
     with pytest.raises(ValueError, match="output_std must be"):
         SNN(3, 2, (4,), (1,), output_std=-1.0)
-    with pytest.raises(ValueError, match="output_std must be 'predicted'"):
+    with pytest.raises(ValueError, match="output_std must be 'learned', 'predicted' or a float"):
         MDN(3, 2, (4,), 2, output_std="fixed")
 
 
