@@ -7,7 +7,10 @@
   configuration's mean.
 - `ComponentActor`: a Gaussian-mixture model (the SNN's configurations, the MDN's components)
   that draws a fresh configuration at every step and acts with that configuration's mean: how
-  the paper flies the feed-forward SNN. Its draws come from a seeded torch generator.
+  the paper flies the feed-forward SNN. Its draws come from a seeded generator. With
+  ``draws="episode"`` an SNN's Bernoulli units keep one uniform each for the whole episode
+  instead (common random numbers, as SB3's gSDE keeps its noise matrix), so a unit changes its
+  state only where its firing probability crosses that uniform.
 - `SampleActor`: a `GenerativePolicy` (the diffusion and flow peers) acting with one sample of
   its model per env and step, from fresh noise.
 """
@@ -21,11 +24,15 @@ import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from snn_policy import (
+    SNN,
     ConditionalGaussianMixture,
     GenerativePolicy,
     RecurrentSNNPolicy,
     SNNPolicy,
 )
+
+#: How `ComponentActor` draws configurations: afresh at every step, or once per episode.
+DRAWS = ("step", "episode")
 
 
 class MeanActor:
@@ -44,17 +51,23 @@ class MeanActor:
 
 
 class ComponentActor:
-    """Draws a mixture configuration per env and step; acts with its mean.
+    """Draws a mixture configuration per env and step (or per episode); acts with its mean.
 
-    The configuration is drawn exactly from the enumerated mixture weights p(h|x) by inverse
-    CDF, with one uniform per env and step from a generator seeded by ``(seed, episode id)``:
-    a rollout's draws do not depend on which other rollouts run beside it.
+    ``draws="step"`` (the paper's): the configuration is drawn exactly from the enumerated
+    mixture weights p(h|x) by inverse CDF, with one uniform per env and step.
+    ``draws="episode"`` (SNNs only): each Bernoulli unit j gets one uniform u_j per episode
+    and is on while u_j < p(h_j = 1 | x, earlier layers), so the configuration follows the
+    state but changes only where a firing probability crosses its uniform; each step's
+    configuration is still distributed as p(h|x). The uniforms come from a generator seeded by
+    ``(seed, episode id)``: a rollout's draws do not depend on which other rollouts run beside
+    it.
 
     Args:
         mixture: the mixture model (an `SNN` or `MDN`), or None to use ``policy.snn``.
         policy: an `SNNPolicy` whose features extractor feeds its SNN; None for bare networks,
             which take the observations directly.
         seed: seed of the configuration draws.
+        draws: ``"step"`` or ``"episode"``.
     """
 
     def __init__(
@@ -62,6 +75,7 @@ class ComponentActor:
         mixture: ConditionalGaussianMixture | None = None,
         policy: SNNPolicy | None = None,
         seed: int = 0,
+        draws: str = "step",
     ) -> None:
         if mixture is not None and policy is None:
             self.policy: SNNPolicy | None = None
@@ -71,12 +85,28 @@ class ComponentActor:
             self.mixture = policy.snn.eval()
         else:
             raise ValueError("give exactly one of mixture or policy")
+        if draws not in DRAWS:
+            raise ValueError(f"draws must be one of {DRAWS}, got {draws!r}")
+        if draws == "episode" and not isinstance(self.mixture, SNN):
+            raise ValueError(f"draws='episode' holds an SNN's Bernoulli units; a "
+                             f"{type(self.mixture).__name__} has none")
         self.seed = seed
+        self.draws = draws
         self._rngs: list[np.random.Generator] = []
+        self._uniforms = torch.zeros(0)
 
     def reset(self, episode_ids: Sequence[int]) -> None:
-        """Seed one generator of configuration draws per episode from ``(seed, episode id)``."""
+        """Seed one generator of draws per episode from ``(seed, episode id)``.
+
+        With ``draws="episode"``, the episodes' uniforms ``(n_envs, k)`` are drawn from them.
+        """
         self._rngs = [np.random.default_rng([self.seed, int(i)]) for i in episode_ids]
+        if self.draws == "episode":
+            assert isinstance(self.mixture, SNN)  # checked in __init__
+            k = self.mixture.n_stochastic
+            self._uniforms = torch.as_tensor(
+                np.array([rng.random(k) for rng in self._rngs]).reshape(len(self._rngs), k),
+                dtype=torch.float32)
 
     @torch.no_grad()
     def act(self, observations: np.ndarray, active: np.ndarray) -> np.ndarray:
@@ -88,6 +118,10 @@ class ComponentActor:
                 raise ValueError("ComponentActor needs a policy whose actor and critic share "
                                  "one features extractor")
             inputs = self.policy.mlp_extractor.forward_actor(features)
+        if self.draws == "episode":
+            assert isinstance(self.mixture, SNN)  # checked in __init__
+            return self.mixture.components_from_uniforms(inputs, self._uniforms[None]).means[
+                0].numpy()
         log_weights, means, _ = self.mixture.mixture(inputs)
         cdf = torch.softmax(log_weights, dim=-1).cumsum(dim=-1).numpy()
         uniforms = np.array([rng.random() if on else 0.0

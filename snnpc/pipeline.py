@@ -38,6 +38,7 @@ from quadrotor_gym.obstacle_env import (  # importing it registers the env
     QuadrotorObstacleEnv,
 )
 from snn_policy import DiffusionModel
+from snnpc.actors import DRAWS
 from snnpc.runfolder import open_run_folder
 from snnpc.workers import check_parallelism, process_pool
 
@@ -84,6 +85,11 @@ class Settings:
         n_samples: importance samples M of the SNN's E-step.
         epochs: training epochs (the paper: 15).
         checkpoints: SNN epochs evaluated (Table 1: 5, 10, 15).
+        snn_draws: how the feed-forward SNN rows fly (`snnpc.actors.ComponentActor`):
+            ``"step"`` (the paper's: a fresh configuration at every step) or ``"episode"``
+            (each Bernoulli unit keeps one uniform for the episode, so the configuration
+            changes only where a firing probability crosses it). Measured in
+            docs/results.md#snn-draws-held-for-the-episode.
         lr, weight_decay, batch_size: Adam step, decoupled weight decay, minibatch size.
         rsnn: also train the recurrent SNN (same layers and Bernoulli units, recurrent
             connections) by SMC-EM (`snn_policy.SMCEMTrainer`, M = ``n_samples``, SIR when
@@ -177,6 +183,7 @@ class Settings:
     n_samples: int = 30
     epochs: int = 15
     checkpoints: tuple[int, ...] = (5, 10, 15)
+    snn_draws: str = "step"
     lr: float = 1e-2
     weight_decay: float = 5e-3
     batch_size: int = 100
@@ -249,6 +256,8 @@ class Settings:
         if not 0 <= self.max_demo_crash_rate <= 1:
             raise ValueError(f"max_demo_crash_rate must be a fraction in [0, 1], got "
                              f"{self.max_demo_crash_rate}")
+        if self.snn_draws not in DRAWS:
+            raise ValueError(f"snn_draws must be one of {DRAWS}, got {self.snn_draws!r}")
         if not (np.isfinite(self.rsnn_persistence) and self.rsnn_persistence >= 0):
             raise ValueError(f"rsnn_persistence must be a finite number >= 0, got "
                              f"{self.rsnn_persistence}")

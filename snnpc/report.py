@@ -89,7 +89,9 @@ def table1_markdown(methods: dict[str, dict], settings: dict[str, Any]) -> str:
         f"{settings['test_rollouts']} test rollouts per method and seed, {settings['n_seeds']} "
         f"seed(s); rates in % of all test rollouts; {spread}. Side entropy over successful "
         "rollouts (1 = both sides equally); oscillation = sign changes of the lateral velocity "
-        "before the cylinder; time to goal in s.",
+        "before the cylinder; time to goal in s."
+        + (" The SNN rows hold one uniform per Bernoulli unit for the episode (`--snn-draws "
+           "episode`)." if settings.get("snn_draws", "step") == "episode" else ""),
         "",
         "| method | %crash | %left | %right | %success | side entropy | oscillation "
         "| time to goal | paper %crash | paper %left |",

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from quadrotor_gym.obstacle_env import ACTION_MODES
+from snnpc.actors import DRAWS
 from snnpc.executors import DEFAULT_CONNECT_TIMEOUT, ExecutorError, ExecutorSpec, open_executor
 
 
@@ -42,6 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "points for an onboard loop")
     parser.add_argument("--start-offset", type=float,
                         help="half-width of the lateral start offset of all conditions, m (0.3)")
+    parser.add_argument("--snn-draws", choices=DRAWS,
+                        help="how the feed-forward SNN rows draw their configurations: afresh "
+                             "at every step (step, the paper's and the default) or one uniform "
+                             "per Bernoulli unit for the episode (episode)")
     parser.add_argument("--conditions", type=int, help="demonstration conditions (15)")
     parser.add_argument("--rollouts", type=int, help="rollouts per condition (5)")
     parser.add_argument("--test-rollouts", type=int, help="test rollouts per method (150)")
@@ -97,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode}
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
                        ("test_rollouts", args.test_rollouts), ("action_mode", args.action_mode),
-                       ("start_offset", args.start_offset),
+                       ("start_offset", args.start_offset), ("snn_draws", args.snn_draws),
                        ("max_demo_crash_rate", args.max_demo_crash_rate),
                        ("gps_iterations", args.gps_iterations),
                        ("gps_kl_step", args.gps_kl_step), ("gps_samples", args.gps_samples),

@@ -2,11 +2,12 @@
 
 The test conditions are drawn like the training conditions with a disjoint seed
 (`test_conditions`). Each model flies with its actor (`make_actor`): the MLP acts with its mean;
-the stochastic models draw their configuration at every step and act with its mean; the
-recurrent SNN carries its sampled units through the episode. The rollouts and metrics are
-`snnpc.evaluation`'s; this stage runs them here, on a process pool or on an executor, and caches
-them in the run folder (`evaluate_seed`). `record_videos` saves one test flight of each model as
-a GIF.
+the stochastic models draw their configuration at every step (or, for the SNN with
+``Settings.snn_draws="episode"``, hold one uniform per Bernoulli unit for the episode) and act
+with its mean; the recurrent SNN carries its sampled units through the episode. The rollouts
+and metrics are `snnpc.evaluation`'s; this stage runs them here, on a process pool or on an
+executor, and caches them in the run folder (`evaluate_seed`). `record_videos` saves one test
+flight of each model as a GIF.
 """
 
 from __future__ import annotations
@@ -24,7 +25,13 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 from tqdm.auto import tqdm
 
-from snn_policy import ConditionalGaussianMixture, GenerativePolicy, RecurrentSNNPolicy, SNNPolicy
+from snn_policy import (
+    SNN,
+    ConditionalGaussianMixture,
+    GenerativePolicy,
+    RecurrentSNNPolicy,
+    SNNPolicy,
+)
 from snnpc.actors import ComponentActor, MeanActor, RecurrentActor, SampleActor
 from snnpc.evaluation import BatchActor, PolicyRollout, run_rollouts, summarize
 from snnpc.pipeline import ENV_ID, Seeds, Settings
@@ -35,8 +42,14 @@ from snnpc.workers import check_parallelism, process_pool
 EVALUATION_BATCH = 32  # test episodes flown in lockstep (one PyBullet client each)
 
 
-def make_actor(model: nn.Module, seed: int) -> BatchActor:
+def make_actor(model: nn.Module, seed: int, snn_draws: str = "step") -> BatchActor:
     """The evaluation actor for a trained model, by the model's type.
+
+    Args:
+        model: the trained model.
+        seed: seed of the actor's draws.
+        snn_draws: how a feed-forward SNN draws its configurations (`ComponentActor`'s
+            ``draws``); other models ignore it.
 
     Raises:
         TypeError: no actor flies this kind of model.
@@ -46,7 +59,9 @@ def make_actor(model: nn.Module, seed: int) -> BatchActor:
     if isinstance(model, GenerativePolicy):
         return SampleActor(model, seed=seed)
     if isinstance(model, SNNPolicy):
-        return ComponentActor(policy=model, seed=seed)
+        return ComponentActor(policy=model, seed=seed, draws=snn_draws)
+    if isinstance(model, SNN):
+        return ComponentActor(mixture=model, seed=seed, draws=snn_draws)
     if isinstance(model, ConditionalGaussianMixture):
         return ComponentActor(mixture=model, seed=seed)
     if isinstance(model, ActorCriticPolicy):
@@ -148,7 +163,7 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
             saved = json.loads(path.read_text())["rollouts"]
             rollouts = [PolicyRollout.from_dict(r) for r in saved]
         else:
-            actor = make_actor(models[name], seeds.evaluation[seed_index])
+            actor = make_actor(models[name], seeds.evaluation[seed_index], settings.snn_draws)
             rollouts = evaluate(settings, actor, test_states, workers, progress, desc=name,
                                 executor=executor)
             write_json_artifact(run, path, {"rollouts": [r.to_dict() for r in rollouts]})
@@ -170,7 +185,7 @@ def record_videos(settings: Settings, run: Path, models: dict[str, nn.Module],
     for name in tqdm(settings.method_names, desc="videos", disable=not progress):
         path = run / "videos" / f"{name}.gif"
         if not path.exists():
-            actor = make_actor(models[name], seeds.evaluation[0])
+            actor = make_actor(models[name], seeds.evaluation[0], settings.snn_draws)
             record_rollout(actor, test_states[0], path, episode_id=0,
                            env_kwargs=settings.env_kwargs,
                            max_steps=settings.max_steps)

@@ -262,7 +262,8 @@ def gps_policy_search(settings: Settings, run: Path, dataset: gps.DemoDataset,
                     rollouts = [PolicyRollout.from_dict(item)
                                 for item in json.loads(path.read_text())["rollouts"]]
                 else:
-                    rollouts = evaluate(settings, make_actor(policy, seeds.evaluation[r]),
+                    actor = make_actor(policy, seeds.evaluation[r], settings.snn_draws)
+                    rollouts = evaluate(settings, actor,
                                         test_states, progress=progress, desc=name,
                                         executor=executor)
                     write_json_artifact(run, path,

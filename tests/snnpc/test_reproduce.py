@@ -89,14 +89,16 @@ def test_evaluation_does_not_depend_on_the_worker_count(run):
     settings = pipeline.Settings.quick(test_rollouts=evaluation.EVALUATION_BATCH + 3)
     seeds = pipeline.Seeds.from_settings(settings)
     states = evaluation.test_conditions(settings, seeds)
-    for name in ("MLP", "SNN(3)", "RSNN"):
+    for name, draws in (("MLP", "step"), ("SNN(3)", "step"), ("SNN(3)", "episode"),
+                        ("RSNN", "step")):
         model = training.load_model(name, run / "models" / "seed0" / f"{name}.pt")
         results = [
             [r.to_dict() for r in evaluation.evaluate(
-                settings, evaluation.make_actor(model, seed=7), states, workers=w)]
+                settings, evaluation.make_actor(model, seed=7, snn_draws=draws), states,
+                workers=w)]
             for w in (1, 2)
         ]
-        assert results[0] == results[1], name
+        assert results[0] == results[1], (name, draws)
         assert [r["condition"] for r in results[0]] == list(range(settings.test_rollouts))
 
 

@@ -117,3 +117,9 @@ def test_the_command_line_reports_crashing_demonstrations_in_one_line(tmp_path, 
     assert main(["reproduce", "--quick", "--out", str(tmp_path / "anyway"), "--no-progress",
                  "--max-demo-crash-rate", "1.5"]) == 2
     assert "max_demo_crash_rate" in capsys.readouterr().err
+
+
+def test_an_unknown_way_of_drawing_the_snn_configurations_is_refused():
+    with pytest.raises(ValueError, match=r"snn_draws must be one of \('step', 'episode'\)"):
+        Settings(snn_draws="sometimes")
+    assert Settings(snn_draws="episode").to_dict()["snn_draws"] == "episode"
