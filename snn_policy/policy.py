@@ -6,7 +6,7 @@ import os
 import warnings
 from collections.abc import Sequence
 from functools import partial
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -165,6 +165,13 @@ class SNNPolicy(ActorCriticPolicy):
             distribution is enumerated exactly (above it: estimated log-probabilities).
         log_prob_samples: samples M of the estimated log-probability (large k only).
         crn_seed: seed of that estimate's common random numbers.
+        hold_draws: :meth:`predict` with ``deterministic=False`` holds one uniform per
+            Bernoulli unit for each env's episode (returned as the ``state``, redrawn where
+            ``episode_start`` is True), so the configuration changes only where a firing
+            probability crosses its uniform; the Gaussian output noise is still drawn at
+            every step. False (SB3's behaviour): a fresh configuration at every call. Only
+            :meth:`predict` holds: PPO/A2C's rollouts sample the distribution afresh. Measured
+            on the quadrotor (``docs/results.md#snn-draws-held-for-the-episode``).
         net_arch: value network layer sizes, a list or ``dict(vf=[...])`` (SB3's old format
             ``[dict(vf=[...])]`` is converted with SB3's warning); default ``[64, 64]``, or
             ``[]`` after a ``NatureCNN`` features extractor, as in SB3. The actor is the SNN:
@@ -206,6 +213,7 @@ class SNNPolicy(ActorCriticPolicy):
         max_enumeration_bits: int = 12,
         log_prob_samples: int = 64,
         crn_seed: int = 0,
+        hold_draws: bool = False,
         net_arch: NetArch | None = None,
         activation_fn: type[nn.Module] = nn.Tanh,
         ortho_init: bool = True,
@@ -241,6 +249,7 @@ class SNNPolicy(ActorCriticPolicy):
         self.max_enumeration_bits = max_enumeration_bits
         self.log_prob_samples = log_prob_samples
         self.crn_seed = crn_seed
+        self.hold_draws = bool(hold_draws)
         self.full_std = full_std
         self.use_expln = use_expln
         self.value_net_arch = _value_arch(net_arch, extractor_class)
@@ -321,6 +330,64 @@ class SNNPolicy(ActorCriticPolicy):
             )
         return super().__getattr__(name)
 
+    def predict(  # type: ignore[override]  # the state is one array, as RecurrentSNNPolicy's
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: np.ndarray | tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, np.ndarray | tuple[np.ndarray, ...] | None]:
+        """SB3's ``predict``; with ``hold_draws``, the held uniforms are the state.
+
+        Without ``hold_draws``, or with ``deterministic=True``, this is SB3's ``predict``
+        (the state is passed through). Otherwise each env's configuration is
+        ``h_j = [u_j < p(h_j = 1 | x)]`` with the uniforms ``u`` of the state, then Gaussian
+        noise is added; actions are clipped to the action space.
+
+        Args:
+            observation: ``(n_envs, *obs_shape)``, or one observation.
+            state: ``(n_envs, k)`` uniforms returned by the previous call, or None to draw
+                them (from torch's global generator).
+            episode_start: ``(n_envs,)``; True rows draw new uniforms.
+            deterministic: the most probable configuration's mean (SB3's ``predict``).
+
+        Returns:
+            Actions ``(n_envs, *action_shape)`` (or ``action_shape`` for one observation)
+            and the state.
+
+        Raises:
+            ValueError: ``state`` does not hold one row of k uniforms per env.
+        """
+        if not self.hold_draws or deterministic:
+            return super().predict(observation, cast(Any, state), episode_start, deterministic)
+        self.set_training_mode(False)
+        obs_tensor, vectorized = self.obs_to_tensor(observation)
+        features = self.extract_features(obs_tensor, self.pi_features_extractor)
+        latent = self.mlp_extractor.forward_actor(cast(torch.Tensor, features))
+        n, k = latent.shape[0], self.snn.n_stochastic
+        fresh = torch.rand((n, k), device=latent.device)
+        if state is None:
+            uniforms = fresh
+        else:
+            held = torch.as_tensor(np.asarray(state), dtype=fresh.dtype, device=latent.device)
+            if held.shape != (n, k):
+                raise ValueError(f"state must hold ({n}, {k}) uniforms (envs, Bernoulli units), "
+                                 f"got shape {tuple(held.shape)}")
+            restart = torch.zeros(n, dtype=torch.bool, device=latent.device)
+            if episode_start is not None:
+                restart = torch.as_tensor(np.asarray(episode_start, dtype=bool).reshape(n),
+                                          device=latent.device)
+            uniforms = torch.where(restart[:, None], fresh, held)
+        with torch.no_grad():
+            components = self.snn.components_from_uniforms(latent, uniforms[None])
+            std = torch.exp(torch.broadcast_to(components.log_std, components.means.shape))
+            actions = (components.means + std * torch.randn_like(std))[0]
+        box = cast(spaces.Box, self.action_space)  # checked in the constructor
+        array = np.clip(actions.cpu().numpy().reshape((-1, *box.shape)), box.low, box.high)
+        if not vectorized:
+            array = array.squeeze(axis=0)
+        return array, uniforms.cpu().numpy()
+
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> SNNDistribution:
         """The SNN's action distribution for actor latents ``(B, features_dim)``."""
         return self.action_dist.proba_distribution(self.snn, latent_pi)
@@ -331,6 +398,7 @@ class SNNPolicy(ActorCriticPolicy):
             **architecture(self.snn),
             log_prob_samples=self.log_prob_samples,
             crn_seed=self.crn_seed,
+            hold_draws=self.hold_draws,
             net_arch=list(self.value_net_arch),
             full_std=self.full_std,
             use_expln=self.use_expln,
