@@ -102,6 +102,8 @@ class GridSettings:
             default: 150 on the quadrotor, D3IL's 480 on the Avoiding task; quick 4 and 48).
         obs_mode, action_mode, start_offset: the quadrotor's env (`Settings`; None: its
             default).
+        snn_draws: how the SNN draws its configurations on every task (`Settings.snn_draws`,
+            `BenchmarkSettings.snn_draws`; None: their default, the paper's per-step draws).
 
     Raises:
         GridError: an unknown, repeated or missing task, method or seed; a method that a task
@@ -117,6 +119,7 @@ class GridSettings:
     obs_mode: str | None = None
     action_mode: str | None = None
     start_offset: float | None = None
+    snn_draws: str | None = None
 
     def __post_init__(self) -> None:
         for name, known in (("tasks", TASKS), ("methods", METHOD_KINDS)):
@@ -164,7 +167,7 @@ class GridSettings:
     def quadrotor_settings(self, seed: int) -> Settings:
         """The `reproduce` settings of base seed ``seed``: one seed, SNN at its last epoch."""
         overrides: dict[str, Any] = {"seed": seed, "n_seeds": 1, "methods": self.methods}
-        for name in ("test_rollouts", "obs_mode", "action_mode", "start_offset"):
+        for name in ("test_rollouts", "obs_mode", "action_mode", "start_offset", "snn_draws"):
             if getattr(self, name) is not None:
                 overrides[name] = getattr(self, name)
         settings = Settings.quick(**overrides) if self.quick else Settings(**overrides)
@@ -173,8 +176,9 @@ class GridSettings:
     def avoiding_settings(self) -> avoiding.BenchmarkSettings:
         """The Avoiding benchmark's settings (the same for every benchmark seed)."""
         overrides: dict[str, Any] = {"methods": self.methods}
-        if self.test_rollouts is not None:
-            overrides["test_rollouts"] = self.test_rollouts
+        for name in ("test_rollouts", "snn_draws"):
+            if getattr(self, name) is not None:
+                overrides[name] = getattr(self, name)
         factory = avoiding.BenchmarkSettings
         return factory.quick(**overrides) if self.quick else factory(**overrides)
 

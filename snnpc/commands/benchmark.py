@@ -47,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the quadrotor's actions (rotor)")
     parser.add_argument("--start-offset", type=float,
                         help="half-width of the quadrotor's lateral start offset, m (0.3)")
+    # The names of snnpc.actors.DRAWS (not imported: torch only when running; the settings
+    # check them again).
+    parser.add_argument("--snn-draws", choices=("step", "episode"),
+                        help="how the SNN draws its configurations on every task: afresh at "
+                             "every step (step, the paper's and the default) or one uniform "
+                             "per Bernoulli unit for the episode (episode)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
@@ -77,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
                             methods=tuple(args.methods or SHARED_METHODS),
                             seeds=tuple(args.seeds or DEFAULT_SEEDS), quick=args.quick,
                             test_rollouts=args.test_rollouts, obs_mode=args.obs_mode,
-                            action_mode=args.action_mode, start_offset=args.start_offset)
+                            action_mode=args.action_mode, start_offset=args.start_offset,
+                            snn_draws=args.snn_draws)
     except GridError as error:
         print(f"snnpc benchmark: {error}", file=sys.stderr)
         return 2

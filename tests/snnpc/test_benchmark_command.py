@@ -238,3 +238,13 @@ def test_the_pooled_entropy_interval_matches_the_delta_method():
     # every seed's successes in one mode: every resample has entropy 0
     one_mode = [(np.ones(50, bool), np.full(50, 3))] * 2
     assert entropy_bootstrap_interval(one_mode, avoiding_entropy, bootstrap=50) == (0.0, 0.0)
+
+
+def test_the_snn_draws_reach_both_tasks_settings():
+    from snnpc.benchmark import GridSettings
+
+    grid = GridSettings(methods=("MLP", "SNN"), seeds=(0,), quick=True, snn_draws="episode")
+    assert grid.quadrotor_settings(0).snn_draws == "episode"
+    assert grid.avoiding_settings().snn_draws == "episode"
+    plain = GridSettings(methods=("MLP", "SNN"), seeds=(0,), quick=True)
+    assert plain.quadrotor_settings(0).snn_draws == plain.avoiding_settings().snn_draws == "step"

@@ -12,7 +12,8 @@ Table-1 rows (`snnpc.stages.training.build_models` and `train`), on the controll
 - ``"MLP"``: SB3's ``ActorCriticPolicy`` fitted by `EMTrainer` (weighted least squares, the
   demonstrations' precisions); acts with its mean.
 - ``"SNN"``: `SNNPolicy` fitted by `EMTrainer` with the precisions; draws a configuration of
-  its Bernoulli units at every step and acts with its mean (`snnpc.actors.ComponentActor`).
+  its Bernoulli units at every step (or, with ``snn_draws="episode"``, holds one uniform per
+  unit for the episode) and acts with its mean (`snnpc.actors.ComponentActor`).
 - ``"MDN-tuned"``: `tune_mdn` (components x learning rates scored by the log-likelihood of
   whole held-out demonstrations), acting as the SNN.
 - ``"RSNN"``: `RecurrentSNNPolicy` started from the seed's trained SNN
@@ -71,6 +72,7 @@ from snn_policy import (
 )
 from snn_policy.io import write_atomic
 from snn_policy.model_selection import validation_split
+from snnpc.actors import DRAWS
 from snnpc.evaluation import (
     BatchActor,
     entropy_bootstrap_interval,
@@ -125,6 +127,9 @@ class BenchmarkSettings:
         test_rollouts: test rollouts per method and seed (D3IL: 480).
         bootstrap: resamples of the entropy's interval.
         methods: the methods run, some of `METHODS`, in the table's order.
+        snn_draws: how the SNN draws its configurations (`snnpc.actors.ComponentActor`'s
+            ``draws``): ``"step"`` (the paper's) or ``"episode"`` (one uniform per Bernoulli
+            unit for the episode; docs/results.md#d3ils-avoiding-task).
     """
 
     n_per_mode: int = 4
@@ -152,6 +157,7 @@ class BenchmarkSettings:
     test_rollouts: int = 480
     bootstrap: int = 2000
     methods: tuple[str, ...] = METHODS
+    snn_draws: str = "step"
 
     @classmethod
     def quick(cls, **overrides: Any) -> BenchmarkSettings:
@@ -175,6 +181,8 @@ class BenchmarkSettings:
                              f"{self.methods}")
         if len(self.snn_stochastic_sizes) != len(self.hidden_sizes):
             raise ValueError("snn_stochastic_sizes needs one entry per hidden layer")
+        if self.snn_draws not in DRAWS:
+            raise ValueError(f"snn_draws must be one of {DRAWS}, got {self.snn_draws!r}")
         for name in ("n_per_mode", "epochs", "batch_size", "n_samples", "rsnn_epochs",
                      "rsnn_batch_size", "peer_epochs", "peer_batch_size", "diffusion_steps",
                      "flow_steps", "test_rollouts", "bootstrap"):
@@ -418,14 +426,15 @@ def evaluate_model(model: nn.Module, settings: BenchmarkSettings,
     """
     seeds = SeedValues.of(seed)
     _, action_space = env_spaces()
-    predictor = ActorPredictor(make_actor(model, seeds.evaluation), action_space.low,
-                               action_space.high)
+    predictor = ActorPredictor(make_actor(model, seeds.evaluation, settings.snn_draws),
+                               action_space.low, action_space.high)
     start = time.perf_counter()
     evaluation = evaluate_policy(predictor, n_rollouts=settings.test_rollouts,
                                  seed=seeds.evaluation, bootstrap=settings.bootstrap)
     seconds = time.perf_counter() - start
     start_obs = np.concatenate([evaluation.paths[0][0]] * 2)
-    inference = inference_seconds(make_actor(model, seeds.evaluation), start_obs)
+    inference = inference_seconds(make_actor(model, seeds.evaluation, settings.snn_draws),
+                                  start_obs)
     return evaluation, {"evaluation_seconds": seconds, "inference_seconds": inference}
 
 

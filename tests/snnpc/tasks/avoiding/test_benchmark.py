@@ -129,6 +129,26 @@ def test_seeds_and_settings():
         BenchmarkSettings(methods=("MLP", "PPO"))
     with pytest.raises(ValueError, match="epochs"):
         BenchmarkSettings(epochs=0)
+    with pytest.raises(ValueError, match=r"snn_draws must be one of \('step', 'episode'\)"):
+        BenchmarkSettings(snn_draws="sometimes")
+
+
+def test_episode_draws_fly_the_same_trained_snn_differently(quick_run, tmp_path):
+    out = quick_run[0]
+    held = run_benchmark(BenchmarkSettings.quick(methods=("SNN",), snn_draws="episode"), [0],
+                         tmp_path / "held", progress=False)
+    step_run = json.loads(result_path(out, "SNN", 0).read_text())
+    held_run = json.loads(result_path(tmp_path / "held", "SNN", 0).read_text())
+    # The same seeds train the same SNN (its training record is equal); only the draws of the
+    # evaluation differ, so its rollouts do.
+    def untimed(record):
+        return {k: v for k, v in record.items() if k not in ("seconds", "epoch_seconds")}
+
+    assert untimed(held_run["training"]) == untimed(step_run["training"])
+    step_paths = np.load(out / "runs" / "SNN" / "seed0.npz")["points"]
+    held_paths = np.load(tmp_path / "held" / "runs" / "SNN" / "seed0.npz")["points"]
+    assert not np.array_equal(step_paths, held_paths)
+    assert held["settings"]["snn_draws"] == "episode"
 
 
 class Recorder:
