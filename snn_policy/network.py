@@ -229,7 +229,6 @@ class HybridNetwork(SavableNetwork):
         (with the default small weights they start on top of each other, and EM then stays
         at the symmetric solution; see :mod:`snn_policy.annealing`).
 
-
         Args:
             mean: the targets' mean, ``(d,)``.
             std: the targets' std, ``(d,)``.

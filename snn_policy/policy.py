@@ -362,8 +362,9 @@ class SNNPolicy(ActorCriticPolicy):
             return super().predict(observation, cast(Any, state), episode_start, deterministic)
         self.set_training_mode(False)
         obs_tensor, vectorized = self.obs_to_tensor(observation)
-        features = self.extract_features(obs_tensor, self.pi_features_extractor)
-        latent = self.mlp_extractor.forward_actor(cast(torch.Tensor, features))
+        with torch.no_grad():
+            features = self.extract_features(obs_tensor, self.pi_features_extractor)
+            latent = self.mlp_extractor.forward_actor(cast(torch.Tensor, features))
         n, k = latent.shape[0], self.snn.n_stochastic
         fresh = torch.rand((n, k), device=latent.device)
         if state is None:

@@ -53,7 +53,8 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
             predicted std's head gets no gradient then and stays at zero), so
             :meth:`sample` and :meth:`mixture` always use a std fitted to the data (learned
             without precisions, set from them with), never the untouched initial value.
-        log_std_init: initial log std when ``output_std="learned"``.
+        log_std_init: initial log std when ``output_std`` is ``"learned"`` (or, for
+            ``"predicted"``, of the part the head adds to).
         max_enumeration_bits: largest k for which exact enumeration (2^k configurations)
             is allowed; beyond it, exact methods raise ``ValueError``.
     """

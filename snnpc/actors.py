@@ -35,6 +35,13 @@ from snn_policy import (
 DRAWS = ("step", "episode")
 
 
+def check_draws(draws: str, name: str = "draws") -> str:
+    """Return ``draws`` if it is one of `DRAWS`, else raise ``ValueError`` naming ``name``."""
+    if draws not in DRAWS:
+        raise ValueError(f"{name} must be one of {DRAWS}, got {draws!r}")
+    return draws
+
+
 class MeanActor:
     """Acts with an SB3 policy's deterministic action."""
 
@@ -85,9 +92,7 @@ class ComponentActor:
             self.mixture = policy.snn.eval()
         else:
             raise ValueError("give exactly one of mixture or policy")
-        if draws not in DRAWS:
-            raise ValueError(f"draws must be one of {DRAWS}, got {draws!r}")
-        if draws == "episode" and not isinstance(self.mixture, SNN):
+        if check_draws(draws) == "episode" and not isinstance(self.mixture, SNN):
             raise ValueError(f"draws='episode' holds an SNN's Bernoulli units; a "
                              f"{type(self.mixture).__name__} has none")
         self.seed = seed

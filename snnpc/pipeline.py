@@ -38,7 +38,7 @@ from quadrotor_gym.obstacle_env import (  # importing it registers the env
     QuadrotorObstacleEnv,
 )
 from snn_policy import DiffusionModel
-from snnpc.actors import DRAWS
+from snnpc.actors import check_draws
 from snnpc.runfolder import open_run_folder
 from snnpc.workers import check_parallelism, process_pool
 
@@ -256,8 +256,7 @@ class Settings:
         if not 0 <= self.max_demo_crash_rate <= 1:
             raise ValueError(f"max_demo_crash_rate must be a fraction in [0, 1], got "
                              f"{self.max_demo_crash_rate}")
-        if self.snn_draws not in DRAWS:
-            raise ValueError(f"snn_draws must be one of {DRAWS}, got {self.snn_draws!r}")
+        check_draws(self.snn_draws, "snn_draws")
         if not (np.isfinite(self.rsnn_persistence) and self.rsnn_persistence >= 0):
             raise ValueError(f"rsnn_persistence must be a finite number >= 0, got "
                              f"{self.rsnn_persistence}")

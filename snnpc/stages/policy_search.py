@@ -263,9 +263,8 @@ def gps_policy_search(settings: Settings, run: Path, dataset: gps.DemoDataset,
                                 for item in json.loads(path.read_text())["rollouts"]]
                 else:
                     actor = make_actor(policy, seeds.evaluation[r], settings.snn_draws)
-                    rollouts = evaluate(settings, actor,
-                                        test_states, progress=progress, desc=name,
-                                        executor=executor)
+                    rollouts = evaluate(settings, actor, test_states, progress=progress,
+                                        desc=name, executor=executor)
                     write_json_artifact(run, path,
                                         {"rollouts": [x.to_dict() for x in rollouts]})
                 evaluations[name] = {"summary": summarize(rollouts),

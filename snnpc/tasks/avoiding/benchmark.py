@@ -72,7 +72,7 @@ from snn_policy import (
 )
 from snn_policy.io import write_atomic
 from snn_policy.model_selection import validation_split
-from snnpc.actors import DRAWS
+from snnpc.actors import check_draws
 from snnpc.evaluation import (
     BatchActor,
     entropy_bootstrap_interval,
@@ -181,8 +181,7 @@ class BenchmarkSettings:
                              f"{self.methods}")
         if len(self.snn_stochastic_sizes) != len(self.hidden_sizes):
             raise ValueError("snn_stochastic_sizes needs one entry per hidden layer")
-        if self.snn_draws not in DRAWS:
-            raise ValueError(f"snn_draws must be one of {DRAWS}, got {self.snn_draws!r}")
+        check_draws(self.snn_draws, "snn_draws")
         for name in ("n_per_mode", "epochs", "batch_size", "n_samples", "rsnn_epochs",
                      "rsnn_batch_size", "peer_epochs", "peer_batch_size", "diffusion_steps",
                      "flow_steps", "test_rollouts", "bootstrap"):
