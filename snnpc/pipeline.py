@@ -421,9 +421,10 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
               executor: Executor | None = None) -> dict[str, Any]:
     """Run (or resume) the experiment in the folder ``out``.
 
-    The demonstrations and the evaluation rollouts run on ``executor``, or on one pool of
-    ``workers`` processes (`snnpc.workers.process_pool`) for the whole run, or here; training
-    always runs here. The results are the same whichever: every random draw follows from
+    The demonstrations, the training (one task per seed, submitted together, so that later
+    seeds train while earlier ones fly) and the evaluation rollouts run on ``executor``, or on
+    one pool of ``workers`` processes (`snnpc.workers.process_pool`) for the whole run, or
+    here. The results are the same whichever: every random draw follows from
     ``settings.seed``, and the tasks' results are read in the order they were submitted.
 
     Args:
@@ -433,8 +434,8 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
         force: overwrite a run folder with other settings.
         progress: show progress bars.
         videos: also save a GIF of one test rollout per method.
-        executor: any `concurrent.futures.Executor` to run the demonstrations and rollouts on,
-            e.g. ``distributed.Client(address).get_executor()`` or a
+        executor: any `concurrent.futures.Executor` to run the demonstrations, the training and
+            the rollouts on, e.g. ``distributed.Client(address).get_executor()`` or a
             `snnpc.executors.RayExecutor` (`snnpc.executors.open_executor` opens those that
             ``--executor`` names); then ``workers`` stays 1. Its workers need this project
             installed, in the same versions.
@@ -454,7 +455,7 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
     from snnpc.stages.demonstrations import demonstrations
     from snnpc.stages.evaluation import evaluate_seed, record_videos, test_conditions
     from snnpc.stages.policy_search import gps_policy_search
-    from snnpc.stages.training import train
+    from snnpc.stages.training import train_seeds
 
     check_parallelism(workers, executor)
     torch.set_num_threads(1)
@@ -469,17 +470,18 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
         timings["demonstrations"] = time.perf_counter() - start
         states = test_conditions(settings, seeds)
         per_seed, histories = [], []
-        for r in range(settings.n_seeds):
-            start = time.perf_counter()
-            trained = train(settings, run, dataset, r, seeds, progress)
-            timings[f"training_seed{r}"] = time.perf_counter() - start
+        for r, trained, seconds in train_seeds(settings, run, dataset, seeds, executor,
+                                               progress):
+            timings[f"training_seed{r}"] = seconds
             start = time.perf_counter()
             per_seed.append(evaluate_seed(settings, run, trained["models"], states, r, seeds,
                                           progress=progress, executor=executor))
             timings[f"evaluation_seed{r}"] = time.perf_counter() - start
             histories.append(trained["histories"])
-            if videos and r == 0:
-                record_videos(settings, run, trained["models"], states, seeds, progress)
+            if r == 0:
+                first_models = trained["models"]
+        if videos:
+            record_videos(settings, run, first_models, states, seeds, progress, executor)
         results = write_report(run, ENV_ID, settings, seeds, dataset, per_seed, histories,
                                timings)
         if settings.gps_iterations > 1:

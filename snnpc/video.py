@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any
 
@@ -25,12 +26,46 @@ def record_rollout(actor: BatchActor, initial_state: np.ndarray, path: Path, epi
                    env_kwargs: dict[str, Any] | None = None, max_steps: int = 300,
                    camera: str = "chase", size: tuple[int, int] = (320, 240),
                    frame_skip: int = 2) -> dict[str, Any]:
+    """Fly ``actor`` once from ``initial_state``; save `render_rollout`'s GIF at ``path``.
+
+    The file is written atomically. The arguments are `render_rollout`'s; returns the final
+    ``info``.
+    """
+    gif, info = render_rollout(actor, initial_state, episode_id, env_kwargs, max_steps, camera,
+                               size, frame_skip)
+    write_gif(path, gif)
+    return info
+
+
+def write_gif(path: Path, gif: bytes) -> None:
+    """Write the bytes ``gif`` (`render_rollout`'s) to ``path`` atomically."""
+    def write(tmp: str) -> None:
+        Path(tmp).write_bytes(gif)
+
+    write_atomic(path, write)
+
+
+def render_rollout(actor: BatchActor, initial_state: np.ndarray, episode_id: int = 0,
+                   env_kwargs: dict[str, Any] | None = None, max_steps: int = 300,
+                   camera: str = "chase", size: tuple[int, int] = (320, 240),
+                   frame_skip: int = 2) -> tuple[bytes, dict[str, Any]]:
     """Fly ``actor`` (a `snnpc.evaluation.BatchActor`) once from ``initial_state`` (12,).
 
-    Every ``frame_skip``-th frame is saved as an animated GIF at ``path`` (real-time playback).
-
     With the same ``episode_id`` the actor makes the same draws as in evaluation, so the
-    recorded flight is the evaluated one. Returns the final ``info``.
+    recorded flight is the evaluated one.
+
+    Args:
+        actor: what flies.
+        initial_state: the vehicle's start, shape ``(12,)``.
+        episode_id: the episode index the actor seeds its draws from.
+        env_kwargs: the env's keyword arguments.
+        max_steps: the episode's step limit.
+        camera: the env's ``camera``.
+        size: the frames' ``(width, height)`` in pixels.
+        frame_skip: every ``frame_skip``-th frame is kept (and the last).
+
+    Returns:
+        The animated GIF's bytes (real-time playback, looping) and the final ``info``.
     """
     env = QuadrotorObstacleEnv(render_mode="rgb_array", camera=camera, render_size=size,
                                **(env_kwargs or {}))
@@ -49,7 +84,7 @@ def record_rollout(actor: BatchActor, initial_state: np.ndarray, path: Path, epi
     finally:
         env.close()
     images = [Image.fromarray(frame) for frame in frames]
-    write_atomic(path, lambda tmp: images[0].save(
-        tmp, format="GIF", save_all=True, append_images=images[1:], duration=duration_ms,
-        loop=0))
-    return info
+    buffer = io.BytesIO()
+    images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:],
+                   duration=duration_ms, loop=0)
+    return buffer.getvalue(), info

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from concurrent.futures import Executor, as_completed
+from concurrent.futures import Executor, Future, as_completed
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -102,34 +103,40 @@ def evaluate(settings: Settings, actor: BatchActor, test_states: np.ndarray, wor
         One rollout per test state, in their order.
     """
     check_parallelism(workers, executor)
-    env_kwargs = settings.env_kwargs
-    ids = np.arange(len(test_states))
     if executor is None and workers == 1:
-        return run_rollouts(actor, test_states, env_kwargs, settings.max_steps,
-                            episode_ids=ids.tolist(), batch_size=EVALUATION_BATCH,
-                            progress=progress, desc=desc)
+        return run_rollouts(actor, test_states, settings.env_kwargs, settings.max_steps,
+                            episode_ids=list(range(len(test_states))),
+                            batch_size=EVALUATION_BATCH, progress=progress, desc=desc)
+    with ExitStack() as stack:
+        if executor is None:
+            executor = stack.enter_context(process_pool(workers))
+        futures = _submit(executor, settings, actor, test_states)
+        return _gather(futures, len(test_states), progress, desc, cancel=futures)
+
+
+def _submit(executor: Executor, settings: Settings, actor: BatchActor,
+            test_states: np.ndarray) -> list[Future[list[PolicyRollout]]]:
+    """One `_rollout_chunk` task on ``executor`` per group of `EVALUATION_BATCH` episodes."""
+    ids = np.arange(len(test_states))
     groups = [ids[i:i + EVALUATION_BATCH] for i in range(0, len(ids), EVALUATION_BATCH)]
-    jobs = [(actor, test_states[g], g.tolist(), env_kwargs, settings.max_steps) for g in groups]
-    if executor is not None:
-        return _run_chunks(executor, jobs, len(ids), progress, desc)
-    with process_pool(workers) as pool:
-        return _run_chunks(pool, jobs, len(ids), progress, desc)
+    return [executor.submit(_rollout_chunk, (actor, test_states[g], g.tolist(),
+                                             settings.env_kwargs, settings.max_steps))
+            for g in groups]
 
 
-def _run_chunks(executor: Executor, jobs: Sequence[tuple], total: int, progress: bool,
-                desc: str) -> list[PolicyRollout]:
-    """The rollouts of `_rollout_chunk` over ``jobs`` on ``executor``, in the jobs' order.
+def _gather(futures: Sequence[Future[list[PolicyRollout]]], total: int, progress: bool,
+            desc: str, cancel: Sequence[Future]) -> list[PolicyRollout]:
+    """The rollouts of ``futures``' tasks, in the order they were submitted.
 
-    The progress bar follows the tasks as they finish; the results are read in the order they
-    were submitted. When one fails, the others are cancelled and its error raised.
+    The progress bar follows the tasks as they finish. When one fails, every future in
+    ``cancel`` is cancelled and its error raised.
     """
-    futures = [executor.submit(_rollout_chunk, job) for job in jobs]
     try:
         with tqdm(total=total, desc=desc, disable=not progress, leave=False) as bar:
             for future in as_completed(futures):
                 bar.update(len(future.result()))
     except BaseException:
-        for future in futures:
+        for future in cancel:
             future.cancel()
         raise
     return [rollout for future in futures for rollout in future.result()]
@@ -150,42 +157,71 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
                   executor: Executor | None = None) -> dict[str, dict[str, Any]]:
     """Evaluate every model of one seed, or load its cached rollouts.
 
-    Each model is flown by `evaluate` (``workers`` and ``executor`` as there). The summaries
-    are always computed afresh from the rollouts (so a resumed run never reports stale
-    metrics).
+    The models are flown as `evaluate` flies them (``workers`` and ``executor`` as there,
+    the same groups of episodes), but on an executor or pool every model's groups are
+    submitted at once, so its workers never wait between two models. The summaries are always
+    computed afresh from the rollouts (so a resumed run never reports stale metrics).
     """
+    check_parallelism(workers, executor)
     folder = run / "evaluation" / f"seed{seed_index}"
+    paths = {name: folder / f"{name}.json" for name in settings.method_names}
+    cached = {name: [PolicyRollout.from_dict(r)
+                     for r in json.loads(path.read_text())["rollouts"]]
+              for name, path in paths.items() if has_artifact(run, path)}
+    actors = {name: make_actor(models[name], seeds.evaluation[seed_index], settings.snn_draws)
+              for name in paths if name not in cached}
     results = {}
-    for name in tqdm(settings.method_names, desc=f"evaluate seed {seed_index}",
-                     disable=not progress):
-        path = folder / f"{name}.json"
-        if has_artifact(run, path):
-            saved = json.loads(path.read_text())["rollouts"]
-            rollouts = [PolicyRollout.from_dict(r) for r in saved]
-        else:
-            actor = make_actor(models[name], seeds.evaluation[seed_index], settings.snn_draws)
-            rollouts = evaluate(settings, actor, test_states, workers, progress, desc=name,
-                                executor=executor)
-            write_json_artifact(run, path, {"rollouts": [r.to_dict() for r in rollouts]})
-        results[name] = {"summary": summarize(rollouts),
-                         "rollouts": [r.to_dict() for r in rollouts]}
+    with ExitStack() as stack:
+        if executor is None and workers > 1 and actors:
+            executor = stack.enter_context(process_pool(workers))
+        pending = ({} if executor is None else
+                   {name: _submit(executor, settings, actor, test_states)
+                    for name, actor in actors.items()})
+        everything = [future for futures in pending.values() for future in futures]
+        for name in tqdm(paths, desc=f"evaluate seed {seed_index}", disable=not progress):
+            rollouts = cached.get(name)
+            if rollouts is None:
+                rollouts = (_gather(pending[name], len(test_states), progress, name,
+                                    cancel=everything) if pending else
+                            evaluate(settings, actors[name], test_states, progress=progress,
+                                     desc=name))
+                write_json_artifact(run, paths[name],
+                                    {"rollouts": [r.to_dict() for r in rollouts]})
+            results[name] = {"summary": summarize(rollouts),
+                             "rollouts": [r.to_dict() for r in rollouts]}
     return results
 
 
 def record_videos(settings: Settings, run: Path, models: dict[str, nn.Module],
-                  test_states: np.ndarray, seeds: Seeds, progress: bool = True) -> None:
+                  test_states: np.ndarray, seeds: Seeds, progress: bool = True,
+                  executor: Executor | None = None) -> None:
     """One GIF per method (``videos/NAME.gif``): its first test rollout of seed 0.
 
     The rollout starts from the same initial state with the same draws as in evaluation (flown
     alone, so float rounding in the batched forward pass can make it differ slightly from the
-    evaluated flight).
+    evaluated flight). Rendered here or, one task per method, on ``executor``; the GIFs are
+    written here. A GIF already there is kept.
     """
-    from snnpc.video import record_rollout  # PIL only when asked for
+    from snnpc.video import render_rollout, write_gif  # PIL only when asked for
 
-    for name in tqdm(settings.method_names, desc="videos", disable=not progress):
-        path = run / "videos" / f"{name}.gif"
-        if not path.exists():
-            actor = make_actor(models[name], seeds.evaluation[0], settings.snn_draws)
-            record_rollout(actor, test_states[0], path, episode_id=0,
-                           env_kwargs=settings.env_kwargs,
-                           max_steps=settings.max_steps)
+    paths = {name: run / "videos" / f"{name}.gif" for name in settings.method_names}
+    tasks = {name: (render_rollout, make_actor(models[name], seeds.evaluation[0],
+                                               settings.snn_draws),
+                    test_states[0], 0, settings.env_kwargs, settings.max_steps)
+             for name, path in paths.items() if not path.exists()}
+    futures = ({} if executor is None else
+               {name: executor.submit(_call, task) for name, task in tasks.items()})
+    try:
+        for name in tqdm(tasks, desc="videos", disable=not progress):
+            gif, _ = futures[name].result() if futures else _call(tasks[name])
+            write_gif(paths[name], gif)
+    finally:
+        for future in futures.values():
+            future.cancel()
+
+
+def _call(task: tuple) -> Any:
+    """``function(*arguments)`` for ``task = (function, *arguments)``: a task of an executor."""
+    function, *arguments = task
+    torch.set_num_threads(1)
+    return function(*arguments)

@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import copy
 import json
+import pickle
 import time
+from collections.abc import Iterator
+from concurrent.futures import Executor, Future
 from pathlib import Path
 from typing import Any
 
@@ -151,7 +154,108 @@ def warm_start(recurrent: RecurrentSNNPolicy, feed_forward: SNNPolicy,
 
 def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: int, seeds: Seeds,
           progress: bool = True) -> dict[str, Any]:
-    """Train (or load) every model of one seed.
+    """Train every model of one seed here and save them in ``run``, or load them from there.
+
+    What `fit_models` returns, with the same models after a resume.
+    """
+    cached = load_trained(settings, run, seed_index)
+    if cached is not None:
+        return cached
+    trained = fit_models(settings, dataset, seed_index, seeds, progress)
+    save_trained(settings, run, seed_index, trained)
+    return trained
+
+
+def train_seeds(settings: Settings, run: Path, dataset: gps.DemoDataset, seeds: Seeds,
+                executor: Executor | None = None,
+                progress: bool = True) -> Iterator[tuple[int, dict[str, Any], float]]:
+    """Every seed's models, in seed order, trained here or on ``executor`` and saved in ``run``.
+
+    Without an executor each seed is trained here when the caller asks for it (`train`). With
+    one, every seed that ``run`` does not hold yet is submitted at once, one task per seed
+    (`fit_models` in the worker, its progress bars off), so the training of later seeds
+    overlaps whatever the caller does with the earlier ones, such as flying them on the same
+    executor. The models are the same either way: each seed's draws follow from its own seeds
+    alone, and torch runs one thread in both. The tasks' models come back pickled and are
+    saved here, the only process that writes the run folder. When the caller stops early or a
+    task fails, the tasks not yet started are cancelled.
+
+    Args:
+        settings: everything that defines the run.
+        run: the run folder.
+        dataset: the demonstrations.
+        seeds: the run's seeds.
+        executor: any `concurrent.futures.Executor` (a process pool, Dask's or Ray's); None:
+            here.
+        progress: show the progress bars of the training done here.
+
+    Yields:
+        ``(seed index, trained, seconds)``: what `fit_models` returned, and the seconds its
+        training took (0 for models loaded from ``run``).
+    """
+    cached = {r: load_trained(settings, run, r) for r in range(settings.n_seeds)}
+    futures: dict[int, Future[bytes]] = {}
+    if executor is not None:
+        futures = {r: executor.submit(_fit_task, (settings, dataset, r, seeds))
+                   for r, trained in cached.items() if trained is None}
+    try:
+        for r in range(settings.n_seeds):
+            trained = cached[r]
+            seconds = 0.0
+            if trained is None:
+                if r in futures:
+                    trained, seconds = pickle.loads(futures[r].result())
+                else:
+                    start = time.perf_counter()
+                    trained = fit_models(settings, dataset, r, seeds, progress)
+                    seconds = time.perf_counter() - start
+                save_trained(settings, run, r, trained)
+            yield r, trained, seconds
+    finally:
+        for future in futures.values():
+            future.cancel()
+
+
+def _fit_task(args: tuple[Settings, gps.DemoDataset, int, Seeds]) -> bytes:
+    """One task of `train_seeds`: `fit_models` with torch on one thread, and its seconds.
+
+    Returned as plain pickle bytes, so that the tensors travel by value (a process pool would
+    otherwise hand them over as shared-memory file descriptors).
+    """
+    settings, dataset, seed_index, seeds = args
+    torch.set_num_threads(1)
+    start = time.perf_counter()
+    trained = fit_models(settings, dataset, seed_index, seeds, progress=False)
+    return pickle.dumps((trained, time.perf_counter() - start))
+
+
+def _paths(settings: Settings, run: Path, seed_index: int) -> tuple[dict[str, Path], Path]:
+    """Where one seed's models (by row name) and their histories are saved in ``run``."""
+    folder = run / "models" / f"seed{seed_index}"
+    return ({name: folder / f"{name}.pt" for name in settings.method_names},
+            folder / "histories.json")
+
+
+def load_trained(settings: Settings, run: Path, seed_index: int) -> dict[str, Any] | None:
+    """One seed's models and histories as `save_trained` left them in ``run``; None if absent."""
+    paths, histories_path = _paths(settings, run, seed_index)
+    if not all(has_artifact(run, p) for p in [*paths.values(), histories_path]):
+        return None
+    return {"models": {n: load_model(n, p) for n, p in paths.items()},
+            "histories": json.loads(histories_path.read_text())}
+
+
+def save_trained(settings: Settings, run: Path, seed_index: int, trained: dict[str, Any]) -> None:
+    """Save what `fit_models` returned as artifacts of ``run`` (the histories last)."""
+    paths, histories_path = _paths(settings, run, seed_index)
+    for name, model in trained["models"].items():
+        save_model(model, run, paths[name])
+    write_json_artifact(run, histories_path, trained["histories"])
+
+
+def fit_models(settings: Settings, dataset: gps.DemoDataset, seed_index: int, seeds: Seeds,
+               progress: bool = True) -> dict[str, Any]:
+    """Train every model of one seed; nothing is read or written.
 
     MLP, SNN and MDN by `EMTrainer` on the transitions (the controllers' mean actions, weighted
     by their precisions), the RSNN by `SMCEMTrainer` on the trajectories. The peers:
@@ -168,14 +272,6 @@ def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: i
     Returns:
         ``{"models": {row name: model}, "histories": {kind: history dict}}``.
     """
-    folder = run / "models" / f"seed{seed_index}"
-    names = settings.method_names
-    paths = {name: folder / f"{name}.pt" for name in names}
-    histories_path = folder / "histories.json"
-    if all(has_artifact(run, p) for p in [*paths.values(), histories_path]):
-        return {"models": {n: load_model(n, p) for n, p in paths.items()},
-                "histories": json.loads(histories_path.read_text())}
-
     data = dataset.transitions()
     inputs, targets = data["observations"], data["action_means"]
     precisions = data["action_precisions"] * settings.precision_scale
@@ -241,9 +337,6 @@ def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: i
             settings, inputs, targets, precisions,
             dataset.condition_ids[data["trajectory_index"]], seed, progress)
         histories["MDN-tuned"]["seconds"] = time.perf_counter() - start
-    for name, model in models.items():
-        save_model(model, run, paths[name])
-    write_json_artifact(run, histories_path, histories)
     return {"models": models, "histories": histories}
 
 

@@ -120,3 +120,29 @@ def test_record_rollout_writes_an_animated_gif(tmp_path):
     assert info["crash_reason"] == "obstacle"
     with Image.open(tmp_path / "crash.gif") as gif:
         assert gif.size == (64, 48) and gif.n_frames > 3
+
+
+def test_videos_rendered_on_a_pool_are_those_rendered_here(tmp_path):
+    # The same actor, start and draws: the GIF's bytes do not depend on where it was
+    # rendered (the same code on the same machine, torch on one thread in both).
+    from snnpc import pipeline
+    from snnpc.stages import evaluation, training
+    from snnpc.workers import process_pool
+
+    settings = pipeline.Settings.quick(methods=("MLP", "SNN"), checkpoints=(3,), max_steps=12)
+    seeds = pipeline.Seeds.from_settings(settings)
+    built = training.build_models(settings, seed=0)
+    models = {name: built[training.method_kind(name)] for name in settings.method_names}
+    states = evaluation.test_conditions(settings, seeds)
+    evaluation.record_videos(settings, tmp_path / "here", models, states, seeds, progress=False)
+    with process_pool(2) as pool:
+        evaluation.record_videos(settings, tmp_path / "pool", models, states, seeds,
+                                 progress=False, executor=pool)
+    for name in settings.method_names:
+        here = (tmp_path / "here" / "videos" / f"{name}.gif").read_bytes()
+        assert (tmp_path / "pool" / "videos" / f"{name}.gif").read_bytes() == here, name
+    # A GIF already there is kept, not rendered again.
+    kept = tmp_path / "pool" / "videos" / "MLP.gif"
+    kept.write_bytes(b"GIF89a")
+    evaluation.record_videos(settings, tmp_path / "pool", models, states, seeds, progress=False)
+    assert kept.read_bytes() == b"GIF89a"

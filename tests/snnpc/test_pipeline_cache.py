@@ -3,7 +3,9 @@
 The models are untrained (built and saved in a second), which is all the cache needs.
 """
 
+import pickle
 import re
+from concurrent.futures import Executor, Future
 
 import pytest
 import torch
@@ -36,6 +38,60 @@ def test_intact_cached_models_are_reused(cached_models):
         loaded = trained["models"][name].state_dict()
         assert loaded.keys() == model.state_dict().keys()
         assert all(torch.equal(loaded[k], v) for k, v in model.state_dict().items()), name
+
+
+class HeldExecutor(Executor):
+    """An executor that runs nothing: it keeps each task's future for the test to settle.
+
+    With ``first_error``, the first task's future fails with it as it is submitted.
+    """
+
+    def __init__(self, first_error: BaseException | None = None):
+        self.futures: list[Future] = []
+        self.tasks: list[tuple] = []
+        self.first_error = first_error
+
+    def submit(self, fn, /, *args, **kwargs):
+        future: Future = Future()
+        if self.first_error is not None and not self.futures:
+            future.set_exception(self.first_error)
+        self.futures.append(future)
+        self.tasks.append(args[0])
+        return future
+
+
+def test_only_the_seeds_the_run_folder_lacks_are_submitted(cached_models):
+    # Seed 0 is cached; seeds 1 and 2 go to the executor, each as one task of its own.
+    run, models = cached_models
+    settings = pipeline.Settings.quick(n_seeds=3)
+    executor = HeldExecutor()
+    seeds = training.train_seeds(settings, run, None, pipeline.Seeds.from_settings(settings),
+                                 executor=executor, progress=False)
+    r, trained, seconds = next(seeds)
+    assert (r, seconds) == (0, 0.0)
+    assert trained["histories"] == {"MLP": {"loss": [1.0]}}
+    assert [task[2] for task in executor.tasks] == [1, 2]
+    # What a worker hands back is saved by the caller: seed 1 is then cached.
+    histories = {"MLP": {"loss": [2.0]}}
+    executor.futures[0].set_result(pickle.dumps(({"models": models, "histories": histories},
+                                                 12.5)))
+    assert next(seeds)[0::2] == (1, 12.5)
+    assert training.load_trained(settings, run, 1)["histories"] == histories
+    # The caller stops: the task not yet run is cancelled, and seed 2 stays untrained.
+    seeds.close()
+    assert executor.futures[1].cancelled()
+    assert training.load_trained(settings, run, 2) is None
+
+
+def test_a_failed_training_task_cancels_the_others_and_is_raised(tmp_path):
+    settings = pipeline.Settings.quick(n_seeds=2)
+    executor = HeldExecutor(first_error=MemoryError("worker ran out of memory"))
+    seeds = training.train_seeds(settings, tmp_path, None,
+                                 pipeline.Seeds.from_settings(settings), executor=executor)
+    with pytest.raises(MemoryError, match="worker ran out of memory"):
+        next(seeds)
+    assert executor.futures[1].cancelled()
+    assert training.load_trained(settings, tmp_path, 0) is None
 
 
 @pytest.mark.parametrize("damage", ["flip", "truncate"])
