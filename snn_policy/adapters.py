@@ -124,6 +124,14 @@ class PolicyAdapter:
             return self.policy.snn.learned_log_std()
         return self.policy.log_std if isinstance(self.policy.log_std, nn.Parameter) else None
 
+    @torch.no_grad()
+    def set_output_std(self, log_std: torch.Tensor) -> None:
+        """The SNN's `~snn_policy.SNN.set_output_std`, or SB3's ``log_std`` set to ``log_std``."""
+        if isinstance(self.policy, SNNPolicy):
+            self.policy.snn.set_output_std(log_std)
+        elif isinstance(self.policy.log_std, nn.Parameter):
+            self.policy.log_std.copy_(log_std)
+
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator
     ) -> None:

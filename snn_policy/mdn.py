@@ -83,6 +83,20 @@ class MDN(ConditionalGaussianMixture):
         log_std = getattr(self, "log_std", None)
         return log_std if isinstance(log_std, nn.Parameter) else None
 
+    @torch.no_grad()
+    def set_output_std(self, log_std: torch.Tensor) -> None:
+        """Make the std ``exp(log_std)`` ``(d,)`` for every input and component.
+
+        A predicted std's head gets zero weights and ``log_std`` as every component's bias; a
+        learned one is set; a fixed one stays (see
+        `snn_policy.ConditionalGaussianMixture.set_output_std`).
+        """
+        if self.output_std == PREDICTED:
+            self.log_stds.weight.zero_()
+            self.log_stds.bias.copy_(log_std.repeat(self.n_components))
+        else:
+            super().set_output_std(log_std)
+
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator
     ) -> None:

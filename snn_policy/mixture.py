@@ -47,6 +47,21 @@ class ConditionalGaussianMixture(SavableNetwork, ABC):
     def learned_log_std(self) -> nn.Parameter | None:
         """The learned state-independent output log std ``(d,)``, or None."""
 
+    @torch.no_grad()
+    def set_output_std(self, log_std: torch.Tensor) -> None:
+        """Make a learned or predicted output std ``exp(log_std)`` for every input and config.
+
+        What the trainers call after fitting with target precisions, under which the model's
+        own std never enters the likelihood: it is then set from the targets' covariances. A
+        fixed std (a float ``output_std``) stays as it is.
+
+        Args:
+            log_std: the log std per output dimension, ``(d,)``.
+        """
+        learned = self.learned_log_std()
+        if learned is not None:
+            learned.copy_(log_std)
+
     @abstractmethod
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator

@@ -217,6 +217,22 @@ class HybridNetwork(SavableNetwork):
         """The output log std ``(d,)`` if it is learned (a parameter), else None."""
         return self.log_std if isinstance(self.log_std, nn.Parameter) else None
 
+    @torch.no_grad()
+    def set_output_std(self, log_std: torch.Tensor) -> None:
+        """Make the std ``exp(log_std)`` ``(d,)`` for every input and configuration.
+
+        What the trainers call after fitting with target precisions (see
+        `snn_policy.ConditionalGaussianMixture.set_output_std`): the learned log std is set
+        and a predicted std's head zeroed; a fixed std stays.
+        """
+        learned = self.learned_log_std()
+        if learned is None:
+            return
+        learned.copy_(log_std)
+        if self.log_std_head is not None:
+            self.log_std_head.weight.zero_()
+            self.log_std_head.bias.zero_()
+
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator
     ) -> None:

@@ -38,6 +38,9 @@ class TrainedModel(Protocol):
     def learned_log_std(self) -> nn.Parameter | None:
         """The learned state-independent output log std ``(d,)``, or None."""
 
+    def set_output_std(self, log_std: torch.Tensor) -> None:
+        """Make a learned or predicted output std ``exp(log_std)`` ``(d,)`` everywhere."""
+
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator
     ) -> None:
@@ -126,9 +129,10 @@ class Trainer(ABC, Generic[ViewT, DataT]):
       (:mod:`snn_policy.annealing`); when it ends, a learned output std is set to its
       maximum-likelihood value given the configurations found, and so is one factor on the
       targets' precisions, used from then on (``TrainingHistory.precision_scale``);
-    - with ``target_precisions``, the model's learned std is not in the objective; after
-      training it is set from the targets' covariances (the square root of their mean
-      diagonal), so that sampling the trained model draws noise of the demonstrations' size.
+    - with ``target_precisions``, the model's own std (learned or predicted) is not in the
+      objective; after training it is set from the targets' covariances, the same for every
+      input and configuration (the square root of their mean diagonal, `set_output_std`),
+      so that sampling the trained model draws noise of the demonstrations' size.
 
     The first two are for training from scratch: to fine-tune a trained model (e.g. a
     recurrent SNN started from a trained SNN), pass ``init_output=False, annealing=None``, or
@@ -283,12 +287,11 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             callback,
             partial(self._diagnose, view, model, self._head(data, self.batch_size), seed),
         )
-        log_std = view.learned_log_std()
-        if data.factor is not None and log_std is not None:
+        if data.factor is not None:
             flat_factor = self._flat_factor(current[0])
             variances = factor_variances(flat_factor, full=flat_factor.ndim == 3)
             with torch.no_grad():
-                log_std.copy_(0.5 * torch.log(variances.mean(dim=0)))
+                view.set_output_std(0.5 * torch.log(variances.mean(dim=0)))
         return history
 
     def evaluate(

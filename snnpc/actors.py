@@ -42,6 +42,21 @@ def check_draws(draws: str, name: str = "draws") -> str:
     return draws
 
 
+def actor_latent(policy: ActorCriticPolicy, observations: torch.Tensor) -> torch.Tensor:
+    """What an SB3 policy's action head (an `SNNPolicy`'s SNN) takes for ``observations``.
+
+    The features extractor, then the actor's layers of the MLP extractor: ``(B, latent_dim)``
+    for observations ``(B, *obs_shape)``.
+
+    Raises:
+        ValueError: the actor and the critic have features extractors of their own.
+    """
+    features = policy.extract_features(observations, policy.pi_features_extractor)
+    if not isinstance(features, torch.Tensor):  # a (pi, vf) pair: extractors not shared
+        raise ValueError("the policy's actor and critic must share one features extractor")
+    return policy.mlp_extractor.forward_actor(features)
+
+
 class MeanActor:
     """Acts with an SB3 policy's deterministic action."""
 
@@ -118,11 +133,7 @@ class ComponentActor:
         """Mean actions (n_envs, 4) of one configuration drawn per env; inactive envs draw none."""
         inputs = torch.as_tensor(observations, dtype=torch.float32)
         if self.policy is not None:
-            features = self.policy.extract_features(inputs, self.policy.pi_features_extractor)
-            if not isinstance(features, torch.Tensor):  # a (pi, vf) pair: extractors not shared
-                raise ValueError("ComponentActor needs a policy whose actor and critic share "
-                                 "one features extractor")
-            inputs = self.policy.mlp_extractor.forward_actor(features)
+            inputs = actor_latent(self.policy, inputs)
         if self.draws == "episode":
             assert isinstance(self.mixture, SNN)  # checked in __init__
             return self.mixture.components_from_uniforms(inputs, self._uniforms[None]).means[

@@ -109,7 +109,8 @@ def mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
     sampler: quadrotor.QuadrotorSampler | quadrotor.QuadrotorPolicySampler
     if settings.gps_sampling == "policy":
         sampler = quadrotor.QuadrotorPolicySampler(controllers, settings.gps_samples, ENV_ID,
-                                                   executor=executor, **settings.env_kwargs)
+                                                   executor=executor, draws=settings.snn_draws,
+                                                   **settings.env_kwargs)
         phase = quadrotor.mdgps_phase(controllers, None, settings_of_demos,
                                       settings.gps_kl_step, policy_sampler=sampler)
     else:

@@ -160,3 +160,24 @@ def test_the_policy_and_persistence_carry_a_predicted_std(tmp_path):
 def test_the_recurrent_snn_refuses_a_predicted_std():
     with pytest.raises(ValueError, match="RecurrentSNN has no predicted std"):
         RecurrentSNN(2, 1, (4,), (1,), output_std="predicted")
+
+
+@pytest.mark.parametrize("output_std", ["predicted", "learned", 0.3])
+def test_with_precisions_the_mdn_std_is_set_from_them(output_std):
+    # Under precisions the MDN's std is not in the objective: after fitting, a predicted or
+    # learned std is the targets' std (0.05 over the square root of the precision scale that
+    # EM fitted), the same for every input and component; a fixed one is the user's.
+    from snn_policy import MDN
+
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-1, 1, (400, 1)).astype(np.float32)
+    y = np.where(rng.random(400) < 0.5, 0.5, -0.5)[:, None].astype(np.float32)
+    precisions = np.full((400, 1), 1 / 0.05**2, dtype=np.float32)
+    torch.manual_seed(0)
+    net = MDN(1, 1, (8, 8), 3, output_std=output_std)
+    history = EMTrainer(seed=0).fit(net, x, y, target_precisions=precisions, epochs=6,
+                                    progress=False)
+    _, _, std = net.mixture(torch.as_tensor(x))  # (400, 3, 1)
+    expected = 0.3 if output_std == 0.3 else 0.05 / math.sqrt(history.precision_scale)
+    # float32 arithmetic of exp(0.5 log v): 1e-5 relative.
+    np.testing.assert_allclose(std.detach().numpy(), expected, rtol=1e-5)

@@ -41,6 +41,7 @@ import math
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, Future
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -69,7 +70,7 @@ if TYPE_CHECKING:  # torch and snn_policy only when a policy is linearized or tr
     import torch
     from torch import nn
 
-    from snn_policy import EMTrainer, TrainingHistory
+    from snn_policy import SNN, EMTrainer, TrainingHistory
 
 _CONTROLLER_MEMBERS = ("K", "k", "covariance", "condition_ids", "sides", "initial_states")
 
@@ -456,12 +457,18 @@ class _PolicyFlight:
     n_samples: int
     horizon: int
     seed: np.random.SeedSequence
+    draws: str = "step"
 
 
 def _fly_round(mixture: MixtureFunction, envs: Sequence[gym.Env],
-               rngs: Sequence[np.random.Generator], x0: np.ndarray, horizon: int
+               rngs: Sequence[np.random.Generator], x0: np.ndarray, horizon: int,
+               held: HeldConfiguration | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[SampleOutcome]]:
-    """One lockstep round of :func:`_fly_policy`: one sample per env, ``rngs[i]`` env ``i``'s."""
+    """One lockstep round of :func:`_fly_policy`: one sample per env, ``rngs[i]`` env ``i``'s.
+
+    With ``held`` (an SNN's `HeldConfiguration`), each sample draws its units' uniforms once,
+    first from its generator, and flies the configuration they pick at every step.
+    """
     action_space = envs[0].action_space
     if not isinstance(action_space, spaces.Box):
         raise ValueError(f"need a Box action space, got {action_space}")
@@ -475,17 +482,25 @@ def _fly_round(mixture: MixtureFunction, envs: Sequence[gym.Env],
     actions = np.empty((count, horizon, low.shape[0]))
     observations = np.empty((count, horizon, observation.shape[1]))
     outcomes: list[SampleOutcome | None] = [None] * count
-    held = np.zeros(count, dtype=bool)
+    crashed = np.zeros(count, dtype=bool)
+    uniforms = (None if held is None else
+                np.array([rng.random(held.n_units) for rng in rngs]).reshape(count, -1))
     for t in range(horizon):
-        log_weights, means, stds = mixture(observation)
-        weights = np.exp(log_weights - log_weights.max(axis=1, keepdims=True))
-        cdf = np.cumsum(weights / weights.sum(axis=1, keepdims=True), axis=1)
         observations[:, t] = observation
+        if held is None:
+            log_weights, all_means, all_stds = mixture(observation)
+            weights = np.exp(log_weights - log_weights.max(axis=1, keepdims=True))
+            cdf = np.cumsum(weights / weights.sum(axis=1, keepdims=True), axis=1)
+            picked = [min(int(np.searchsorted(cdf[i], rng.random(), side="right")),
+                          cdf.shape[1] - 1) for i, rng in enumerate(rngs)]
+            means, stds = all_means[np.arange(count), picked], all_stds[np.arange(count), picked]
+        else:
+            assert uniforms is not None
+            means, stds = held(observation, uniforms)
         for i, (env, rng) in enumerate(zip(envs, rngs, strict=True)):
-            k = min(int(np.searchsorted(cdf[i], rng.random(), side="right")), cdf.shape[1] - 1)
-            actions[i, t] = np.clip(means[i, k] + stds[i, k] * rng.standard_normal(
-                means.shape[2]), low, high)
-            if held[i]:  # crashed: the vehicle stays where it crashed
+            actions[i, t] = np.clip(means[i] + stds[i] * rng.standard_normal(means.shape[1]),
+                                    low, high)
+            if crashed[i]:  # the vehicle stays where it crashed
                 states[i, t + 1] = states[i, t]
                 continue
             if outcomes[i] is None:
@@ -496,7 +511,7 @@ def _fly_round(mixture: MixtureFunction, envs: Sequence[gym.Env],
                                                 crash_reason=info["crash_reason"])
             else:  # past the episode's end: no wrapper checks its order
                 obs, _, _, _, info = env.unwrapped.step(actions[i, t])
-            held[i] = info["crash_reason"] is not None
+            crashed[i] = info["crash_reason"] is not None
             observation[i], infos[i] = obs, info
             states[i, t + 1] = info["state"]
     final = [SampleOutcome(length=horizon, success=bool(info["success"]), side=info["side"],
@@ -522,6 +537,10 @@ def _fly_policy(task: _PolicyFlight) -> tuple[np.ndarray, np.ndarray, np.ndarray
     its observation: a configuration from its weights (inverse CDF of one uniform), then that
     configuration's Gaussian (its mean plus its std times standard normal draws), clipped to
     the action space; all from sample ``i``'s generator, the ``i``-th child of ``task.seed``.
+    With ``task.draws="episode"`` an SNN's sample draws one uniform per Bernoulli unit first
+    and keeps them for the horizon (`HeldConfiguration`), so its configuration changes only
+    where a firing probability crosses its uniform; other models draw per step whatever
+    ``draws`` says.
     After a crash the vehicle stays where it crashed (the state is held, and the policy keeps
     acting on the last observation) instead of tumbling on in PyBullet, whose states after
     contact (a flipped vehicle near the Euler angles' singularity) would make the analytic
@@ -537,6 +556,7 @@ def _fly_policy(task: _PolicyFlight) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
     torch.set_num_threads(1)
     mixture = policy_mixture(task.model)
+    held = HeldConfiguration.of(task.model) if task.draws == "episode" else None
     rngs = [np.random.default_rng(child) for child in task.seed.spawn(task.n_samples)]
     envs = [gym.make(task.env_id, **task.env_kwargs)
             for _ in range(min(LOCKSTEP, task.n_samples))]
@@ -544,7 +564,7 @@ def _fly_policy(task: _PolicyFlight) -> tuple[np.ndarray, np.ndarray, np.ndarray
         obstacles = getattr(envs[0].unwrapped, "obstacles", ())
         axis = float(obstacles[0][1]) if obstacles else 0.0
         rounds = [_fly_round(mixture, envs[:len(rngs[first:first + len(envs)])],
-                             rngs[first:first + len(envs)], task.x0, task.horizon)
+                             rngs[first:first + len(envs)], task.x0, task.horizon, held)
                   for first in range(0, task.n_samples, len(envs))]
     finally:
         for env in envs:
@@ -580,6 +600,10 @@ class QuadrotorPolicySampler:
         env_id: the env's registered id.
         executor: any `concurrent.futures.Executor` to fly the conditions on, one task each,
             all submitted at an iteration's first call; None flies them here.
+        draws: how an SNN's samples draw their configurations: ``"step"`` (afresh at every
+            step from the enumerated mixture) or ``"episode"`` (one uniform per Bernoulli unit
+            held for the sample, as `snnpc.actors.ComponentActor`'s); the MLP and the MDN
+            always draw per step.
         **env_kwargs: the env's keyword arguments (those of the demonstrations).
 
     Attributes:
@@ -590,9 +614,12 @@ class QuadrotorPolicySampler:
 
     def __init__(self, controllers: LocalControllers, n_samples: int,
                  env_id: str = "QuadrotorObstacle-v0", executor: Executor | None = None,
-                 **env_kwargs: Any) -> None:
+                 draws: str = "step", **env_kwargs: Any) -> None:
+        from snnpc.actors import check_draws
+
         if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
             raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
+        self.draws = check_draws(draws)
         self.local, self.n_samples = controllers, n_samples
         self.env_id, self.env_kwargs, self.executor = env_id, dict(env_kwargs), executor
         self.conditions = {int(c): [i for i in range(len(controllers))
@@ -623,7 +650,8 @@ class QuadrotorPolicySampler:
             n_samples=self.n_samples * len(self.conditions[condition]),
             horizon=self.local.horizon,
             seed=np.random.SeedSequence(self._seed.entropy,
-                                        spawn_key=(*self._seed.spawn_key, condition)))
+                                        spawn_key=(*self._seed.spawn_key, condition)),
+            draws=self.draws)
 
     def __call__(self, condition: int, policy: ComponentFollowingPolicy
                  ) -> tuple[TrajectorySamples, np.ndarray]:
@@ -777,7 +805,7 @@ class QuadrotorPolicySampler:
 
     def __repr__(self) -> str:
         return (f"QuadrotorPolicySampler({len(self.conditions)} conditions, n_samples="
-                f"{self.n_samples}, {self.env_id}, {self.env_kwargs})")
+                f"{self.n_samples}, draws={self.draws!r}, {self.env_id}, {self.env_kwargs})")
 
 
 def episode_targets(samples: DemoDataset) -> DemoDataset:
@@ -879,6 +907,7 @@ def policy_mixture(model: nn.Module) -> MixtureFunction:
     from stable_baselines3.common.policies import ActorCriticPolicy
 
     from snn_policy import ConditionalGaussianMixture, SNNPolicy
+    from snnpc.actors import actor_latent
 
     if isinstance(model, ActorCriticPolicy) and not isinstance(model, SNNPolicy) and not (
             isinstance(model.action_dist, DiagGaussianDistribution)):
@@ -886,14 +915,7 @@ def policy_mixture(model: nn.Module) -> MixtureFunction:
                         f"{type(model.action_dist).__name__}")
     if isinstance(model, ActorCriticPolicy):
         policy = model
-
-        def actor(x: torch.Tensor) -> torch.Tensor:
-            features = policy.extract_features(x, policy.pi_features_extractor)
-            if not isinstance(features, torch.Tensor):
-                raise ValueError("the policy's actor and critic must share one features "
-                                 "extractor")
-            return policy.mlp_extractor.forward_actor(features)
-
+        actor = partial(actor_latent, policy)
         if isinstance(policy, SNNPolicy):
             snn = policy.snn
 
@@ -921,6 +943,57 @@ def policy_mixture(model: nn.Module) -> MixtureFunction:
                 stds.double().numpy())
 
     return mixture
+
+
+@dataclass(frozen=True)
+class HeldConfiguration:
+    """An SNN's configuration picked by held uniforms, as a function of the observations.
+
+    Unit j is on while its uniform is below its firing probability (common random numbers, as
+    `snnpc.actors.ComponentActor` with ``draws="episode"``): ``observations (N, obs_dim)`` and
+    ``uniforms (N, n_units)`` give the picked configuration's mean and std, ``(N, m)`` each,
+    float64. Made by :meth:`of`.
+
+    Attributes:
+        network: the SNN's components for inputs ``(N, input_dim)`` and uniforms ``(1, N, k)``.
+        actor: what feeds the SNN (an `snn_policy.SNNPolicy`'s features and actor layers), or
+            None for a bare `snn_policy.SNN`.
+        n_units: k, the Bernoulli units.
+    """
+
+    network: SNN
+    actor: Callable[[torch.Tensor], torch.Tensor] | None
+    n_units: int
+
+    @classmethod
+    def of(cls, model: nn.Module) -> HeldConfiguration | None:
+        """An `snn_policy.SNNPolicy`'s or `snn_policy.SNN`'s, with Bernoulli units.
+
+        None for any other model (an MDN's components have no units).
+        """
+        from snn_policy import SNN, SNNPolicy
+        from snnpc.actors import actor_latent
+
+        if isinstance(model, SNNPolicy) and model.snn.n_stochastic:
+            return cls(model.snn, partial(actor_latent, model), model.snn.n_stochastic)
+        if isinstance(model, SNN) and model.n_stochastic:
+            return cls(model, None, model.n_stochastic)
+        return None
+
+    def __call__(self, observations: np.ndarray, uniforms: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """The picked configurations' means and stds, ``(N, m)`` each, without gradients."""
+        import torch
+
+        with torch.no_grad():
+            x = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
+            if self.actor is not None:
+                x = self.actor(x)
+            components = self.network.components_from_uniforms(
+                x, torch.as_tensor(uniforms, dtype=torch.float32)[None])
+            means, stds = components.means[0], components.log_std.exp().expand_as(
+                components.means)[0]
+        return means.double().numpy(), stds.double().numpy()
 
 
 class ComponentFollowingPolicy:

@@ -166,3 +166,46 @@ def test_the_policy_sampler_refuses_what_cannot_work(course):
         sampler(0, quadrotor.ComponentFollowingPolicy(policy.mixture))
     with pytest.raises(ValueError, match="a sampler of the controllers or a policy_sampler"):
         quadrotor.mdgps_phase(local, None, quadrotor.DemoSettings(horizon=HORIZON), 0.2)
+
+
+def two_sided_snn(obs_dim):
+    """An SNN of one Bernoulli unit, on with probability 1/2 whatever it sees: off flies the
+    lateral set point -0.3, on +0.3 (0.67 forward, std 1e-3)."""
+    from snn_policy import SNN
+
+    snn = SNN(obs_dim, 4, (1,), (1,), output_std=1e-3)
+    with torch.no_grad():
+        snn.layers[0].linear.weight.zero_()
+        snn.layers[0].linear.bias.zero_()  # sigmoid(0) = 1/2
+        snn.output.weight.zero_()
+        snn.output.weight[1, 0] = 0.6
+        snn.output.bias.copy_(torch.tensor([0.67, -0.3, 0.0, 0.0]))
+    return snn.eval()
+
+
+@pytest.mark.parametrize("draws", ["step", "episode"])
+def test_held_draws_keep_each_samples_configuration_for_the_horizon(course, draws):
+    local, _, obs_dim = course
+    sampler = quadrotor.QuadrotorPolicySampler(local, 3, ENV_ID, draws=draws, **ENV_KWARGS)
+    seed = np.random.SeedSequence(5)
+    sampler.begin(seed)
+    samples, _ = sampler(0, quadrotor.ComponentFollowingPolicy.of(two_sided_snn(obs_dim)))
+    lateral = np.sign(samples.actions[:, :, 1])  # +-1: which configuration flew each step
+    changes = (np.diff(lateral, axis=1) != 0).sum(axis=1)
+    if draws == "step":
+        # A fair coin per step: no change in 74 steps has probability 2^-74 per sample.
+        assert np.all(changes > 0)
+        return
+    assert np.all(changes == 0)
+    # Each sample's unit is on while its first uniform (its generator's first draw, the
+    # sampler's seed key for condition 0) is below 1/2, and it passes on that side.
+    children = np.random.SeedSequence(seed.entropy, spawn_key=(0,)).spawn(6)
+    on = [np.random.default_rng(child).random() < 0.5 for child in children]
+    np.testing.assert_array_equal(lateral[:, 0], np.where(on, 1.0, -1.0))
+    assert [o.side for o in sampler.outcomes[0]] == ["left" if u else "right" for u in on]
+    assert {"left", "right"} == set(sampler.assigned_sides[0])  # this seed draws both
+
+
+def test_the_policy_sampler_refuses_unknown_draws(course):
+    with pytest.raises(ValueError, match=r"draws must be one of \('step', 'episode'\)"):
+        quadrotor.QuadrotorPolicySampler(course[0], 1, ENV_ID, draws="trajectory")
