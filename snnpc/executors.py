@@ -240,8 +240,14 @@ class RayExecutor(Executor):
         return future
 
     def _forget(self, future: Future) -> None:
+        """Drop a finished task; one whose future was cancelled is cancelled in Ray too.
+
+        (``Future.cancel`` alone only marks Ray's future, and the task would run on.)
+        """
         with self._lock:
-            self._running.pop(future, None)
+            ref = self._running.pop(future, None)
+        if ref is not None and future.cancelled():
+            self._ray.cancel(ref)
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         """Stop accepting tasks, then disconnect from Ray (``ray.shutdown``).

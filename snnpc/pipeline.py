@@ -24,7 +24,7 @@ import dataclasses
 import inspect
 import time
 from concurrent.futures import Executor
-from contextlib import ExitStack
+from contextlib import ExitStack, closing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from torch import nn
 
 from quadrotor_gym.obstacle_env import (  # importing it registers the env
     ACTION_MODES,
@@ -88,8 +89,9 @@ class Settings:
         snn_draws: how the feed-forward SNN rows fly (`snnpc.actors.ComponentActor`):
             ``"step"`` (the paper's: a fresh configuration at every step) or ``"episode"``
             (each Bernoulli unit keeps one uniform for the episode, so the configuration
-            changes only where a firing probability crosses it). Measured in
-            docs/results.md#snn-draws-held-for-the-episode.
+            changes only where a firing probability crosses it), in the test rollouts and
+            in mirror-descent GPS's own samples of the SNN (`gps_sampling="policy"`, held
+            per sample). Measured in docs/results.md#snn-draws-held-for-the-episode.
         lr, weight_decay, batch_size: Adam step, decoupled weight decay, minibatch size.
         rsnn: also train the recurrent SNN (same layers and Bernoulli units, recurrent
             connections) by SMC-EM (`snn_policy.SMCEMTrainer`, M = ``n_samples``, SIR when
@@ -470,8 +472,10 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
         timings["demonstrations"] = time.perf_counter() - start
         states = test_conditions(settings, seeds)
         per_seed, histories = [], []
-        for r, trained, seconds in train_seeds(settings, run, dataset, seeds, executor,
-                                               progress):
+        first_models: dict[str, nn.Module] = {}
+        trained_seeds = stack.enter_context(
+            closing(train_seeds(settings, run, dataset, seeds, executor, progress)))
+        for r, trained, seconds in trained_seeds:
             timings[f"training_seed{r}"] = seconds
             start = time.perf_counter()
             per_seed.append(evaluate_seed(settings, run, trained["models"], states, r, seeds,

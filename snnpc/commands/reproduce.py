@@ -46,7 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--snn-draws", choices=DRAWS,
                         help="how the feed-forward SNN rows draw their configurations: afresh "
                              "at every step (step, the paper's and the default) or one uniform "
-                             "per Bernoulli unit for the episode (episode)")
+                             "per Bernoulli unit for the episode (episode), in the test "
+                             "rollouts and in GPS's samples of the SNN")
     parser.add_argument("--conditions", type=int, help="demonstration conditions (15)")
     parser.add_argument("--rollouts", type=int, help="rollouts per condition (5)")
     parser.add_argument("--test-rollouts", type=int, help="test rollouts per method (150)")

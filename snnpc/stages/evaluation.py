@@ -178,6 +178,12 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
                    {name: _submit(executor, settings, actor, test_states)
                     for name, actor in actors.items()})
         everything = [future for futures in pending.values() for future in futures]
+
+        def cancel_all() -> None:  # what has not run when this ends early (an error, Ctrl-C)
+            for future in everything:
+                future.cancel()
+
+        stack.callback(cancel_all)
         for name in tqdm(paths, desc=f"evaluate seed {seed_index}", disable=not progress):
             rollouts = cached.get(name)
             if rollouts is None:
@@ -205,23 +211,25 @@ def record_videos(settings: Settings, run: Path, models: dict[str, nn.Module],
     from snnpc.video import render_rollout, write_gif  # PIL only when asked for
 
     paths = {name: run / "videos" / f"{name}.gif" for name in settings.method_names}
-    tasks = {name: (render_rollout, make_actor(models[name], seeds.evaluation[0],
-                                               settings.snn_draws),
+    tasks = {name: (make_actor(models[name], seeds.evaluation[0], settings.snn_draws),
                     test_states[0], 0, settings.env_kwargs, settings.max_steps)
              for name, path in paths.items() if not path.exists()}
-    futures = ({} if executor is None else
-               {name: executor.submit(_call, task) for name, task in tasks.items()})
+    futures: dict[str, Future[tuple[bytes, dict[str, Any]]]] = {}
     try:
+        if executor is not None:
+            for name, task in tasks.items():
+                futures[name] = executor.submit(_render_task, task)
         for name in tqdm(tasks, desc="videos", disable=not progress):
-            gif, _ = futures[name].result() if futures else _call(tasks[name])
+            gif, _ = futures[name].result() if futures else render_rollout(*tasks[name])
             write_gif(paths[name], gif)
     finally:
         for future in futures.values():
             future.cancel()
 
 
-def _call(task: tuple) -> Any:
-    """``function(*arguments)`` for ``task = (function, *arguments)``: a task of an executor."""
-    function, *arguments = task
+def _render_task(task: tuple) -> tuple[bytes, dict[str, Any]]:
+    """One task of `record_videos`: `snnpc.video.render_rollout(*task)`, torch on one thread."""
+    from snnpc.video import render_rollout
+
     torch.set_num_threads(1)
-    return function(*arguments)
+    return render_rollout(*task)

@@ -1,12 +1,13 @@
-"""Stage 2 of the run: every Table-1 model of one seed, trained (or loaded) and saved.
+"""Stage 2 of the run: every Table-1 model of each seed, trained (or loaded) and saved.
 
 Every model is trained by the same `snn_policy.EMTrainer` on the same transitions (controller
 mean actions as targets, the inverse control covariances as per-sample precisions): MLP (SB3's
 ``ActorCriticPolicy``, the paper's deterministic network), SNN (`SNNPolicy` with Bernoulli
 units, checkpoints at 5, 10 and 15 epochs as in Table 1) and MDN (mixture density network,
 maximum likelihood). The recurrent SNN (RSNN) is trained by SMC-EM (the paper's Algorithm 1) on
-the demonstration trajectories; the multi-modal peers (MDN-tuned, Diffusion, Flow) as `train`
-says. The models are saved in the run folder (`save_model`, `load_model`).
+the demonstration trajectories; the multi-modal peers (MDN-tuned, Diffusion, Flow) as
+`fit_models` says. The models are saved in the run folder (`save_model`, `load_model`); the
+seeds train here or, one task each, on an executor (`train_seeds`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import copy
 import json
 import pickle
 import time
-from collections.abc import Iterator
+import warnings
+from collections.abc import Generator
 from concurrent.futures import Executor, Future
 from pathlib import Path
 from typing import Any
@@ -63,7 +65,7 @@ def _spaces(settings: Settings) -> tuple[spaces.Box, spaces.Box]:
 def build_models(settings: Settings, seed: int) -> dict[str, nn.Module]:
     """The untrained model of each kind in ``settings.methods``, initialized from ``seed``.
 
-    In the order of `snnpc.pipeline.METHOD_KINDS` (the order `train` fits them in). MLP, SNN,
+    In the order of `snnpc.pipeline.METHOD_KINDS` (the order `fit_models` fits them in). MLP, SNN,
     MDN and RSNN are always drawn in that order from torch's global generator seeded with
     ``seed`` (those not asked for are dropped), so each starts the same whichever others run;
     the diffusion and flow policies are drawn after, each from its own generator seeded with
@@ -167,18 +169,23 @@ def train(settings: Settings, run: Path, dataset: gps.DemoDataset, seed_index: i
 
 
 def train_seeds(settings: Settings, run: Path, dataset: gps.DemoDataset, seeds: Seeds,
-                executor: Executor | None = None,
-                progress: bool = True) -> Iterator[tuple[int, dict[str, Any], float]]:
+                executor: Executor | None = None, progress: bool = True
+                ) -> Generator[tuple[int, dict[str, Any], float], None, None]:
     """Every seed's models, in seed order, trained here or on ``executor`` and saved in ``run``.
 
     Without an executor each seed is trained here when the caller asks for it (`train`). With
     one, every seed that ``run`` does not hold yet is submitted at once, one task per seed
-    (`fit_models` in the worker, its progress bars off), so the training of later seeds
-    overlaps whatever the caller does with the earlier ones, such as flying them on the same
-    executor. The models are the same either way: each seed's draws follow from its own seeds
-    alone, and torch runs one thread in both. The tasks' models come back pickled and are
-    saved here, the only process that writes the run folder. When the caller stops early or a
-    task fails, the tasks not yet started are cancelled.
+    (`fit_models` in the worker, torch on one thread, its progress bars off), so the training
+    of later seeds overlaps whatever the caller does with the earlier ones, such as flying
+    them on the same executor. The models are the same either way on the same hardware and
+    software: each seed's draws follow from its own seeds alone, and `snnpc.pipeline.reproduce`
+    runs torch on one thread here too. The tasks' models come back pickled and are saved here,
+    the only process that writes the run folder.
+
+    When the caller stops early (``close``, or an error in its loop) or a task fails, the
+    tasks not yet started are cancelled, and those already finished are saved, so that a
+    rerun trains only what is missing. Use it under ``contextlib.closing``, so that this
+    happens at once.
 
     Args:
         settings: everything that defines the run.
@@ -195,16 +202,17 @@ def train_seeds(settings: Settings, run: Path, dataset: gps.DemoDataset, seeds: 
     """
     cached = {r: load_trained(settings, run, r) for r in range(settings.n_seeds)}
     futures: dict[int, Future[bytes]] = {}
-    if executor is not None:
-        futures = {r: executor.submit(_fit_task, (settings, dataset, r, seeds))
-                   for r, trained in cached.items() if trained is None}
     try:
+        if executor is not None:
+            for r, trained in cached.items():
+                if trained is None:
+                    futures[r] = executor.submit(_fit_task, (settings, dataset, r, seeds))
         for r in range(settings.n_seeds):
             trained = cached[r]
             seconds = 0.0
             if trained is None:
                 if r in futures:
-                    trained, seconds = pickle.loads(futures[r].result())
+                    trained, seconds = pickle.loads(futures.pop(r).result())
                 else:
                     start = time.perf_counter()
                     trained = fit_models(settings, dataset, r, seeds, progress)
@@ -214,6 +222,13 @@ def train_seeds(settings: Settings, run: Path, dataset: gps.DemoDataset, seeds: 
     finally:
         for future in futures.values():
             future.cancel()
+        for r, future in futures.items():  # finished ones: saved, whatever else failed
+            if future.done() and not future.cancelled() and future.exception() is None:
+                try:
+                    save_trained(settings, run, r, pickle.loads(future.result())[0])
+                except Exception as error:  # the error that stopped the loop goes on
+                    warnings.warn(f"seed {r}'s trained models could not be saved: {error}",
+                                  stacklevel=2)
 
 
 def _fit_task(args: tuple[Settings, gps.DemoDataset, int, Seeds]) -> bytes:

@@ -230,6 +230,16 @@ def test_the_ray_adapter_is_an_executor():
         assert list(executor.map(abs, [-1, -2, -3], timeout=60)) == [1, 2, 3]
         with pytest.raises(ZeroDivisionError):
             executor.submit(divmod, 1, 0).result(timeout=60)
+        # A cancelled future cancels its Ray task: the sleep ends long before its 60 s.
+        import ray
+
+        future = executor.submit(time.sleep, 60)
+        ref = executor._running[future]
+        assert future.cancel()
+        start = time.perf_counter()
+        with pytest.raises((ray.exceptions.TaskCancelledError, ray.exceptions.RayTaskError)):
+            ray.get(ref, timeout=30)
+        assert time.perf_counter() - start < 30
     finally:
         executor.shutdown()
     with pytest.raises(RuntimeError, match="after shutdown"):

@@ -61,26 +61,31 @@ class HeldExecutor(Executor):
 
 
 def test_only_the_seeds_the_run_folder_lacks_are_submitted(cached_models):
-    # Seed 0 is cached; seeds 1 and 2 go to the executor, each as one task of its own.
+    # Seed 0 is cached; seeds 1-3 go to the executor, each as one task of its own.
     run, models = cached_models
-    settings = pipeline.Settings.quick(n_seeds=3)
+    settings = pipeline.Settings.quick(n_seeds=4)
     executor = HeldExecutor()
     seeds = training.train_seeds(settings, run, None, pipeline.Seeds.from_settings(settings),
                                  executor=executor, progress=False)
     r, trained, seconds = next(seeds)
     assert (r, seconds) == (0, 0.0)
     assert trained["histories"] == {"MLP": {"loss": [1.0]}}
-    assert [task[2] for task in executor.tasks] == [1, 2]
-    # What a worker hands back is saved by the caller: seed 1 is then cached.
-    histories = {"MLP": {"loss": [2.0]}}
-    executor.futures[0].set_result(pickle.dumps(({"models": models, "histories": histories},
-                                                 12.5)))
+    assert [task[2] for task in executor.tasks] == [1, 2, 3]
+
+    def result(loss):  # what a worker hands back
+        return pickle.dumps(({"models": models, "histories": {"MLP": {"loss": [loss]}}}, 12.5))
+
+    # It is saved by the caller: seed 1 is then cached.
+    executor.futures[0].set_result(result(2.0))
     assert next(seeds)[0::2] == (1, 12.5)
-    assert training.load_trained(settings, run, 1)["histories"] == histories
-    # The caller stops: the task not yet run is cancelled, and seed 2 stays untrained.
+    assert training.load_trained(settings, run, 1)["histories"] == {"MLP": {"loss": [2.0]}}
+    # Seed 3 finishes before seed 2; the caller stops: seed 2's task, not yet run, is
+    # cancelled, and seed 3's models are saved all the same.
+    executor.futures[2].set_result(result(3.0))
     seeds.close()
     assert executor.futures[1].cancelled()
     assert training.load_trained(settings, run, 2) is None
+    assert training.load_trained(settings, run, 3)["histories"] == {"MLP": {"loss": [3.0]}}
 
 
 def test_a_failed_training_task_cancels_the_others_and_is_raised(tmp_path):
