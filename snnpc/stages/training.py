@@ -343,6 +343,12 @@ def fit_models(settings: Settings, dataset: gps.DemoDataset, seed_index: int, se
         record["seconds"] = time.perf_counter() - start
         histories[kind] = record
         if kind == "SNN":
+            assert isinstance(model, SNNPolicy)
+            for snapshot in snapshots.values():
+                # Copied before the trainer set the std from the precisions, after the last
+                # epoch: every checkpoint samples with that std, as the trained SNN does.
+                assert isinstance(snapshot, SNNPolicy)
+                snapshot.snn.set_output_std(model.snn.log_std.detach())
             models.update({f"SNN({e})": m.eval() for e, m in snapshots.items()})
         else:
             models[kind] = model.eval()

@@ -130,3 +130,24 @@ def test_bad_settings_are_named(overrides, message):
 
     with pytest.raises(ValueError, match=message):
         Settings(**overrides)
+
+
+@pytest.mark.slow
+def test_every_snn_checkpoint_samples_with_the_std_of_the_demonstrations(run):
+    # With precisions the SNN's std is not in the objective: every checkpoint, the early one
+    # included, gets the std set from the demonstrations' covariances times the precision
+    # scale that EM fitted (the square root of their mean diagonal), not its value at copying.
+    import numpy as np
+
+    from snn_policy import SNNPolicy
+
+    dataset = gps.DemoDataset.load(run / "demos.npz")
+    scale = json.loads((run / "models" / "seed0" / "histories.json").read_text())["SNN"][
+        "precision_scale"]
+    precisions = dataset.transitions()["action_precisions"] * scale
+    expected = np.sqrt(np.diagonal(np.linalg.inv(precisions), axis1=1, axis2=2).mean(axis=0))
+    for name in ("SNN(1)", "SNN(3)"):
+        policy = SNNPolicy.load(str(run / "models" / "seed0" / f"{name}.pt"), device="cpu")
+        # float32 training data against float64 here: 1e-4 relative.
+        np.testing.assert_allclose(policy.snn.log_std.exp().detach().numpy(), expected,
+                                   rtol=1e-4, err_msg=name)
