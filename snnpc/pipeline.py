@@ -163,10 +163,6 @@ class Settings:
             iteration (docs/results.md).
         gps_train_on: the S-step's data: ``"all"`` (the default), the demonstrations and
             every iteration's samples so far, or ``"newest"``, the iteration's own samples.
-        gps_balance_sides: whether the S-step counts both sides of each condition's samples
-            equally (`snnpc.tasks.quadrotor.balance_sides`: the side with fewer samples
-            repeated), as in the demonstrations, so that the split between the sides does not
-            drift with the samples' chance shares. Only with ``gps_sampling="policy"``.
         gps_epochs: S-step epochs (None: ``epochs``).
         gps_fitted_scale: whether the S-step's precisions carry the precision scale that the
             first iteration's EM fitted (``TrainingHistory.precision_scale``) besides
@@ -219,7 +215,6 @@ class Settings:
     gps_methods: tuple[str, ...] = ("MLP", "SNN", "MDN")
     gps_target_covariances: str = "floor"
     gps_train_on: str = "all"
-    gps_balance_sides: bool = False
     gps_epochs: int | None = None
     gps_fitted_scale: bool = True
 
@@ -337,13 +332,6 @@ class Settings:
                               ("gps_sampling", ("policy", "controllers"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        if not isinstance(self.gps_balance_sides, (bool, np.bool_)):
-            raise ValueError(f"gps_balance_sides must be True or False, got "
-                             f"{self.gps_balance_sides!r}")
-        if self.gps_balance_sides and self.gps_sampling != "policy":
-            raise ValueError("gps_balance_sides balances the policy's own samples "
-                             "(gps_sampling='policy'); the controllers' samples are split "
-                             "evenly already")
         if isinstance(self.gps_methods, str):
             raise ValueError(f"gps_methods must be a sequence of kinds, got the string "
                              f"{self.gps_methods!r}")

@@ -82,10 +82,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default=None,
                         help="whether the S-step's precisions carry the precision scale the "
                              "first iteration's EM fitted (yes)")
-    parser.add_argument("--gps-balance-sides", action=argparse.BooleanOptionalAction,
-                        default=None,
-                        help="whether the S-step counts the two sides of each condition's "
-                             "samples equally, repeating the side with fewer (no)")
     parser.add_argument("--gif", action="store_true",
                         help="also save a GIF of one test rollout per method (videos/)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -116,8 +112,7 @@ def run(args: argparse.Namespace) -> int:
                         else tuple(args.gps_methods)),
                        ("gps_target_covariances", args.gps_target_covariances),
                        ("gps_train_on", args.gps_train_on), ("gps_epochs", args.gps_epochs),
-                       ("gps_fitted_scale", args.gps_fitted_scale),
-                       ("gps_balance_sides", args.gps_balance_sides)):
+                       ("gps_fitted_scale", args.gps_fitted_scale)):
         if value is not None:
             overrides[key] = value
     if args.methods is not None:

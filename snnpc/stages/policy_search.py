@@ -145,8 +145,6 @@ def mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
             targets = quadrotor.episode_targets(
                 samples if settings.gps_target_covariances == "controllers"
                 else floor_target_covariances(samples, controllers))
-            if settings.gps_balance_sides:
-                targets = quadrotor.balance_sides(targets)
             history_of_targets.append(targets)
             if has_artifact(run, policy_path) and has_artifact(run, history_path):
                 policy = load_model(kind, policy_path)

@@ -829,35 +829,6 @@ def episode_targets(samples: DemoDataset) -> DemoDataset:
 
 
 
-def balance_sides(targets: DemoDataset) -> DemoDataset:
-    """The S-step's targets with both sides of each condition counted equally.
-
-    Within each condition whose samples went to both sides (``metadata["assigned_sides"]``,
-    the controllers they were assigned to), the trajectories of the side with fewer are
-    repeated, in turn, until both sides have as many as the other: 7 left and 3 right give 7
-    and 7 (the 3 right ones repeated as 1, 2, 3, 1, 2, 3, 1). The originals keep their order;
-    the repeats follow them. A condition whose samples all went to one side is left as it is.
-    The result is for training: its metadata is that of ``targets``, whose per-sample lists
-    describe the originals only.
-
-    Raises:
-        ValueError: ``targets`` carries no ``assigned_sides`` for its trajectories.
-    """
-    assigned = targets.metadata.get("assigned_sides")
-    if not isinstance(assigned, list) or len(assigned) != len(targets):
-        raise ValueError("targets must come from QuadrotorPolicySampler.dataset "
-                         "(assigned_sides)")
-    extra: list[int] = []
-    for condition in dict.fromkeys(targets.condition_ids.tolist()):
-        groups = [[i for i in range(len(targets)) if targets.condition_ids[i] == condition
-                   and assigned[i] == side] for side in SIDES]
-        if all(groups):
-            most = max(len(group) for group in groups)
-            extra += [group[j % len(group)] for group in groups
-                      for j in range(len(group), most)]
-    return targets.subset([*range(len(targets)), *extra]) if extra else targets
-
-
 def covariance_floor(covariances: np.ndarray, floors: np.ndarray) -> np.ndarray:
     """The smallest covariances at least ``covariances`` and ``floors`` (Loewner order).
 

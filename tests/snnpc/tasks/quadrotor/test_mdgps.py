@@ -257,38 +257,9 @@ def test_floored_targets_take_each_controllers_demonstration_covariance():
             gps.DemoDataset.concatenate([samples], metadata={}), local)
 
 
-def test_balanced_targets_count_both_sides_of_a_condition_equally():
-    # Condition 0: 3 samples went left, 1 right; condition 1: both left; 2: 1 left, 2 right.
-    sides = ["left", "left", "right", "left", "left", "left", "right", "left", "right"]
-    conditions = [0, 0, 0, 0, 1, 1, 2, 2, 2]
-    marks = range(len(sides))  # each trajectory's actions hold its index, to find it again
-    samples = gps.DemoDataset(
-        observations=[np.zeros((2, 5))] * 9, actions=[np.full((2, 4), m) for m in marks],
-        action_means=[np.full((2, 4), m) for m in marks],
-        action_covariances=[np.broadcast_to(np.eye(4), (2, 4, 4))] * 9,
-        states=[np.zeros((3, 12))] * 9, condition_ids=conditions, success=[True] * 9,
-        metadata={"assigned_sides": sides})
-    balanced = quadrotor.balance_sides(samples)
-    picked = [int(a[0, 0]) for a in balanced.actions]
-    assert picked == [*range(9), 2, 2, 7]  # originals, then condition 0's and 2's repeats
-    counts = {(c, sides[i]): 0 for i, c in enumerate(conditions)}
-    for i in picked:
-        counts[conditions[i], sides[i]] += 1
-    assert counts == {(0, "left"): 3, (0, "right"): 3, (1, "left"): 2, (2, "left"): 2,
-                      (2, "right"): 2}
-    with pytest.raises(ValueError, match="assigned_sides"):
-        quadrotor.balance_sides(gps.DemoDataset.concatenate([samples], metadata={}))
-
-
-def test_side_balancing_is_for_the_policys_samples():
-    with pytest.raises(ValueError, match="gps_balance_sides balances the policy's own samples"):
-        Settings(gps_balance_sides=True, gps_sampling="controllers")
-    assert Settings(gps_balance_sides=True).gps_balance_sides
-
-
 @pytest.mark.parametrize("overrides", [{"gps_target_covariances": "policy"},
                                        {"gps_train_on": "oldest"}, {"gps_epochs": 0},
-                                       {"gps_fitted_scale": 1}, {"gps_balance_sides": 1}])
+                                       {"gps_fitted_scale": 1}])
 def test_bad_s_step_settings_are_named(overrides):
     with pytest.raises(ValueError, match=next(iter(overrides))):
         Settings(**overrides)
