@@ -37,7 +37,11 @@ class MDN(ConditionalGaussianMixture):
         activation: ``"sigmoid"``, ``"tanh"`` or ``"relu"``.
         output_std: ``"predicted"`` (one std per component and dimension, a function of x,
             log std clamped to [-7, 5]), ``"learned"`` (state-independent, shared by the
-            components) or a fixed float.
+            components) or a fixed float. Data with per-sample precisions
+            (``target_precisions``) replaces it in the likelihood; the trainers then set a
+            predicted or learned std from the targets' covariances after training, the same
+            for every input and component (:meth:`set_output_std`), so that :meth:`sample`
+            and :meth:`mixture` use a std fitted to the data, never the initial one.
         log_std_init: initial log std (the bias of the predicted log std, or the learned
             parameter).
     """
