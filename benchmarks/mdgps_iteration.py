@@ -17,7 +17,7 @@ It prints each part's seconds and the ratio of the iteration to the demonstratio
 budget (issue #13) is 2x. The test evaluation of the new policy is not part of an iteration.
 
     python benchmarks/mdgps_iteration.py [--workers 2] [--method SNN] [--sampling policy]
-        [--conditions 15] [--seed 0]
+        [--conditions 15] [--seed 0] [--gps-epochs E] [--snn-draws step|episode]
 """
 
 from __future__ import annotations
@@ -52,17 +52,23 @@ def main() -> None:
                         help="what the iteration samples (policy)")
     parser.add_argument("--conditions", type=int, default=15, help="conditions (15)")
     parser.add_argument("--seed", type=int, default=0, help="base seed (0)")
+    parser.add_argument("--gps-epochs", type=int, default=None,
+                        help="S-step epochs (default: the supervised phase's, 15)")
+    parser.add_argument("--snn-draws", choices=("step", "episode"), default="step",
+                        help="how the SNN's samples draw their configurations (step)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     settings = Settings(seed=args.seed, n_conditions=args.conditions, obs_mode="laser",
                         action_mode="velocity", start_offset=0.3, methods=(args.method,),
                         gps_iterations=2, gps_sampling=args.sampling,
-                        gps_methods=(args.method,))
+                        gps_methods=(args.method,), gps_epochs=args.gps_epochs,
+                        snn_draws=args.snn_draws)
     seeds = Seeds.from_settings(settings)
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"{args.workers} workers; {args.conditions} conditions x {settings.n_rollouts} "
           f"rollouts; {args.method}, sampling {args.sampling!r}, {settings.gps_samples} samples "
-          f"per controller")
+          f"per controller, draws {args.snn_draws!r}, S-step epochs "
+          f"{settings.gps_epochs or settings.epochs}")
     with tempfile.TemporaryDirectory() as folder, process_pool(args.workers) as pool, \
             open_run_folder(Path(folder) / "run", settings.to_dict()) as run:
         start = time.perf_counter()
