@@ -9,7 +9,7 @@ rollouts) lives with the task, e.g. ``snnpc.tasks.quadrotor``. Depends on numpy 
 The names below are what a user calls; the rest stays importable from its module.
 """
 
-from gps.c_step import CStepResult, c_step, kl_regularized_lqr
+from gps.c_step import CStepError, CStepResult, c_step, kl_regularized_lqr
 from gps.controller import LinearGaussianController
 from gps.dataset import DatasetFormatError, DemoDataset
 from gps.finite_difference import FiniteDifferenceDynamics, finite_difference_linearize
@@ -25,6 +25,7 @@ from gps.quadratic_cost import QuadraticCost
 from gps.trajectory_distribution import LinearGaussianDynamics, expected_cost, forward_pass
 
 __all__ = [
+    "CStepError",
     "CStepResult",
     "Cost",
     "CostDerivatives",

@@ -46,6 +46,10 @@ class CStepResult:
     evaluations: int
 
 
+class CStepError(ValueError):
+    """The dual search of :func:`c_step` found no ``eta`` that meets the KL bound."""
+
+
 def _check_cost(cost: CostDerivatives, dynamics: LinearGaussianDynamics) -> None:
     if not isinstance(cost, CostDerivatives):
         raise TypeError(f"cost must be gps.CostDerivatives (a local quadratic model, "
@@ -140,8 +144,9 @@ def c_step(dynamics: LinearGaussianDynamics, cost: CostDerivatives,
         A :class:`CStepResult`.
 
     Raises:
-        ValueError: bad arguments or shapes, or no ``eta`` up to ``eta_max`` (nor within
-            ``max_evaluations``) meets the bound.
+        ValueError: bad arguments or shapes.
+        CStepError: no ``eta`` up to ``eta_max`` (nor within ``max_evaluations``) meets the
+            bound, e.g. for a reference whose trajectory distribution is degenerate.
     """
     if not isinstance(dynamics, LinearGaussianDynamics):
         raise TypeError(f"dynamics must be a gps.LinearGaussianDynamics, got "
@@ -177,7 +182,7 @@ def c_step(dynamics: LinearGaussianDynamics, cost: CostDerivatives,
         else:
             too_small = eta
             if eta >= eta_max:
-                raise ValueError(f"c_step: KL {kl:.3g} > kl_bound={kl_bound:g} even at "
+                raise CStepError(f"c_step: KL {kl:.3g} > kl_bound={kl_bound:g} even at "
                                  f"eta_max={eta_max:g}: is the reference degenerate?")
         if too_small is None:
             eta = max(eta / bracket_factor, eta_min)
@@ -188,7 +193,7 @@ def c_step(dynamics: LinearGaussianDynamics, cost: CostDerivatives,
         else:
             eta = float(np.sqrt(too_small * feasible[0]))
     if feasible is None:
-        raise ValueError(f"c_step: no eta met kl_bound={kl_bound:g} within "
+        raise CStepError(f"c_step: no eta met kl_bound={kl_bound:g} within "
                          f"max_evaluations={max_evaluations}")
     eta, controller, kl = feasible
     means, _ = forward_pass(dynamics, controller)

@@ -39,13 +39,14 @@ GPS code does), and the C-steps start at iteration 1.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from gps.c_step import CStepResult, c_step
+from gps.c_step import CStepError, CStepResult, c_step
 from gps.checks import finite_array
 from gps.controller import LinearGaussianController
 from gps.dataset import DemoDataset
@@ -121,8 +122,8 @@ class MDGPSIteration:
             for it (before its C-step), shape ``(C,)``, cost units; NaN for a controller that
             got no sample.
         c_steps: one entry per controller: its :class:`gps.c_step.CStepResult` (new
-            controller, ``eta``, KL and its bound), or ``None`` where it got no sample and
-            kept its controller; empty at iteration 0, which has no policy.
+            controller, ``eta``, KL and its bound), or ``None`` where it kept its controller
+            (no sample, or a C-step that failed); empty at iteration 0, which has no policy.
         step_multiplier: the multiplier of ``kl_step`` this iteration's C-steps used.
         predicted_improvement: the previous C-steps' predicted improvement, mean over the
             controllers that had a C-step then and have samples now, of
@@ -134,6 +135,11 @@ class MDGPSIteration:
         sampling: ``"controllers"`` or ``"policy"``: what this iteration's samples came from.
         sample_counts: per controller, the samples it got, shape ``(C,)`` integers.
         unassigned: policy samples that belonged to no controller (not trained on).
+        failed: the controllers whose C-step found no ``eta`` meeting the KL bound
+            (:class:`gps.CStepError`, e.g. a policy linearized along samples that crashed into
+            a degenerate distribution): each kept its controller, and the error's message is
+            in ``failures``, in the same order.
+        failures: those errors' messages.
     """
 
     iteration: int
@@ -145,6 +151,8 @@ class MDGPSIteration:
     sampling: str = "controllers"
     sample_counts: np.ndarray | None = None
     unassigned: int = 0
+    failed: tuple[int, ...] = ()
+    failures: tuple[str, ...] = ()
 
     @property
     def kl(self) -> np.ndarray:
@@ -159,7 +167,8 @@ class MDGPSIteration:
     @property
     def kept(self) -> tuple[int, ...]:
         """The controllers that got no sample and kept their controller (no C-step)."""
-        return tuple(i for i, result in enumerate(self.c_steps) if result is None)
+        return tuple(i for i, result in enumerate(self.c_steps)
+                     if result is None and i not in self.failed)
 
 
 def step_multiplier(predicted: float, actual: float, previous: float,
@@ -422,6 +431,7 @@ class MDGPSPhase:
             batches = self._sample_controllers()
         improvements: tuple[float, float] | None = None
         results: list[CStepResult | None] = []
+        failures: dict[int, str] = {}
         if policy is not None:
             active = {i: batch.samples for i, batch in enumerate(batches) if batch is not None}
             models = {i: self.local_dynamics(s.states, s.actions) for i, s in active.items()}
@@ -429,10 +439,21 @@ class MDGPSPhase:
                            for i, s in active.items()}
             references = {i: self._linearize_policy(policy, s) for i, s in active.items()}
             improvements = self._adapt_step(models, cost_models, references)
-            results = [None if i not in active else c_step(
-                models[i], cost_models[i], references[i],
-                self.kl_step * self.multiplier * references[i].horizon, self.etas[i],
-                tolerance=self.dual_tolerance) for i in range(len(self.controllers))]
+            results = []
+            for i in range(len(self.controllers)):
+                if i not in active:
+                    results.append(None)
+                    continue
+                try:
+                    results.append(c_step(
+                        models[i], cost_models[i], references[i],
+                        self.kl_step * self.multiplier * references[i].horizon, self.etas[i],
+                        tolerance=self.dual_tolerance))
+                except CStepError as error:  # this controller stays; the others go on
+                    warnings.warn(f"MDGPS iteration {iteration}: controller {i} keeps its "
+                                  f"controller: {error}", stacklevel=2)
+                    failures[i] = str(error)
+                    results.append(None)
             self.etas = [eta if result is None else result.eta
                          for eta, result in zip(self.etas, results, strict=True)]
             self.controllers = tuple(old if result is None else result.controller
@@ -449,7 +470,7 @@ class MDGPSPhase:
             sampling="policy" if on_policy else "controllers",
             sample_counts=np.array([0 if batch is None else len(batch.samples)
                                     for batch in batches]),
-            unassigned=unassigned)
+            unassigned=unassigned, failed=tuple(failures), failures=tuple(failures.values()))
         return PhaseOutput(dataset=self._targets(batches), record=record)
 
     def _targets(self, batches: list[_Batch | None]) -> DemoDataset:

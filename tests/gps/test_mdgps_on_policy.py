@@ -240,3 +240,31 @@ def test_bad_on_policy_input_is_refused_clearly():
     with pytest.raises(ValueError, match=r"expected at least 1 of \(30, 2, 1\)"):
         short = gps.TrajectorySamples(np.zeros((2, 5, 2)), np.zeros((2, 4, 1)))
         phase_with(lambda condition, policy: (short, np.full(2, condition)))(1, policy)
+
+
+def test_a_c_step_that_cannot_meet_its_bound_keeps_its_controller_and_says_so():
+    # A bound of 1e-300 nats per step: even at eta_max = 1e16 the new controller is farther
+    # than that from the policy, so every dual search fails (gps.CStepError); the loop keeps
+    # each controller, warns, and records why, instead of stopping.
+    phase = gps.MDGPSPhase(initial_controllers(), make_sampler(0, 1e-2, 0.0), COST,
+                           kl_step=1e-300, dynamics=MODEL, sampling="policy",
+                           policy_sampler=make_policy_sampler(100))
+    policy = least_squares(phase(0, None).dataset)
+    before = phase.controllers
+    with pytest.warns(UserWarning) as caught:
+        output = phase(1, policy)
+    assert [str(w.message).split(": c_step")[0] for w in caught] == [
+        f"MDGPS iteration 1: controller {i} keeps its controller" for i in (0, 1)]
+    record = output.record
+    assert record.failed == (0, 1) and record.kept == ()
+    assert record.c_steps == (None, None)
+    assert all("even at eta_max=1e+16" in message for message in record.failures)
+    assert all(new is old for new, old in zip(phase.controllers, before, strict=True))
+    np.testing.assert_array_equal(record.sample_counts, [SAMPLES, SAMPLES])
+    assert len(output.dataset) == 2 * SAMPLES  # the samples still carry (the kept) targets
+    with pytest.raises(gps.CStepError):  # what c_step itself raises, a ValueError
+        gps.c_step(gps.linearize_dynamics(MODEL, output.dataset.states[0][None],
+                                          output.dataset.actions[0][None]),
+                   gps.local_cost(COST, output.dataset.states[0][None],
+                                  output.dataset.actions[0][None]),
+                   before[0], 1e-300)

@@ -1207,10 +1207,11 @@ def iteration_record(record: MDGPSIteration, outcomes: dict[int, list[SampleOutc
         episodes; ``kl``, ``kl_bound`` and ``eta`` (means over the C-steps, nats and cost
         units per nat) with ``kls``, ``kl_bounds`` and ``etas`` per controller (``None``
         where it kept its controller); ``kept`` (those controllers: no sample this
-        iteration), ``sample_counts`` (per controller) and ``unassigned`` (samples of no
-        controller); ``step_multiplier``, ``predicted_improvement``,
-        ``actual_improvement``; ``components`` (per controller, ``chosen``, ``None`` where
-        kept).
+        iteration), ``failed`` and ``failures`` (those whose C-step found no multiplier
+        meeting the bound, and why: they kept their controllers too), ``sample_counts`` (per
+        controller) and ``unassigned`` (samples of no controller); ``step_multiplier``,
+        ``predicted_improvement``, ``actual_improvement``; ``components`` (per controller,
+        ``chosen``, ``None`` where it had no sample).
     """
     episodes = [o for index in sorted(outcomes) for o in outcomes[index]]
     steps = record.c_steps
@@ -1218,9 +1219,10 @@ def iteration_record(record: MDGPSIteration, outcomes: dict[int, list[SampleOutc
     bounds = [None if step is None else step.kl_bound for step in steps]
     etas = [None if step is None else step.eta for step in steps]
     components: list[int | None] = []
-    followed = iter(chosen)
-    for step in steps:
-        components.append(None if step is None else int(next(followed)))
+    followed = iter(chosen)  # one per controller with samples (a failed C-step's too)
+    for index, step in enumerate(steps):
+        sampled = step is not None or index in record.failed
+        components.append(int(next(followed)) if sampled else None)
 
     def mean(values: Sequence[float | None]) -> float | None:
         present = [v for v in values if v is not None]
@@ -1236,7 +1238,8 @@ def iteration_record(record: MDGPSIteration, outcomes: dict[int, list[SampleOutc
         "success_rate": float(np.mean([o.success for o in episodes])),
         "kl": mean(kls), "kls": kls, "kl_bound": mean(bounds), "kl_bounds": bounds,
         "eta": mean(etas), "etas": etas,
-        "kept": list(record.kept), "sample_counts": counts,
+        "kept": list(record.kept), "failed": list(record.failed),
+        "failures": list(record.failures), "sample_counts": counts,
         "unassigned": len(episodes) - sum(counts) if counts else 0,
         "step_multiplier": record.step_multiplier,
         "predicted_improvement": record.predicted_improvement,
