@@ -214,7 +214,7 @@ def side_entropy(sides: Sequence[str]) -> float:
         return math.nan
     p = np.array([sides.count("left"), sides.count("right")], dtype=float) / len(sides)
     p = p[p > 0]
-    return float(-(p * np.log(p)).sum() / math.log(2))
+    return float(0.0 - (p * np.log(p)).sum() / math.log(2))  # 0.0 -: one side is +0.0
 
 
 def summarize(rollouts: Sequence[PolicyRollout], bootstrap: int = 1000,

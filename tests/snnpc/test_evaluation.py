@@ -80,6 +80,7 @@ def test_wilson_interval_known_values():
 def test_side_entropy():
     assert side_entropy(["left", "right"]) == pytest.approx(1.0)
     assert side_entropy(["left"] * 4) == 0.0
+    assert math.copysign(1.0, side_entropy(["right"] * 4)) == 1.0  # +0.0: tables say 0.00
     p = 0.25
     assert side_entropy(["left", "right", "right", "right"]) == pytest.approx(
         -(p * math.log(p) + (1 - p) * math.log(1 - p)) / math.log(2)
