@@ -22,7 +22,7 @@ from snn_policy.mdn import MDN
 from snn_policy.mixture import ConditionalGaussianMixture
 from snn_policy.model_selection import MDNSelection, tune_mdn
 from snn_policy.normalization import NormalizedFlattenExtractor
-from snn_policy.policy import SNNPolicy
+from snn_policy.policy import SNNPolicy, actor_latent
 from snn_policy.recurrent import RecurrentSNN
 from snn_policy.recurrent_policy import RecurrentSNNPolicy
 from snn_policy.smc_em import SMCEMTrainer
@@ -47,5 +47,6 @@ __all__ = [
     "SNNDistribution",
     "SNNPolicy",
     "TrainingHistory",
+    "actor_latent",
     "tune_mdn",
 ]

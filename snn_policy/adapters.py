@@ -19,14 +19,13 @@ from stable_baselines3.common.distributions import (
     SquashedDiagGaussianDistribution,
 )
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.preprocessing import preprocess_obs
 from torch import nn
 
 from snn_policy.checks import ArrayLike, space_shape
 from snn_policy.components import Components
 from snn_policy.mixture import ConditionalGaussianMixture
 from snn_policy.normalization import NormalizedFlattenExtractor
-from snn_policy.policy import SNNPolicy
+from snn_policy.policy import SNNPolicy, actor_latent
 from snn_policy.training import TrainedModel
 
 
@@ -105,8 +104,7 @@ class PolicyAdapter:
     ) -> Components:
         """Components of pi(u|x) for observations ``(B, *obs_shape)``."""
         policy = self.policy
-        obs = preprocess_obs(inputs, policy.observation_space, policy.normalize_images)
-        latent = policy.mlp_extractor.forward_actor(policy.pi_features_extractor(obs))
+        latent = actor_latent(policy, inputs)
         if isinstance(policy, SNNPolicy):
             return policy.snn.components(latent, n_samples, generator)
         means = policy.action_net(latent)[None]

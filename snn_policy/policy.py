@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.preprocessing import check_for_nested_spaces
+from stable_baselines3.common.preprocessing import check_for_nested_spaces, preprocess_obs
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
@@ -37,6 +37,18 @@ _ARRAY_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.Multi
 _FLATTEN_EXTRACTORS = (FlattenExtractor, NormalizedFlattenExtractor)
 
 NetArch = list[int] | dict[str, list[int]] | list[dict[str, list[int]]]
+
+
+def actor_latent(policy: ActorCriticPolicy, observations: torch.Tensor) -> torch.Tensor:
+    """What an SB3 actor-critic policy's action head (an `SNNPolicy`'s SNN) takes.
+
+    The observations ``(B, *obs_shape)``, preprocessed as SB3 does (``preprocess_obs``), through
+    the actor's features extractor (shared with the critic or not), then the actor's layers of
+    the MLP extractor: ``(B, latent_dim)``.
+    """
+    features = policy.pi_features_extractor(
+        preprocess_obs(observations, policy.observation_space, policy.normalize_images))
+    return policy.mlp_extractor.forward_actor(features)
 
 
 def _value_arch(
@@ -363,8 +375,7 @@ class SNNPolicy(ActorCriticPolicy):
         self.set_training_mode(False)
         obs_tensor, vectorized = self.obs_to_tensor(observation)
         with torch.no_grad():
-            features = self.extract_features(obs_tensor, self.pi_features_extractor)
-            latent = self.mlp_extractor.forward_actor(cast(torch.Tensor, features))
+            latent = actor_latent(self, cast(torch.Tensor, obs_tensor))
         n, k = latent.shape[0], self.snn.n_stochastic
         fresh = torch.rand((n, k), device=latent.device)
         if state is None:

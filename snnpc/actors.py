@@ -29,6 +29,7 @@ from snn_policy import (
     GenerativePolicy,
     RecurrentSNNPolicy,
     SNNPolicy,
+    actor_latent,
 )
 
 #: How `ComponentActor` draws configurations: afresh at every step, or once per episode.
@@ -40,21 +41,6 @@ def check_draws(draws: str, name: str = "draws") -> str:
     if draws not in DRAWS:
         raise ValueError(f"{name} must be one of {DRAWS}, got {draws!r}")
     return draws
-
-
-def actor_latent(policy: ActorCriticPolicy, observations: torch.Tensor) -> torch.Tensor:
-    """What an SB3 policy's action head (an `SNNPolicy`'s SNN) takes for ``observations``.
-
-    The features extractor, then the actor's layers of the MLP extractor: ``(B, latent_dim)``
-    for observations ``(B, *obs_shape)``.
-
-    Raises:
-        ValueError: the actor and the critic have features extractors of their own.
-    """
-    features = policy.extract_features(observations, policy.pi_features_extractor)
-    if not isinstance(features, torch.Tensor):  # a (pi, vf) pair: extractors not shared
-        raise ValueError("the policy's actor and critic must share one features extractor")
-    return policy.mlp_extractor.forward_actor(features)
 
 
 class MeanActor:

@@ -906,8 +906,7 @@ def policy_mixture(model: nn.Module) -> MixtureFunction:
     from stable_baselines3.common.distributions import DiagGaussianDistribution
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from snn_policy import ConditionalGaussianMixture, SNNPolicy
-    from snnpc.actors import actor_latent
+    from snn_policy import ConditionalGaussianMixture, SNNPolicy, actor_latent
 
     if isinstance(model, ActorCriticPolicy) and not isinstance(model, SNNPolicy) and not (
             isinstance(model.action_dist, DiagGaussianDistribution)):
@@ -971,8 +970,7 @@ class HeldConfiguration:
 
         None for any other model (an MDN's components have no units).
         """
-        from snn_policy import SNN, SNNPolicy
-        from snnpc.actors import actor_latent
+        from snn_policy import SNN, SNNPolicy, actor_latent
 
         if isinstance(model, SNNPolicy) and model.snn.n_stochastic:
             return cls(model.snn, partial(actor_latent, model), model.snn.n_stochastic)
