@@ -22,21 +22,6 @@ def _frame(env: QuadrotorObstacleEnv) -> np.ndarray:
     return frame
 
 
-def record_rollout(actor: BatchActor, initial_state: np.ndarray, path: Path, episode_id: int = 0,
-                   env_kwargs: dict[str, Any] | None = None, max_steps: int = 300,
-                   camera: str = "chase", size: tuple[int, int] = (320, 240),
-                   frame_skip: int = 2) -> dict[str, Any]:
-    """Fly ``actor`` once from ``initial_state``; save `render_rollout`'s GIF at ``path``.
-
-    The file is written atomically. The arguments are `render_rollout`'s; returns the final
-    ``info``.
-    """
-    gif, info = render_rollout(actor, initial_state, episode_id, env_kwargs, max_steps, camera,
-                               size, frame_skip)
-    write_gif(path, gif)
-    return info
-
-
 def write_gif(path: Path, gif: bytes) -> None:
     """Write the bytes ``gif`` (`render_rollout`'s) to ``path`` atomically."""
     def write(tmp: str) -> None:

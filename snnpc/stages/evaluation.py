@@ -111,7 +111,7 @@ def evaluate(settings: Settings, actor: BatchActor, test_states: np.ndarray, wor
         if executor is None:
             executor = stack.enter_context(process_pool(workers))
         futures = _submit(executor, settings, actor, test_states)
-        return _gather(futures, len(test_states), progress, desc, cancel=futures)
+        return _gather(futures, len(test_states), progress, desc)
 
 
 def _submit(executor: Executor, settings: Settings, actor: BatchActor,
@@ -125,18 +125,18 @@ def _submit(executor: Executor, settings: Settings, actor: BatchActor,
 
 
 def _gather(futures: Sequence[Future[list[PolicyRollout]]], total: int, progress: bool,
-            desc: str, cancel: Sequence[Future]) -> list[PolicyRollout]:
+            desc: str) -> list[PolicyRollout]:
     """The rollouts of ``futures``' tasks, in the order they were submitted.
 
-    The progress bar follows the tasks as they finish. When one fails, every future in
-    ``cancel`` is cancelled and its error raised.
+    The progress bar follows the tasks as they finish. When one fails, the others are
+    cancelled and its error raised.
     """
     try:
         with tqdm(total=total, desc=desc, disable=not progress, leave=False) as bar:
             for future in as_completed(futures):
                 bar.update(len(future.result()))
     except BaseException:
-        for future in cancel:
+        for future in futures:
             future.cancel()
         raise
     return [rollout for future in futures for rollout in future.result()]
@@ -179,7 +179,7 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
                     for name, actor in actors.items()})
         everything = [future for futures in pending.values() for future in futures]
 
-        def cancel_all() -> None:  # what has not run when this ends early (an error, Ctrl-C)
+        def cancel_all() -> None:  # any method's groups not run when this ends early
             for future in everything:
                 future.cancel()
 
@@ -187,8 +187,8 @@ def evaluate_seed(settings: Settings, run: Path, models: dict[str, nn.Module],
         for name in tqdm(paths, desc=f"evaluate seed {seed_index}", disable=not progress):
             rollouts = cached.get(name)
             if rollouts is None:
-                rollouts = (_gather(pending[name], len(test_states), progress, name,
-                                    cancel=everything) if pending else
+                rollouts = (_gather(pending[name], len(test_states), progress, name)
+                            if pending else
                             evaluate(settings, actors[name], test_states, progress=progress,
                                      desc=name))
                 write_json_artifact(run, paths[name],

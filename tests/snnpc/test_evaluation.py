@@ -111,13 +111,14 @@ def test_summarize_rates_are_fractions_of_all_rollouts():
         summarize([])
 
 
-def test_record_rollout_writes_an_animated_gif(tmp_path):
+def test_a_rendered_rollout_is_an_animated_gif(tmp_path):
     from PIL import Image
 
-    from snnpc.video import record_rollout
+    from snnpc.video import render_rollout, write_gif
 
-    info = record_rollout(ConstantActor(), start(0.0, vx=3.0), tmp_path / "crash.gif",
-                          size=(64, 48), frame_skip=4)
+    gif, info = render_rollout(ConstantActor(), start(0.0, vx=3.0), size=(64, 48),
+                               frame_skip=4)
+    write_gif(tmp_path / "crash.gif", gif)
     assert info["crash_reason"] == "obstacle"
     with Image.open(tmp_path / "crash.gif") as gif:
         assert gif.size == (64, 48) and gif.n_frames > 3
