@@ -15,6 +15,23 @@ from snn_policy.snn import SNN
 SelfSNNDistribution = TypeVar("SelfSNNDistribution", bound="SNNDistribution")
 
 
+def sample_from_uniforms(snn: SNN, latent: torch.Tensor, uniforms: torch.Tensor) -> torch.Tensor:
+    """Actions of the configurations h_j = [v_j < p(h_j = 1 | x)], plus Gaussian noise.
+
+    Args:
+        snn: the network.
+        latent: its inputs, shape ``(B, snn.input_dim)``.
+        uniforms: ``(B, k)``, one per row and Bernoulli unit, in [0, 1).
+
+    Returns:
+        Shape ``(B, d)``; the noise comes from torch's global generator.
+    """
+    components = snn.components_from_uniforms(
+        latent, uniforms.to(device=latent.device, dtype=latent.dtype)[None])
+    std = torch.exp(torch.broadcast_to(components.log_std, components.means.shape))
+    return (components.means + std * torch.randn_like(std))[0]
+
+
 class SNNDistribution(Distribution):
     """Gaussian mixture over the stochastic configurations of an :class:`~snn_policy.SNN`.
 
@@ -32,8 +49,13 @@ class SNNDistribution(Distribution):
       sum_m w_m grad[log p(u|h_m, x) + log p(h_m|x)] with self-normalized weights w_m.
 
     ``sample()`` draws h ~ p(h|x), then u ~ N(mu(x, h), std^2); ``mode()`` is the mean of the most
-    probable configuration. ``entropy()`` returns None (no closed form; SB3's PPO/A2C then use
-    -log_prob as a one-sample estimate); :meth:`entropy_bounds` gives exact bounds.
+    probable configuration. After :meth:`hold_uniforms` (an ``SNNPolicy``'s ``reset_noise``, which
+    SB3's algorithms call with ``use_sde=True``), ``sample()`` takes each row's configuration
+    from its held uniforms instead, h_j = [v_j < p(h_j = 1 | x)], so it changes only where a
+    firing probability crosses its uniform; the Gaussian noise is drawn afresh. The held rows
+    apply to batches of as many rows; other batch sizes sample afresh. ``entropy()`` returns
+    None (no closed form; SB3's PPO/A2C then use -log_prob as a one-sample estimate);
+    :meth:`entropy_bounds` gives exact bounds.
     ``exact_mixture`` holds the ``MixtureSameFamily`` in the first regime and is None in the
     second.
 
@@ -53,6 +75,22 @@ class SNNDistribution(Distribution):
         self.snn: SNN | None = None
         self.latent: torch.Tensor | None = None
         self.exact_mixture = None
+        self.held_uniforms: torch.Tensor | None = None
+
+    def hold_uniforms(self, uniforms: torch.Tensor | None) -> None:
+        """Hold one uniform per Bernoulli unit and row for :meth:`sample` (None: stop holding).
+
+        Args:
+            uniforms: shape ``(B, k)``, in [0, 1), for batches of ``B`` rows; or None.
+
+        Raises:
+            ValueError: ``uniforms`` is not a 2-D tensor of values in [0, 1).
+        """
+        if uniforms is not None and (uniforms.ndim != 2 or bool(
+                ((uniforms < 0) | (uniforms >= 1)).any())):
+            raise ValueError("held uniforms must be a (rows, Bernoulli units) tensor in [0, 1), "
+                             f"got shape {tuple(uniforms.shape)}")
+        self.held_uniforms = uniforms
 
     def proba_distribution_net(self, latent_dim: int, **snn_kwargs: Any) -> SNN:
         """Create the SNN that maps the policy latent to this distribution's parameters.
@@ -136,10 +174,17 @@ class SNNDistribution(Distribution):
         return lower, lower + mixing.entropy()
 
     def sample(self) -> torch.Tensor:
-        """Sample u ~ pi(.|x): a configuration h ~ p(h|x), then Gaussian noise. Shape ``(B, d)``."""
+        """Sample u ~ pi(.|x): a configuration h ~ p(h|x), then Gaussian noise. Shape ``(B, d)``.
+
+        With held uniforms of as many rows as the batch (:meth:`hold_uniforms`), each row's
+        configuration is the one its uniforms give.
+        """
+        snn, latent = self._require()
+        held = self.held_uniforms
+        if held is not None and held.shape == (latent.shape[0], snn.n_stochastic):
+            return sample_from_uniforms(snn, latent, held)
         if self.exact_mixture is not None:
             return self.exact_mixture.sample()
-        snn, latent = self._require()
         return snn.sample(latent, 1)[0]
 
     def sample_component_means(self) -> torch.Tensor:

@@ -23,7 +23,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from snn_policy.checks import space_shape
-from snn_policy.distribution import SNNDistribution
+from snn_policy.distribution import SNNDistribution, sample_from_uniforms
 from snn_policy.io import write_atomic
 from snn_policy.network import LEARNED, architecture
 from snn_policy.normalization import NormalizedFlattenExtractor
@@ -181,8 +181,8 @@ class SNNPolicy(ActorCriticPolicy):
             Bernoulli unit for each env's episode (returned as the ``state``, redrawn where
             ``episode_start`` is True), so the configuration changes only where a firing
             probability crosses its uniform; the Gaussian output noise is still drawn at
-            every step. False (SB3's behaviour): a fresh configuration at every call. Only
-            :meth:`predict` holds: PPO/A2C's rollouts sample the distribution afresh. Measured
+            every step. False (SB3's behaviour): a fresh configuration at every call. This
+            holds in :meth:`predict` only; for PPO/A2C's rollouts see ``use_sde``. Measured
             on the quadrotor (``docs/results.md#snn-draws-held-for-the-episode``).
         net_arch: value network layer sizes, a list or ``dict(vf=[...])`` (SB3's old format
             ``[dict(vf=[...])]`` is converted with SB3's warning); default ``[64, 64]``, or
@@ -190,11 +190,20 @@ class SNNPolicy(ActorCriticPolicy):
             ``pi`` layers are refused.
         activation_fn: activation of the value network.
         ortho_init: orthogonal initialization (see above).
-        use_sde: must be False (gSDE does not apply to a mixture); accepted because SB3's
-            algorithms pass it.
-        full_std: gSDE option, a no-op without gSDE; accepted and saved as SB3's policies do.
-        use_expln: gSDE option, a no-op without gSDE; accepted and saved as SB3's policies do.
-        squash_output: must be False: SB3 squashes only with gSDE; the SNN's actions are
+        use_sde: held draws in SB3's rollouts, through gSDE's hooks (``PPO(SNNPolicy, env,
+            use_sde=True, sde_sample_freq=n)``). gSDE holds the noise of a Gaussian head's
+            weights, so that exploration is a function of the state between redraws; here
+            :meth:`reset_noise`, which the algorithms call at each rollout's start and every
+            ``sde_sample_freq`` steps (-1: at the rollout's start only), draws one uniform per
+            env and Bernoulli unit, and sampled actions take their configuration from them
+            (h_j = [v_j < p(h_j = 1 | x)]) until the next redraw, as :meth:`predict` does with
+            ``hold_draws`` over an episode. The Gaussian output noise is drawn at every step,
+            and the log-probabilities (PPO's ratio, the entropy estimate) stay those of the
+            mixture. A batch of another number of rows than the last ``reset_noise`` samples
+            afresh. False: a fresh configuration at every step.
+        full_std: gSDE option, a no-op here; accepted and saved as SB3's policies do.
+        use_expln: gSDE option, a no-op here; accepted and saved as SB3's policies do.
+        squash_output: must be False: SB3 squashes only a gSDE Gaussian head; the SNN's actions are
             clipped to the action space by ``predict`` and the algorithms.
         features_extractor_class: features extractor class; None: the default above.
         features_extractor_kwargs: its keyword arguments.
@@ -205,8 +214,8 @@ class SNNPolicy(ActorCriticPolicy):
 
     Raises:
         ValueError: a non-``Box`` action space, an observation space SB3 cannot preprocess, a
-            flattening features extractor for ``Dict`` observations, ``use_sde=True``,
-            ``squash_output=True``, or ``pi`` layers in ``net_arch``.
+            flattening features extractor for ``Dict`` observations, ``squash_output=True``,
+            or ``pi`` layers in ``net_arch``.
         NotImplementedError: a nested ``Dict`` observation space (as SB3).
     """
 
@@ -240,15 +249,10 @@ class SNNPolicy(ActorCriticPolicy):
         optimizer_class: type[torch.optim.Optimizer] = torch.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        if use_sde:
-            raise ValueError(
-                "SNNPolicy does not support gSDE (use_sde=True): state-dependent exploration "
-                "perturbs a Gaussian head's weights, and the SNN's actions are a mixture"
-            )
         if squash_output:
             raise ValueError(
-                "SNNPolicy does not support squash_output=True: SB3 squashes actions only with "
-                "gSDE (use_sde=True), which SNNPolicy does not support; its actions are clipped "
+                "SNNPolicy does not support squash_output=True: SB3 squashes the actions of "
+                "gSDE's Gaussian head (tanh); the SNN's actions are a Gaussian mixture, clipped "
                 "to the action space instead"
             )
         _check_action_space(action_space)
@@ -281,6 +285,27 @@ class SNNPolicy(ActorCriticPolicy):
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
         )
+        # Read by SB3's algorithms (reset_noise) and saved; the parent got False so that it
+        # builds no gSDE distribution of its own.
+        self.use_sde = bool(use_sde)
+
+    def reset_noise(self, n_envs: int = 1) -> None:
+        """Draw the held uniforms for ``n_envs`` rows (``use_sde``; SB3's algorithms call it).
+
+        One uniform per row and Bernoulli unit, from torch's global generator (which the
+        algorithms' ``seed`` seeds), on the policy's device.
+
+        Args:
+            n_envs: rows of the batches that sample with them (the envs of a rollout).
+
+        Raises:
+            ValueError: ``use_sde`` is False (as SB3, which has this only with gSDE).
+        """
+        if not self.use_sde:
+            raise ValueError("reset_noise() holds the SNN's draws in rollouts and needs "
+                             "use_sde=True")
+        self.action_dist.hold_uniforms(
+            torch.rand((int(n_envs), self.snn.n_stochastic), device=self.device))
 
     def _build(self, lr_schedule: Schedule) -> None:
         """Create the value network, the SNN actor and the optimizer."""
@@ -391,9 +416,7 @@ class SNNPolicy(ActorCriticPolicy):
                                           device=latent.device)
             uniforms = torch.where(restart[:, None], fresh, held)
         with torch.no_grad():
-            components = self.snn.components_from_uniforms(latent, uniforms[None])
-            std = torch.exp(torch.broadcast_to(components.log_std, components.means.shape))
-            actions = (components.means + std * torch.randn_like(std))[0]
+            actions = sample_from_uniforms(self.snn, latent, uniforms)
         box = cast(spaces.Box, self.action_space)  # checked in the constructor
         array = np.clip(actions.cpu().numpy().reshape((-1, *box.shape)), box.low, box.high)
         if not vectorized:

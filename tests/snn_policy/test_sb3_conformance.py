@@ -439,9 +439,11 @@ def test_save_load_net_arch_none_and_gsde_options(tmp_path):
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_gsde_and_squashing_are_refused_at_construction(algorithm):  # tests/test_sde.py
-    with pytest.raises(ValueError, match=r"does not support gSDE \(use_sde=True\)"):
-        algorithm(SNNPolicy, "Pendulum-v1", use_sde=True)
+def test_gsde_holds_draws_and_squashing_is_refused(algorithm):  # tests/test_sde.py
+    model = algorithm(SNNPolicy, "Pendulum-v1", use_sde=True, sde_sample_freq=4, seed=0,
+                      device="cpu")
+    model.learn(64)  # SB3's rollouts call reset_noise at their start and every 4 steps
+    assert model.policy.action_dist.held_uniforms.shape == (1, 2)
     with pytest.raises(ValueError, match="does not support squash_output=True"):
         algorithm(SNNPolicy, "Pendulum-v1", policy_kwargs=dict(squash_output=True))
 

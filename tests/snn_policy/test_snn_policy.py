@@ -203,8 +203,6 @@ def test_em_trained_policy_is_multimodal_and_can_be_fine_tuned_by_ppo(pendulum):
 
 def test_clear_errors_for_unsupported_configurations():
     box = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
-    with pytest.raises(ValueError, match="does not support gSDE"):
-        SNNPolicy(box, gym.spaces.Box(-1, 1, (1,)), lambda _: 1e-3, use_sde=True)
     with pytest.raises(ValueError, match="does not support squash_output=True"):
         SNNPolicy(box, gym.spaces.Box(-1, 1, (1,)), lambda _: 1e-3, squash_output=True)
     with pytest.raises(ValueError, match=r"needs a Box action space, got Discrete\(3\)"):

@@ -110,3 +110,93 @@ def test_save_load_and_sb3s_evaluate_policy_carry_the_held_draws(tmp_path):
     path = tmp_path / "policy.zip"
     model.policy.save(path)
     assert SNNPolicy.load(path).hold_draws is True
+
+
+class ConstantEnv(gym.Env):
+    """One observation for ever, episodes of 7 steps: only the held draws can keep an action."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    action_space = gym.spaces.Box(-5.0, 5.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.array([0.2, -0.4, 0.1], np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.array([0.2, -0.4, 0.1], np.float32), 0.0, self.t == 7, False, {}
+
+
+def rollout_actions(use_sde: bool, sde_sample_freq: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """One PPO rollout of 20 steps in 4 constant envs: actions (20, 4) and the 4 means."""
+    env = make_vec_env(ConstantEnv, n_envs=4, seed=0)
+    # learning_rate 0: the update after the rollout leaves the weights as they sampled
+    model = PPO(SNNPolicy, env, n_steps=20, batch_size=20, n_epochs=1, learning_rate=0.0,
+                use_sde=use_sde, sde_sample_freq=sde_sample_freq, seed=0, device="cpu",
+                policy_kwargs=dict(hidden_sizes=(8, 6), stochastic_sizes=(2, 0),
+                                   output_std=NOISE))
+    model.policy.snn.initialize_bernoulli_fan_out(torch.Generator().manual_seed(0), std=3.0)
+    with torch.no_grad():  # configurations 1 apart, as the orthogonal init leaves them close
+        model.policy.snn.output.weight.mul_(100.0)
+    model.learn(20)
+    means = configuration_means(model.policy, np.array([[0.2, -0.4, 0.1]], np.float32))[0]
+    # the update flattened the buffer env by env (SB3's swap_and_flatten): back to (steps, envs)
+    return model.rollout_buffer.actions.reshape(4, 20).T, means
+
+
+def test_use_sde_holds_each_envs_configuration_between_sb3s_redraws():
+    actions, means = rollout_actions(use_sde=True)
+    assert len(np.unique(np.round(means, 2))) == 4  # the configurations are told apart
+    # every action is a configuration's mean, up to the output noise (std 1e-4)
+    assert np.abs(actions[..., None] - means).min(axis=-1).max() < 1e-3
+    blocks = actions.reshape(4, 5, 4)  # 4 redraws (every 5 steps) x 5 steps x 4 envs
+    # within a block, across episode ends (every 7 steps), the configuration is held
+    np.testing.assert_allclose(blocks, np.broadcast_to(blocks[:, :1], blocks.shape), atol=1e-3)
+    # across redraws it changes: 12 redraws of 4 configurations, none of them certain
+    assert (np.abs(np.diff(blocks[:, 0], axis=0)) > 1e-3).any()
+
+
+def test_without_use_sde_ppos_rollouts_redraw_at_every_step():
+    actions, _ = rollout_actions(use_sde=False)
+    changes = np.abs(np.diff(actions, axis=0)) > 1e-3
+    assert changes.mean() > 0.2  # a fresh configuration at each of 76 steps
+
+
+def test_held_rollout_draws_follow_the_mixture_and_other_batches_draw_afresh():
+    policy = held_policy(use_sde=True)
+    obs = torch.as_tensor(np.tile(np.array([[0.2, -0.4, 0.1]], np.float32), (20_000, 1)))
+    torch.manual_seed(1)
+    policy.reset_noise(20_000)
+    with torch.no_grad():
+        first, _, log_prob = policy(obs)
+        again = policy(obs)[0]
+        # the log-probabilities stay the mixture's, whose configurations are not held
+        mixture = policy.get_distribution(obs).log_prob(first)
+    np.testing.assert_allclose(again.numpy(), first.numpy(), atol=1e-3)  # held: the same rows
+    np.testing.assert_allclose(log_prob.numpy(), mixture.numpy(), rtol=1e-6)
+    means = configuration_means(policy, obs[:1].numpy())[0]
+    with torch.no_grad():
+        features = policy.extract_features(obs[:1], policy.pi_features_extractor)
+        weights = policy.snn.mixture(policy.mlp_extractor.forward_actor(features))[0][0].exp()
+    index = np.abs(first.numpy() - means[None]).argmin(axis=1)
+    frequencies = np.bincount(index, minlength=len(means)) / len(index)
+    # 20,000 held draws: each frequency's standard error is at most 0.0035; 0.015 is 4 of them.
+    np.testing.assert_allclose(frequencies, weights.numpy(), atol=0.015)
+    with torch.no_grad():  # 2,000 rows are not the held 20,000: fresh draws
+        fresh = torch.stack([policy(obs[:2000])[0] for _ in range(2)])
+    assert ((fresh[0] - fresh[1]).abs().numpy() > 1e-3).mean() > 0.2
+
+
+def test_reset_noise_needs_use_sde_and_use_sde_is_saved(tmp_path):
+    with pytest.raises(ValueError, match="needs use_sde=True"):
+        held_policy().reset_noise(4)
+    model = PPO(SNNPolicy, "Pendulum-v1", n_steps=16, batch_size=16, n_epochs=1, use_sde=True,
+                seed=0, device="cpu", policy_kwargs=dict(hidden_sizes=(8, 6)))
+    model.learn(16)
+    model.save(tmp_path / "ppo.zip")
+    loaded = PPO.load(tmp_path / "ppo.zip", device="cpu")
+    assert loaded.use_sde and loaded.policy.use_sde
+    assert loaded.policy.action_dist.held_uniforms.shape == (1, 2)  # SB3's load redraws
+    model.policy.save(tmp_path / "policy.zip")
+    assert SNNPolicy.load(tmp_path / "policy.zip").use_sde is True
