@@ -3,7 +3,8 @@
 1. SB3's own `evaluate_policy` on the registered env (the policy samples its mixture; env
    and sampling seeded by --seed).
 2. `snnpc.evaluation`: 50 fresh initial states in lockstep, a fresh stochastic configuration
-   per step acted on with its mean (as in the paper), scored with the Table-1 metrics.
+   per step acted on with its mean (as in the paper; `--draws episode`: one draw of the
+   Bernoulli units held for each episode), scored with the Table-1 metrics.
 
 Both fly the env the policy was trained for (its id and settings, recorded next to the policy
 by `snnpc.policy_files.save_policy`); `--env-kwargs` that contradict the record are refused.
@@ -34,6 +35,9 @@ def main() -> None:
     parser.add_argument("--policy", type=Path, default=Path("runs/policies/snn_policy.pt"))
     parser.add_argument("--rollouts", type=int, default=50)
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--draws", choices=["step", "episode"], default="step",
+                        help="the SNN's configuration drawn at every step (the paper's) or "
+                             "held for each episode")
     parser.add_argument("--env-kwargs", type=json.loads, default=None,
                         help="env settings as JSON; refused if they differ from the training's")
     args = parser.parse_args()
@@ -50,7 +54,7 @@ def main() -> None:
     env = gym.make(env_id, **env_kwargs)
     states = quadrotor.sample_conditions(env.unwrapped, args.rollouts, seed=args.seed)
     env.close()
-    actor = ComponentActor(policy=policy, seed=args.seed)
+    actor = ComponentActor(policy=policy, seed=args.seed, draws=args.draws)
     rollouts = run_rollouts(actor, states, env_kwargs=env_kwargs, progress=True)
     summary = summarize(rollouts)
     for key in ("crash_rate", "left_rate", "right_rate", "success_rate"):

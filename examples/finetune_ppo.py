@@ -11,6 +11,10 @@ where it was and the crash rate at 0%, while the left/right split drifts (44/56 
 after 100,000 steps). Fine-tuning here does not improve the policy; it is a recipe for tasks
 whose reward says what the demonstrations could not.
 
+With ``--draws episode`` PPO's rollouts hold one draw of the Bernoulli units per episode (SB3's
+gSDE hooks: ``use_sde=True``, and ``snn_policy.HeldDrawsPerEpisode``), as the policy is flown
+with ``evaluate_policy.py --draws episode``.
+
     python examples/finetune_ppo.py --policy runs/policies/snn_policy.pt --steps 20000
 """
 
@@ -24,7 +28,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
-from snn_policy import SNNPolicy
+from snn_policy import HeldDrawsPerEpisode, SNNPolicy
 from snnpc.policy_files import load_policy, save_policy
 
 
@@ -34,6 +38,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--out", type=Path, default=Path("runs/policies/ppo_finetuned"))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--draws", choices=["step", "episode"], default="step",
+                        help="PPO's rollouts draw the SNN's configuration at every step, or "
+                             "hold one draw per episode (use_sde=True with HeldDrawsPerEpisode)")
     args = parser.parse_args()
 
     trained, env_id, env_kwargs = load_policy(args.policy)
@@ -41,10 +48,11 @@ def main() -> None:
     policy_kwargs = {k: kwargs[k] for k in ("hidden_sizes", "stochastic_sizes", "activation",
                                             "log_std_init", "net_arch")}
     env = make_vec_env(env_id, n_envs=4, seed=args.seed, env_kwargs=env_kwargs)
+    held = args.draws == "episode"
     model = PPO(SNNPolicy, env, policy_kwargs=policy_kwargs, n_steps=512, batch_size=256,
-                learning_rate=1e-4, seed=args.seed, verbose=1)
+                learning_rate=1e-4, use_sde=held, seed=args.seed, verbose=1)
     model.policy.load_state_dict(trained.state_dict())  # start from the EM-trained actor
-    model.learn(args.steps, progress_bar=False)
+    model.learn(args.steps, callback=HeldDrawsPerEpisode() if held else None, progress_bar=False)
     model.save(args.out)
     policy_path = args.out.with_name(args.out.name + "_policy.pt")
     save_policy(model.policy, policy_path, {"env_id": env_id, "env_kwargs": env_kwargs})

@@ -12,6 +12,7 @@ Stable-Baselines3 only; the diffusion model also needs diffusers (the ``peers`` 
 when one is built.
 """
 
+from snn_policy.callbacks import HeldDrawsPerEpisode
 from snn_policy.diffusion import DiffusionModel
 from snn_policy.distribution import SNNDistribution
 from snn_policy.em import EMTrainer
@@ -39,6 +40,7 @@ __all__ = [
     "GenerativeHistory",
     "GenerativePolicy",
     "GenerativeTrainer",
+    "HeldDrawsPerEpisode",
     "MDNSelection",
     "NormalizedFlattenExtractor",
     "RecurrentSNN",

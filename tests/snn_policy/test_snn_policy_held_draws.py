@@ -9,7 +9,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from snn_policy import SNNPolicy
+from snn_policy import HeldDrawsPerEpisode, SNNPolicy
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -113,10 +113,16 @@ def test_save_load_and_sb3s_evaluate_policy_carry_the_held_draws(tmp_path):
 
 
 class ConstantEnv(gym.Env):
-    """One observation for ever, episodes of 7 steps: only the held draws can keep an action."""
+    """One observation for ever, episodes of 7 steps: only held draws keep a configuration.
+
+    It records the actions it is given (``actions``), in a wide box so that none is clipped.
+    """
 
     observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
-    action_space = gym.spaces.Box(-5.0, 5.0, (1,), np.float32)
+    action_space = gym.spaces.Box(-100.0, 100.0, (1,), np.float32)
+
+    def __init__(self):
+        self.actions = []
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -124,43 +130,59 @@ class ConstantEnv(gym.Env):
         return np.array([0.2, -0.4, 0.1], np.float32), {}
 
     def step(self, action):
+        self.actions.append(float(action[0]))
         self.t += 1
         return np.array([0.2, -0.4, 0.1], np.float32), 0.0, self.t == 7, False, {}
 
 
-def rollout_actions(use_sde: bool, sde_sample_freq: int = 5) -> tuple[np.ndarray, np.ndarray]:
-    """One PPO rollout of 20 steps in 4 constant envs: actions (20, 4) and the 4 means."""
+def fly(rollouts: int, callback=None, **ppo_kwargs) -> tuple[np.ndarray, np.ndarray]:
+    """PPO rollouts of 20 steps in 4 constant envs: the actions (20 rollouts, 4), 4 means."""
     env = make_vec_env(ConstantEnv, n_envs=4, seed=0)
-    # learning_rate 0: the update after the rollout leaves the weights as they sampled
+    # learning_rate 0: the updates between rollouts leave the weights as they were
     model = PPO(SNNPolicy, env, n_steps=20, batch_size=20, n_epochs=1, learning_rate=0.0,
-                use_sde=use_sde, sde_sample_freq=sde_sample_freq, seed=0, device="cpu",
+                seed=0, device="cpu", **ppo_kwargs,
                 policy_kwargs=dict(hidden_sizes=(8, 6), stochastic_sizes=(2, 0),
                                    output_std=NOISE))
     model.policy.snn.initialize_bernoulli_fan_out(torch.Generator().manual_seed(0), std=3.0)
     with torch.no_grad():  # configurations 1 apart, as the orthogonal init leaves them close
         model.policy.snn.output.weight.mul_(100.0)
-    model.learn(20)
+    model.learn(rollouts * 20 * 4, callback=callback)  # SB3 counts the steps of all envs
     means = configuration_means(model.policy, np.array([[0.2, -0.4, 0.1]], np.float32))[0]
-    # the update flattened the buffer env by env (SB3's swap_and_flatten): back to (steps, envs)
-    return model.rollout_buffer.actions.reshape(4, 20).T, means
+    return np.array([e.unwrapped.actions for e in env.envs]).T, means
+
+
+def changes(actions: np.ndarray) -> np.ndarray:
+    """Whether each env's configuration changed from one step to the next, (steps - 1, 4)."""
+    return np.abs(np.diff(actions, axis=0)) > 1e-3  # 10 output stds; configurations are ~1 apart
 
 
 def test_use_sde_holds_each_envs_configuration_between_sb3s_redraws():
-    actions, means = rollout_actions(use_sde=True)
+    actions, means = fly(1, use_sde=True, sde_sample_freq=5)
     assert len(np.unique(np.round(means, 2))) == 4  # the configurations are told apart
     # every action is a configuration's mean, up to the output noise (std 1e-4)
     assert np.abs(actions[..., None] - means).min(axis=-1).max() < 1e-3
-    blocks = actions.reshape(4, 5, 4)  # 4 redraws (every 5 steps) x 5 steps x 4 envs
-    # within a block, across episode ends (every 7 steps), the configuration is held
-    np.testing.assert_allclose(blocks, np.broadcast_to(blocks[:, :1], blocks.shape), atol=1e-3)
-    # across redraws it changes: 12 redraws of 4 configurations, none of them certain
-    assert (np.abs(np.diff(blocks[:, 0], axis=0)) > 1e-3).any()
+    changed = changes(actions)
+    redraws = np.arange(1, 20) % 5 == 0  # a change into step t, redrawn before steps 5, 10, 15
+    # held within each block of 5 steps, across the episodes' ends (after steps 6 and 13) too
+    assert not changed[~redraws].any()
+    assert changed[redraws].any()  # 12 redraws of 4 configurations, none of them certain
 
 
 def test_without_use_sde_ppos_rollouts_redraw_at_every_step():
-    actions, _ = rollout_actions(use_sde=False)
-    changes = np.abs(np.diff(actions, axis=0)) > 1e-3
-    assert changes.mean() > 0.2  # a fresh configuration at each of 76 steps
+    actions, _ = fly(1)
+    assert changes(actions).mean() > 0.2  # a fresh configuration at each of 76 steps
+
+
+def test_held_draws_per_episode_follow_the_episodes_across_rollouts():
+    actions, _ = fly(3, HeldDrawsPerEpisode(), use_sde=True)  # 3 rollouts, episodes of 7
+    changed = changes(actions)
+    ends = np.arange(1, 60) % 7 == 0  # a change into step t, a new episode at 7, 14, ...
+    assert not changed[~ends].any()  # held through each episode, across rollouts 20 and 40
+    assert changed[ends].any()  # redrawn for each new episode
+    with pytest.raises(ValueError, match="needs SNNPolicy with use_sde=True"):
+        fly(1, HeldDrawsPerEpisode())
+    with pytest.raises(ValueError, match="sde_sample_freq=5 would redraw them"):
+        fly(1, HeldDrawsPerEpisode(), use_sde=True, sde_sample_freq=5)
 
 
 def test_held_rollout_draws_follow_the_mixture_and_other_batches_draw_afresh():
