@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from gymnasium import spaces
+from scipy.optimize import minimize
 from tqdm.auto import tqdm
 
 from snn_policy import MDN, SNN, EMTrainer, RecurrentSNNPolicy, SMCEMTrainer
@@ -115,6 +116,27 @@ def ring_log_density(x: np.ndarray, y: np.ndarray) -> np.ndarray:
             - 2 * math.log(RING_NOISE * math.sqrt(2 * math.pi)))
 
 
+def ring_ceiling(n_points: int, y: np.ndarray) -> float:
+    """Mean log-likelihood of ``y`` (n, 2) under the best ring of equal-weight points, one std.
+
+    ``n_points`` Gaussians evenly spaced on a circle, with equal weights and one std per axis
+    shared by all (what an SNN whose Bernoulli units are fair coins and whose std is learned can
+    at best put on the ring), radius and stds fitted to ``y`` by Nelder-Mead.
+    """
+    angles = 2 * math.pi * np.arange(n_points) / n_points
+    circle = np.stack([np.cos(angles), np.sin(angles)], 1)
+
+    def negative(params: np.ndarray) -> float:
+        radius, log_std = params[0], params[1:]
+        z = (y[:, None, :] - radius * circle[None]) / np.exp(log_std)
+        log_p = (np.logaddexp.reduce(-0.5 * (z**2).sum(-1), axis=1) - math.log(n_points)
+                 - log_std.sum() - math.log(2 * math.pi))
+        return -float(log_p.mean())
+
+    start = np.array([1.0, math.log(0.2), math.log(0.2)])
+    return -float(minimize(negative, start, method="Nelder-Mead").fun)
+
+
 def ring_modes(x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     radius = np.sqrt((s**2).sum(1))
     quadrant = ((np.arctan2(s[:, 1], s[:, 0]) + math.pi) // (math.pi / 2)).astype(int) % 4
@@ -163,17 +185,23 @@ def make_probes() -> dict[str, Probe]:
     return probes
 
 
+HELD_OUT_SEEDS = {"test": 10_000, "validation": 20_000}  # offsets of the held-out draws' seeds
+
+
 def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000,
-              fan_out_std: float | None = None, output_std: str = "learned") -> dict[str, float]:
+              fan_out_std: float | None = None, output_std: str = "learned",
+              split: str = "test") -> dict[str, float]:
     """Train one model on one draw; its held-out nats, between-mode share and mode shares.
 
     ``fan_out_std`` (SNN only: `SNN.initialize_bernoulli_fan_out` before training, drawn from
     a generator seeded ``seed + 1``) and ``output_std`` (the SNN's) are the options that
-    ``docs/em.md`` measures; the defaults are the plain run.
+    ``docs/em.md`` measures; the defaults are the plain run. ``split``: the held-out points
+    are the test draw, or a validation draw of their own to choose settings on.
     """
     rng = np.random.default_rng(seed)
     x, y = (a.astype(np.float32) for a in probe.draw(n_train, rng))
-    xt, yt = (a.astype(np.float32) for a in probe.draw(4000, np.random.default_rng(10_000 + seed)))
+    held_out = np.random.default_rng(HELD_OUT_SEEDS[split] + seed)
+    xt, yt = (a.astype(np.float32) for a in probe.draw(4000, held_out))
     torch.manual_seed(seed)
     d = y.shape[1]
     if method == "SNN":
@@ -188,7 +216,7 @@ def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000,
     start = time.perf_counter()
     trainer.fit(model, x, y, epochs=probe.epochs, progress=False, normalize_inputs=True)
     seconds = time.perf_counter() - start
-    held_out = trainer.evaluate(model, xt, yt)
+    nats = trainer.evaluate(model, xt, yt)
     generator = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         samples = model.sample(torch.as_tensor(xt), 1, generator=generator)[0].numpy()
@@ -196,7 +224,7 @@ def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000,
     on = ~between
     shares = [float(np.mean(mode[on] == j)) for j in range(len(probe.shares))] if (
         mode is not None and on.any()) else []
-    return {"nats": held_out, "true": float(probe.log_density(xt, yt).mean()),
+    return {"nats": nats, "true": float(probe.log_density(xt, yt).mean()),
             "between": float(between.mean()), "shares": shares, "seconds": seconds}
 
 
@@ -259,6 +287,12 @@ def main() -> None:
         results = {m: [run_probe(probe, m, s, **(snn_options if m == "SNN" else {}))
                        for s in tqdm(range(args.seeds), desc=f"{name} {m}")]
                    for m in ("MDN", "SNN")}
+        if name == "ring":
+            k = sum(probe.stochastic)
+            ceilings = [ring_ceiling(2**k, probe.draw(4000, np.random.default_rng(10_000 + s))[1])
+                        for s in range(args.seeds)]
+            print(f"| ring | best {2**k} equal-weight points, one shared std | "
+                  f"{interval(ceilings)} | - | - | - | - | - |")
         for method, runs in results.items():
             gaps = [r["nats"] - m["nats"] for r, m in zip(runs, results["MDN"], strict=True)]
             errors = [max((abs(a - b) for a, b in zip(r["shares"], probe.shares, strict=True)),
