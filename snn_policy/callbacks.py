@@ -17,7 +17,8 @@ class HeldDrawsPerEpisode(BaseCallback):
     ``sde_sample_freq`` steps, which know nothing of episodes. This callback makes the draws
     follow the episodes instead: an env's uniforms are redrawn after the step that ends its
     episode (``dones``), and those the algorithm redraws at a rollout's start are put back, so
-    an episode that spans two rollouts keeps its draw. Every episode then flies one draw, as
+    an episode that spans two rollouts (or two calls of ``learn`` with
+    ``reset_num_timesteps=False``) keeps its draw. Every episode then flies one draw, as
     with ``SNNPolicy.predict(hold_draws=True)`` and the pipeline's ``--snn-draws episode``. New
     rows come from torch's global generator, as ``reset_noise`` draws them.
 
@@ -45,6 +46,12 @@ class HeldDrawsPerEpisode(BaseCallback):
             raise ValueError("HeldDrawsPerEpisode holds the draws for each episode; "
                              f"sde_sample_freq={self.model.sde_sample_freq} would redraw them "
                              "every so many steps: use sde_sample_freq=-1")
+        # A `learn` that goes on with the envs' episodes (reset_num_timesteps=False) keeps the
+        # draws they fly with, whichever callback held them; one that reset the envs starts
+        # with the draws the first rollout's reset_noise gives.
+        starts = getattr(self.model, "_last_episode_starts", None)
+        going_on = starts is not None and not np.all(starts)
+        self._kept = policy.action_dist.held_uniforms if going_on else None
 
     def _on_rollout_start(self) -> None:
         held = self._policy().action_dist.held_uniforms

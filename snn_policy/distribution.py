@@ -81,15 +81,15 @@ class SNNDistribution(Distribution):
         """Hold one uniform per Bernoulli unit and row for :meth:`sample` (None: stop holding).
 
         Args:
-            uniforms: shape ``(B, k)``, in [0, 1), for batches of ``B`` rows; or None.
+            uniforms: shape ``(B, k)``, values in [0, 1) (not checked: that would synchronize
+                a GPU at every redraw), for batches of ``B`` rows; or None.
 
         Raises:
-            ValueError: ``uniforms`` is not a 2-D tensor of values in [0, 1).
+            ValueError: ``uniforms`` is not 2-D.
         """
-        if uniforms is not None and (uniforms.ndim != 2 or bool(
-                ((uniforms < 0) | (uniforms >= 1)).any())):
-            raise ValueError("held uniforms must be a (rows, Bernoulli units) tensor in [0, 1), "
-                             f"got shape {tuple(uniforms.shape)}")
+        if uniforms is not None and uniforms.ndim != 2:
+            raise ValueError("held uniforms must be a (rows, Bernoulli units) tensor, got shape "
+                             f"{tuple(uniforms.shape)}")
         self.held_uniforms = uniforms
 
     def proba_distribution_net(self, latent_dim: int, **snn_kwargs: Any) -> SNN:
@@ -173,16 +173,17 @@ class SNNDistribution(Distribution):
         lower = (mixing.probs * component_entropy).sum(-1)
         return lower, lower + mixing.entropy()
 
-    def sample(self) -> torch.Tensor:
+    def sample(self, held: bool = True) -> torch.Tensor:
         """Sample u ~ pi(.|x): a configuration h ~ p(h|x), then Gaussian noise. Shape ``(B, d)``.
 
-        With held uniforms of as many rows as the batch (:meth:`hold_uniforms`), each row's
-        configuration is the one its uniforms give.
+        Args:
+            held: with held uniforms of as many rows as the batch (:meth:`hold_uniforms`),
+                take each row's configuration from its uniforms; False: draw afresh.
         """
         snn, latent = self._require()
-        held = self.held_uniforms
-        if held is not None and held.shape == (latent.shape[0], snn.n_stochastic):
-            return sample_from_uniforms(snn, latent, held)
+        uniforms = self.held_uniforms
+        if held and uniforms is not None and uniforms.shape == (latent.shape[0], snn.n_stochastic):
+            return sample_from_uniforms(snn, latent, uniforms)
         if self.exact_mixture is not None:
             return self.exact_mixture.sample()
         return snn.sample(latent, 1)[0]

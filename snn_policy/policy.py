@@ -19,7 +19,7 @@ from stable_baselines3.common.torch_layers import (
     FlattenExtractor,
     NatureCNN,
 )
-from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from snn_policy.checks import space_shape
@@ -199,8 +199,10 @@ class SNNPolicy(ActorCriticPolicy):
             (h_j = [v_j < p(h_j = 1 | x)]) until the next redraw, as :meth:`predict` does with
             ``hold_draws`` over an episode. The Gaussian output noise is drawn at every step,
             and the log-probabilities (PPO's ratio, the entropy estimate) stay those of the
-            mixture. A batch of another number of rows than the last ``reset_noise`` samples
-            afresh. False: a fresh configuration at every step.
+            mixture. Only the rollouts (the policy's ``forward``) hold them: :meth:`predict`
+            follows ``hold_draws``, and a batch of another number of rows than the last
+            ``reset_noise`` samples afresh. ``snn_policy.HeldDrawsPerEpisode`` holds them for
+            each episode instead. False: a fresh configuration at every step.
         full_std: gSDE option, a no-op here; accepted and saved as SB3's policies do.
         use_expln: gSDE option, a no-op here; accepted and saved as SB3's policies do.
         squash_output: must be False: SB3 squashes only a gSDE Gaussian head; the SNN's actions are
@@ -422,6 +424,20 @@ class SNNPolicy(ActorCriticPolicy):
         if not vectorized:
             array = array.squeeze(axis=0)
         return array, uniforms.cpu().numpy()
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> torch.Tensor:
+        """SB3's ``_predict``, sampling afresh: the draws ``use_sde`` holds are the rollouts'.
+
+        Args:
+            observation: preprocessed by SB3's ``predict``, ``(B, *obs_shape)``.
+            deterministic: the most probable configuration's mean.
+
+        Returns:
+            Actions ``(B, action_dim)``.
+        """
+        distribution = self.get_distribution(observation)
+        assert isinstance(distribution, SNNDistribution)  # _get_action_dist_from_latent's
+        return distribution.mode() if deterministic else distribution.sample(held=False)
 
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> SNNDistribution:
         """The SNN's action distribution for actor latents ``(B, features_dim)``."""

@@ -5,7 +5,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from stable_baselines3 import PPO
+from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
@@ -113,16 +113,15 @@ def test_save_load_and_sb3s_evaluate_policy_carry_the_held_draws(tmp_path):
 
 
 class ConstantEnv(gym.Env):
-    """One observation for ever, episodes of 7 steps: only held draws keep a configuration.
-
-    It records the actions it is given (``actions``), in a wide box so that none is clipped.
-    """
+    """One observation for ever, episodes of ``length`` steps: only held draws keep a
+    configuration. It records the actions it is given (``actions``), in a box so wide that
+    none is clipped."""
 
     observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
     action_space = gym.spaces.Box(-100.0, 100.0, (1,), np.float32)
 
-    def __init__(self):
-        self.actions = []
+    def __init__(self, length: int = 7):
+        self.length, self.actions = length, []
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -132,23 +131,31 @@ class ConstantEnv(gym.Env):
     def step(self, action):
         self.actions.append(float(action[0]))
         self.t += 1
-        return np.array([0.2, -0.4, 0.1], np.float32), 0.0, self.t == 7, False, {}
+        return np.array([0.2, -0.4, 0.1], np.float32), 0.0, self.t == self.length, False, {}
 
 
-def fly(rollouts: int, callback=None, **ppo_kwargs) -> tuple[np.ndarray, np.ndarray]:
-    """PPO rollouts of 20 steps in 4 constant envs: the actions (20 rollouts, 4), 4 means."""
-    env = make_vec_env(ConstantEnv, n_envs=4, seed=0)
-    # learning_rate 0: the updates between rollouts leave the weights as they were
-    model = PPO(SNNPolicy, env, n_steps=20, batch_size=20, n_epochs=1, learning_rate=0.0,
-                seed=0, device="cpu", **ppo_kwargs,
-                policy_kwargs=dict(hidden_sizes=(8, 6), stochastic_sizes=(2, 0),
-                                   output_std=NOISE))
+def separated_model(algorithm=PPO, length: int = 7, **kwargs):
+    """``algorithm`` on 4 constant envs, rollouts of 20 steps, weights that never change
+    (learning rate 0) and 4 configurations whose means are told apart by their actions."""
+    env = make_vec_env(ConstantEnv, n_envs=4, seed=0, env_kwargs=dict(length=length))
+    extra = dict(batch_size=20, n_epochs=1) if algorithm is PPO else {}
+    model = algorithm(SNNPolicy, env, n_steps=20, learning_rate=0.0, seed=0, device="cpu",
+                      policy_kwargs=dict(hidden_sizes=(8, 6), stochastic_sizes=(2, 0),
+                                         output_std=NOISE), **extra, **kwargs)
     model.policy.snn.initialize_bernoulli_fan_out(torch.Generator().manual_seed(0), std=3.0)
     with torch.no_grad():  # configurations 1 apart, as the orthogonal init leaves them close
         model.policy.snn.output.weight.mul_(100.0)
+    return model
+
+
+def fly(rollouts: int, callback=None, algorithm=PPO, length: int = 7,
+        **kwargs) -> tuple[np.ndarray, np.ndarray]:
+    """The actions (20 rollouts, 4 envs) a `separated_model` flies, and its 4 means."""
+    model = separated_model(algorithm, length, **kwargs)
     model.learn(rollouts * 20 * 4, callback=callback)  # SB3 counts the steps of all envs
     means = configuration_means(model.policy, np.array([[0.2, -0.4, 0.1]], np.float32))[0]
-    return np.array([e.unwrapped.actions for e in env.envs]).T, means
+    assert len(np.unique(np.round(means, 2))) == 4  # the configurations are told apart
+    return np.array([e.unwrapped.actions for e in model.get_env().envs]).T, means
 
 
 def changes(actions: np.ndarray) -> np.ndarray:
@@ -156,9 +163,9 @@ def changes(actions: np.ndarray) -> np.ndarray:
     return np.abs(np.diff(actions, axis=0)) > 1e-3  # 10 output stds; configurations are ~1 apart
 
 
-def test_use_sde_holds_each_envs_configuration_between_sb3s_redraws():
-    actions, means = fly(1, use_sde=True, sde_sample_freq=5)
-    assert len(np.unique(np.round(means, 2))) == 4  # the configurations are told apart
+@pytest.mark.parametrize("algorithm", [PPO, A2C])
+def test_use_sde_holds_each_envs_configuration_between_sb3s_redraws(algorithm):
+    actions, means = fly(1, algorithm=algorithm, use_sde=True, sde_sample_freq=5)
     # every action is a configuration's mean, up to the output noise (std 1e-4)
     assert np.abs(actions[..., None] - means).min(axis=-1).max() < 1e-3
     changed = changes(actions)
@@ -173,16 +180,43 @@ def test_without_use_sde_ppos_rollouts_redraw_at_every_step():
     assert changes(actions).mean() > 0.2  # a fresh configuration at each of 76 steps
 
 
-def test_held_draws_per_episode_follow_the_episodes_across_rollouts():
-    actions, _ = fly(3, HeldDrawsPerEpisode(), use_sde=True)  # 3 rollouts, episodes of 7
+@pytest.mark.parametrize("algorithm", [PPO, A2C])
+@pytest.mark.parametrize("length", [7, 10])  # episodes across rollouts' starts, or ending there
+def test_held_draws_per_episode_follow_the_episodes_across_rollouts(algorithm, length):
+    actions, _ = fly(3, HeldDrawsPerEpisode(), algorithm=algorithm, length=length, use_sde=True)
     changed = changes(actions)
-    ends = np.arange(1, 60) % 7 == 0  # a change into step t, a new episode at 7, 14, ...
+    ends = np.arange(1, 60) % length == 0  # a change into step t, a new episode at t
     assert not changed[~ends].any()  # held through each episode, across rollouts 20 and 40
     assert changed[ends].any()  # redrawn for each new episode
+
+
+def test_held_draws_per_episode_go_on_with_the_episodes_of_a_continued_learn():
+    model = separated_model(use_sde=True)
+    model.learn(80, callback=HeldDrawsPerEpisode())  # steps 0-19; an episode runs 14-20
+    model.learn(80, callback=HeldDrawsPerEpisode(), reset_num_timesteps=False)  # a new callback
+    actions = np.array([e.unwrapped.actions for e in model.get_env().envs]).T
+    changed = changes(actions)
+    assert not changed[19].any()  # step 20, in the same episode as step 19, keeps its draw
+    model.learn(80, callback=HeldDrawsPerEpisode())  # the envs reset: fresh episodes, draws
+    restarted = np.array([e.unwrapped.actions for e in model.get_env().envs]).T[40:]
+    assert (np.abs(restarted[0] - actions[-1]) > 1e-3).any()  # 4 redraws, none certain
+
+
+def test_held_draws_per_episode_refuse_what_would_not_hold_them():
     with pytest.raises(ValueError, match="needs SNNPolicy with use_sde=True"):
         fly(1, HeldDrawsPerEpisode())
     with pytest.raises(ValueError, match="sde_sample_freq=5 would redraw them"):
         fly(1, HeldDrawsPerEpisode(), use_sde=True, sde_sample_freq=5)
+
+
+def test_predict_samples_afresh_after_rollouts_held_the_draws(tmp_path):
+    model = separated_model(use_sde=True)
+    model.learn(80)
+    obs = np.tile(np.array([[0.2, -0.4, 0.1]], np.float32), (4, 1))  # as many rows as held
+    model.save(tmp_path / "ppo.zip")
+    for predictor in (model, PPO.load(tmp_path / "ppo.zip", device="cpu")):
+        actions = np.array([predictor.predict(obs, deterministic=False)[0] for _ in range(10)])
+        assert changes(actions[..., 0]).mean() > 0.2  # fresh configurations, not the held ones
 
 
 def test_held_rollout_draws_follow_the_mixture_and_other_batches_draw_afresh():
