@@ -17,11 +17,13 @@ and counted as keeping its mode when every action of the rollout has the sign of
     python benchmarks/em_modes.py                 # every probe, 5 seeds (about 20 minutes)
     python benchmarks/em_modes.py --probes two_modes four_modes --seeds 2
     python benchmarks/em_modes.py --probes ring inverse --fan-out-std 1 --output-std predicted
+    python benchmarks/em_modes.py --probes inverse --split validation --stochastic 4 0 0
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -269,6 +271,11 @@ def main() -> None:
                         help="SNN option: initialize_bernoulli_fan_out with this std")
     parser.add_argument("--output-std", choices=["learned", "predicted"], default="learned",
                         help="SNN option: its output std")
+    parser.add_argument("--split", choices=list(HELD_OUT_SEEDS), default="test",
+                        help="score on the test draws, or on validation draws to choose on")
+    parser.add_argument("--stochastic", type=int, nargs="+", default=None,
+                        help="SNN option: Bernoulli units per hidden layer (default: each "
+                             "probe's own), e.g. --probes inverse --stochastic 4 0 0")
     args = parser.parse_args()
     snn_options = {"fan_out_std": args.fan_out_std, "output_std": args.output_std}
     torch.set_num_threads(1)
@@ -284,12 +291,19 @@ def main() -> None:
                   f"{interval(keeps)} (min {min(keeps):.3f}) |")
             continue
         probe = probes[name]
-        results = {m: [run_probe(probe, m, s, **(snn_options if m == "SNN" else {}))
+        if args.stochastic is not None:
+            if len(args.stochastic) != len(probe.hidden):
+                parser.error(f"--stochastic needs {len(probe.hidden)} sizes for the {name} "
+                             f"probe's hidden layers {probe.hidden}, got {args.stochastic}")
+            probe = dataclasses.replace(probe, stochastic=tuple(args.stochastic))
+        results = {m: [run_probe(probe, m, s, split=args.split,
+                                 **(snn_options if m == "SNN" else {}))
                        for s in tqdm(range(args.seeds), desc=f"{name} {m}")]
                    for m in ("MDN", "SNN")}
         if name == "ring":
             k = sum(probe.stochastic)
-            ceilings = [ring_ceiling(2**k, probe.draw(4000, np.random.default_rng(10_000 + s))[1])
+            offset = HELD_OUT_SEEDS[args.split]
+            ceilings = [ring_ceiling(2**k, probe.draw(4000, np.random.default_rng(offset + s))[1])
                         for s in range(args.seeds)]
             print(f"| ring | best {2**k} equal-weight points, one shared std | "
                   f"{interval(ceilings)} | - | - | - | - | - |")
