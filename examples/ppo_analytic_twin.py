@@ -3,23 +3,26 @@
 The twin (`quadrotor_gym.analytic_twin`, docs/analytic_twin.md) flies N vehicles per step in
 numpy, so PPO gets millions of env steps in minutes on a CPU. SB3 trains on its own VecEnv API,
 so the Gymnasium vector env goes through `snnpc.sb3_vec.SB3VecEnv` (same-step resets, per-env
-infos), then SB3's VecMonitor, which records each episode's return for the learning curve.
+infos), then SB3's VecMonitor, which records each episode's return for the learning curve,
+and SB3's VecNormalize, which scales observations and rewards as PPO needs them.
 
 The policy learns on the twin; judge it on PyBullet (Table 1's numbers stay there): the script
 ends with a few flights of the trained policy in the PyBullet env (``--eval-episodes``).
 
-    python examples/ppo_analytic_twin.py --quick          # 20,480 steps on 64 vehicles
+    python examples/ppo_analytic_twin.py --quick          # 24,576 steps on 64 vehicles
     python examples/ppo_analytic_twin.py --steps 1000000  # the full run, 256 vehicles
 
 Writes ``<out>/learning_curve.png`` (mean episode return against env steps), the curve as
-``<out>/learning_curve.csv``, and the model as ``<out>/ppo_snn_twin.zip``.
+``<out>/learning_curve.csv``, the model as ``<out>/ppo_snn_twin.zip`` and SB3's observation and
+reward normalization (``VecNormalize``, which the policy's inputs need) as
+``<out>/vecnormalize.pkl``.
 
-Measured on the project's 2-core CPU machine, shared with other jobs (2026-12-15), one torch
-thread: ``--quick`` trains in 3.5 s (about 25 s with the imports and the PyBullet flights);
-300,000 steps took 35 s (9,000 steps/s, 11,000 on a 32,768-step run), so the full run of 1
-million steps projects to 2 minutes. The return rose from -11.2 (every episode a crash) to
--4.8 at 265,000 steps, with a quarter of the episodes reaching the goal. Keep ``--threads`` at
-the free cores: two torch threads on the two busy cores ran PPO 5-7x slower.
+Measured on the project's 2-core CPU machine (2026-12-15), one torch thread, seeds 0-2:
+1,015,808 steps in 54-58 s. At the end, 80-100% of the twin's episodes reach the goal, and
+sampled PyBullet flights pass the cylinder in 44-50 of 50 (docs/results.md). Fly the policy
+with sampled actions, as PPO trained it: on two of the three seeds its mean action flies into
+the ground. Keep ``--threads`` at the free cores: two torch threads on the two busy cores ran
+PPO 5-7x slower.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import VecMonitor
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
 from snn_policy import SNNPolicy
@@ -82,7 +85,8 @@ def learning_curve(rows: list[tuple[int, float, int, bool, bool]],
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1_000_000, help="env steps in all")
-    parser.add_argument("--quick", action="store_true", help="20,000 steps on 64 vehicles")
+    parser.add_argument("--quick", action="store_true",
+                        help="3 updates on 64 vehicles (24,576 steps)")
     parser.add_argument("--num-envs", type=int, default=256, help="vehicles per step")
     parser.add_argument("--action-mode", default="velocity",
                         choices=["rotor", "attitude", "velocity"])
@@ -99,15 +103,19 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
 
     env_kwargs = {"action_mode": args.action_mode}
-    venv = VecMonitor(SB3VecEnv(gym.make_vec(
+    monitored = VecMonitor(SB3VecEnv(gym.make_vec(
         "QuadrotorObstacle-v0", num_envs=args.num_envs, vectorization_mode="vector_entry_point",
         backend="analytic", **env_kwargs)))
-    venv.seed(args.seed)
-    # One update per 64 steps of every vehicle (16,384 samples at N = 256), 4 epochs of
+    monitored.seed(args.seed)
+    # SB3's running normalization of observations and rewards (VecMonitor below it records the
+    # raw returns). Without it (and with 4 epochs per update) PPO got to 2% successes in 1M
+    # steps; with it 19%, and 87% with 10 epochs per update (docs/results.md).
+    venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, gamma=0.99)
+    # One update per 128 steps of every vehicle (32,768 samples at N = 256), 10 epochs of
     # 4,096-sample minibatches: large batches keep torch's per-call overhead small.
-    n_steps = 64
+    n_steps = 128
     model = PPO(SNNPolicy, venv, n_steps=n_steps,
-                batch_size=min(4096, n_steps * args.num_envs), n_epochs=4,
+                batch_size=min(4096, n_steps * args.num_envs), n_epochs=10,
                 learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
                 policy_kwargs={"hidden_sizes": (20, 15), "stochastic_sizes": (0, 2)},
                 seed=args.seed, device="cpu", verbose=0)
@@ -115,8 +123,10 @@ def main() -> None:
     start = time.perf_counter()
     model.learn(args.steps, callback=log, progress_bar=False)
     seconds = time.perf_counter() - start
-    venv.close()
+    venv.training = False  # its statistics are the policy's input scaling from now on
     model.save(args.out / "ppo_snn_twin")
+    venv.save(str(args.out / "vecnormalize.pkl"))
+    venv.close()
 
     curve = learning_curve(log.rows, bins=20)
     if not curve:
@@ -140,24 +150,32 @@ def main() -> None:
           f"{args.threads} torch threads); {len(log.rows)} episodes")
     print(f"mean return {first[1]:.2f} -> {last[1]:.2f}; crash rate {first[2]:.2f} -> "
           f"{last[2]:.2f}; success rate {first[3]:.2f} -> {last[3]:.2f} (first and last bin)")
-    print(f"wrote {args.out / 'learning_curve.png'}, {args.out / 'learning_curve.csv'} and "
-          f"{args.out / 'ppo_snn_twin.zip'}")
+    print(f"wrote {args.out / 'learning_curve.png'}, {args.out / 'learning_curve.csv'}, "
+          f"{args.out / 'ppo_snn_twin.zip'} and {args.out / 'vecnormalize.pkl'}")
 
     if args.eval_episodes:
+        torch.manual_seed(args.seed)  # the sampled flights' draws
         env = gym.make("QuadrotorObstacle-v0", **env_kwargs)
-        outcomes = []
-        for episode in range(args.eval_episodes):
-            obs, _ = env.reset(seed=10_000 + episode)
-            done, ret, info = False, 0.0, {}
-            while not done:
-                action, _ = model.predict(obs, deterministic=True)
-                obs, reward, terminated, truncated, info = env.step(action)
-                done, ret = terminated or truncated, ret + float(reward)
-            outcomes.append((ret, info["crashed"], info["success"]))
+        # Sampled, as PPO trained it, and the mean: PPO's Gaussian noise, clipped to the
+        # action box, is part of what it learned, so the mean can fly differently.
+        for deterministic in (False, True):
+            outcomes = []
+            for episode in range(args.eval_episodes):
+                obs, _ = env.reset(seed=10_000 + episode)
+                done, ret, info = False, 0.0, {}
+                while not done:
+                    action, _ = model.predict(venv.normalize_obs(obs),
+                                              deterministic=deterministic)
+                    obs, reward, terminated, truncated, info = env.step(action)
+                    done, ret = terminated or truncated, ret + float(reward)
+                outcomes.append((ret, info["crashed"], info["success"], info["side"]))
+            print(f"PyBullet, {args.eval_episodes} flights, "
+                  f"{'mean' if deterministic else 'sampled'} actions: mean return "
+                  f"{np.mean([o[0] for o in outcomes]):.2f}, crashes "
+                  f"{sum(o[1] for o in outcomes)}, successes {sum(o[2] for o in outcomes)}, "
+                  f"passing left {sum(o[3] == 'left' for o in outcomes)}, right "
+                  f"{sum(o[3] == 'right' for o in outcomes)}")
         env.close()
-        print(f"PyBullet, {args.eval_episodes} flights: mean return "
-              f"{np.mean([o[0] for o in outcomes]):.2f}, crashes "
-              f"{sum(o[1] for o in outcomes)}, successes {sum(o[2] for o in outcomes)}")
 
 
 if __name__ == "__main__":
