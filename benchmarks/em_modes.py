@@ -18,6 +18,8 @@ and counted as keeping its mode when every action of the rollout has the sign of
     python benchmarks/em_modes.py --probes two_modes four_modes --seeds 2
     python benchmarks/em_modes.py --probes ring inverse --fan-out-std 1 --output-std predicted
     python benchmarks/em_modes.py --probes inverse --split validation --stochastic 4 0 0
+    python benchmarks/em_modes.py --probes ring --fan-out-std 1 --output-std predicted \
+        --hidden 32 32 --activation tanh --epochs 200
 """
 
 from __future__ import annotations
@@ -276,6 +278,12 @@ def main() -> None:
     parser.add_argument("--stochastic", type=int, nargs="+", default=None,
                         help="SNN option: Bernoulli units per hidden layer (default: each "
                              "probe's own), e.g. --probes inverse --stochastic 4 0 0")
+    parser.add_argument("--hidden", type=int, nargs="+", default=None,
+                        help="both models' hidden layers (default: each probe's own)")
+    parser.add_argument("--activation", choices=["sigmoid", "tanh", "relu"], default=None,
+                        help="both models' activation (default: each probe's own)")
+    parser.add_argument("--epochs", type=int, default=None,
+                        help="both models' epochs (default: each probe's own)")
     args = parser.parse_args()
     snn_options = {"fan_out_std": args.fan_out_std, "output_std": args.output_std}
     torch.set_num_threads(1)
@@ -291,11 +299,14 @@ def main() -> None:
                   f"{interval(keeps)} (min {min(keeps):.3f}) |")
             continue
         probe = probes[name]
-        if args.stochastic is not None:
-            if len(args.stochastic) != len(probe.hidden):
-                parser.error(f"--stochastic needs {len(probe.hidden)} sizes for the {name} "
-                             f"probe's hidden layers {probe.hidden}, got {args.stochastic}")
-            probe = dataclasses.replace(probe, stochastic=tuple(args.stochastic))
+        overrides = {"hidden": tuple(args.hidden or probe.hidden),
+                     "stochastic": tuple(args.stochastic or probe.stochastic),
+                     "activation": args.activation or probe.activation,
+                     "epochs": args.epochs or probe.epochs}
+        if len(overrides["stochastic"]) != len(overrides["hidden"]):
+            parser.error(f"the {name} probe's Bernoulli units {overrides['stochastic']} need "
+                         f"one size per hidden layer {overrides['hidden']} (--stochastic)")
+        probe = dataclasses.replace(probe, **overrides)
         results = {m: [run_probe(probe, m, s, split=args.split,
                                  **(snn_options if m == "SNN" else {}))
                        for s in tqdm(range(args.seeds), desc=f"{name} {m}")]
