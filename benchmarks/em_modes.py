@@ -124,21 +124,25 @@ def ring_ceiling(n_points: int, y: np.ndarray) -> float:
     """Mean log-likelihood of ``y`` (n, 2) under the best ring of equal-weight points, one std.
 
     ``n_points`` Gaussians evenly spaced on a circle, with equal weights and one std per axis
-    shared by all (what an SNN whose Bernoulli units are fair coins and whose std is learned can
-    at best put on the ring), radius and stds fitted to ``y`` by Nelder-Mead.
+    shared by all (what an SNN whose Bernoulli units are fair coins and whose std is learned
+    puts on the ring at best, up to the points' spacing: free positions gain about 0.01 nats),
+    radius, rotation and stds fitted to ``y`` by Nelder-Mead.
     """
-    angles = 2 * math.pi * np.arange(n_points) / n_points
-    circle = np.stack([np.cos(angles), np.sin(angles)], 1)
+    steps = 2 * math.pi * np.arange(n_points) / n_points
 
     def negative(params: np.ndarray) -> float:
-        radius, log_std = params[0], params[1:]
-        z = (y[:, None, :] - radius * circle[None]) / np.exp(log_std)
+        radius, phase, log_std = params[0], params[1], params[2:]
+        centres = radius * np.stack([np.cos(steps + phase), np.sin(steps + phase)], 1)
+        z = (y[:, None, :] - centres[None]) / np.exp(log_std)
         log_p = (np.logaddexp.reduce(-0.5 * (z**2).sum(-1), axis=1) - math.log(n_points)
                  - log_std.sum() - math.log(2 * math.pi))
         return -float(log_p.mean())
 
-    start = np.array([1.0, math.log(0.2), math.log(0.2)])
-    return -float(minimize(negative, start, method="Nelder-Mead").fun)
+    # the best of a few starting rotations: the likelihood is periodic in the phase
+    fits = [minimize(negative, np.array([1.0, phase, math.log(0.2), math.log(0.2)]),
+                     method="Nelder-Mead")
+            for phase in np.linspace(0, 2 * math.pi / n_points, 4, endpoint=False)]
+    return -min(float(fit.fun) for fit in fits)
 
 
 def ring_modes(x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -267,7 +271,9 @@ def main() -> None:
     probes = make_probes()
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--probes", nargs="+", default=[*probes, "sequence"],
-                        choices=[*probes, "sequence"])
+                        choices=[*probes, "sequence"],
+                        help="the probes (the sequence probe, a RecurrentSNNPolicy with its "
+                             "defaults, takes --seeds only)")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--fan-out-std", type=float, default=None,
                         help="SNN option: initialize_bernoulli_fan_out with this std")
@@ -276,8 +282,9 @@ def main() -> None:
     parser.add_argument("--split", choices=list(HELD_OUT_SEEDS), default="test",
                         help="score on the test draws, or on validation draws to choose on")
     parser.add_argument("--stochastic", type=int, nargs="+", default=None,
-                        help="SNN option: Bernoulli units per hidden layer (default: each "
-                             "probe's own), e.g. --probes inverse --stochastic 4 0 0")
+                        help="the SNN's Bernoulli units per hidden layer, and so the MDN's "
+                             "2^k components (default: each probe's own), e.g. --probes "
+                             "inverse --stochastic 4 0 0")
     parser.add_argument("--hidden", type=int, nargs="+", default=None,
                         help="both models' hidden layers (default: each probe's own)")
     parser.add_argument("--activation", choices=["sigmoid", "tanh", "relu"], default=None,
@@ -290,6 +297,22 @@ def main() -> None:
     print("| probe | method | held-out nats | true | gap to MDN | between | worst mode share "
           "error | fails |")
     print("|---|---|---|---|---|---|---|---|")
+    chosen = {}  # every probe's settings, checked before any training
+    for name in args.probes:
+        if name == "sequence":
+            continue
+        probe = probes[name]
+        overrides = {"hidden": tuple(args.hidden or probe.hidden),
+                     "stochastic": tuple(args.stochastic or probe.stochastic),
+                     "activation": args.activation or probe.activation,
+                     "epochs": probe.epochs if args.epochs is None else args.epochs}
+        if len(overrides["stochastic"]) != len(overrides["hidden"]):
+            parser.error(f"the {name} probe needs one Bernoulli-unit count per hidden layer: "
+                         f"{overrides['stochastic']} for {overrides['hidden']} (--stochastic, "
+                         "--hidden)")
+        if overrides["epochs"] < 1:
+            parser.error(f"--epochs must be at least 1, got {args.epochs}")
+        chosen[name] = dataclasses.replace(probe, **overrides)
     for name in args.probes:
         if name == "sequence":
             runs = [sequence_probe(s) for s in tqdm(range(args.seeds), desc=name)]
@@ -298,20 +321,12 @@ def main() -> None:
             print(f"| sequence | RSNN | - | - | - | - | right {rights} | keeps its mode "
                   f"{interval(keeps)} (min {min(keeps):.3f}) |")
             continue
-        probe = probes[name]
-        overrides = {"hidden": tuple(args.hidden or probe.hidden),
-                     "stochastic": tuple(args.stochastic or probe.stochastic),
-                     "activation": args.activation or probe.activation,
-                     "epochs": args.epochs or probe.epochs}
-        if len(overrides["stochastic"]) != len(overrides["hidden"]):
-            parser.error(f"the {name} probe's Bernoulli units {overrides['stochastic']} need "
-                         f"one size per hidden layer {overrides['hidden']} (--stochastic)")
-        probe = dataclasses.replace(probe, **overrides)
+        probe = chosen[name]
         results = {m: [run_probe(probe, m, s, split=args.split,
                                  **(snn_options if m == "SNN" else {}))
                        for s in tqdm(range(args.seeds), desc=f"{name} {m}")]
                    for m in ("MDN", "SNN")}
-        if name == "ring":
+        if name == "ring" and args.output_std == "learned":  # the ceiling of one shared std
             k = sum(probe.stochastic)
             offset = HELD_OUT_SEEDS[args.split]
             ceilings = [ring_ceiling(2**k, probe.draw(4000, np.random.default_rng(offset + s))[1])

@@ -15,14 +15,20 @@ ends with a few flights of the trained policy in the PyBullet env (``--eval-epis
 Writes ``<out>/learning_curve.png`` (mean episode return against env steps), the curve as
 ``<out>/learning_curve.csv``, the model as ``<out>/ppo_snn_twin.zip`` and SB3's observation and
 reward normalization (``VecNormalize``, which the policy's inputs need) as
-``<out>/vecnormalize.pkl``.
+``<out>/vecnormalize.pkl``. To fly the policy later::
+
+    model = PPO.load("runs/ppo_analytic_twin/ppo_snn_twin.zip")
+    norm = VecNormalize.load("runs/ppo_analytic_twin/vecnormalize.pkl", venv)  # any VecEnv
+    action, _ = model.predict(norm.normalize_obs(obs))  # one env's or a batch's observations
+
+(``norm.training = True`` to train on with it).
 
 Measured on the project's 2-core CPU machine (2026-12-15), one torch thread, seeds 0-2:
 1,015,808 steps in 54-58 s. At the end, 80-100% of the twin's episodes reach the goal, and
 sampled PyBullet flights pass the cylinder in 44-50 of 50 (docs/results.md). Fly the policy
-with sampled actions, as PPO trained it: on two of the three seeds its mean action flies into
-the ground. Keep ``--threads`` at the free cores: two torch threads on the two busy cores ran
-PPO 5-7x slower.
+with sampled actions, as PPO trained it: on two of the three seeds ``deterministic=True`` (the
+most probable configuration's mean) flies into the ground. Keep ``--threads`` at the free
+cores: two torch threads on the two busy cores ran PPO 5-7x slower.
 """
 
 from __future__ import annotations
@@ -156,8 +162,8 @@ def main() -> None:
     if args.eval_episodes:
         torch.manual_seed(args.seed)  # the sampled flights' draws
         env = gym.make("QuadrotorObstacle-v0", **env_kwargs)
-        # Sampled, as PPO trained it, and the mean: PPO's Gaussian noise, clipped to the
-        # action box, is part of what it learned, so the mean can fly differently.
+        # Sampled, as PPO trained it, and deterministic (the most probable configuration's
+        # mean), which can fly differently: PPO learned to fly with its noise.
         for deterministic in (False, True):
             outcomes = []
             for episode in range(args.eval_episodes):
@@ -170,7 +176,7 @@ def main() -> None:
                     done, ret = terminated or truncated, ret + float(reward)
                 outcomes.append((ret, info["crashed"], info["success"], info["side"]))
             print(f"PyBullet, {args.eval_episodes} flights, "
-                  f"{'mean' if deterministic else 'sampled'} actions: mean return "
+                  f"{'deterministic' if deterministic else 'sampled'} actions: mean return "
                   f"{np.mean([o[0] for o in outcomes]):.2f}, crashes "
                   f"{sum(o[1] for o in outcomes)}, successes {sum(o[2] for o in outcomes)}, "
                   f"passing left {sum(o[3] == 'left' for o in outcomes)}, right "
