@@ -6,6 +6,7 @@
    as a ``gps.DemoDataset`` with a top-view plot of all trajectories beside it.
 
     python examples/collect_demonstrations.py [--out demos/demos.npz] [--workers 2]
+    python examples/collect_demonstrations.py --conditions 2 --rollouts 2   # a quick set
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("demos/demos.npz"))
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--conditions", type=int, default=15,
+                        help="initial states (the paper's 15)")
+    parser.add_argument("--rollouts", type=int, default=5, help="noisy rollouts per condition")
     args = parser.parse_args()
 
     # 1. Both modes from one state.
@@ -40,8 +44,9 @@ def main() -> None:
     env.close()
 
     # 2. The demonstration set (an existing file is overwritten here; `snnpc demos` refuses).
-    dataset = quadrotor.collect_demonstrations(n_conditions=15, n_rollouts=5, seed=0,
-                                         n_workers=args.workers)
+    dataset = quadrotor.collect_demonstrations(n_conditions=args.conditions,
+                                               n_rollouts=args.rollouts, seed=0,
+                                               n_workers=args.workers)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     dataset.save(args.out)
     plot_demonstrations(dataset, args.out.with_suffix(".png"))

@@ -48,11 +48,11 @@ def test_ppo_on_the_twin_saves_a_model_and_the_normalization_it_needs(tmp_path):
 
 
 def test_demonstrations_to_em_to_evaluation_to_ppo_with_held_draws(tmp_path):
-    from snnpc.tasks.quadrotor import collect_demonstrations
-
     demos = tmp_path / "demos.npz"
-    collect_demonstrations(n_conditions=2, n_rollouts=2, seed=0, progress=False,
-                           obs_mode="laser", action_mode="velocity", start_offset=0.1).save(demos)
+    stdout = run("collect_demonstrations.py", "--out", demos, "--conditions", "2", "--rollouts",
+                 "2", cwd=tmp_path)
+    assert "passed left" in stdout and "passed right" in stdout  # both modes from one state
+    assert demos.exists() and demos.with_suffix(".png").exists()
     run("train_snn_policy.py", "--demos", demos, "--epochs", "2", "--out", tmp_path / "policies",
         cwd=tmp_path)
     policy = tmp_path / "policies" / "snn_policy.pt"
@@ -66,7 +66,9 @@ def test_demonstrations_to_em_to_evaluation_to_ppo_with_held_draws(tmp_path):
     assert (tmp_path / "ft.zip").exists() and (tmp_path / "ft_policy.pt").exists()
 
 
-@pytest.mark.parametrize("script", ["synthetic.py", "recurrent_snn.py"])
-def test_the_papers_problems_run_in_their_quick_modes(tmp_path, script):
-    run(script, "--quick", "--out", tmp_path / "out", cwd=tmp_path)
+@pytest.mark.parametrize("script, args", [("synthetic.py", ["--quick"]),
+                                          ("recurrent_snn.py", ["--quick"]),
+                                          ("fly_env.py", [])])
+def test_the_other_examples_run_and_draw_their_figures(tmp_path, script, args):
+    run(script, *args, "--out", tmp_path / "out", cwd=tmp_path)
     assert any(path.suffix == ".png" for path in (tmp_path / "out").iterdir())
