@@ -24,11 +24,10 @@ reward normalization (``VecNormalize``, which the policy's inputs need) as
 (``norm.training = True`` to train on with it).
 
 Measured on the project's 2-core CPU machine (2026-12-15), one torch thread, seeds 0-2:
-1,015,808 steps in 54-58 s. At the end, 80-100% of the twin's episodes reach the goal, and
-sampled PyBullet flights pass the cylinder in 44-50 of 50 (docs/results.md). Fly the policy
-with sampled actions, as PPO trained it: on two of the three seeds ``deterministic=True`` (the
-most probable configuration's mean) flies into the ground. Keep ``--threads`` at the free
-cores: two torch threads on the two busy cores ran PPO 5-7x slower.
+1,015,808 steps in 53-65 s. At the end every episode on the twin reaches the goal, and the
+policy passes the cylinder in all 50 PyBullet flights of each seed, sampled or deterministic
+(docs/results.md). Keep ``--threads`` at the free cores: two torch threads on the two busy
+cores ran PPO 5-7x slower.
 """
 
 from __future__ import annotations
@@ -115,7 +114,7 @@ def main() -> None:
     monitored.seed(args.seed)
     # SB3's running normalization of observations and rewards (VecMonitor below it records the
     # raw returns). Without it (and with 4 epochs per update) PPO got to 2% successes in 1M
-    # steps; with it 19%, and 87% with 10 epochs per update (docs/results.md).
+    # steps; with it 19%, 87% with 10 epochs per update, 100% with the std below as well.
     venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, gamma=0.99)
     # One update per 128 steps of every vehicle (32,768 samples at N = 256), 10 epochs of
     # 4,096-sample minibatches: large batches keep torch's per-call overhead small.
@@ -123,7 +122,10 @@ def main() -> None:
     model = PPO(SNNPolicy, venv, n_steps=n_steps,
                 batch_size=min(4096, n_steps * args.num_envs), n_epochs=10,
                 learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
-                policy_kwargs={"hidden_sizes": (20, 15), "stochastic_sizes": (0, 2)},
+                # std 0.37 at the start (SB3's default: 1, with which the policy ended needing
+                # its noise to fly); chosen on the twin's returns, seed 0
+                policy_kwargs={"hidden_sizes": (20, 15), "stochastic_sizes": (0, 2),
+                               "log_std_init": -1.0},
                 seed=args.seed, device="cpu", verbose=0)
     log = EpisodeLog()
     start = time.perf_counter()
@@ -163,7 +165,7 @@ def main() -> None:
         torch.manual_seed(args.seed)  # the sampled flights' draws
         env = gym.make("QuadrotorObstacle-v0", **env_kwargs)
         # Sampled, as PPO trained it, and deterministic (the most probable configuration's
-        # mean), which can fly differently: PPO learned to fly with its noise.
+        # mean), which can fly differently (docs/results.md).
         for deterministic in (False, True):
             outcomes = []
             for episode in range(args.eval_episodes):
