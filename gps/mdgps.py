@@ -40,8 +40,8 @@ GPS code does), and the C-steps start at iteration 1.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -135,11 +135,10 @@ class MDGPSIteration:
         sampling: ``"controllers"`` or ``"policy"``: what this iteration's samples came from.
         sample_counts: per controller, the samples it got, shape ``(C,)`` integers.
         unassigned: policy samples that belonged to no controller (not trained on).
-        failed: the controllers whose C-step found no ``eta`` meeting the KL bound
+        failures: the controllers whose C-step found no ``eta`` meeting the KL bound
             (:class:`gps.CStepError`, e.g. a policy linearized along samples that crashed into
-            a degenerate distribution): each kept its controller, and the error's message is
-            in ``failures``, in the same order.
-        failures: those errors' messages.
+            a degenerate distribution), each with the error's message; each kept its
+            controller. :attr:`failed` lists them.
     """
 
     iteration: int
@@ -151,8 +150,7 @@ class MDGPSIteration:
     sampling: str = "controllers"
     sample_counts: np.ndarray | None = None
     unassigned: int = 0
-    failed: tuple[int, ...] = ()
-    failures: tuple[str, ...] = ()
+    failures: Mapping[int, str] = field(default_factory=dict)
 
     @property
     def kl(self) -> np.ndarray:
@@ -163,6 +161,11 @@ class MDGPSIteration:
     def eta(self) -> np.ndarray:
         """The C-steps' multipliers, shape ``(C,)`` (NaN where kept; empty without C-steps)."""
         return np.array([np.nan if result is None else result.eta for result in self.c_steps])
+
+    @property
+    def failed(self) -> tuple[int, ...]:
+        """The controllers whose C-step failed (``failures``' keys), in increasing order."""
+        return tuple(sorted(self.failures))
 
     @property
     def kept(self) -> tuple[int, ...]:
@@ -470,7 +473,7 @@ class MDGPSPhase:
             sampling="policy" if on_policy else "controllers",
             sample_counts=np.array([0 if batch is None else len(batch.samples)
                                     for batch in batches]),
-            unassigned=unassigned, failed=tuple(failures), failures=tuple(failures.values()))
+            unassigned=unassigned, failures=failures)
         return PhaseOutput(dataset=self._targets(batches), record=record)
 
     def _targets(self, batches: list[_Batch | None]) -> DemoDataset:

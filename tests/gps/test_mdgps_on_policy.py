@@ -258,7 +258,7 @@ def test_a_c_step_that_cannot_meet_its_bound_keeps_its_controller_and_says_so():
     record = output.record
     assert record.failed == (0, 1) and record.kept == ()
     assert record.c_steps == (None, None)
-    assert all("even at eta_max=1e+16" in message for message in record.failures)
+    assert all("even at eta_max=1e+16" in message for message in record.failures.values())
     assert all(new is old for new, old in zip(phase.controllers, before, strict=True))
     np.testing.assert_array_equal(record.sample_counts, [SAMPLES, SAMPLES])
     assert len(output.dataset) == 2 * SAMPLES  # the samples still carry (the kept) targets

@@ -1237,7 +1237,7 @@ def iteration_record(record: MDGPSIteration, outcomes: dict[int, list[SampleOutc
         "kl": mean(kls), "kls": kls, "kl_bound": mean(bounds), "kl_bounds": bounds,
         "eta": mean(etas), "etas": etas,
         "kept": list(record.kept), "failed": list(record.failed),
-        "failures": list(record.failures), "sample_counts": counts,
+        "failures": [record.failures[i] for i in record.failed], "sample_counts": counts,
         "unassigned": len(episodes) - sum(counts) if counts else 0,
         "step_multiplier": record.step_multiplier,
         "predicted_improvement": record.predicted_improvement,
