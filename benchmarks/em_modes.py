@@ -38,6 +38,7 @@ from scipy.optimize import minimize
 from tqdm.auto import tqdm
 
 from snn_policy import MDN, SNN, EMTrainer, RecurrentSNNPolicy, SMCEMTrainer
+from snn_policy.training import LR_SCHEDULES
 
 NOISE = 0.03  # std of every point mode, target units
 RING_NOISE = 0.05
@@ -198,13 +199,15 @@ HELD_OUT_SEEDS = {"test": 10_000, "validation": 20_000}  # offsets of the held-o
 
 def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000,
               fan_out_std: float | None = None, output_std: str = "learned",
-              split: str = "test") -> dict[str, float]:
+              split: str = "test", lr: float = 3e-3,
+              lr_schedule: str = "constant") -> dict[str, float]:
     """Train one model on one draw; its held-out nats, between-mode share and mode shares.
 
     ``fan_out_std`` (SNN only: `SNN.initialize_bernoulli_fan_out` before training, drawn from
     a generator seeded ``seed + 1``) and ``output_std`` (the SNN's) are the options that
     ``docs/em.md`` measures; the defaults are the plain run. ``split``: the held-out points
-    are the test draw, or a validation draw of their own to choose settings on.
+    are the test draw, or a validation draw of their own to choose settings on. ``lr`` and
+    ``lr_schedule``: the trainer's, for both models.
     """
     rng = np.random.default_rng(seed)
     x, y = (a.astype(np.float32) for a in probe.draw(n_train, rng))
@@ -220,7 +223,7 @@ def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000,
         model: SNN | MDN = snn
     else:
         model = MDN(1, d, probe.hidden, 2 ** sum(probe.stochastic), activation=probe.activation)
-    trainer = EMTrainer(lr=3e-3, batch_size=100, seed=seed)
+    trainer = EMTrainer(lr=lr, batch_size=100, seed=seed, lr_schedule=lr_schedule)
     start = time.perf_counter()
     trainer.fit(model, x, y, epochs=probe.epochs, progress=False, normalize_inputs=True)
     seconds = time.perf_counter() - start
@@ -291,7 +294,13 @@ def main() -> None:
                         help="both models' activation (default: each probe's own)")
     parser.add_argument("--epochs", type=int, default=None,
                         help="both models' epochs (default: each probe's own)")
+    parser.add_argument("--lr", type=float, default=3e-3, help="both models' learning rate")
+    parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default="constant",
+                        help="both models' learning-rate schedule (EMTrainer's lr_schedule)")
     args = parser.parse_args()
+    if not (args.lr > 0 and math.isfinite(args.lr)):
+        parser.error(f"--lr must be a finite number > 0, got {args.lr}")
+    trainer_options = {"lr": args.lr, "lr_schedule": args.lr_schedule}
     snn_options = {"fan_out_std": args.fan_out_std, "output_std": args.output_std}
     torch.set_num_threads(1)
     print("| probe | method | held-out nats | true | gap to MDN | between | worst mode share "
@@ -322,7 +331,7 @@ def main() -> None:
                   f"{interval(keeps)} (min {min(keeps):.3f}) |")
             continue
         probe = chosen[name]
-        results = {m: [run_probe(probe, m, s, split=args.split,
+        results = {m: [run_probe(probe, m, s, split=args.split, **trainer_options,
                                  **(snn_options if m == "SNN" else {}))
                        for s in tqdm(range(args.seeds), desc=f"{name} {m}")]
                    for m in ("MDN", "SNN")}

@@ -74,6 +74,9 @@ class EMTrainer(Trainer[EMModel, PointData]):
             (:class:`~snn_policy.annealing.OutputAnnealing`; None: none).
         init_output: start the output layer from the targets (see
             :class:`~snn_policy.training.Trainer`).
+        lr_schedule: ``"constant"``, or ``"cosine"``: ``lr`` until the annealing ends, then
+            a cosine decay towards 0 over the remaining epochs
+            (:func:`~snn_policy.training.learning_rate_scheduler`).
     """
 
     def __init__(
@@ -89,9 +92,11 @@ class EMTrainer(Trainer[EMModel, PointData]):
         validation_samples: int | None = None,
         annealing: OutputAnnealing | None = DEFAULT_ANNEALING,
         init_output: bool = True,
+        lr_schedule: str = "constant",
     ) -> None:
         super().__init__(n_samples, lr, weight_decay, batch_size, exact, seed, device,
-                         max_grad_norm, validation_samples, annealing, init_output)
+                         max_grad_norm, validation_samples, annealing, init_output,
+                         lr_schedule)
 
     def _view(self, model: nn.Module) -> EMModel:
         return as_em_model(model)

@@ -142,6 +142,9 @@ class SMCEMTrainer(Trainer[RecurrentModel, PaddedSequences]):
             learned output std starts from the last scale.
         init_output: start the output layer from the targets (see
             :class:`~snn_policy.training.Trainer`).
+        lr_schedule: ``"constant"``, or ``"cosine"``: ``lr`` until the annealing ends, then
+            a cosine decay towards 0 over the remaining epochs
+            (:func:`~snn_policy.training.learning_rate_scheduler`).
     """
 
     label = "SMC-EM"
@@ -161,9 +164,11 @@ class SMCEMTrainer(Trainer[RecurrentModel, PaddedSequences]):
         validation_samples: int | None = 100,
         annealing: OutputAnnealing | None = DEFAULT_ANNEALING,
         init_output: bool = True,
+        lr_schedule: str = "constant",
     ) -> None:
         super().__init__(n_samples, lr, weight_decay, batch_size, exact, seed, device,
-                         max_grad_norm, validation_samples, annealing, init_output)
+                         max_grad_norm, validation_samples, annealing, init_output,
+                         lr_schedule)
         self.resample = resample
         self.threshold = resample_threshold(resample)
         self.unroll = None if unroll is None else check_positive_int(unroll, "unroll")

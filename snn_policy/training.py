@@ -92,6 +92,7 @@ class TrainingHistory:
         stopped_early: whether early stopping ended the run.
         precision_scale: the factor on the targets' precisions fitted when the annealing ended
             (maximum likelihood; 1 without precisions or annealing), used from then on.
+        learning_rate: the learning rate of each epoch's updates (see ``lr_schedule``).
     """
 
     objective: list[float] = field(default_factory=list)
@@ -102,6 +103,7 @@ class TrainingHistory:
     best_epoch: int | None = None
     stopped_early: bool = False
     precision_scale: float = 1.0
+    learning_rate: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serializable dict of the history."""
@@ -155,6 +157,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         validation_samples: int | None,
         annealing: OutputAnnealing | None,
         init_output: bool,
+        lr_schedule: str,
     ) -> None:
         self.n_samples = check_positive_int(n_samples, "n_samples")
         check_optimizer_settings(lr, weight_decay, max_grad_norm)
@@ -174,6 +177,9 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             raise TypeError(f"annealing must be an OutputAnnealing or None, got {annealing!r}")
         self.annealing = annealing
         self.init_output = bool(init_output)
+        if lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
+        self.lr_schedule = lr_schedule
 
     def fit(
         self,
@@ -259,10 +265,18 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         if annealing is not None:
             scales = [annealing.scale(e, epochs, target_std) for e in range(1, epochs + 1)]
 
+        scheduler = learning_rate_scheduler(optimizer, self.lr_schedule, epochs,
+                                            sum(scale is not None for scale in scales))
         history = TrainingHistory(seed=seed)
         current = [data]  # the data with the fitted precision scale, once the annealing ends
 
         def train_epoch(epoch: int) -> tuple[float, float]:
+            history.learning_rate.append(optimizer.param_groups[0]["lr"])
+            result = annealed_epoch(epoch)
+            scheduler.step()
+            return result
+
+        def annealed_epoch(epoch: int) -> tuple[float, float]:
             scale = scales[epoch - 1]
             previous = scales[epoch - 2] if epoch > 1 else None
             if scale is None and previous is not None:
@@ -446,6 +460,32 @@ def check_optimizer_settings(
     if max_grad_norm is not None and not (max_grad_norm > 0 and math.isfinite(max_grad_norm)):
         raise ValueError(f"max_grad_norm must be a finite number > 0 or None, got "
                          f"{max_grad_norm!r}")
+
+
+#: the learning-rate schedules of ``lr_schedule``
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def learning_rate_scheduler(optimizer: torch.optim.Optimizer, schedule: str, epochs: int,
+                            annealed: int) -> torch.optim.lr_scheduler.LambdaLR:
+    """The learning rate of each epoch, stepped once after every epoch.
+
+    ``"constant"``: ``lr`` throughout. ``"cosine"``: ``lr`` through the ``annealed`` epochs and
+    the first epoch after them, then a cosine decay towards 0 (Loshchilov & Hutter 2017, one
+    cycle): epoch ``e`` (1-based) after the annealing runs at
+    ``lr * (1 + cos(pi * (e - 1 - annealed) / (epochs - annealed))) / 2``, so the last epoch
+    still takes a small step. The annealing's epochs find the modes at a constant rate; the
+    decay then settles the configurations' means and stds into the optimum they found.
+    """
+    if schedule == "constant":
+        return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda done: 1.0)
+
+    def cosine(done: int) -> float:  # done: epochs finished, so epoch done + 1 runs next
+        if done <= annealed:
+            return 1.0
+        return 0.5 * (1.0 + math.cos(math.pi * (done - annealed) / (epochs - annealed)))
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, cosine)
 
 
 def decoupled_adamw(
