@@ -39,6 +39,7 @@ from quadrotor_gym.obstacle_env import (  # importing it registers the env
     QuadrotorObstacleEnv,
 )
 from snn_policy import DiffusionModel
+from snn_policy.training import LR_SCHEDULES
 from snnpc.actors import check_draws
 from snnpc.runfolder import open_run_folder
 from snnpc.workers import check_parallelism, process_pool
@@ -93,6 +94,11 @@ class Settings:
             in mirror-descent GPS's own samples of the SNN (`gps_sampling="policy"`, held
             per sample). Measured in docs/results.md#snn-draws-held-for-the-episode.
         lr, weight_decay, batch_size: Adam step, decoupled weight decay, minibatch size.
+        lr_schedule: the learning-rate schedule of the EM trainers of the MLP, SNN and MDN
+            rows (the tuned MDN's too) and of mirror-descent GPS's S-steps
+            (`snn_policy.EMTrainer`'s ``lr_schedule``): ``"constant"`` (the default) or
+            ``"cosine"`` (``lr`` until the annealing ends, then a cosine decay towards 0).
+            The RSNN's SMC-EM keeps a constant rate.
         rsnn: also train the recurrent SNN (same layers and Bernoulli units, recurrent
             connections) by SMC-EM (`snn_policy.SMCEMTrainer`, M = ``n_samples``, SIR when
             the effective sample size falls below M / 2) on the demonstration trajectories.
@@ -187,6 +193,7 @@ class Settings:
     checkpoints: tuple[int, ...] = (5, 10, 15)
     snn_draws: str = "step"
     lr: float = 1e-2
+    lr_schedule: str = "constant"
     weight_decay: float = 5e-3
     batch_size: int = 100
     rsnn: bool = True
@@ -259,6 +266,9 @@ class Settings:
             raise ValueError(f"max_demo_crash_rate must be a fraction in [0, 1], got "
                              f"{self.max_demo_crash_rate}")
         check_draws(self.snn_draws, "snn_draws")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got "
+                             f"{self.lr_schedule!r}")
         if not (np.isfinite(self.rsnn_persistence) and self.rsnn_persistence >= 0):
             raise ValueError(f"rsnn_persistence must be a finite number >= 0, got "
                              f"{self.rsnn_persistence}")

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from quadrotor_gym.obstacle_env import ACTION_MODES
+from snn_policy.training import LR_SCHEDULES
 from snnpc.actors import DRAWS
 from snnpc.executors import DEFAULT_CONNECT_TIMEOUT, ExecutorError, ExecutorSpec, open_executor
 
@@ -43,6 +44,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "points for an onboard loop")
     parser.add_argument("--start-offset", type=float,
                         help="half-width of the lateral start offset of all conditions, m (0.3)")
+    parser.add_argument("--lr-schedule", choices=LR_SCHEDULES,
+                        help="learning-rate schedule of the EM trainers (MLP, SNN, MDN, GPS's "
+                             "S-steps): constant (the default) or cosine (the rate decays "
+                             "towards 0 after the annealing)")
     parser.add_argument("--snn-draws", choices=DRAWS,
                         help="how the feed-forward SNN rows draw their configurations: afresh "
                              "at every step (step, the paper's and the default) or one uniform "
@@ -104,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
                        ("test_rollouts", args.test_rollouts), ("action_mode", args.action_mode),
                        ("start_offset", args.start_offset), ("snn_draws", args.snn_draws),
+                       ("lr_schedule", args.lr_schedule),
                        ("max_demo_crash_rate", args.max_demo_crash_rate),
                        ("gps_iterations", args.gps_iterations),
                        ("gps_kl_step", args.gps_kl_step), ("gps_samples", args.gps_samples),

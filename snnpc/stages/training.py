@@ -293,7 +293,7 @@ def fit_models(settings: Settings, dataset: gps.DemoDataset, seed_index: int, se
     seed = seeds.training[seed_index]
     trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
                         weight_decay=settings.weight_decay, batch_size=settings.batch_size,
-                        seed=seed)
+                        seed=seed, lr_schedule=settings.lr_schedule)
     # A warm-started RSNN is fine-tuned: its output layer and the modes its SNN found stay
     # (no data-driven output start, no annealing); from scratch it gets the defaults.
     warm = settings.rsnn_warm_start
@@ -385,6 +385,7 @@ def _tune_mdn(settings: Settings, inputs: np.ndarray, targets: np.ndarray,
         groups=conditions, validation_fraction=fraction, epochs=settings.epochs, seed=seed,
         normalize_inputs=True, mdn_kwargs=dict(activation="sigmoid"),
         trainer_kwargs=dict(n_samples=settings.n_samples, weight_decay=settings.weight_decay,
+                            lr_schedule=settings.lr_schedule,
                             batch_size=settings.batch_size),
         progress=progress)
     _, held_out = validation_split(len(conditions), fraction, seed, conditions)

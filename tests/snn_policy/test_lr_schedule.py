@@ -63,5 +63,6 @@ def test_the_sequence_trainer_takes_the_schedule():
 
 
 def test_an_unknown_schedule_is_refused_by_name():
-    with pytest.raises(ValueError, match="lr_schedule must be one of .* got 'linear'"):
+    with pytest.raises(ValueError,
+                       match=r"lr_schedule must be one of \('constant', 'cosine'\), got 'linear'"):
         EMTrainer(lr_schedule="linear")

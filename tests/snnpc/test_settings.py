@@ -1,6 +1,8 @@
 """Impossible settings are refused: starts beyond the env's bound at once, and demonstrations
 that mostly crash before anything is trained on them."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -123,3 +125,30 @@ def test_an_unknown_way_of_drawing_the_snn_configurations_is_refused():
     with pytest.raises(ValueError, match=r"snn_draws must be one of \('step', 'episode'\)"):
         Settings(snn_draws="sometimes")
     assert Settings(snn_draws="episode").to_dict()["snn_draws"] == "episode"
+
+
+def test_the_learning_rate_schedule_is_checked_and_reaches_the_trainers():
+    with pytest.raises(ValueError, match=r"lr_schedule must be one of \('constant', 'cosine'\)"):
+        Settings(lr_schedule="linear")
+    from snnpc.stages.training import fit_models
+
+    rng = np.random.default_rng(0)
+    count, steps = 2, 10
+    dataset = gps.DemoDataset(  # laser observations, velocity set points
+        observations=[rng.uniform(0, 5, (steps, 40))] * count,
+        actions=[rng.uniform(-1, 1, (steps, 4))] * count,
+        action_means=[rng.uniform(-1, 1, (steps, 4))] * count,
+        action_covariances=[np.tile(0.1 * np.eye(4), (steps, 1, 1))] * count,
+        states=[np.zeros((steps + 1, 12))] * count, condition_ids=list(range(count)),
+        success=[True] * count, crash_reasons=[None] * count)
+    settings = Settings.quick(obs_mode="laser", action_mode="velocity", lr_schedule="cosine",
+                              methods=("MLP", "SNN"), rsnn=False, epochs=4, checkpoints=(4,))
+    out = fit_models(settings, dataset, 0, pipeline.Seeds.from_settings(settings),
+                     progress=False)
+    lr = settings.lr
+    # The SNN is annealed for round(0.5 * 4) = 2 epochs, then decays; the MLP, with nothing
+    # to anneal, decays from the first epoch (1e-12: float round-off).
+    assert out["histories"]["SNN"]["learning_rate"] == pytest.approx(
+        [lr, lr, lr, lr * (1 + math.cos(math.pi / 2)) / 2], rel=1e-12)
+    assert out["histories"]["MLP"]["learning_rate"] == pytest.approx(
+        [lr * (1 + math.cos(math.pi * e / 4)) / 2 for e in range(4)], rel=1e-12)
