@@ -20,6 +20,8 @@ and counted as keeping its mode when every action of the rollout has the sign of
     python benchmarks/em_modes.py --probes inverse --split validation --stochastic 4 0 0
     python benchmarks/em_modes.py --probes ring --fan-out-std 1 --output-std predicted \
         --hidden 32 32 --activation tanh --epochs 200
+    python benchmarks/em_modes.py --probes inverse --stochastic 4 0 0 --output-std predicted \
+        --fan-out-std 1 --lr-schedule cosine --epochs 600
 """
 
 from __future__ import annotations

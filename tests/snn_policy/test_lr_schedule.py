@@ -31,11 +31,12 @@ def test_the_default_schedule_is_constant():
     assert history.learning_rate == [5e-3] * 3
 
 
-@pytest.mark.parametrize("model", [SNN(1, 1, (8,), (2,)), MDN(1, 1, (8,), 4)],
+@pytest.mark.parametrize("make", [lambda: SNN(1, 1, (8,), (2,)), lambda: MDN(1, 1, (8,), 4)],
                          ids=["SNN", "MDN"])
-def test_the_cosine_schedule_holds_lr_through_the_annealing_then_decays(model):
+def test_the_cosine_schedule_holds_lr_through_the_annealing_then_decays(make):
     x, y = points()
     torch.manual_seed(0)
+    model = make()
     history = EMTrainer(lr=1e-2, seed=0, lr_schedule="cosine").fit(model, x, y, epochs=6,
                                                                    progress=False)
     # The default annealing covers round(0.5 * 6) = 3 epochs; 1e-12: float round-off.
