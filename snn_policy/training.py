@@ -177,9 +177,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             raise TypeError(f"annealing must be an OutputAnnealing or None, got {annealing!r}")
         self.annealing = annealing
         self.init_output = bool(init_output)
-        if lr_schedule not in LR_SCHEDULES:
-            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
-        self.lr_schedule = lr_schedule
+        self.lr_schedule = check_lr_schedule(lr_schedule)
 
     def fit(
         self,
@@ -464,6 +462,13 @@ def check_optimizer_settings(
 
 #: the learning-rate schedules of ``lr_schedule``
 LR_SCHEDULES = ("constant", "cosine")
+
+
+def check_lr_schedule(schedule: str) -> str:
+    """``schedule`` if it names one of `LR_SCHEDULES`; ``ValueError`` naming them if not."""
+    if schedule not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {schedule!r}")
+    return schedule
 
 
 def learning_rate_scheduler(optimizer: torch.optim.Optimizer, schedule: str, epochs: int,

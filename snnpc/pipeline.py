@@ -39,7 +39,7 @@ from quadrotor_gym.obstacle_env import (  # importing it registers the env
     QuadrotorObstacleEnv,
 )
 from snn_policy import DiffusionModel
-from snn_policy.training import LR_SCHEDULES
+from snn_policy.training import check_lr_schedule
 from snnpc.actors import check_draws
 from snnpc.runfolder import open_run_folder
 from snnpc.workers import check_parallelism, process_pool
@@ -266,9 +266,7 @@ class Settings:
             raise ValueError(f"max_demo_crash_rate must be a fraction in [0, 1], got "
                              f"{self.max_demo_crash_rate}")
         check_draws(self.snn_draws, "snn_draws")
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got "
-                             f"{self.lr_schedule!r}")
+        check_lr_schedule(self.lr_schedule)
         if not (np.isfinite(self.rsnn_persistence) and self.rsnn_persistence >= 0):
             raise ValueError(f"rsnn_persistence must be a finite number >= 0, got "
                              f"{self.rsnn_persistence}")
