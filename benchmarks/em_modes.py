@@ -2,7 +2,8 @@
 
 Each probe draws training and held-out data from a conditional density p(y|x) that is known
 exactly, trains an SNN and an MDN of the same mixture size with ``EMTrainer()``'s defaults (only
-the learning rate, batch size and epochs of a plain run are set), and reports per seed:
+the learning rate, batch size and epochs of a plain run are set; each probe's layers, epochs
+and the SNN's output std are its own, chosen on validation draws), and reports per seed:
 
 - held-out log-likelihood, nats per point, against the true density's (exact for the models:
   their configurations are enumerated);
@@ -14,14 +15,11 @@ The recurrent probe draws a side once per 20-step sequence with nothing in the o
 only a state can keep it: a ``RecurrentSNNPolicy`` trained by ``SMCEMTrainer()`` is rolled out
 and counted as keeping its mode when every action of the rollout has the sign of the first.
 
-    python benchmarks/em_modes.py                 # every probe, 5 seeds (about 20 minutes)
+    python benchmarks/em_modes.py                 # every probe, 5 seeds (about 30 minutes)
     python benchmarks/em_modes.py --probes two_modes four_modes --seeds 2
-    python benchmarks/em_modes.py --probes ring inverse --fan-out-std 1 --output-std predicted
-    python benchmarks/em_modes.py --probes inverse --split validation --stochastic 4 0 0
-    python benchmarks/em_modes.py --probes ring --fan-out-std 1 --output-std predicted \
-        --hidden 32 32 --activation tanh --epochs 200
-    python benchmarks/em_modes.py --probes inverse --stochastic 4 0 0 --output-std predicted \
-        --fan-out-std 1 --lr-schedule cosine --epochs 600
+    python benchmarks/em_modes.py --probes inverse --split validation --stochastic 0 4 0
+    python benchmarks/em_modes.py --probes ring inverse --fan-out-std none --lr-schedule \
+        constant --output-std learned     # the trainers' and the probes' defaults before
 """
 
 from __future__ import annotations
@@ -32,6 +30,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -40,7 +39,7 @@ from scipy.optimize import minimize
 from tqdm.auto import tqdm
 
 from snn_policy import MDN, SNN, EMTrainer, RecurrentSNNPolicy, SMCEMTrainer
-from snn_policy.training import LR_SCHEDULES
+from snn_policy.training import LR_SCHEDULES, check_fan_out_std
 
 NOISE = 0.03  # std of every point mode, target units
 RING_NOISE = 0.05
@@ -59,6 +58,7 @@ class Probe:
         stochastic: Bernoulli units per hidden layer of the SNN; the MDN gets 2^k components.
         epochs: training epochs.
         activation: of the deterministic units of both models.
+        output_std: the SNN's ``output_std`` (the MDN's is always ``"predicted"``).
     """
 
     draw: Callable[[int, np.random.Generator], tuple[np.ndarray, np.ndarray]]
@@ -69,6 +69,7 @@ class Probe:
     stochastic: tuple[int, ...] = (0, 2)
     epochs: int = 60
     activation: str = "sigmoid"
+    output_std: str = "learned"
 
 
 def point_modes(centres: Callable[[np.ndarray], np.ndarray]) -> tuple[Callable, Callable]:
@@ -188,11 +189,14 @@ def make_probes() -> dict[str, Probe]:
         epochs = 200 if name == "moving_modes" else 60
         probes[name] = Probe(draw_points(centres, x_draw), log_density, modes, (1 / k,) * k,
                              epochs=epochs)
+    # The ring's and the inverse problem's layers, epochs and SNN std were chosen on
+    # validation draws (docs/em.md): a std per configuration, as the MDN's components have.
     probes["ring"] = Probe(ring_draw, ring_log_density, ring_modes, (0.25,) * 4,
-                           stochastic=(3, 0))
+                           hidden=(32, 32), stochastic=(3, 0), epochs=200, activation="tanh",
+                           output_std="predicted")
     probes["inverse"] = Probe(inverse_draw, inverse_log_density, inverse_modes, (),
-                              hidden=(32, 36, 32), stochastic=(0, 4, 0), epochs=300,
-                              activation="tanh")
+                              hidden=(32, 36, 32), stochastic=(4, 0, 0), epochs=600,
+                              activation="tanh", output_std="predicted")
     return probes
 
 
@@ -200,16 +204,12 @@ HELD_OUT_SEEDS = {"test": 10_000, "validation": 20_000}  # offsets of the held-o
 
 
 def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000,
-              fan_out_std: float | None = None, output_std: str = "learned",
-              split: str = "test", lr: float = 3e-3,
-              lr_schedule: str = "constant") -> dict[str, float]:
+              split: str = "test", **trainer_options: Any) -> dict[str, float]:
     """Train one model on one draw; its held-out nats, between-mode share and mode shares.
 
-    ``fan_out_std`` (SNN only: `SNN.initialize_bernoulli_fan_out` before training, drawn from
-    a generator seeded ``seed + 1``) and ``output_std`` (the SNN's) are the options that
-    ``docs/em.md`` measures; the defaults are the plain run. ``split``: the held-out points
-    are the test draw, or a validation draw of their own to choose settings on. ``lr`` and
-    ``lr_schedule``: the trainer's, for both models.
+    ``split``: the held-out points are the test draw, or a validation draw of their own to
+    choose settings on. ``trainer_options``: `EMTrainer`'s, for both models, over ``lr=3e-3,
+    batch_size=100``.
     """
     rng = np.random.default_rng(seed)
     x, y = (a.astype(np.float32) for a in probe.draw(n_train, rng))
@@ -218,14 +218,11 @@ def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000,
     torch.manual_seed(seed)
     d = y.shape[1]
     if method == "SNN":
-        snn = SNN(1, d, probe.hidden, probe.stochastic, activation=probe.activation,
-                  output_std=output_std)
-        if fan_out_std is not None:
-            snn.initialize_bernoulli_fan_out(torch.Generator().manual_seed(seed + 1), fan_out_std)
-        model: SNN | MDN = snn
+        model: SNN | MDN = SNN(1, d, probe.hidden, probe.stochastic,
+                               activation=probe.activation, output_std=probe.output_std)
     else:
         model = MDN(1, d, probe.hidden, 2 ** sum(probe.stochastic), activation=probe.activation)
-    trainer = EMTrainer(lr=lr, batch_size=100, seed=seed, lr_schedule=lr_schedule)
+    trainer = EMTrainer(**{"lr": 3e-3, "batch_size": 100, "seed": seed, **trainer_options})
     start = time.perf_counter()
     trainer.fit(model, x, y, epochs=probe.epochs, progress=False, normalize_inputs=True)
     seconds = time.perf_counter() - start
@@ -241,8 +238,8 @@ def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000,
             "between": float(between.mean()), "shares": shares, "seconds": seconds}
 
 
-def sequence_probe(seed: int, n_train: int = 200, steps: int = 20,
-                   epochs: int = 60) -> dict[str, float]:
+def sequence_probe(seed: int, n_train: int = 200, steps: int = 20, epochs: int = 60,
+                   **trainer_options: Any) -> dict[str, float]:
     """Recurrent SNN on sides drawn once per sequence; the share of rollouts keeping it."""
     rng = np.random.default_rng(seed)
     side = np.where(rng.random(n_train) < 0.5, 0.5, -0.5)
@@ -252,8 +249,8 @@ def sequence_probe(seed: int, n_train: int = 200, steps: int = 20,
     box = spaces.Box(-1.0, 1.0, (1,), np.float32)
     policy = RecurrentSNNPolicy(box, box)
     start = time.perf_counter()
-    SMCEMTrainer(seed=seed).fit(policy, obs, actions.astype(np.float32), epochs=epochs,
-                                progress=False)
+    SMCEMTrainer(seed=seed, **trainer_options).fit(
+        policy, obs, actions.astype(np.float32), epochs=epochs, progress=False)
     seconds = time.perf_counter() - start
     policy.seed(seed)
     n, state, signs = 1000, None, []
@@ -267,6 +264,16 @@ def sequence_probe(seed: int, n_train: int = 200, steps: int = 20,
             "seconds": seconds}
 
 
+def fan_out(text: str) -> tuple[float | None]:
+    """``--fan-out-std``'s value: a std > 0, or ``none`` (kept in a tuple: None means unset)."""
+    if text.lower() == "none":
+        return (None,)
+    try:
+        return (check_fan_out_std(float(text)),)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def interval(values: list[float]) -> str:
     """Mean +- std over seeds."""
     return f"{np.mean(values):.3f} +- {np.std(values):.3f}"
@@ -278,12 +285,14 @@ def main() -> None:
     parser.add_argument("--probes", nargs="+", default=[*probes, "sequence"],
                         choices=[*probes, "sequence"],
                         help="the probes (the sequence probe, a RecurrentSNNPolicy with its "
-                             "defaults, takes --seeds only)")
+                             "defaults, takes --seeds and --lr-schedule only)")
     parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--fan-out-std", type=float, default=None,
-                        help="SNN option: initialize_bernoulli_fan_out with this std")
-    parser.add_argument("--output-std", choices=["learned", "predicted"], default="learned",
-                        help="SNN option: its output std")
+    parser.add_argument("--fan-out-std", type=fan_out, default=None,
+                        help="the trainer's fan_out_std (std of the weights from Bernoulli "
+                             "units into the next layer), a number or none (default: the "
+                             "trainer's, 1)")
+    parser.add_argument("--output-std", choices=["learned", "predicted"], default=None,
+                        help="the SNN's output std (default: each probe's own)")
     parser.add_argument("--split", choices=list(HELD_OUT_SEEDS), default="test",
                         help="score on the test draws, or on validation draws to choose on")
     parser.add_argument("--stochastic", type=int, nargs="+", default=None,
@@ -297,13 +306,17 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=None,
                         help="both models' epochs (default: each probe's own)")
     parser.add_argument("--lr", type=float, default=3e-3, help="both models' learning rate")
-    parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default="constant",
-                        help="both models' learning-rate schedule (EMTrainer's lr_schedule)")
+    parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None,
+                        help="both models' learning-rate schedule (default: the trainer's, "
+                             "cosine)")
     args = parser.parse_args()
     if not (args.lr > 0 and math.isfinite(args.lr)):
         parser.error(f"--lr must be a finite number > 0, got {args.lr}")
-    trainer_options = {"lr": args.lr, "lr_schedule": args.lr_schedule}
-    snn_options = {"fan_out_std": args.fan_out_std, "output_std": args.output_std}
+    trainer_options: dict[str, Any] = {"lr": args.lr}
+    if args.lr_schedule is not None:
+        trainer_options["lr_schedule"] = args.lr_schedule
+    if args.fan_out_std is not None:
+        trainer_options["fan_out_std"] = args.fan_out_std[0]
     torch.set_num_threads(1)
     print("| probe | method | held-out nats | true | gap to MDN | between | worst mode share "
           "error | fails |")
@@ -316,6 +329,7 @@ def main() -> None:
         overrides = {"hidden": tuple(args.hidden or probe.hidden),
                      "stochastic": tuple(args.stochastic or probe.stochastic),
                      "activation": args.activation or probe.activation,
+                     "output_std": args.output_std or probe.output_std,
                      "epochs": probe.epochs if args.epochs is None else args.epochs}
         if len(overrides["stochastic"]) != len(overrides["hidden"]):
             parser.error(f"the {name} probe needs one Bernoulli-unit count per hidden layer: "
@@ -326,18 +340,19 @@ def main() -> None:
         chosen[name] = dataclasses.replace(probe, **overrides)
     for name in args.probes:
         if name == "sequence":
-            runs = [sequence_probe(s) for s in tqdm(range(args.seeds), desc=name)]
+            sequence_options = {k: v for k, v in trainer_options.items() if k == "lr_schedule"}
+            runs = [sequence_probe(s, **sequence_options)
+                    for s in tqdm(range(args.seeds), desc=name)]
             keeps = [r["keep"] for r in runs]
             rights = interval([r["right"] for r in runs])
             print(f"| sequence | RSNN | - | - | - | - | right {rights} | keeps its mode "
                   f"{interval(keeps)} (min {min(keeps):.3f}) |")
             continue
         probe = chosen[name]
-        results = {m: [run_probe(probe, m, s, split=args.split, **trainer_options,
-                                 **(snn_options if m == "SNN" else {}))
+        results = {m: [run_probe(probe, m, s, split=args.split, **trainer_options)
                        for s in tqdm(range(args.seeds), desc=f"{name} {m}")]
                    for m in ("MDN", "SNN")}
-        if name == "ring" and args.output_std == "learned":  # the ceiling of one shared std
+        if name == "ring" and probe.output_std == "learned":  # the ceiling of one shared std
             k = sum(probe.stochastic)
             offset = HELD_OUT_SEEDS[args.split]
             ceilings = [ring_ceiling(2**k, probe.draw(4000, np.random.default_rng(offset + s))[1])

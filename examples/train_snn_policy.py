@@ -46,8 +46,10 @@ def main() -> None:
     torch.manual_seed(args.seed)
     policy = SNNPolicy(env.observation_space, env.action_space, ConstantSchedule(3e-4),
                        hidden_sizes=(20, 15), stochastic_sizes=(2, 0))
+    # The pipeline's trainer settings (snnpc.Settings: a constant rate and PyTorch's init of
+    # the Bernoulli fan-out, as Table 1 and the fine-tuning results in docs were measured).
     trainer = EMTrainer(n_samples=30, lr=1e-2, weight_decay=5e-3, batch_size=100,
-                        seed=args.seed)
+                        seed=args.seed, lr_schedule="constant", fan_out_std=None)
     # The controllers' own precisions: the trainer's annealing finds the two sides, and the
     # policy's std is set from the controllers' covariances after training.
     history = trainer.fit(policy, data["observations"], data["action_means"],

@@ -143,6 +143,11 @@ class PolicyAdapter:
         if isinstance(self.policy, SNNPolicy):
             self.policy.snn.initialize_output(mean, std, generator)
 
+    def initialize_bernoulli_fan_out(self, generator: torch.Generator, std: float) -> None:
+        """An SNN actor's `~snn_policy.SNN.initialize_bernoulli_fan_out`; SB3's heads have none."""
+        if isinstance(self.policy, SNNPolicy):
+            self.policy.snn.initialize_bernoulli_fan_out(generator, std)
+
     def trainable_parameters(self) -> list[nn.Parameter]:
         """Actor parameters: features extractor, policy branch, action head (and log std)."""
         policy = self.policy

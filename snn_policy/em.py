@@ -31,6 +31,7 @@ from snn_policy.annealing import DEFAULT_ANNEALING, OutputAnnealing, annealed_fa
 from snn_policy.checks import ArrayLike, as_tensor
 from snn_policy.components import chunked_log_marginal
 from snn_policy.gaussian import precision_factor, whiten
+from snn_policy.network import BERNOULLI_FAN_OUT_STD
 from snn_policy.training import BatchObjective, Trainer, gradient_step
 
 
@@ -74,9 +75,13 @@ class EMTrainer(Trainer[EMModel, PointData]):
             (:class:`~snn_policy.annealing.OutputAnnealing`; None: none).
         init_output: start the output layer from the targets (see
             :class:`~snn_policy.training.Trainer`).
-        lr_schedule: ``"constant"``, or ``"cosine"``: ``lr`` until the annealing ends, then
-            a cosine decay towards 0 over the remaining epochs
-            (:func:`~snn_policy.training.learning_rate_scheduler`).
+        lr_schedule: ``"cosine"`` (the default): ``lr`` until the annealing ends, then a
+            cosine decay towards 0 over the remaining epochs (over every epoch without
+            annealing; :func:`~snn_policy.training.learning_rate_scheduler`); or
+            ``"constant"``.
+        fan_out_std: with ``init_output``, the std of the weights from Bernoulli units into
+            the next hidden layer (`~snn_policy.SNN.initialize_bernoulli_fan_out`); None
+            keeps PyTorch's initialization of them.
     """
 
     def __init__(
@@ -92,11 +97,12 @@ class EMTrainer(Trainer[EMModel, PointData]):
         validation_samples: int | None = None,
         annealing: OutputAnnealing | None = DEFAULT_ANNEALING,
         init_output: bool = True,
-        lr_schedule: str = "constant",
+        lr_schedule: str = "cosine",
+        fan_out_std: float | None = BERNOULLI_FAN_OUT_STD,
     ) -> None:
         super().__init__(n_samples, lr, weight_decay, batch_size, exact, seed, device,
                          max_grad_norm, validation_samples, annealing, init_output,
-                         lr_schedule)
+                         lr_schedule, fan_out_std)
 
     def _view(self, model: nn.Module) -> EMModel:
         return as_em_model(model)

@@ -68,6 +68,12 @@ class ConditionalGaussianMixture(SavableNetwork, ABC):
     ) -> None:
         """Set the output layer from the targets' ``mean`` and ``std`` ``(d,)`` before EM."""
 
+    def initialize_bernoulli_fan_out(self, generator: torch.Generator, std: float) -> None:
+        """Nothing here: a network without Bernoulli units before its last layer has no fan-out.
+
+        :class:`~snn_policy.SNN` draws it (``HybridNetwork.initialize_bernoulli_fan_out``).
+        """
+
     @abstractmethod
     def _components(
         self, inputs: torch.Tensor, n_samples: int | None, generator: torch.Generator | None

@@ -270,15 +270,16 @@ class HybridNetwork(SavableNetwork):
     ) -> None:
         """Draw the weights from Bernoulli units into the next hidden layer from N(0, std^2).
 
-        An option (the trainers do not call it): call it before training. With PyTorch's
-        default small weights the layer after a stochastic layer is nearly linear in the
-        units' states, so the configurations' means are nearly additive, ``f(x) + sum_j w_j
-        h_j``: k units place their 2^k means as a projected hypercube, and on a ring of data
-        two of eight configurations sat at its centre, where no data reaches them.
-        Unit-scale weights give every configuration its own hidden pattern, so the output
-        layer can place each mean on its own. What it measures like, on the probes and on
-        Table 1, is in ``docs/em.md``; Bernoulli units in the last hidden layer have no next
-        layer and are left alone.
+        The trainers call it before training from scratch (``EMTrainer(fan_out_std=1.0)``,
+        the default, with ``init_output``). With PyTorch's default small weights the layer
+        after a stochastic layer is nearly linear in the units' states, so the
+        configurations' means are nearly additive, ``f(x) + sum_j w_j h_j``: k units place
+        their 2^k means as a projected hypercube, and on a ring of data two of eight
+        configurations sat at its centre, where no data reaches them. Unit-scale weights give
+        every configuration its own hidden pattern, so the output layer can place each mean
+        on its own. What it measures like, on the probes and on Table 1, is in
+        ``docs/em.md``; Bernoulli units in the last hidden layer have no next layer and are
+        left alone.
 
         Args:
             generator: source of the draws.

@@ -35,6 +35,7 @@ from torch import nn
 from snn_policy.annealing import DEFAULT_ANNEALING, OutputAnnealing, annealed_factor
 from snn_policy.checks import ArrayLike, check_positive_int, space_shape
 from snn_policy.gaussian import whiten
+from snn_policy.network import BERNOULLI_FAN_OUT_STD
 from snn_policy.recurrent import RecurrentSNN
 from snn_policy.recurrent_policy import RecurrentSNNPolicy
 from snn_policy.sequences import PaddedSequences, SequenceData, pad_sequences
@@ -82,6 +83,10 @@ class RecurrentModel(NamedTuple):
     ) -> None:
         """Start the net's output layer from the targets (see ``HybridNetwork``)."""
         self.net.initialize_output(mean, std, generator)
+
+    def initialize_bernoulli_fan_out(self, generator: torch.Generator, std: float) -> None:
+        """The net's `~snn_policy.RecurrentSNN.initialize_bernoulli_fan_out`."""
+        self.net.initialize_bernoulli_fan_out(generator, std)
 
 
 def as_recurrent_model(model: nn.Module) -> RecurrentModel:
@@ -142,9 +147,13 @@ class SMCEMTrainer(Trainer[RecurrentModel, PaddedSequences]):
             learned output std starts from the last scale.
         init_output: start the output layer from the targets (see
             :class:`~snn_policy.training.Trainer`).
-        lr_schedule: ``"constant"``, or ``"cosine"``: ``lr`` until the annealing ends, then
-            a cosine decay towards 0 over the remaining epochs
-            (:func:`~snn_policy.training.learning_rate_scheduler`).
+        lr_schedule: ``"cosine"`` (the default): ``lr`` until the annealing ends, then a
+            cosine decay towards 0 over the remaining epochs (over every epoch without
+            annealing; :func:`~snn_policy.training.learning_rate_scheduler`); or
+            ``"constant"``.
+        fan_out_std: with ``init_output``, the std of the weights from Bernoulli units into
+            the next hidden layer (`~snn_policy.SNN.initialize_bernoulli_fan_out`); None
+            keeps PyTorch's initialization of them.
     """
 
     label = "SMC-EM"
@@ -164,11 +173,12 @@ class SMCEMTrainer(Trainer[RecurrentModel, PaddedSequences]):
         validation_samples: int | None = 100,
         annealing: OutputAnnealing | None = DEFAULT_ANNEALING,
         init_output: bool = True,
-        lr_schedule: str = "constant",
+        lr_schedule: str = "cosine",
+        fan_out_std: float | None = BERNOULLI_FAN_OUT_STD,
     ) -> None:
         super().__init__(n_samples, lr, weight_decay, batch_size, exact, seed, device,
                          max_grad_norm, validation_samples, annealing, init_output,
-                         lr_schedule)
+                         lr_schedule, fan_out_std)
         self.resample = resample
         self.threshold = resample_threshold(resample)
         self.unroll = None if unroll is None else check_positive_int(unroll, "unroll")

@@ -46,6 +46,12 @@ class TrainedModel(Protocol):
     ) -> None:
         """Set the output layer from the targets' ``mean`` and ``std`` ``(d,)``."""
 
+    def initialize_bernoulli_fan_out(self, generator: torch.Generator, std: float) -> None:
+        """Draw the weights from Bernoulli units into the next hidden layer from N(0, std^2).
+
+        Nothing to do for a model whose Bernoulli units (if any) are all in its last layer.
+        """
+
 
 class TrainingData(Protocol):
     """What the trainer base needs of its validated data."""
@@ -127,18 +133,24 @@ class Trainer(ABC, Generic[ViewT, DataT]):
       their mean, learned log std at their std, the weights from last-layer Bernoulli units
       to the output drawn with the targets' std, so that the configurations start spread over
       the data rather than on top of each other);
+    - ``fan_out_std``: with ``init_output``, the weights from Bernoulli units into the next
+      hidden layer are drawn from N(0, fan_out_std^2), so that the next layer responds to
+      the configurations non-additively (`~snn_policy.SNN.initialize_bernoulli_fan_out`);
     - ``annealing``: deterministic annealing of the likelihood's scale over the first epochs
       (:mod:`snn_policy.annealing`); when it ends, a learned output std is set to its
       maximum-likelihood value given the configurations found, and so is one factor on the
       targets' precisions, used from then on (``TrainingHistory.precision_scale``);
+    - ``lr_schedule="cosine"``: ``lr`` through the annealing, then a cosine decay towards 0,
+      so that training ends at rest in the optimum the annealing found;
     - with ``target_precisions``, the model's own std (learned or predicted) is not in the
       objective; after training it is set from the targets' covariances, the same for every
       input and configuration (the square root of their mean diagonal, `set_output_std`),
       so that sampling the trained model draws noise of the demonstrations' size.
 
-    The first two are for training from scratch: to fine-tune a trained model (e.g. a
+    The first three are for training from scratch: to fine-tune a trained model (e.g. a
     recurrent SNN started from a trained SNN), pass ``init_output=False, annealing=None``, or
-    its output layer and the modes it found are reset.
+    its output layer and the modes it found are reset (and consider ``lr_schedule=
+    "constant"``: without annealing, the cosine decays from the first epoch).
     """
 
     #: the progress bar's label
@@ -158,6 +170,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         annealing: OutputAnnealing | None,
         init_output: bool,
         lr_schedule: str,
+        fan_out_std: float | None,
     ) -> None:
         self.n_samples = check_positive_int(n_samples, "n_samples")
         check_optimizer_settings(lr, weight_decay, max_grad_norm)
@@ -178,6 +191,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         self.annealing = annealing
         self.init_output = bool(init_output)
         self.lr_schedule = check_lr_schedule(lr_schedule)
+        self.fan_out_std = check_fan_out_std(fan_out_std)
 
     def fit(
         self,
@@ -253,6 +267,8 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         if self.init_output:
             init_generator = torch.Generator(device=self.device).manual_seed(seed + 1)
             view.initialize_output(targets_seen.mean(dim=0), target_std, init_generator)
+            if self.fan_out_std is not None:
+                view.initialize_bernoulli_fan_out(init_generator, self.fan_out_std)
         optimizer = decoupled_adamw(self._parameters(view, model), self.lr, self.weight_decay)
         validate = None
         if val is not None:
@@ -462,6 +478,16 @@ def check_optimizer_settings(
 
 #: the learning-rate schedules of ``lr_schedule``
 LR_SCHEDULES = ("constant", "cosine")
+
+
+def check_fan_out_std(std: float | None) -> float | None:
+    """Return ``std`` as a float (or None), else ``ValueError`` naming it."""
+    if std is None:
+        return None
+    if isinstance(std, bool) or not isinstance(std, (int, float)) or not (
+            math.isfinite(std) and std > 0):
+        raise ValueError(f"fan_out_std must be a finite number > 0 or None, got {std!r}")
+    return float(std)
 
 
 def check_lr_schedule(schedule: str) -> str:

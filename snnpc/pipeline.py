@@ -39,7 +39,7 @@ from quadrotor_gym.obstacle_env import (  # importing it registers the env
     QuadrotorObstacleEnv,
 )
 from snn_policy import DiffusionModel
-from snn_policy.training import check_lr_schedule
+from snn_policy.training import check_fan_out_std, check_lr_schedule
 from snnpc.actors import check_draws
 from snnpc.runfolder import open_run_folder
 from snnpc.workers import check_parallelism, process_pool
@@ -96,9 +96,17 @@ class Settings:
         lr, weight_decay, batch_size: Adam step, decoupled weight decay, minibatch size.
         lr_schedule: the learning-rate schedule of the EM trainers of the MLP, SNN and MDN
             rows (the tuned MDN's too) and of mirror-descent GPS's S-steps
-            (`snn_policy.EMTrainer`'s ``lr_schedule``): ``"constant"`` (the default) or
-            ``"cosine"`` (``lr`` until the annealing ends, then a cosine decay towards 0).
-            The RSNN's SMC-EM keeps a constant rate.
+            (`snn_policy.EMTrainer`'s ``lr_schedule``): ``"constant"`` (the default here, as
+            every Table 1 in the docs was measured; the trainers' own default is
+            ``"cosine"``, which gave no gain on Table 1, docs/em.md) or ``"cosine"`` (``lr``
+            until the annealing ends, then a cosine decay towards 0). The RSNN's SMC-EM keeps
+            a constant rate.
+        fan_out_std: the same trainers' ``fan_out_std``, the std of the weights from the
+            SNN's Bernoulli units into its next hidden layer, drawn before EM
+            (`snn_policy.SNN.initialize_bernoulli_fan_out`); None (the default here, as Table
+            1 was measured; the trainers' own default is 1.0, which gave no gain on Table 1's
+            last checkpoint, docs/em.md) keeps PyTorch's initialization. It does not apply
+            to GPS's S-steps, which continue a trained policy.
         rsnn: also train the recurrent SNN (same layers and Bernoulli units, recurrent
             connections) by SMC-EM (`snn_policy.SMCEMTrainer`, M = ``n_samples``, SIR when
             the effective sample size falls below M / 2) on the demonstration trajectories.
@@ -194,6 +202,7 @@ class Settings:
     snn_draws: str = "step"
     lr: float = 1e-2
     lr_schedule: str = "constant"
+    fan_out_std: float | None = None
     weight_decay: float = 5e-3
     batch_size: int = 100
     rsnn: bool = True
@@ -267,6 +276,7 @@ class Settings:
                              f"{self.max_demo_crash_rate}")
         check_draws(self.snn_draws, "snn_draws")
         check_lr_schedule(self.lr_schedule)
+        check_fan_out_std(self.fan_out_std)
         if not (np.isfinite(self.rsnn_persistence) and self.rsnn_persistence >= 0):
             raise ValueError(f"rsnn_persistence must be a finite number >= 0, got "
                              f"{self.rsnn_persistence}")

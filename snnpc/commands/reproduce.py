@@ -48,6 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="learning-rate schedule of the EM trainers (MLP, SNN, MDN, GPS's "
                              "S-steps): constant (the default) or cosine (the rate decays "
                              "towards 0 after the annealing)")
+    parser.add_argument("--fan-out-std", type=float,
+                        help="std of the weights from the SNN's Bernoulli units into its next "
+                             "layer, drawn before EM (default: none, PyTorch's "
+                             "initialization; the trainers' own default is 1)")
     parser.add_argument("--snn-draws", choices=DRAWS,
                         help="how the feed-forward SNN rows draw their configurations: afresh "
                              "at every step (step, the paper's and the default) or one uniform "
@@ -109,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
                        ("test_rollouts", args.test_rollouts), ("action_mode", args.action_mode),
                        ("start_offset", args.start_offset), ("snn_draws", args.snn_draws),
-                       ("lr_schedule", args.lr_schedule),
+                       ("lr_schedule", args.lr_schedule), ("fan_out_std", args.fan_out_std),
                        ("max_demo_crash_rate", args.max_demo_crash_rate),
                        ("gps_iterations", args.gps_iterations),
                        ("gps_kl_step", args.gps_kl_step), ("gps_samples", args.gps_samples),

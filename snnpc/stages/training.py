@@ -293,7 +293,8 @@ def fit_models(settings: Settings, dataset: gps.DemoDataset, seed_index: int, se
     seed = seeds.training[seed_index]
     trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
                         weight_decay=settings.weight_decay, batch_size=settings.batch_size,
-                        seed=seed, lr_schedule=settings.lr_schedule)
+                        seed=seed, lr_schedule=settings.lr_schedule,
+                        fan_out_std=settings.fan_out_std)
     # A warm-started RSNN is fine-tuned: its output layer and the modes its SNN found stay
     # (no data-driven output start, no annealing); from scratch it gets the defaults.
     warm = settings.rsnn_warm_start
@@ -302,7 +303,8 @@ def fit_models(settings: Settings, dataset: gps.DemoDataset, seed_index: int, se
                                weight_decay=settings.weight_decay,
                                batch_size=settings.rsnn_batch_size, seed=seed,
                                annealing=None if warm else DEFAULT_ANNEALING,
-                               init_output=not warm)
+                               init_output=not warm, lr_schedule="constant",
+                               fan_out_std=settings.fan_out_std)
     sequence_precisions = [np.linalg.inv(c) * settings.precision_scale
                            for c in dataset.action_covariances]
     models: dict[str, nn.Module] = {}
@@ -386,6 +388,7 @@ def _tune_mdn(settings: Settings, inputs: np.ndarray, targets: np.ndarray,
         normalize_inputs=True, mdn_kwargs=dict(activation="sigmoid"),
         trainer_kwargs=dict(n_samples=settings.n_samples, weight_decay=settings.weight_decay,
                             lr_schedule=settings.lr_schedule,
+                            fan_out_std=settings.fan_out_std,
                             batch_size=settings.batch_size),
         progress=progress)
     _, held_out = validation_split(len(conditions), fraction, seed, conditions)

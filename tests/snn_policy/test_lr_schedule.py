@@ -24,21 +24,20 @@ def cosine(lr: float, epochs: int, annealed: int) -> list[float]:
             for e in range(1, epochs + 1)]
 
 
-def test_the_default_schedule_is_constant():
+def test_the_constant_schedule_keeps_lr():
     x, y = points()
-    history = EMTrainer(lr=5e-3, seed=0).fit(SNN(1, 1, (8,), (2,)), x, y, epochs=3,
-                                             progress=False)
+    history = EMTrainer(lr=5e-3, seed=0, lr_schedule="constant").fit(
+        SNN(1, 1, (8,), (2,)), x, y, epochs=3, progress=False)
     assert history.learning_rate == [5e-3] * 3
 
 
 @pytest.mark.parametrize("make", [lambda: SNN(1, 1, (8,), (2,)), lambda: MDN(1, 1, (8,), 4)],
                          ids=["SNN", "MDN"])
-def test_the_cosine_schedule_holds_lr_through_the_annealing_then_decays(make):
+def test_the_default_cosine_schedule_holds_lr_through_the_annealing_then_decays(make):
     x, y = points()
     torch.manual_seed(0)
     model = make()
-    history = EMTrainer(lr=1e-2, seed=0, lr_schedule="cosine").fit(model, x, y, epochs=6,
-                                                                   progress=False)
+    history = EMTrainer(lr=1e-2, seed=0).fit(model, x, y, epochs=6, progress=False)
     # The default annealing covers round(0.5 * 6) = 3 epochs; 1e-12: float round-off.
     assert history.learning_rate == pytest.approx(cosine(1e-2, 6, 3), rel=1e-12)
     assert history.learning_rate[4:] == pytest.approx([0.75e-2, 0.25e-2], rel=1e-12)
@@ -52,14 +51,13 @@ def test_without_annealing_the_cosine_runs_over_every_epoch():
     assert history.learning_rate[2] == pytest.approx(0.5e-2, rel=1e-12)
 
 
-def test_the_sequence_trainer_takes_the_schedule():
+def test_the_sequence_trainer_decays_by_default():
     rng = np.random.default_rng(0)
     obs = rng.standard_normal((8, 5, 1)).astype(np.float32)
     actions = rng.standard_normal((8, 5, 1)).astype(np.float32)
     torch.manual_seed(0)
-    history = SMCEMTrainer(n_samples=4, lr=2e-3, seed=0, annealing=None,
-                           lr_schedule="cosine").fit(RecurrentSNN(1, 1, (4,), (2,)), obs, actions,
-                                                     epochs=3, progress=False)
+    history = SMCEMTrainer(n_samples=4, lr=2e-3, seed=0, annealing=None).fit(
+        RecurrentSNN(1, 1, (4,), (2,)), obs, actions, epochs=3, progress=False)
     assert history.learning_rate == pytest.approx(cosine(2e-3, 3, 0), rel=1e-12)
 
 

@@ -163,9 +163,8 @@ def test_decoupled_weight_decay_shrinks_weights_but_not_biases():
         net.output.weight.zero_()
         net.output.bias.zero_()
     weight = net.layers[0].linear.weight.detach().clone()
-    EMTrainer(lr=0.1, weight_decay=0.5, batch_size=64, max_grad_norm=None).fit(
-        net, x, y, epochs=10, progress=False
-    )
+    EMTrainer(lr=0.1, weight_decay=0.5, batch_size=64, max_grad_norm=None,
+              lr_schedule="constant").fit(net, x, y, epochs=10, progress=False)
     # The prediction is exactly the target: no data gradient anywhere, only the decay.
     torch.testing.assert_close(net.layers[0].linear.weight, weight * (1 - 0.1 * 0.5) ** 10)
     torch.testing.assert_close(net.layers[0].linear.bias, torch.full((4,), 0.5))
@@ -209,8 +208,10 @@ def test_sb3_gaussian_policy_trains_its_actor_only():
         np.float32
     ) + 0.05 * rng.normal(size=(500, 2)).astype(np.float32)
     value_before = {k: v.clone() for k, v in policy.state_dict().items() if "value" in k}
+    # 80 epochs: Adam moves SB3's log std (starting at 0) by about lr per step, and the
+    # default cosine decay halves the rate on average (40 epochs left the std at 0.24).
     EMTrainer(lr=1e-2, batch_size=50, seed=0).fit(
-        policy, obs, actions, epochs=40, normalize_inputs=True, progress=False
+        policy, obs, actions, epochs=80, normalize_inputs=True, progress=False
     )
     for key, value in value_before.items():
         assert torch.equal(policy.state_dict()[key], value), key

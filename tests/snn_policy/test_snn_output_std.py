@@ -57,7 +57,40 @@ def test_bernoulli_units_in_the_last_layer_leave_the_hidden_weights_alone():
                for b, layer in zip(before, net.hidden_layers, strict=True))
 
 
-def test_the_trainers_do_not_draw_the_fan_out_and_a_bad_std_is_refused():
+def fan_out_weights_after_fit(fan_out_std: float | None, init_output: bool = True
+                              ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The weights from 4 first-layer Bernoulli units into a 64-unit second layer, before and
+    after one epoch of EM at a tiny rate (1e-7: 2 Adam steps move a weight by at most 2e-7)."""
+    torch.manual_seed(0)
+    net = SNN(1, 1, (8, 64), (4, 0))
+    before = net.layers[1].linear.weight[:, :4].detach().clone()
+    x = torch.linspace(-1, 1, 200)[:, None]
+    y = torch.where(torch.arange(200)[:, None] % 2 == 0, 0.5, -0.5)
+    options = {} if fan_out_std == "default" else {"fan_out_std": fan_out_std}
+    EMTrainer(lr=1e-7, seed=0, init_output=init_output, **options).fit(net, x, y, epochs=1,
+                                                                       progress=False)
+    return before, net.layers[1].linear.weight[:, :4].detach()
+
+
+@pytest.mark.parametrize("fan_out_std", ["default", 2.5])
+def test_the_trainer_draws_the_fan_out_before_training(fan_out_std):
+    before, after = fan_out_weights_after_fit(fan_out_std)
+    std = BERNOULLI_FAN_OUT_STD if fan_out_std == "default" else fan_out_std
+    # 256 draws of N(0, std^2): their sample std is within 25% of std (5.6 of its own
+    # relative standard errors, 1/sqrt(512)); PyTorch's init has std 1/sqrt(3 * 8) = 0.2.
+    assert abs(float(after.std()) / std - 1) < 0.25
+    assert float((after - before).abs().max()) > 0.1
+
+
+@pytest.mark.parametrize("options", [dict(fan_out_std=None), dict(fan_out_std=1.0,
+                                                                      init_output=False)],
+                         ids=["none", "no init_output"])
+def test_without_the_fan_out_the_weights_keep_their_initialization(options):
+    before, after = fan_out_weights_after_fit(**options)
+    assert float((after - before).abs().max()) < 1e-5  # 2 steps of at most 1e-7 each
+
+
+def test_the_output_start_leaves_the_fan_out_alone_and_a_bad_std_is_refused():
     torch.manual_seed(0)
     net = SNN(1, 1, (8, 8), (2, 0))
     before = net.layers[1].linear.weight.clone()
@@ -67,6 +100,8 @@ def test_the_trainers_do_not_draw_the_fan_out_and_a_bad_std_is_refused():
     for std in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="fan-out std must be a finite number > 0"):
             net.initialize_bernoulli_fan_out(torch.Generator(), std=std)
+        with pytest.raises(ValueError, match="fan_out_std must be a finite number > 0 or None"):
+            EMTrainer(fan_out_std=std)
 
 
 def test_a_predicted_std_starts_as_the_learned_one():
@@ -111,12 +146,13 @@ def test_each_configuration_learns_its_own_std(seed):
                  0.5 + 0.2 * rng.standard_normal(2000))[:, None].astype(np.float32)
     torch.manual_seed(seed)
     net = SNN(1, 1, (16, 16), (1, 0), output_std="predicted")
-    net.initialize_bernoulli_fan_out(torch.Generator().manual_seed(seed))
-    EMTrainer(seed=seed).fit(net, x, y, epochs=40, progress=False, normalize_inputs=True)
+    # The trainer's defaults (its fan-out and cosine decay); 40 epochs, half of them
+    # after the annealing at a decaying rate, left the stds at 0.027 and 0.162.
+    EMTrainer(seed=seed).fit(net, x, y, epochs=80, progress=False, normalize_inputs=True)
     log_weights, means, std = net.mixture(torch.zeros(1, 1))
     order = torch.argsort(means[0, :, 0])
     # 1,000 points per mode fit each mode's std to about 2% (its standard error); measured
-    # 0.020-0.022 and 0.195-0.196 on seeds 0-2, so 20% leaves room for the fitted means.
+    # 0.019-0.021 and 0.195-0.202 on seeds 0-1, so 20% leaves room for the fitted means.
     np.testing.assert_allclose(std[0, order, 0].detach().numpy(), [0.02, 0.2], rtol=0.2)
     np.testing.assert_allclose(means[0, order, 0].detach().numpy(), [-0.5, 0.5], atol=0.05)
     np.testing.assert_allclose(log_weights[0].exp().detach().numpy(), [0.5, 0.5], atol=0.05)

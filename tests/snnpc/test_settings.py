@@ -127,20 +127,24 @@ def test_an_unknown_way_of_drawing_the_snn_configurations_is_refused():
     assert Settings(snn_draws="episode").to_dict()["snn_draws"] == "episode"
 
 
-def test_the_learning_rate_schedule_is_checked_and_reaches_the_trainers():
-    with pytest.raises(ValueError, match=r"lr_schedule must be one of \('constant', 'cosine'\)"):
-        Settings(lr_schedule="linear")
-    from snnpc.stages.training import fit_models
-
+def laser_demonstrations(count: int = 2, steps: int = 10) -> gps.DemoDataset:
+    """Random demonstrations shaped as the paper's (40 laser ranges, velocity set points)."""
     rng = np.random.default_rng(0)
-    count, steps = 2, 10
-    dataset = gps.DemoDataset(  # laser observations, velocity set points
+    return gps.DemoDataset(
         observations=[rng.uniform(0, 5, (steps, 40))] * count,
         actions=[rng.uniform(-1, 1, (steps, 4))] * count,
         action_means=[rng.uniform(-1, 1, (steps, 4))] * count,
         action_covariances=[np.tile(0.1 * np.eye(4), (steps, 1, 1))] * count,
         states=[np.zeros((steps + 1, 12))] * count, condition_ids=list(range(count)),
         success=[True] * count, crash_reasons=[None] * count)
+
+
+def test_the_learning_rate_schedule_is_checked_and_reaches_the_trainers():
+    with pytest.raises(ValueError, match=r"lr_schedule must be one of \('constant', 'cosine'\)"):
+        Settings(lr_schedule="linear")
+    from snnpc.stages.training import fit_models
+
+    dataset = laser_demonstrations()
     settings = Settings.quick(obs_mode="laser", action_mode="velocity", lr_schedule="cosine",
                               methods=("MLP", "SNN"), rsnn=False, epochs=4, checkpoints=(4,))
     out = fit_models(settings, dataset, 0, pipeline.Seeds.from_settings(settings),
@@ -152,3 +156,22 @@ def test_the_learning_rate_schedule_is_checked_and_reaches_the_trainers():
         [lr, lr, lr, lr * (1 + math.cos(math.pi / 2)) / 2], rel=1e-12)
     assert out["histories"]["MLP"]["learning_rate"] == pytest.approx(
         [lr * (1 + math.cos(math.pi * e / 4)) / 2 for e in range(4)], rel=1e-12)
+
+
+@pytest.mark.parametrize("fan_out_std", [None, 20.0], ids=["default", "20"])
+def test_the_fan_out_std_is_checked_and_reaches_the_snn_trainer(fan_out_std):
+    with pytest.raises(ValueError, match="fan_out_std must be a finite number > 0 or None"):
+        Settings(fan_out_std=-1.0)
+    from snnpc.stages.training import fit_models
+
+    settings = Settings.quick(obs_mode="laser", action_mode="velocity", fan_out_std=fan_out_std,
+                              methods=("SNN",), rsnn=False, epochs=1, checkpoints=(1,))
+    out = fit_models(settings, laser_demonstrations(), 0, pipeline.Seeds.from_settings(settings),
+                     progress=False)
+    snn = out["models"]["SNN(1)"].snn
+    units = settings.snn_stochastic_sizes[0]
+    std = float(snn.layers[1].linear.weight[:, :units].detach().std())
+    # PyTorch draws these 15 x 2 weights from U(-1/sqrt(20), 1/sqrt(20)) (fan-in 20, std
+    # 0.13); one epoch of a few Adam steps of 1e-2 moves each by a few hundredths at most.
+    # N(0, 20^2) gives a sample std far above 5.
+    assert (std > 5) if fan_out_std else (std < 0.5)

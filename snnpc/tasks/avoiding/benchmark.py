@@ -72,6 +72,7 @@ from snn_policy import (
 )
 from snn_policy.io import write_atomic
 from snn_policy.model_selection import validation_split
+from snn_policy.training import check_fan_out_std, check_lr_schedule
 from snnpc.actors import check_draws
 from snnpc.evaluation import (
     BatchActor,
@@ -116,6 +117,10 @@ class BenchmarkSettings:
         activation: their deterministic units' activation.
         epochs, lr, batch_size, weight_decay, n_samples: `EMTrainer`'s passes, Adam step,
             minibatch, decoupled weight decay and importance samples M (MLP, SNN, MDN-tuned).
+        lr_schedule, fan_out_std: the same trainers' learning-rate schedule and the std of
+            the SNN's Bernoulli fan-out (`snn_policy.EMTrainer`'s): ``"constant"`` and None
+            (PyTorch's initialization), as the benchmark was measured; the trainers' own
+            defaults are ``"cosine"`` and 1.0. The RSNN's fine-tuning keeps a constant rate.
         mdn_components_grid, mdn_lr_grid: the tuned MDN's grid; 20% of the demonstrations
             (whole trajectories) held out to score it.
         rsnn_epochs, rsnn_lr, rsnn_batch_size, rsnn_unroll, rsnn_persistence: the RSNN's
@@ -141,6 +146,8 @@ class BenchmarkSettings:
     batch_size: int = 256
     weight_decay: float = 0.0
     n_samples: int = 30
+    lr_schedule: str = "constant"
+    fan_out_std: float | None = None
     mdn_components_grid: tuple[int, ...] = (4, 8, 16, 32)
     mdn_lr_grid: tuple[float, ...] = (3e-3, 1e-2)
     rsnn_epochs: int = 5
@@ -182,6 +189,8 @@ class BenchmarkSettings:
         if len(self.snn_stochastic_sizes) != len(self.hidden_sizes):
             raise ValueError("snn_stochastic_sizes needs one entry per hidden layer")
         check_draws(self.snn_draws, "snn_draws")
+        check_lr_schedule(self.lr_schedule)
+        check_fan_out_std(self.fan_out_std)
         for name in ("n_per_mode", "epochs", "batch_size", "n_samples", "rsnn_epochs",
                      "rsnn_batch_size", "peer_epochs", "peer_batch_size", "diffusion_steps",
                      "flow_steps", "test_rollouts", "bootstrap"):
@@ -278,7 +287,9 @@ def em_trainer(settings: BenchmarkSettings, seed: int, **overrides: Any) -> EMTr
     """The `EMTrainer` of the MLP, the SNN and the tuned MDN."""
     kwargs: dict[str, Any] = dict(n_samples=settings.n_samples, lr=settings.lr,
                                   weight_decay=settings.weight_decay,
-                                  batch_size=settings.batch_size, seed=seed)
+                                  batch_size=settings.batch_size, seed=seed,
+                                  lr_schedule=settings.lr_schedule,
+                                  fan_out_std=settings.fan_out_std)
     return EMTrainer(**{**kwargs, **overrides})
 
 
@@ -348,7 +359,8 @@ def train_method(method: str, settings: BenchmarkSettings, dataset: gps.DemoData
             mdn_kwargs=dict(activation=settings.activation),
             trainer_kwargs=dict(n_samples=settings.n_samples,
                                 weight_decay=settings.weight_decay,
-                                batch_size=settings.batch_size),
+                                batch_size=settings.batch_size,
+                                lr_schedule=settings.lr_schedule),
             progress=progress)
         model = selection.model
         record = selection.history.to_dict()
@@ -376,7 +388,7 @@ def train_method(method: str, settings: BenchmarkSettings, dataset: gps.DemoData
             n_samples=settings.n_samples, resample=0.5, unroll=settings.rsnn_unroll,
             lr=settings.rsnn_lr, weight_decay=settings.weight_decay,
             batch_size=settings.rsnn_batch_size, seed=training, annealing=None,
-            init_output=False,
+            init_output=False, lr_schedule="constant",
         ).fit(model, list(dataset.observations), list(dataset.action_means),
               [fitted * np.linalg.inv(c) for c in dataset.action_covariances],
               epochs=settings.rsnn_epochs, normalize_inputs=True, progress=progress).to_dict()
