@@ -481,7 +481,8 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
     torch.set_num_threads(1)
     seeds = Seeds.from_settings(settings)
     # Locked from here to the end, so a second run into ``out`` is refused at once.
-    with open_run_folder(out, settings.to_dict(), force=force) as run, ExitStack() as stack:
+    with open_run_folder(out, settings.to_dict(), force=force,
+                         defaults=Settings().to_dict()) as run, ExitStack() as stack:
         if executor is None and workers > 1:
             executor = stack.enter_context(process_pool(workers))
         timings: dict[str, float] = {}

@@ -339,11 +339,15 @@ def _release_lock(lock: Path, handle: int) -> None:
 
 
 @contextlib.contextmanager
-def open_run_folder(path: Path, settings: dict[str, Any], force: bool = False) -> Iterator[Path]:
+def open_run_folder(path: Path, settings: dict[str, Any], force: bool = False,
+                    defaults: dict[str, Any] | None = None) -> Iterator[Path]:
     """Create or resume the run folder at ``path`` for ``settings``, locked for the ``with``.
 
     The folder is checked (and locked) before anything in it is read or deleted, and the lock
-    is released when the ``with`` ends, also on an exception.
+    is released when the ``with`` ends, also on an exception. A run whose ``settings.json``
+    lacks some keys of ``defaults`` (written before those settings existed) resumes when
+    ``settings`` holds the default there, and its ``settings.json`` then gains them: a new
+    setting's default must be what the code did before it existed.
 
     Yields:
         ``path``, as a `Path`.
@@ -358,10 +362,11 @@ def open_run_folder(path: Path, settings: dict[str, Any], force: bool = False) -
     """
     path = Path(path)
     normalized = json.loads(json.dumps(settings, default=_json_default))
+    known = json.loads(json.dumps(defaults or {}, default=_json_default))
     _check_not_foreign(path)
     _make_folder(path)
     with _locked(path):
-        _start_or_resume(path, normalized, force)
+        _start_or_resume(path, normalized, force, known)
         yield path
 
 
@@ -400,7 +405,8 @@ def _make_folder(path: Path) -> None:
                                 "another --out") from error
 
 
-def _start_or_resume(path: Path, settings: dict[str, Any], force: bool) -> None:
+def _start_or_resume(path: Path, settings: dict[str, Any], force: bool,
+                     defaults: dict[str, Any]) -> None:
     """In the locked folder ``path``: resume a run of ``settings``, or start one.
 
     Raises:
@@ -410,20 +416,28 @@ def _start_or_resume(path: Path, settings: dict[str, Any], force: bool) -> None:
     settings_path = path / SETTINGS_FILE
     if settings_path.exists():
         if not force:
-            _check_same_settings(settings_path, settings)
+            if _check_same_settings(settings_path, settings, defaults):
+                write_json_atomic(settings_path, settings)  # the missing keys, now recorded
             return
         _clear(path)
     write_json_atomic(settings_path, settings)
 
 
-def _check_same_settings(settings_path: Path, settings: dict[str, Any]) -> None:
+def _check_same_settings(settings_path: Path, settings: dict[str, Any],
+                         defaults: dict[str, Any]) -> bool:
     """Refuse to resume the run of ``settings_path`` with other ``settings``.
+
+    Keys of ``defaults`` that the saved settings lack are read as their defaults.
+
+    Returns:
+        Whether the saved settings lacked keys (that ``settings`` has at their defaults).
 
     Raises:
         RunFolderError: the saved settings differ (the message names the keys).
         ArtifactError: the saved settings are unreadable or malformed.
     """
-    existing = _read_json(settings_path)
+    saved = _read_json(settings_path)
+    existing = {**{k: v for k, v in defaults.items() if k in settings}, **saved}
     if existing != settings:
         changed = sorted(k for k in set(existing) | set(settings)
                          if existing.get(k) != settings.get(k))
@@ -431,6 +445,7 @@ def _check_same_settings(settings_path: Path, settings: dict[str, Any]) -> None:
             f"{settings_path.parent} holds a run with other settings ({', '.join(changed)}); "
             "use --force to overwrite it or --out for a new folder"
         )
+    return saved != settings
 
 
 def _clear(path: Path) -> None:

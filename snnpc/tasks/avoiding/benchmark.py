@@ -770,7 +770,8 @@ def run_benchmark(settings: BenchmarkSettings, seeds: Sequence[int], out: Path,
             folder, other settings, locked by another run) or a cached file is corrupt.
     """
     start = time.perf_counter()
-    with open_run_folder(Path(out), folder_settings(settings), force=force) as run:
+    with open_run_folder(Path(out), folder_settings(settings), force=force,
+                         defaults=folder_settings(BenchmarkSettings())) as run:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)  # restored below
         try:
