@@ -54,6 +54,12 @@ DIFFUSION_TIMESTEPS: int = (
     inspect.signature(DiffusionModel).parameters["train_timesteps"].default)
 
 
+#: What the pipeline did before each of these settings existed: a run folder whose
+#: settings.json lacks one resumes when the run asks for this value
+#: (`snnpc.runfolder.open_run_folder`).
+SETTINGS_BEFORE_THEY_EXISTED: dict[str, Any] = {"lr_schedule": "constant", "fan_out_std": None}
+
+
 @dataclass(frozen=True)
 class Settings:
     """Everything that defines a run (saved as the run folder's ``settings.json``).
@@ -94,19 +100,17 @@ class Settings:
             in mirror-descent GPS's own samples of the SNN (`gps_sampling="policy"`, held
             per sample). Measured in docs/results.md#snn-draws-held-for-the-episode.
         lr, weight_decay, batch_size: Adam step, decoupled weight decay, minibatch size.
-        lr_schedule: the learning-rate schedule of the EM trainers of the MLP, SNN and MDN
-            rows (the tuned MDN's too) and of mirror-descent GPS's S-steps
-            (`snn_policy.EMTrainer`'s ``lr_schedule``): ``"constant"`` (the default here, as
-            every Table 1 in the docs was measured; the trainers' own default is
-            ``"cosine"``, which gave no gain on Table 1, docs/em.md) or ``"cosine"`` (``lr``
-            until the annealing ends, then a cosine decay towards 0). The RSNN's SMC-EM keeps
-            a constant rate.
+        lr_schedule: the learning-rate schedule of the EM trainers that train from scratch,
+            those of the MLP, SNN and MDN rows (the tuned MDN's too)
+            (`snn_policy.EMTrainer`'s ``lr_schedule``): ``"cosine"`` (the default, as the
+            trainers': ``lr`` until the annealing ends, then a cosine decay towards 0) or
+            ``"constant"`` (every Table 1 in the docs before 2026-12-15). Fine-tuning keeps a
+            constant rate: the RSNN's SMC-EM and mirror-descent GPS's S-steps.
         fan_out_std: the same trainers' ``fan_out_std``, the std of the weights from the
             SNN's Bernoulli units into its next hidden layer, drawn before EM
-            (`snn_policy.SNN.initialize_bernoulli_fan_out`); None (the default here, as Table
-            1 was measured; the trainers' own default is 1.0, which gave no gain on Table 1's
-            last checkpoint, docs/em.md) keeps PyTorch's initialization. It does not apply
-            to GPS's S-steps, which continue a trained policy.
+            (`snn_policy.SNN.initialize_bernoulli_fan_out`): 1.0 (the default, as the
+            trainers'), or None for PyTorch's initialization (Table 1 before 2026-12-15).
+            The two defaults were chosen on validation base seeds 5-7 (docs/em.md).
         rsnn: also train the recurrent SNN (same layers and Bernoulli units, recurrent
             connections) by SMC-EM (`snn_policy.SMCEMTrainer`, M = ``n_samples``, SIR when
             the effective sample size falls below M / 2) on the demonstration trajectories.
@@ -201,8 +205,8 @@ class Settings:
     checkpoints: tuple[int, ...] = (5, 10, 15)
     snn_draws: str = "step"
     lr: float = 1e-2
-    lr_schedule: str = "constant"
-    fan_out_std: float | None = None
+    lr_schedule: str = "cosine"
+    fan_out_std: float | None = 1.0
     weight_decay: float = 5e-3
     batch_size: int = 100
     rsnn: bool = True
@@ -482,7 +486,7 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
     seeds = Seeds.from_settings(settings)
     # Locked from here to the end, so a second run into ``out`` is refused at once.
     with open_run_folder(out, settings.to_dict(), force=force,
-                         defaults=Settings().to_dict()) as run, ExitStack() as stack:
+                         defaults=SETTINGS_BEFORE_THEY_EXISTED) as run, ExitStack() as stack:
         if executor is None and workers > 1:
             executor = stack.enter_context(process_pool(workers))
         timings: dict[str, float] = {}

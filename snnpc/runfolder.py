@@ -344,10 +344,10 @@ def open_run_folder(path: Path, settings: dict[str, Any], force: bool = False,
     """Create or resume the run folder at ``path`` for ``settings``, locked for the ``with``.
 
     The folder is checked (and locked) before anything in it is read or deleted, and the lock
-    is released when the ``with`` ends, also on an exception. A run whose ``settings.json``
-    lacks some keys of ``defaults`` (written before those settings existed) resumes when
-    ``settings`` holds the default there, and its ``settings.json`` then gains them: a new
-    setting's default must be what the code did before it existed.
+    is released when the ``with`` ends, also on an exception. ``defaults`` gives, for settings
+    added after a folder may have been written, the value the code used before they existed:
+    a run whose ``settings.json`` lacks one resumes when ``settings`` holds that value, and
+    its ``settings.json`` then records it.
 
     Yields:
         ``path``, as a `Path`.

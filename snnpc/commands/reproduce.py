@@ -13,9 +13,24 @@ import time
 from pathlib import Path
 
 from quadrotor_gym.obstacle_env import ACTION_MODES
-from snn_policy.training import LR_SCHEDULES
+from snn_policy.training import LR_SCHEDULES, check_fan_out_std
 from snnpc.actors import DRAWS
 from snnpc.executors import DEFAULT_CONNECT_TIMEOUT, ExecutorError, ExecutorSpec, open_executor
+
+#: ``--fan-out-std none``: PyTorch's initialization of the Bernoulli fan-out
+NO_FAN_OUT = "none"
+
+
+def fan_out_std(text: str) -> float | str:
+    """``--fan-out-std``'s value: a finite std > 0, or `NO_FAN_OUT`."""
+    if text.lower() == NO_FAN_OUT:
+        return NO_FAN_OUT
+    try:
+        value = check_fan_out_std(float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number > 0 or none, got {text!r}") from None
+    assert value is not None
+    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,13 +60,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-offset", type=float,
                         help="half-width of the lateral start offset of all conditions, m (0.3)")
     parser.add_argument("--lr-schedule", choices=LR_SCHEDULES,
-                        help="learning-rate schedule of the EM trainers (MLP, SNN, MDN, GPS's "
-                             "S-steps): constant (the default) or cosine (the rate decays "
-                             "towards 0 after the annealing)")
-    parser.add_argument("--fan-out-std", type=float,
+                        help="learning-rate schedule of the EM trainers of the MLP, SNN and "
+                             "MDN: cosine (the default: the rate decays towards 0 after the "
+                             "annealing) or constant")
+    parser.add_argument("--fan-out-std", type=fan_out_std,
                         help="std of the weights from the SNN's Bernoulli units into its next "
-                             "layer, drawn before EM (default: none, PyTorch's "
-                             "initialization; the trainers' own default is 1)")
+                             "layer, drawn before EM: a number (1, the default) or none "
+                             "(PyTorch's initialization)")
     parser.add_argument("--snn-draws", choices=DRAWS,
                         help="how the feed-forward SNN rows draw their configurations: afresh "
                              "at every step (step, the paper's and the default) or one uniform "
@@ -113,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     for key, value in (("n_conditions", args.conditions), ("n_rollouts", args.rollouts),
                        ("test_rollouts", args.test_rollouts), ("action_mode", args.action_mode),
                        ("start_offset", args.start_offset), ("snn_draws", args.snn_draws),
-                       ("lr_schedule", args.lr_schedule), ("fan_out_std", args.fan_out_std),
+                       ("lr_schedule", args.lr_schedule),
                        ("max_demo_crash_rate", args.max_demo_crash_rate),
                        ("gps_iterations", args.gps_iterations),
                        ("gps_kl_step", args.gps_kl_step), ("gps_samples", args.gps_samples),
@@ -127,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
             overrides[key] = value
     if args.methods is not None:
         overrides["methods"] = tuple(args.methods)
+    if args.fan_out_std is not None:
+        overrides["fan_out_std"] = None if args.fan_out_std == NO_FAN_OUT else args.fan_out_std
     try:
         settings = Settings.quick(**overrides) if args.quick else Settings(**overrides)
     except ValueError as error:

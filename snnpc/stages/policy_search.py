@@ -154,7 +154,7 @@ def mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
                                     batch_size=settings.batch_size,
                                     seed=int(seed_of(k, 1).generate_state(1)[0]),
                                     annealing=None, init_output=False,
-                                    lr_schedule=settings.lr_schedule)
+                                    lr_schedule="constant")  # fine-tuning (Settings)
                 start = time.perf_counter()
                 policy, history = quadrotor.s_step(
                     policy, history_of_targets if settings.gps_train_on == "all" else targets,

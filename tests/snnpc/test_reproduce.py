@@ -68,6 +68,34 @@ def test_other_settings_are_refused(run, capsys):
     assert json.loads((run / "settings.json").read_text())["seed"] == 0
 
 
+@pytest.mark.slow
+def test_a_run_from_before_the_fan_out_and_schedule_existed_resumes_only_as_it_ran(tmp_path,
+                                                                                   capsys):
+    out = tmp_path / "old"
+    old = ["reproduce", "--quick", "--lr-schedule", "constant", "--fan-out-std", "none",
+           "--out", str(out), "--no-progress"]
+    assert main(old) == 0
+    settings = json.loads((out / "settings.json").read_text())
+    assert (settings["lr_schedule"], settings["fan_out_std"]) == ("constant", None)
+    del settings["lr_schedule"], settings["fan_out_std"]  # as written before they existed
+    (out / "settings.json").write_text(json.dumps(settings))
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.suffix in {".pt", ".npz"}}
+    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 2
+    assert "other settings (fan_out_std, lr_schedule)" in capsys.readouterr().err
+    assert main(old) == 0  # resumed: nothing recomputed, and the settings recorded again
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    recorded = json.loads((out / "settings.json").read_text())
+    assert (recorded["lr_schedule"], recorded["fan_out_std"]) == ("constant", None)
+
+
+def test_a_bad_fan_out_std_is_refused_by_argparse(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["reproduce", "--quick", "--fan-out-std", "0", "--out", str(tmp_path / "x")])
+    assert exit_info.value.code == 2
+    assert "a number > 0 or none, got '0'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
 @pytest.mark.parametrize(("option", "message"), [
     (["--test-rollouts", "0"], "test_rollouts must be >= 1"),
     (["--seed", "-1"], "seed must be >= 0"),

@@ -145,7 +145,8 @@ def test_the_learning_rate_schedule_is_checked_and_reaches_the_trainers():
     from snnpc.stages.training import fit_models
 
     dataset = laser_demonstrations()
-    settings = Settings.quick(obs_mode="laser", action_mode="velocity", lr_schedule="cosine",
+    assert Settings().lr_schedule == "cosine"
+    settings = Settings.quick(obs_mode="laser", action_mode="velocity",
                               methods=("MLP", "SNN"), rsnn=False, epochs=4, checkpoints=(4,))
     out = fit_models(settings, dataset, 0, pipeline.Seeds.from_settings(settings),
                      progress=False)
@@ -158,20 +159,22 @@ def test_the_learning_rate_schedule_is_checked_and_reaches_the_trainers():
         [lr * (1 + math.cos(math.pi * e / 4)) / 2 for e in range(4)], rel=1e-12)
 
 
-@pytest.mark.parametrize("fan_out_std", [None, 20.0], ids=["default", "20"])
-def test_the_fan_out_std_is_checked_and_reaches_the_snn_trainer(fan_out_std):
+# PyTorch draws the 15 x 2 weights from the Bernoulli units into the second layer from
+# U(-1/sqrt(20), 1/sqrt(20)) (fan-in 20, std 0.13); one epoch of a few Adam steps of 1e-2 moves
+# each by a few hundredths at most. The sample std of 30 draws of N(0, s^2) lies within 50% of
+# s (about 4 of its relative standard errors, 13%).
+@pytest.mark.parametrize("options, low, high", [({}, 0.5, 1.5), ({"fan_out_std": None}, 0.0, 0.3),
+                                                ({"fan_out_std": 20.0}, 10.0, 30.0)],
+                         ids=["default (1)", "none", "20"])
+def test_the_fan_out_std_is_checked_and_reaches_the_snn_trainer(options, low, high):
     with pytest.raises(ValueError, match="fan_out_std must be a finite number > 0 or None"):
         Settings(fan_out_std=-1.0)
     from snnpc.stages.training import fit_models
 
-    settings = Settings.quick(obs_mode="laser", action_mode="velocity", fan_out_std=fan_out_std,
-                              methods=("SNN",), rsnn=False, epochs=1, checkpoints=(1,))
+    settings = Settings.quick(obs_mode="laser", action_mode="velocity", methods=("SNN",),
+                              rsnn=False, epochs=1, checkpoints=(1,), **options)
     out = fit_models(settings, laser_demonstrations(), 0, pipeline.Seeds.from_settings(settings),
                      progress=False)
     snn = out["models"]["SNN(1)"].snn
     units = settings.snn_stochastic_sizes[0]
-    std = float(snn.layers[1].linear.weight[:, :units].detach().std())
-    # PyTorch draws these 15 x 2 weights from U(-1/sqrt(20), 1/sqrt(20)) (fan-in 20, std
-    # 0.13); one epoch of a few Adam steps of 1e-2 moves each by a few hundredths at most.
-    # N(0, 20^2) gives a sample std far above 5.
-    assert (std > 5) if fan_out_std else (std < 0.5)
+    assert low < float(snn.layers[1].linear.weight[:, :units].detach().std()) < high
