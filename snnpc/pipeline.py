@@ -104,8 +104,8 @@ class Settings:
             those of the MLP, SNN and MDN rows (the tuned MDN's too)
             (`snn_policy.EMTrainer`'s ``lr_schedule``): ``"cosine"`` (the default, as the
             trainers': ``lr`` until the annealing ends, then a cosine decay towards 0) or
-            ``"constant"`` (every Table 1 in the docs before 2026-12-15). Fine-tuning keeps a
-            constant rate: the RSNN's SMC-EM and mirror-descent GPS's S-steps.
+            ``"constant"`` (every Table 1 in the docs before 2026-12-15). The RSNN's SMC-EM and
+            mirror-descent GPS's S-steps keep a constant rate.
         fan_out_std: the same trainers' ``fan_out_std``, the std of the weights from the
             SNN's Bernoulli units into its next hidden layer, drawn before EM
             (`snn_policy.SNN.initialize_bernoulli_fan_out`): 1.0 (the default, as the
@@ -486,7 +486,7 @@ def reproduce(settings: Settings, out: Path, workers: int = 1, force: bool = Fal
     seeds = Seeds.from_settings(settings)
     # Locked from here to the end, so a second run into ``out`` is refused at once.
     with open_run_folder(out, settings.to_dict(), force=force,
-                         defaults=SETTINGS_BEFORE_THEY_EXISTED) as run, ExitStack() as stack:
+                         missing_as=SETTINGS_BEFORE_THEY_EXISTED) as run, ExitStack() as stack:
         if executor is None and workers > 1:
             executor = stack.enter_context(process_pool(workers))
         timings: dict[str, float] = {}

@@ -340,11 +340,11 @@ def _release_lock(lock: Path, handle: int) -> None:
 
 @contextlib.contextmanager
 def open_run_folder(path: Path, settings: dict[str, Any], force: bool = False,
-                    defaults: dict[str, Any] | None = None) -> Iterator[Path]:
+                    missing_as: dict[str, Any] | None = None) -> Iterator[Path]:
     """Create or resume the run folder at ``path`` for ``settings``, locked for the ``with``.
 
     The folder is checked (and locked) before anything in it is read or deleted, and the lock
-    is released when the ``with`` ends, also on an exception. ``defaults`` gives, for settings
+    is released when the ``with`` ends, also on an exception. ``missing_as`` gives, for settings
     added after a folder may have been written, the value the code used before they existed:
     a run whose ``settings.json`` lacks one resumes when ``settings`` holds that value, and
     its ``settings.json`` then records it.
@@ -362,7 +362,7 @@ def open_run_folder(path: Path, settings: dict[str, Any], force: bool = False,
     """
     path = Path(path)
     normalized = json.loads(json.dumps(settings, default=_json_default))
-    known = json.loads(json.dumps(defaults or {}, default=_json_default))
+    known = json.loads(json.dumps(missing_as or {}, default=_json_default))
     _check_not_foreign(path)
     _make_folder(path)
     with _locked(path):
@@ -406,7 +406,7 @@ def _make_folder(path: Path) -> None:
 
 
 def _start_or_resume(path: Path, settings: dict[str, Any], force: bool,
-                     defaults: dict[str, Any]) -> None:
+                     missing_as: dict[str, Any]) -> None:
     """In the locked folder ``path``: resume a run of ``settings``, or start one.
 
     Raises:
@@ -416,7 +416,7 @@ def _start_or_resume(path: Path, settings: dict[str, Any], force: bool,
     settings_path = path / SETTINGS_FILE
     if settings_path.exists():
         if not force:
-            if _check_same_settings(settings_path, settings, defaults):
+            if _check_same_settings(settings_path, settings, missing_as):
                 write_json_atomic(settings_path, settings)  # the missing keys, now recorded
             return
         _clear(path)
@@ -424,20 +424,20 @@ def _start_or_resume(path: Path, settings: dict[str, Any], force: bool,
 
 
 def _check_same_settings(settings_path: Path, settings: dict[str, Any],
-                         defaults: dict[str, Any]) -> bool:
+                         missing_as: dict[str, Any]) -> bool:
     """Refuse to resume the run of ``settings_path`` with other ``settings``.
 
-    Keys of ``defaults`` that the saved settings lack are read as their defaults.
+    Keys of ``missing_as`` that the saved settings lack are read as its values.
 
     Returns:
-        Whether the saved settings lacked keys (that ``settings`` has at their defaults).
+        Whether the saved settings lacked keys (that ``settings`` has at their ``missing_as``).
 
     Raises:
         RunFolderError: the saved settings differ (the message names the keys).
         ArtifactError: the saved settings are unreadable or malformed.
     """
     saved = _read_json(settings_path)
-    existing = {**{k: v for k, v in defaults.items() if k in settings}, **saved}
+    existing = {**{k: v for k, v in missing_as.items() if k in settings}, **saved}
     if existing != settings:
         changed = sorted(k for k in set(existing) | set(settings)
                          if existing.get(k) != settings.get(k))

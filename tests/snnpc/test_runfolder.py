@@ -78,19 +78,19 @@ def test_other_settings_are_refused_unless_forced(tmp_path):
 def test_a_run_from_before_a_setting_existed_resumes_at_its_default_only(tmp_path):
     run = opened(tmp_path / "run", {"seed": 1})  # written before "schedule" existed
     (run / "demos.npz").write_text("cached")
-    defaults = {"seed": 0, "schedule": "constant", "other": 3}
+    missing_as = {"seed": 0, "schedule": "constant", "other": 3}
     with pytest.raises(RunFolderError, match=r"other settings \(schedule\)"):
-        with open_run_folder(run, {"seed": 1, "schedule": "cosine"}, defaults=defaults):
+        with open_run_folder(run, {"seed": 1, "schedule": "cosine"}, missing_as=missing_as):
             pass
     assert json.loads((run / "settings.json").read_text()) == {"seed": 1}
-    with open_run_folder(run, {"seed": 1, "schedule": "constant"}, defaults=defaults):
+    with open_run_folder(run, {"seed": 1, "schedule": "constant"}, missing_as=missing_as):
         pass
     assert (run / "demos.npz").read_text() == "cached"
     # The missing key is recorded; a key the settings do not have ("other") is not added.
     assert json.loads((run / "settings.json").read_text()) == {"seed": 1,
                                                                "schedule": "constant"}
     with pytest.raises(RunFolderError, match=r"other settings \(seed\)"):  # saved keys count
-        with open_run_folder(run, {"seed": 0, "schedule": "constant"}, defaults=defaults):
+        with open_run_folder(run, {"seed": 0, "schedule": "constant"}, missing_as=missing_as):
             pass
 
 

@@ -773,7 +773,7 @@ def run_benchmark(settings: BenchmarkSettings, seeds: Sequence[int], out: Path,
     # the settings added after the benchmark's first runs, as those runs had them
     before = {"lr_schedule": "constant", "fan_out_std": None}
     with open_run_folder(Path(out), folder_settings(settings), force=force,
-                         defaults=before) as run:
+                         missing_as=before) as run:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)  # restored below
         try:
