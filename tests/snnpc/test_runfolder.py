@@ -75,7 +75,7 @@ def test_other_settings_are_refused_unless_forced(tmp_path):
     assert json.loads((run / "settings.json").read_text())["epochs"] == 5
 
 
-def test_a_run_from_before_a_setting_existed_resumes_at_its_default_only(tmp_path):
+def test_a_run_from_before_a_setting_existed_resumes_only_at_its_earlier_value(tmp_path):
     run = opened(tmp_path / "run", {"seed": 1})  # written before "schedule" existed
     (run / "demos.npz").write_text("cached")
     missing_as = {"seed": 0, "schedule": "constant", "other": 3}
