@@ -56,7 +56,7 @@ from snnpc.evaluation import (
     side_entropy,
     wilson_interval,
 )
-from snnpc.pipeline import METHOD_KINDS, Settings, reproduce
+from snnpc.pipeline import METHOD_KINDS, SETTINGS_BEFORE_THEY_EXISTED, Settings, reproduce
 from snnpc.runfolder import (
     ArtifactError,
     has_artifact,
@@ -532,7 +532,10 @@ def run_grid(grid: GridSettings, out: Path, force: bool = False, workers: int = 
     """
     start = time.perf_counter()
     cells = [(task, seed) for task in grid.tasks for seed in grid.seeds]
-    with open_run_folder(Path(out), grid.to_dict(), force=force) as run:
+    # the tasks' settings, nested, as runs from before some of them existed had them
+    before = {"quadrotor": SETTINGS_BEFORE_THEY_EXISTED,
+              "avoiding": avoiding.SETTINGS_BEFORE_THEY_EXISTED}
+    with open_run_folder(Path(out), grid.to_dict(), force=force, missing_as=before) as run:
         records: dict[str, list[dict[str, dict[str, Any]]]] = {task: [] for task in grid.tasks}
         with tqdm(total=len(cells), desc="benchmark grid", disable=not progress) as bar:
             for task, seed in cells:

@@ -437,7 +437,7 @@ def _check_same_settings(settings_path: Path, settings: dict[str, Any],
         ArtifactError: the saved settings are unreadable or malformed.
     """
     saved = _read_json(settings_path)
-    existing = {**{k: v for k, v in missing_as.items() if k in settings}, **saved}
+    existing = _with_missing(saved, missing_as, settings)
     if existing != settings:
         changed = sorted(k for k in set(existing) | set(settings)
                          if existing.get(k) != settings.get(k))
@@ -446,6 +446,24 @@ def _check_same_settings(settings_path: Path, settings: dict[str, Any],
             "use --force to overwrite it or --out for a new folder"
         )
     return saved != settings
+
+
+def _with_missing(saved: dict[str, Any], missing_as: dict[str, Any],
+                  settings: dict[str, Any]) -> dict[str, Any]:
+    """``saved`` with the keys of ``missing_as`` that it lacks and ``settings`` has.
+
+    A value that is a dict in all three (a task's settings nested in a grid's) is completed
+    the same way, key by key.
+    """
+    completed = dict(saved)
+    for key, value in missing_as.items():
+        if key not in settings:
+            continue
+        if key not in saved:
+            completed[key] = value
+        elif all(isinstance(d.get(key), dict) for d in (saved, missing_as, settings)):
+            completed[key] = _with_missing(saved[key], value, settings[key])
+    return completed
 
 
 def _clear(path: Path) -> None:

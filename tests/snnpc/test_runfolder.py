@@ -94,6 +94,19 @@ def test_a_run_from_before_a_setting_existed_resumes_only_at_its_earlier_value(t
             pass
 
 
+def test_nested_settings_are_completed_key_by_key(tmp_path):
+    run = opened(tmp_path / "grid", {"seeds": [0], "task": {"epochs": 5}})  # a grid's layout
+    missing_as = {"task": {"schedule": "constant"}}
+    with pytest.raises(RunFolderError, match=r"other settings \(task\)"):
+        with open_run_folder(run, {"seeds": [0], "task": {"epochs": 5, "schedule": "cosine"}},
+                             missing_as=missing_as):
+            pass
+    settings = {"seeds": [0], "task": {"epochs": 5, "schedule": "constant"}}
+    with open_run_folder(run, settings, missing_as=missing_as):
+        pass
+    assert json.loads((run / "settings.json").read_text()) == settings
+
+
 @pytest.mark.parametrize("force", [False, True])
 def test_a_folder_that_is_not_a_run_is_refused_even_with_force(tmp_path, force):
     (tmp_path / "notes.txt").write_text("mine")

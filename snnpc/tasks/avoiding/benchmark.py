@@ -104,6 +104,12 @@ METHODS = ("MLP", "SNN", "MDN-tuned", "RSNN", "Diffusion", "Flow")
 INFERENCE_CALLS = 200  # batch-1 actions timed per method and seed
 
 
+#: What the benchmark did before each of these settings existed: a run folder whose
+#: settings.json lacks one resumes when the run asks for this value
+#: (`snnpc.runfolder.open_run_folder`).
+SETTINGS_BEFORE_THEY_EXISTED: dict[str, Any] = {"lr_schedule": "constant", "fan_out_std": None}
+
+
 @dataclass(frozen=True)
 class BenchmarkSettings:
     """Everything that defines a benchmark run (saved in ``results.json``).
@@ -770,10 +776,8 @@ def run_benchmark(settings: BenchmarkSettings, seeds: Sequence[int], out: Path,
             folder, other settings, locked by another run) or a cached file is corrupt.
     """
     start = time.perf_counter()
-    # the settings added after the benchmark's first runs, as those runs had them
-    before = {"lr_schedule": "constant", "fan_out_std": None}
     with open_run_folder(Path(out), folder_settings(settings), force=force,
-                         missing_as=before) as run:
+                         missing_as=SETTINGS_BEFORE_THEY_EXISTED) as run:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)  # restored below
         try:
