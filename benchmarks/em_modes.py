@@ -18,8 +18,8 @@ and counted as keeping its mode when every action of the rollout has the sign of
     python benchmarks/em_modes.py                 # every probe, 5 seeds (about 30 minutes)
     python benchmarks/em_modes.py --probes two_modes four_modes --seeds 2
     python benchmarks/em_modes.py --probes inverse --split validation --stochastic 0 4 0
-    python benchmarks/em_modes.py --probes ring inverse --fan-out-std none --lr-schedule \
-        constant --output-std learned     # the trainers' and the probes' defaults before
+    python benchmarks/em_modes.py --probes ring --fan-out-std none --lr-schedule constant \
+        --output-std learned --hidden 16 16 --activation sigmoid --epochs 60   # as first run
 """
 
 from __future__ import annotations
