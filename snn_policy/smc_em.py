@@ -147,13 +147,9 @@ class SMCEMTrainer(Trainer[RecurrentModel, PaddedSequences]):
             learned output std starts from the last scale.
         init_output: start the output layer from the targets (see
             :class:`~snn_policy.training.Trainer`).
-        lr_schedule: ``"cosine"`` (the default): ``lr`` until the annealing ends, then a
-            cosine decay towards 0 over the remaining epochs (over every epoch without
-            annealing; :func:`~snn_policy.training.learning_rate_scheduler`); or
-            ``"constant"``.
-        fan_out_std: with ``init_output``, the std of the weights from Bernoulli units into
-            the next hidden layer (`~snn_policy.SNN.initialize_bernoulli_fan_out`); None
-            keeps PyTorch's initialization of them.
+        lr_schedule, fan_out_std: the learning-rate schedule (``"cosine"`` or ``"constant"``)
+            and the Bernoulli fan-out's std (None: PyTorch's initialization), as in
+            :class:`~snn_policy.training.Trainer`.
     """
 
     label = "SMC-EM"

@@ -135,13 +135,15 @@ class Trainer(ABC, Generic[ViewT, DataT]):
       the data rather than on top of each other);
     - ``fan_out_std``: with ``init_output``, the weights from Bernoulli units into the next
       hidden layer are drawn from N(0, fan_out_std^2), so that the next layer responds to
-      the configurations non-additively (`~snn_policy.SNN.initialize_bernoulli_fan_out`);
+      the configurations non-additively (`~snn_policy.SNN.initialize_bernoulli_fan_out`;
+      None keeps PyTorch's initialization);
     - ``annealing``: deterministic annealing of the likelihood's scale over the first epochs
       (:mod:`snn_policy.annealing`); when it ends, a learned output std is set to its
       maximum-likelihood value given the configurations found, and so is one factor on the
       targets' precisions, used from then on (``TrainingHistory.precision_scale``);
-    - ``lr_schedule="cosine"``: ``lr`` through the annealing, then a cosine decay towards 0,
-      so that training ends at rest in the optimum the annealing found;
+    - ``lr_schedule="cosine"``: ``lr`` through the annealing, then a cosine decay towards 0
+      (over every epoch without annealing; :func:`learning_rate_scheduler`), so that training
+      ends at rest in the optimum the annealing found; ``"constant"`` keeps ``lr``;
     - with ``target_precisions``, the model's own std (learned or predicted) is not in the
       objective; after training it is set from the targets' covariances, the same for every
       input and configuration (the square root of their mean diagonal, `set_output_std`),
