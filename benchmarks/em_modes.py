@@ -2,8 +2,9 @@
 
 Each probe draws training and held-out data from a conditional density p(y|x) that is known
 exactly, trains an SNN and an MDN of the same mixture size with ``EMTrainer()``'s defaults (only
-the learning rate, batch size and epochs of a plain run are set; each probe's layers, epochs
-and the SNN's output std are its own, chosen on validation draws), and reports per seed:
+the learning rate, batch size and epochs of a plain run are set; each probe's layers, epochs,
+the SNN's output std and both models' output covariance are its own, chosen on validation
+draws), and reports per seed:
 
 - held-out log-likelihood, nats per point, against the true density's (exact for the models:
   their configurations are enumerated);
@@ -19,7 +20,8 @@ and counted as keeping its mode when every action of the rollout has the sign of
     python benchmarks/em_modes.py --probes two_modes four_modes --seeds 2
     python benchmarks/em_modes.py --probes inverse --split validation --stochastic 0 4 0
     python benchmarks/em_modes.py --probes ring --fan-out-std none --lr-schedule constant \
-        --output-std learned --hidden 16 16 --activation sigmoid --epochs 60   # as first run
+        --output-std learned --output-covariance diagonal --hidden 16 16 --activation sigmoid \
+        --epochs 60   # as first run
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ class Probe:
         epochs: training epochs.
         activation: of the deterministic units of both models.
         output_std: the SNN's ``output_std`` (the MDN's is always ``"predicted"``).
+        output_covariance: both models' ``output_covariance``, ``"diagonal"`` or ``"full"``.
     """
 
     draw: Callable[[int, np.random.Generator], tuple[np.ndarray, np.ndarray]]
@@ -69,6 +72,7 @@ class Probe:
     stochastic: tuple[int, ...] = (0, 2)
     epochs: int = 60
     activation: str = "sigmoid"
+    output_covariance: str = "diagonal"
     output_std: str = "learned"
 
 
@@ -190,10 +194,11 @@ def make_probes() -> dict[str, Probe]:
         probes[name] = Probe(draw_points(centres, x_draw), log_density, modes, (1 / k,) * k,
                              epochs=epochs)
     # The ring's and the inverse problem's layers, epochs and SNN std were chosen on
-    # validation draws (docs/em.md): a std per configuration, as the MDN's components have.
+    # validation draws (docs/em.md): a std per configuration, as the MDN's components have,
+    # and on the ring a full covariance per configuration (and per MDN component).
     probes["ring"] = Probe(ring_draw, ring_log_density, ring_modes, (0.25,) * 4,
                            hidden=(32, 32), stochastic=(3, 0), epochs=200, activation="tanh",
-                           output_std="predicted")
+                           output_std="predicted", output_covariance="full")
     probes["inverse"] = Probe(inverse_draw, inverse_log_density, inverse_modes, (),
                               hidden=(32, 36, 32), stochastic=(4, 0, 0), epochs=600,
                               activation="tanh", output_std="predicted")
@@ -219,9 +224,11 @@ def run_probe(probe: Probe, method: str, seed: int, n_train: int = 2000,
     d = y.shape[1]
     if method == "SNN":
         model: SNN | MDN = SNN(1, d, probe.hidden, probe.stochastic,
-                               activation=probe.activation, output_std=probe.output_std)
+                               activation=probe.activation, output_std=probe.output_std,
+                               output_covariance=probe.output_covariance)
     else:
-        model = MDN(1, d, probe.hidden, 2 ** sum(probe.stochastic), activation=probe.activation)
+        model = MDN(1, d, probe.hidden, 2 ** sum(probe.stochastic), activation=probe.activation,
+                    output_covariance=probe.output_covariance)
     trainer = EMTrainer(**{"lr": 3e-3, "batch_size": 100, "seed": seed, **trainer_options})
     start = time.perf_counter()
     trainer.fit(model, x, y, epochs=probe.epochs, progress=False, normalize_inputs=True)
@@ -293,6 +300,8 @@ def main() -> None:
                              "trainer's, 1)")
     parser.add_argument("--output-std", choices=["learned", "predicted"], default=None,
                         help="the SNN's output std (default: each probe's own)")
+    parser.add_argument("--output-covariance", choices=["diagonal", "full"], default=None,
+                        help="both models' output covariance (default: each probe's own)")
     parser.add_argument("--split", choices=list(HELD_OUT_SEEDS), default="test",
                         help="score on the test draws, or on validation draws to choose on")
     parser.add_argument("--stochastic", type=int, nargs="+", default=None,
@@ -330,6 +339,7 @@ def main() -> None:
                      "stochastic": tuple(args.stochastic or probe.stochastic),
                      "activation": args.activation or probe.activation,
                      "output_std": args.output_std or probe.output_std,
+                     "output_covariance": args.output_covariance or probe.output_covariance,
                      "epochs": probe.epochs if args.epochs is None else args.epochs}
         if len(overrides["stochastic"]) != len(overrides["hidden"]):
             parser.error(f"the {name} probe needs one Bernoulli-unit count per hidden layer: "

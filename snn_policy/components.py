@@ -34,12 +34,16 @@ class Components:
         log_prior: log p(h_s|x), shape ``(S, B)``; differentiable (the M-step uses it).
         exhaustive: True if the S configurations are all of them (``log_prior`` then sums,
             in probability, to one over S); False if they are S samples from p(h|x).
+        scale_tril: for a full covariance, its lower Cholesky factors, broadcastable to
+            ``(S, B, d, d)``, with diagonal ``exp(log_std)``
+            (:func:`~snn_policy.gaussian.covariance_scale_tril`); None for a diagonal one.
     """
 
     means: torch.Tensor
     log_std: torch.Tensor
     log_prior: torch.Tensor
     exhaustive: bool
+    scale_tril: torch.Tensor | None = None
 
     def log_likelihoods(
         self, targets: torch.Tensor, factor: torch.Tensor | None = None
@@ -51,7 +55,37 @@ class Components:
             factor: per-sample precision factors from
                 :func:`~snn_policy.gaussian.precision_factor`, or None for the model's own std.
         """
-        return gaussian_log_prob(targets, self.means, self.log_std, factor)
+        return gaussian_log_prob(targets, self.means, self.log_std, factor, self.scale_tril)
+
+    def draw(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        """One draw from each configuration's Gaussian, shape ``(S, B, d)``.
+
+        Args:
+            generator: source of the noise (default: torch's global generator).
+        """
+        eps = torch.randn(self.means.shape, generator=generator, dtype=self.means.dtype,
+                          device=self.means.device)
+        if self.scale_tril is None:
+            return self.means + eps * torch.exp(self.log_std)
+        return self.means + (self.scale_tril @ eps.unsqueeze(-1)).squeeze(-1)
+
+    def select(self, index: torch.Tensor) -> Components:
+        """The configurations ``index`` ``(n, B)`` of each input, as n sampled components.
+
+        Args:
+            index: for each of n draws and B inputs, a configuration in ``range(S)``.
+        """
+        n, batch = index.shape
+        dim = self.means.shape[-1]
+
+        def take(values: torch.Tensor, trailing: tuple[int, ...]) -> torch.Tensor:
+            full = torch.broadcast_to(values, (self.means.shape[0], batch, *trailing))
+            where = index.reshape(n, batch, *(1,) * len(trailing)).expand(n, batch, *trailing)
+            return torch.gather(full, 0, where)
+
+        scale_tril = None if self.scale_tril is None else take(self.scale_tril, (dim, dim))
+        return Components(take(self.means, (dim,)), take(self.log_std, (dim,)),
+                          take(self.log_prior, ()), exhaustive=False, scale_tril=scale_tril)
 
     def log_marginal(self, log_likelihoods: torch.Tensor) -> torch.Tensor:
         """Log p(y|x), shape ``(B,)``: exact if exhaustive, else the importance estimate.

@@ -7,7 +7,7 @@ from typing import Any, TypeVar
 
 import torch
 from stable_baselines3.common.distributions import Distribution
-from torch.distributions import Categorical, Independent, MixtureSameFamily, Normal
+from torch.distributions import MixtureSameFamily
 
 from snn_policy.checks import check_positive_int
 from snn_policy.snn import SNN
@@ -28,14 +28,14 @@ def sample_from_uniforms(snn: SNN, latent: torch.Tensor, uniforms: torch.Tensor)
     """
     components = snn.components_from_uniforms(
         latent, uniforms.to(device=latent.device, dtype=latent.dtype)[None])
-    std = torch.exp(torch.broadcast_to(components.log_std, components.means.shape))
-    return (components.means + std * torch.randn_like(std))[0]
+    return components.draw()[0]
 
 
 class SNNDistribution(Distribution):
     """Gaussian mixture over the stochastic configurations of an :class:`~snn_policy.SNN`.
 
-    pi(u|x) = sum_h p(h|x) N(u; mu(x, h), diag(std)^2). Two regimes, by the SNN's number k of
+    pi(u|x) = sum_h p(h|x) N(u; mu(x, h), Sigma(x, h)), Sigma diagonal or full (the SNN's
+    ``output_covariance``). Two regimes, by the SNN's number k of
     Bernoulli units:
 
     - k <= ``snn.max_enumeration_bits``: the exact mixture over all 2^k configurations, a
@@ -48,16 +48,15 @@ class SNNDistribution(Distribution):
       Its value is biased low (Jensen); its gradient is the paper's generalized-EM gradient
       sum_m w_m grad[log p(u|h_m, x) + log p(h_m|x)] with self-normalized weights w_m.
 
-    ``sample()`` draws h ~ p(h|x), then u ~ N(mu(x, h), std^2); ``mode()`` is the mean of the most
-    probable configuration. After :meth:`hold_uniforms` (an ``SNNPolicy``'s ``reset_noise``, which
-    SB3's algorithms call with ``use_sde=True``), ``sample()`` takes each row's configuration
-    from its held uniforms instead, h_j = [v_j < p(h_j = 1 | x)], so it changes only where a
-    firing probability crosses its uniform; the Gaussian noise is drawn afresh. The held rows
-    apply to batches of as many rows; other batch sizes sample afresh. ``entropy()`` returns
-    None (no closed form; SB3's PPO/A2C then use -log_prob as a one-sample estimate);
-    :meth:`entropy_bounds` gives exact bounds.
-    ``exact_mixture`` holds the ``MixtureSameFamily`` in the first regime and is None in the
-    second.
+    ``sample()`` draws h ~ p(h|x), then u ~ N(mu(x, h), Sigma(x, h)); ``mode()`` is the mean of the
+    most probable configuration. After :meth:`hold_uniforms` (an ``SNNPolicy``'s ``reset_noise``,
+    which SB3's algorithms call with ``use_sde=True``), ``sample()`` takes each row's configuration
+    from its held uniforms instead, h_j = [v_j < p(h_j = 1 | x)], so it changes only where a firing
+    probability crosses its uniform; the Gaussian noise is drawn afresh. The held rows apply to
+    batches of as many rows; other batch sizes sample afresh. ``entropy()`` returns None (no closed
+    form; SB3's PPO/A2C then use -log_prob as a one-sample estimate); :meth:`entropy_bounds` gives
+    exact bounds. ``exact_mixture`` holds the ``MixtureSameFamily`` in the first regime and is None
+    in the second.
 
     Args:
         action_dim: dimension of the action.
@@ -99,7 +98,7 @@ class SNNDistribution(Distribution):
             latent_dim: width of the policy latent (the features, for an SNN policy).
             **snn_kwargs: the :class:`~snn_policy.SNN`'s other arguments (``hidden_sizes``,
                 ``stochastic_sizes``, ``activation``, ``output_std``, ``log_std_init``,
-                ``max_enumeration_bits``).
+                ``max_enumeration_bits``, ``output_covariance``).
 
         Returns:
             An :class:`~snn_policy.SNN` from ``latent_dim`` to ``action_dim``.
@@ -121,10 +120,7 @@ class SNNDistribution(Distribution):
         self.snn, self.latent = snn, latent
         self.exact_mixture = None
         if snn.can_enumerate:
-            log_weights, means, std = snn.mixture(latent)
-            self.exact_mixture = MixtureSameFamily(
-                Categorical(logits=log_weights), Independent(Normal(means, std), 1)
-            )
+            self.exact_mixture = snn.mixture_distribution(latent)
         return self
 
     @property

@@ -1,4 +1,7 @@
-"""Gaussian output likelihoods: a model's own diagonal std, or per-sample precisions from data.
+"""Gaussian output likelihoods: a model's own covariance, or per-sample precisions from data.
+
+A model's own covariance is diagonal (a log std per dimension) or full, given by its lower
+Cholesky factor ``L`` (:func:`covariance_scale_tril`), with ``Sigma = L L^T``.
 
 The demonstrations of guided policy search come with the inverse control covariance of the
 trajectory optimizer at every step (iLQG's ``Quu``). The likelihood of a target ``y`` under a
@@ -74,16 +77,45 @@ def precision_factor(
     return factor.to(dtype)
 
 
+def covariance_scale_tril(log_std: torch.Tensor, entries: torch.Tensor) -> torch.Tensor:
+    """The lower Cholesky factor ``L = diag(exp(log_std)) (I + U)`` of a full covariance.
+
+    ``U`` is strictly lower triangular, its entries unitless (row i of ``L`` is
+    ``std_i (e_i + U_i)``), so ``L``'s diagonal is the std and ``log det Sigma =
+    2 sum(log_std)``. With ``U = 0`` the covariance is the diagonal one of ``log_std``.
+
+    Args:
+        log_std: ``(..., d)``.
+        entries: the d(d-1)/2 entries of ``U`` below the diagonal, row by row (the order of
+            ``torch.tril_indices(d, d, -1)``), ``(..., d(d-1)/2)``; leading dimensions
+            broadcast with ``log_std``'s.
+
+    Returns:
+        ``(..., d, d)``.
+    """
+    dim = log_std.shape[-1]
+    if entries.shape[-1] != dim * (dim - 1) // 2:
+        raise ValueError(f"a {dim}-dimensional factor has {dim * (dim - 1) // 2} entries below "
+                         f"the diagonal, got {entries.shape[-1]}")
+    batch = torch.broadcast_shapes(log_std.shape[:-1], entries.shape[:-1])
+    rows, cols = torch.tril_indices(dim, dim, -1, device=log_std.device)
+    lower = log_std.new_zeros((*batch, dim, dim))
+    lower[..., rows, cols] = torch.broadcast_to(entries, (*batch, len(rows)))
+    unit = lower + torch.eye(dim, dtype=log_std.dtype, device=log_std.device)
+    return torch.exp(log_std)[..., :, None] * unit
+
+
 def gaussian_log_prob(
     targets: torch.Tensor,
     means: torch.Tensor,
     log_std: torch.Tensor | None = None,
     factor: torch.Tensor | None = None,
+    scale_tril: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Log density of ``targets`` under Gaussians centred at ``means``, in nats.
 
-    Exactly one of ``log_std`` and ``factor`` is used: ``factor`` (per-sample precisions from
-    the data) when given, else the model's diagonal ``log_std``.
+    One covariance is used: ``factor`` (per-sample precisions from the data) when given, else
+    the model's full ``scale_tril`` when given, else its diagonal ``log_std``.
 
     Args:
         targets: shape ``(B, d)``.
@@ -92,12 +124,19 @@ def gaussian_log_prob(
         log_std: log standard deviations broadcastable to ``(S, B, d)``.
         factor: output of :func:`precision_factor` for these B targets: ``(B, d, d)`` lower
             Cholesky factors or ``(B, d)`` square-root diagonal precisions.
+        scale_tril: lower Cholesky factors of the model's covariances
+            (:func:`covariance_scale_tril`), broadcastable to ``(S, B, d, d)``.
 
     Returns:
         Log densities, shape ``(S, B)``.
     """
     residual = targets - means
     dim = targets.shape[-1]
+    if factor is None and scale_tril is not None:
+        tril = torch.broadcast_to(scale_tril, (*residual.shape, dim))
+        z = torch.linalg.solve_triangular(tril, residual.unsqueeze(-1), upper=False).squeeze(-1)
+        diagonal = torch.diagonal(tril, dim1=-2, dim2=-1)
+        return -0.5 * z.square().sum(-1) - torch.log(diagonal).sum(-1) - 0.5 * dim * _LOG_2PI
     if factor is None:
         if log_std is None:
             raise ValueError("gaussian_log_prob needs log_std or a precision factor")

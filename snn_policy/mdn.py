@@ -9,25 +9,31 @@ from torch import nn
 
 from snn_policy.checks import check_positive_int
 from snn_policy.components import Components
+from snn_policy.gaussian import covariance_scale_tril
 from snn_policy.layers import check_activation
 from snn_policy.mixture import ConditionalGaussianMixture
 from snn_policy.network import (
+    DIAGONAL,
+    FULL,
     LOG_STD_MAX,
     LOG_STD_MIN,
     PREDICTED,
+    check_output_covariance,
     check_output_std,
     hybrid_layers,
     register_log_std,
+    zero_linear,
 )
 
 
 class MDN(ConditionalGaussianMixture):
     """Deterministic hidden layers feeding a K-component Gaussian mixture head.
 
-    p(y|x) = sum_k pi_k(x) N(y; mu_k(x), diag(std_k(x))^2), with the mixing weights from a
-    softmax. Trained by :class:`~snn_policy.EMTrainer` like the SNN: its K components are always
-    enumerated, so the E-step is the exact posterior over components and the M-step gradient is
-    exactly the gradient of the log-likelihood (maximum likelihood).
+    p(y|x) = sum_k pi_k(x) N(y; mu_k(x), Sigma_k(x)), with Sigma_k(x) = diag(std_k(x))^2 (or
+    full, ``output_covariance``) and the mixing weights from a softmax. Trained by
+    :class:`~snn_policy.EMTrainer` like the SNN: its K components are always enumerated, so the
+    E-step is the exact posterior over components and the M-step gradient is exactly the
+    gradient of the log-likelihood (maximum likelihood).
 
     Args:
         input_dim: dimension of x.
@@ -44,6 +50,12 @@ class MDN(ConditionalGaussianMixture):
             and :meth:`mixture` use a std fitted to the data, never the initial one.
         log_std_init: initial log std (the bias of the predicted log std, or the learned
             parameter).
+        output_covariance: ``"diagonal"`` or ``"full"``: ``Sigma_k = L_k L_k^T`` with
+            ``L_k = diag(std_k) (I + U_k)``, U_k strictly lower triangular
+            (:func:`~snn_policy.gaussian.covariance_scale_tril`): a head per component with a
+            predicted std, one parameter shared by the components with a learned one, both
+            starting at zero (a diagonal covariance), and zeroed by :meth:`set_output_std`.
+            :meth:`mixture` refuses it; :meth:`mixture_distribution` has it.
     """
 
     log_std: torch.Tensor
@@ -57,6 +69,7 @@ class MDN(ConditionalGaussianMixture):
         activation: str = "sigmoid",
         output_std: float | str = PREDICTED,
         log_std_init: float = 0.0,
+        output_covariance: str = DIAGONAL,
     ) -> None:
         super().__init__(input_dim, output_dim)
         self.hidden_sizes = tuple(check_positive_int(n, "hidden size") for n in hidden_sizes)
@@ -65,6 +78,7 @@ class MDN(ConditionalGaussianMixture):
         self.n_components = check_positive_int(n_components, "n_components")
         self.activation = check_activation(activation)
         self.output_std = check_output_std(output_std)
+        self.output_covariance = check_output_covariance(output_covariance, self.output_std)
         self.log_std_init = float(log_std_init)
         self.layers = hybrid_layers(self.input_dim, self.hidden_sizes,
                                     (0,) * len(self.hidden_sizes), self.activation)
@@ -76,6 +90,13 @@ class MDN(ConditionalGaussianMixture):
             nn.init.constant_(self.log_stds.bias, self.log_std_init)
         else:
             register_log_std(self, d, self.output_std, self.log_std_init)
+        entries = d * (d - 1) // 2
+        self.trils: nn.Linear | None = None
+        self.tril: nn.Parameter | None = None
+        if self.output_covariance == FULL and self.output_std == PREDICTED:
+            self.trils = zero_linear(width, k * entries)
+        elif self.output_covariance == FULL:
+            self.tril = nn.Parameter(torch.zeros(entries))
 
     @property
     def stochastic(self) -> bool:
@@ -93,8 +114,14 @@ class MDN(ConditionalGaussianMixture):
 
         A predicted std's head gets zero weights and ``log_std`` as every component's bias; a
         learned one is set; a fixed one stays (see
-        `snn_policy.ConditionalGaussianMixture.set_output_std`).
+        `snn_policy.ConditionalGaussianMixture.set_output_std`). A full covariance's factors
+        are zeroed.
         """
+        if self.trils is not None:
+            self.trils.weight.zero_()
+            self.trils.bias.zero_()
+        if self.tril is not None:
+            self.tril.zero_()
         if self.output_std == PREDICTED:
             self.log_stds.weight.zero_()
             self.log_stds.bias.copy_(log_std.repeat(self.n_components))
@@ -127,4 +154,10 @@ class MDN(ConditionalGaussianMixture):
             log_std = raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
         else:
             log_std = self.log_std
-        return Components(means, log_std, log_prior, exhaustive=True)
+        scale_tril = None
+        if self.trils is not None:
+            entries = self.trils(hidden).reshape(batch, k, -1).transpose(0, 1)
+            scale_tril = covariance_scale_tril(log_std, entries)
+        elif self.tril is not None:
+            scale_tril = covariance_scale_tril(log_std, self.tril)
+        return Components(means, log_std, log_prior, exhaustive=True, scale_tril=scale_tril)

@@ -11,6 +11,14 @@ from abc import ABC, abstractmethod
 
 import torch
 from torch import nn
+from torch.distributions import (
+    Categorical,
+    Distribution,
+    Independent,
+    MixtureSameFamily,
+    MultivariateNormal,
+    Normal,
+)
 
 from snn_policy.checks import ArrayLike, as_tensor, check_positive_int
 from snn_policy.components import Components, chunked_log_marginal
@@ -20,7 +28,10 @@ from snn_policy.normalization import InputNormalizer
 
 
 class ConditionalGaussianMixture(SavableNetwork, ABC):
-    """p(y|x) = sum_h p(h|x) N(y; mu(x, h), diag(std(x, h))^2), with input normalization.
+    """p(y|x) = sum_h p(h|x) N(y; mu(x, h), Sigma(x, h)), with input normalization.
+
+    ``Sigma`` is ``diag(std(x, h))^2``, or a full covariance for an
+    :class:`~snn_policy.SNN` with ``output_covariance="full"``.
 
     Args:
         input_dim: dimension of x.
@@ -142,8 +153,15 @@ class ConditionalGaussianMixture(SavableNetwork, ABC):
         Returns:
             ``(log_weights, means, std)``: log p(h_k|x) ``(B, K)`` (logsumexp over K is 0),
             component means ``(B, K, d)`` and standard deviations ``(B, K, d)``.
+
+        Raises:
+            ValueError: the model has a full covariance, which a std per dimension does not
+                describe; :meth:`mixture_distribution` has it.
         """
         comps = self.components(inputs, None)
+        if comps.scale_tril is not None:
+            raise ValueError("this model has a full output covariance; mixture() gives a std "
+                             "per dimension only, use mixture_distribution()")
         shape = comps.means.shape
         std = torch.exp(torch.broadcast_to(comps.log_std, shape))
         return (
@@ -151,6 +169,26 @@ class ConditionalGaussianMixture(SavableNetwork, ABC):
             comps.means.transpose(0, 1),
             std.transpose(0, 1),
         )
+
+    def mixture_distribution(self, inputs: ArrayLike) -> MixtureSameFamily:
+        """The exact mixture p(y|x) over all K configurations, as a torch distribution.
+
+        Its components are ``Independent(Normal)`` (diagonal) or ``MultivariateNormal`` (full
+        covariance); it has batch shape ``(B,)`` and event shape ``(d,)``.
+
+        Args:
+            inputs: shape ``(B, input_dim)``.
+        """
+        comps = self.components(inputs, None)
+        means = comps.means.transpose(0, 1)
+        component: Distribution
+        if comps.scale_tril is None:
+            std = torch.exp(torch.broadcast_to(comps.log_std, comps.means.shape))
+            component = Independent(Normal(means, std.transpose(0, 1)), 1)
+        else:
+            tril = torch.broadcast_to(comps.scale_tril, (*comps.means.shape, means.shape[-1]))
+            component = MultivariateNormal(means, scale_tril=tril.transpose(0, 1))
+        return MixtureSameFamily(Categorical(logits=comps.log_prior.transpose(0, 1)), component)
 
     def sample(
         self,
@@ -173,20 +211,11 @@ class ConditionalGaussianMixture(SavableNetwork, ABC):
         """
         check_positive_int(n, "n")
         comps = self.components(inputs, n, generator)
-        means = comps.means
-        log_std = torch.broadcast_to(comps.log_std, means.shape)
         if comps.exhaustive:
             probs = comps.log_prior.transpose(0, 1).exp()
             index = torch.multinomial(probs, n, replacement=True, generator=generator)
-            index = index.transpose(0, 1)[..., None].expand(n, *means.shape[1:])
-            means = torch.gather(means, 0, index)
-            log_std = torch.gather(log_std, 0, index)
-        if not noise:
-            return means
-        eps = torch.randn(
-            means.shape, generator=generator, dtype=means.dtype, device=means.device
-        )
-        return means + eps * torch.exp(log_std)
+            comps = comps.select(index.transpose(0, 1))
+        return comps.draw(generator) if noise else comps.means
 
     def mode(self, inputs: ArrayLike) -> torch.Tensor:
         """Mean of the most probable hidden configuration argmax_h p(h|x).

@@ -23,11 +23,14 @@ import torch
 from torch import nn
 
 from snn_policy.checks import check_layer_sizes, check_positive_int
+from snn_policy.gaussian import covariance_scale_tril
 from snn_policy.io import write_atomic
 from snn_policy.layers import HybridLayer, check_activation
 
 LEARNED = "learned"
 PREDICTED = "predicted"
+DIAGONAL = "diagonal"
+FULL = "full"
 #: The clamp of a predicted log std (SNN and MDN heads).
 LOG_STD_MIN, LOG_STD_MAX = -7.0, 5.0
 FORMAT_VERSION = 1
@@ -48,6 +51,21 @@ def check_output_std(output_std: float | str) -> float | str:
             f"output_std must be 'learned', 'predicted' or a float > 0, got {output_std!r}"
         )
     return float(output_std)
+
+
+def check_output_covariance(output_covariance: str, output_std: float | str) -> str:
+    """Return ``"diagonal"`` or ``"full"``, else ``ValueError``.
+
+    A full covariance's off-diagonal factor is learned like the std, so it needs a learned or
+    predicted ``output_std``.
+    """
+    if output_covariance not in (DIAGONAL, FULL):
+        raise ValueError(f"output_covariance must be 'diagonal' or 'full', got "
+                         f"{output_covariance!r}")
+    if output_covariance == FULL and output_std not in (LEARNED, PREDICTED):
+        raise ValueError(f"output_covariance='full' learns the covariance's factor and needs "
+                         f"output_std 'learned' or 'predicted', got {output_std!r}")
+    return str(output_covariance)
 
 
 def hybrid_layers(
@@ -93,6 +111,14 @@ def register_log_std(
         module.log_std = nn.Parameter(torch.full((output_dim,), float(log_std_init)))
     else:
         module.register_buffer("log_std", torch.full((output_dim,), math.log(float(output_std))))
+
+
+def zero_linear(n_in: int, n_out: int) -> nn.Linear:
+    """A linear layer with zero weights and bias: a head that starts by adding nothing."""
+    layer = nn.Linear(n_in, n_out)
+    nn.init.zeros_(layer.weight)
+    nn.init.zeros_(layer.bias)
+    return layer
 
 
 def bit_configurations(bits: int, like: torch.Tensor) -> torch.Tensor:
@@ -197,11 +223,13 @@ class HybridNetwork(SavableNetwork):
     stochastic_sizes: tuple[int, ...]
     activation: str
     output_std: float | str
+    output_covariance: str
     log_std_init: float
     max_enumeration_bits: int
     layers: nn.ModuleList
     output: nn.Linear
     log_std: torch.Tensor
+    tril: nn.Parameter | None
 
     @property
     def n_stochastic(self) -> int:
@@ -222,16 +250,24 @@ class HybridNetwork(SavableNetwork):
         """Make the std ``exp(log_std)`` ``(d,)`` for every input and configuration.
 
         What the trainers call after fitting with target precisions (see
-        `snn_policy.ConditionalGaussianMixture.set_output_std`): the learned log std is set
-        and a predicted std's head zeroed; a fixed std stays.
+        `snn_policy.ConditionalGaussianMixture.set_output_std`): the learned log std is set,
+        a predicted std's head and a full covariance's off-diagonal factor zeroed; a fixed
+        std stays.
         """
         learned = self.learned_log_std()
         if learned is None:
             return
         learned.copy_(log_std)
-        if self.log_std_head is not None:
-            self.log_std_head.weight.zero_()
-            self.log_std_head.bias.zero_()
+        self._zero_heads()
+
+    def _zero_heads(self) -> None:
+        """Zero a predicted std's head and a full covariance's factor: the std alone is left."""
+        for head in (self.log_std_head, self.tril_head):
+            if head is not None:
+                head.weight.zero_()
+                head.bias.zero_()
+        if self.tril is not None:
+            self.tril.zero_()
 
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator
@@ -239,11 +275,12 @@ class HybridNetwork(SavableNetwork):
         """Start the output from the targets: a data-driven initialization for EM.
 
         The output bias is set to the targets' ``mean``, a learned log std to ``log std``
-        (a predicted std's head restarts at zero, so the std starts the same for every input),
-        and the weights from the last hidden layer's Bernoulli units to the output are drawn
-        from N(0, std^2), so that the configurations' means start spread over the targets
-        (with the default small weights they start on top of each other, and EM then stays
-        at the symmetric solution; see :mod:`snn_policy.annealing`).
+        (a predicted std's head and a full covariance's factor restart at zero, so the
+        covariance starts diagonal and the same for every input), and the weights from the
+        last hidden layer's Bernoulli units to the output are drawn from N(0, std^2), so that
+        the configurations' means start spread over the targets (with the default small
+        weights they start on top of each other, and EM then stays at the symmetric
+        solution; see :mod:`snn_policy.annealing`).
 
         Args:
             mean: the targets' mean, ``(d,)``.
@@ -255,9 +292,7 @@ class HybridNetwork(SavableNetwork):
             log_std = self.learned_log_std()
             if log_std is not None:
                 log_std.copy_(torch.log(std))
-            if self.log_std_head is not None:
-                self.log_std_head.weight.zero_()
-                self.log_std_head.bias.zero_()
+            self._zero_heads()
             units = self.stochastic_sizes[-1]
             if units:
                 signs = torch.randint(0, 2, (self.output_dim, units), generator=generator,
@@ -328,6 +363,7 @@ class HybridNetwork(SavableNetwork):
         output_std: float | str,
         log_std_init: float,
         max_enumeration_bits: int,
+        output_covariance: str = DIAGONAL,
     ) -> None:
         """Check and keep the architecture arguments, then create the hidden layers.
 
@@ -335,14 +371,16 @@ class HybridNetwork(SavableNetwork):
             hidden_sizes: units per hidden layer.
             stochastic_sizes: Bernoulli units per hidden layer (same length).
             activation: the deterministic units' activation.
-            output_std: ``"learned"`` or a fixed float.
+            output_std: ``"learned"``, ``"predicted"`` or a fixed float.
             log_std_init: initial log std when learned.
             max_enumeration_bits: the most Bernoulli bits enumerated exactly.
+            output_covariance: ``"diagonal"`` or ``"full"``.
         """
         self.hidden_sizes, self.stochastic_sizes = check_layer_sizes(hidden_sizes,
                                                                      stochastic_sizes)
         self.activation = check_activation(activation)
         self.output_std = check_output_std(output_std)
+        self.output_covariance = check_output_covariance(output_covariance, self.output_std)
         self.log_std_init = float(log_std_init)
         self.max_enumeration_bits = check_positive_int(
             max_enumeration_bits, "max_enumeration_bits", minimum=0
@@ -351,19 +389,42 @@ class HybridNetwork(SavableNetwork):
                                     self.activation)
 
     def _init_gaussian_output(self) -> None:
-        """Create ``output``, ``log_std`` and ``log_std_head``.
+        """Create ``output``, ``log_std``, ``log_std_head``, ``tril`` and ``tril_head``.
 
         ``output`` maps the last hidden layer to the Gaussian mean. For
         ``output_std="predicted"``, ``log_std_head`` maps it to an offset of the log std,
-        starting at zero; otherwise it is None.
+        starting at zero; otherwise it is None. For ``output_covariance="full"``, ``tril``
+        holds the d(d-1)/2 entries below the diagonal of the covariance's unit factor
+        (:func:`~snn_policy.gaussian.covariance_scale_tril`), starting at zero, and with a
+        predicted std (and d > 1) ``tril_head`` adds a linear function of the last hidden
+        layer to them, starting at zero; otherwise both are None.
         """
-        self.output = nn.Linear(self.hidden_sizes[-1], self.output_dim)
+        width = self.hidden_sizes[-1]
+        self.output = nn.Linear(width, self.output_dim)
         register_log_std(self, self.output_dim, self.output_std, self.log_std_init)
         self.log_std_head: nn.Linear | None = None
         if self.output_std == PREDICTED:
-            self.log_std_head = nn.Linear(self.hidden_sizes[-1], self.output_dim)
-            nn.init.zeros_(self.log_std_head.weight)
-            nn.init.zeros_(self.log_std_head.bias)
+            self.log_std_head = zero_linear(width, self.output_dim)
+        entries = self.output_dim * (self.output_dim - 1) // 2
+        self.tril = None
+        self.tril_head: nn.Linear | None = None
+        if self.output_covariance == FULL:
+            self.tril = nn.Parameter(torch.zeros(entries))
+            if self.output_std == PREDICTED and entries:
+                self.tril_head = zero_linear(width, entries)
+
+    def _output_scale_tril(self, hidden: torch.Tensor, log_std: torch.Tensor
+                           ) -> torch.Tensor | None:
+        """A full covariance's lower Cholesky factor ``(d, d)`` or ``(..., d, d)``, else None.
+
+        Args:
+            hidden: the last hidden layer's outputs ``(..., n)``.
+            log_std: the output log std, ``(d,)`` or ``(..., d)`` (:meth:`_output_log_std`).
+        """
+        if self.tril is None:
+            return None
+        entries = self.tril if self.tril_head is None else self.tril + self.tril_head(hidden)
+        return covariance_scale_tril(log_std, entries)
 
     def _output_log_std(self, hidden: torch.Tensor) -> torch.Tensor:
         """The output log std: ``log_std`` ``(d,)``, or with a head ``(..., d)``.

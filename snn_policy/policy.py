@@ -175,6 +175,8 @@ class SNNPolicy(ActorCriticPolicy):
         log_std_init: initial log std of the learned std.
         max_enumeration_bits: largest number of Bernoulli units for which the action
             distribution is enumerated exactly (above it: estimated log-probabilities).
+        output_covariance: ``"diagonal"`` or ``"full"`` (a learned, or with a predicted std
+            predicted, correlation between action dims; see :class:`~snn_policy.SNN`).
         log_prob_samples: samples M of the estimated log-probability (large k only).
         crn_seed: seed of that estimate's common random numbers.
         hold_draws: :meth:`predict` with ``deterministic=False`` holds one uniform per
@@ -234,6 +236,7 @@ class SNNPolicy(ActorCriticPolicy):
         output_std: float | str = LEARNED,
         log_std_init: float = 0.0,
         max_enumeration_bits: int = 12,
+        output_covariance: str = "diagonal",
         log_prob_samples: int = 64,
         crn_seed: int = 0,
         hold_draws: bool = False,
@@ -265,6 +268,7 @@ class SNNPolicy(ActorCriticPolicy):
         self.activation = activation
         self.output_std = output_std
         self.max_enumeration_bits = max_enumeration_bits
+        self.output_covariance = output_covariance
         self.log_prob_samples = log_prob_samples
         self.crn_seed = crn_seed
         self.hold_draws = bool(hold_draws)
@@ -323,6 +327,7 @@ class SNNPolicy(ActorCriticPolicy):
             output_std=self.output_std,
             log_std_init=self.log_std_init,
             max_enumeration_bits=self.max_enumeration_bits,
+            output_covariance=self.output_covariance,
         )
         self.value_net = nn.Linear(self.mlp_extractor.latent_dim_vf, 1)
         if self.ortho_init:

@@ -29,6 +29,7 @@ from torch import nn
 
 from snn_policy.checks import ArrayLike, as_tensor, check_positive_int
 from snn_policy.network import (
+    DIAGONAL,
     LEARNED,
     PREDICTED,
     HybridNetwork,
@@ -157,7 +158,14 @@ class RecurrentSNN(HybridNetwork):
                 ``+persistence`` after a 1 and ``-persistence`` after a 0 (and by nothing at
                 t = 0, where the state is 0.5). A prior for consistent decisions through time,
                 which SMC-EM then adjusts.
+
+        Raises:
+            ValueError: the SNN has a full output covariance, or ``persistence`` without
+                recurrent weights.
         """
+        if snn.output_covariance != DIAGONAL:
+            raise ValueError(f"RecurrentSNN has a diagonal output covariance; the SNN has "
+                             f"output_covariance={snn.output_covariance!r}")
         net = cls(
             snn.input_dim,
             snn.output_dim,

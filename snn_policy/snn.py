@@ -10,6 +10,7 @@ from snn_policy.checks import ArrayLike
 from snn_policy.components import Components
 from snn_policy.mixture import ConditionalGaussianMixture
 from snn_policy.network import (
+    DIAGONAL,
     LEARNED,
     HybridNetwork,
     bit_configurations,
@@ -57,6 +58,17 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
             ``"predicted"``, of the part the head adds to).
         max_enumeration_bits: largest k for which exact enumeration (2^k configurations)
             is allowed; beyond it, exact methods raise ``ValueError``.
+        output_covariance: ``"diagonal"`` (the default: independent output dimensions given
+            the configuration) or ``"full"``: a covariance ``L L^T`` with
+            ``L = diag(std) (I + U)``, U strictly lower triangular, learned (a parameter) with
+            a learned std, and plus a linear head on the last hidden layer with a predicted
+            one, both starting at zero (:func:`~snn_policy.gaussian.covariance_scale_tril`).
+            With ``"predicted"`` each configuration then has its own full covariance, which
+            stretches along data that are correlated, such as a ring, where a std per
+            dimension widens across it (``docs/em.md``). Target precisions replace it in the
+            likelihood, as they replace the std (and when the std is set from them the
+            factor is zeroed). :meth:`mixture` refuses a full covariance (a std per
+            dimension does not describe it); :meth:`mixture_distribution` has it.
     """
 
     log_std: torch.Tensor
@@ -71,10 +83,11 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
         output_std: float | str = LEARNED,
         log_std_init: float = 0.0,
         max_enumeration_bits: int = 12,
+        output_covariance: str = DIAGONAL,
     ) -> None:
         super().__init__(input_dim, output_dim)
         self._init_hybrid_layers(hidden_sizes, stochastic_sizes, activation, output_std,
-                                  log_std_init, max_enumeration_bits)
+                                  log_std_init, max_enumeration_bits, output_covariance)
         self._init_gaussian_output()
 
     @property
@@ -111,8 +124,7 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
             M sampled (not exhaustive) components.
         """
         x = self.input_normalizer(self._inputs(inputs))
-        means, log_std, log_prior = self._propagate(x, uniforms=uniforms)
-        return Components(means, log_std, log_prior, exhaustive=self.n_stochastic == 0)
+        return self._propagate(x, self.n_stochastic == 0, uniforms=uniforms)
 
     def mode(self, inputs: ArrayLike) -> torch.Tensor:
         """Mean of the most probable configuration, shape ``(B, output_dim)``.
@@ -128,43 +140,40 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
             return super().mode(inputs)
         x = self.input_normalizer(self._inputs(inputs))
         half = torch.full((1, 1, self.n_stochastic), 0.5, dtype=x.dtype, device=x.device)
-        return self._propagate(x, uniforms=half)[0][0]
+        return self._propagate(x, False, uniforms=half).means[0]
 
     def _components(
         self, inputs: torch.Tensor, n_samples: int | None, generator: torch.Generator | None
     ) -> Components:
         k = self.n_stochastic
         if k == 0:
-            means, log_std, log_prior = self._propagate(inputs)
-            return Components(means, log_std, log_prior, exhaustive=True)
+            return self._propagate(inputs, True)
         if n_samples is None:
-            values = self.configurations()[:, None, :]
-            means, log_std, log_prior = self._propagate(inputs, values=values)
-            return Components(means, log_std, log_prior, exhaustive=True)
+            return self._propagate(inputs, True, values=self.configurations()[:, None, :])
         uniforms = torch.rand(
             (n_samples, inputs.shape[0], k),
             generator=generator,
             dtype=inputs.dtype,
             device=inputs.device,
         )
-        means, log_std, log_prior = self._propagate(inputs, uniforms=uniforms)
-        return Components(means, log_std, log_prior, exhaustive=False)
+        return self._propagate(inputs, False, uniforms=uniforms)
 
-    def _propagate(self, inputs: torch.Tensor, values: torch.Tensor | None = None,
-                   uniforms: torch.Tensor | None = None
-                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Means, log stds and log p(h|x) for given or uniform-driven states.
+    def _propagate(self, inputs: torch.Tensor, exhaustive: bool,
+                   values: torch.Tensor | None = None, uniforms: torch.Tensor | None = None
+                   ) -> Components:
+        """The components of given or uniform-driven states.
 
-        Means are ``(S, B, d)``, log stds ``(d,)`` (or ``(S, B, d)`` when predicted), log
-        p(h|x) ``(S, B)``. ``values`` / ``uniforms`` have shape ``(S, B or 1, k)``; with
-        k = 0, S = 1.
+        Means are ``(S, B, d)``, log stds ``(d,)`` (or ``(S, B, d)`` when predicted), a full
+        covariance's factors ``(d, d)`` (or ``(S, B, d, d)``), log p(h|x) ``(S, B)``.
+        ``values`` / ``uniforms`` have shape ``(S, B or 1, k)``; with k = 0, S = 1.
         """
         out, log_prior = inputs, inputs.new_zeros(())
         states = self._layer_states(values, uniforms)
         for layer, (layer_values, layer_uniforms) in zip(self.hidden_layers, states, strict=True):
             out, log_prob = layer(out, values=layer_values, uniforms=layer_uniforms)
             log_prior = log_prior + log_prob
-        means, log_std = self.output(out), self._output_log_std(out)
         if self.n_stochastic == 0:
-            return means[None], log_std if log_std.ndim == 1 else log_std[None], log_prior[None]
-        return means, log_std, log_prior
+            out, log_prior = out[None], log_prior[None]
+        means, log_std = self.output(out), self._output_log_std(out)
+        return Components(means, log_std, log_prior, exhaustive,
+                          self._output_scale_tril(out, log_std))

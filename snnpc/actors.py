@@ -124,8 +124,9 @@ class ComponentActor:
             assert isinstance(self.mixture, SNN)  # checked in __init__
             return self.mixture.components_from_uniforms(inputs, self._uniforms[None]).means[
                 0].numpy()
-        log_weights, means, _ = self.mixture.mixture(inputs)
-        cdf = torch.softmax(log_weights, dim=-1).cumsum(dim=-1).numpy()
+        comps = self.mixture.components(inputs, None)
+        means = comps.means.transpose(0, 1)
+        cdf = torch.softmax(comps.log_prior.transpose(0, 1), dim=-1).cumsum(dim=-1).numpy()
         uniforms = np.array([rng.random() if on else 0.0
                              for rng, on in zip(self._rngs, active, strict=True)])
         index = np.minimum((cdf < uniforms[:, None]).sum(axis=1), cdf.shape[1] - 1)

@@ -1,0 +1,196 @@
+"""Full output covariances (``output_covariance="full"``) of the SNN and the MDN, against
+torch.distributions' own Gaussians, exact enumeration, a closed-form maximum-likelihood fit and
+the sample covariance of many draws."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from torch.distributions import Categorical, MixtureSameFamily, MultivariateNormal
+
+from snn_policy import MDN, SNN, EMTrainer, RecurrentSNN, SNNPolicy
+from snn_policy.gaussian import covariance_scale_tril, gaussian_log_prob
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def randomize(net: torch.nn.Module, seed: int) -> None:
+    """Give every parameter, the zero-initialized heads too, random values of order one."""
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for parameter in net.parameters():
+            parameter.copy_(0.5 * torch.randn(parameter.shape, generator=generator))
+
+
+def test_the_factor_is_diag_std_times_a_unit_lower_triangle():
+    log_std = torch.tensor([0.1, -0.3, 0.4])
+    entries = torch.tensor([0.5, -1.0, 2.0])  # U[1, 0], U[2, 0], U[2, 1]
+    unit = torch.tensor([[1.0, 0, 0], [0.5, 1, 0], [-1.0, 2.0, 1]])
+    expected = torch.diag(log_std.exp()) @ unit
+    torch.testing.assert_close(covariance_scale_tril(log_std, entries), expected)
+    diagonal = covariance_scale_tril(log_std, torch.zeros(3))
+    torch.testing.assert_close(diagonal, torch.diag(log_std.exp()))
+    with pytest.raises(ValueError, match="3 entries below the diagonal, got 2"):
+        covariance_scale_tril(log_std, torch.zeros(2))
+
+
+def test_the_log_density_is_torchs_multivariate_normal():
+    generator = torch.Generator().manual_seed(0)
+    targets = torch.randn(6, 3, generator=generator)
+    means = torch.randn(4, 6, 3, generator=generator)
+    tril = covariance_scale_tril(torch.randn(4, 6, 3, generator=generator),
+                                 torch.randn(4, 6, 3, generator=generator))
+    expected = MultivariateNormal(means, scale_tril=tril).log_prob(targets)
+    # float32 triangular solves against torch's own: agreement to round-off of a few nats.
+    torch.testing.assert_close(gaussian_log_prob(targets, means, scale_tril=tril), expected,
+                               rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("output_std", ["learned", "predicted"])
+def test_the_snn_mixture_is_the_enumerated_mixture_of_full_gaussians(output_std):
+    torch.manual_seed(0)
+    net = SNN(2, 3, (8, 8), (2, 1), output_std=output_std, output_covariance="full")
+    randomize(net, 1)
+    x, y = torch.randn(5, 2), torch.randn(5, 3)
+    comps = net.components(x, None)
+    assert comps.scale_tril is not None
+    if output_std == "predicted":
+        assert comps.scale_tril.shape == (8, 5, 3, 3)
+    # Enumerated by hand: each configuration's MultivariateNormal, weighted by its prior.
+    tril = torch.broadcast_to(comps.scale_tril, (8, 5, 3, 3))
+    by_hand = torch.logsumexp(
+        comps.log_prior + MultivariateNormal(comps.means, scale_tril=tril).log_prob(y), dim=0)
+    exact = net.log_likelihood(x, y, n_samples=None)
+    torch.testing.assert_close(exact, by_hand, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(net.mixture_distribution(x).log_prob(y), exact,
+                               rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match=r"full output covariance.*mixture_distribution"):
+        net.mixture(x)
+
+
+def test_a_full_snn_starts_as_the_diagonal_one():
+    torch.manual_seed(0)
+    full = SNN(1, 2, (8, 8), (3, 0), output_std="predicted", output_covariance="full")
+    diagonal = SNN(1, 2, (8, 8), (3, 0), output_std="predicted")
+    state = {k: v for k, v in full.state_dict().items() if not k.startswith("tril")}
+    diagonal.load_state_dict(state)
+    x, y = torch.randn(7, 1), torch.randn(7, 2)
+    # The factor's entries and head start at zero: the same density, to float round-off.
+    torch.testing.assert_close(full.log_likelihood(x, y, None), diagonal.log_likelihood(x, y, None))
+
+
+def test_samples_have_the_modelled_covariance():
+    net = SNN(1, 2, (4,), (0,), output_covariance="full")
+    with torch.no_grad():
+        net.output.weight.zero_()
+        net.output.bias.copy_(torch.tensor([1.0, -2.0]))
+        net.log_std.copy_(torch.log(torch.tensor([0.5, 2.0])))
+        net.tril.fill_(0.75)  # correlation 0.75 / sqrt(1 + 0.75^2) = 0.6
+    draws = net.sample(torch.zeros(1, 1), 40_000, torch.Generator().manual_seed(0))[:, 0]
+    covariance = torch.cov(draws.T)
+    expected = torch.tensor([[0.25, 0.6 * 0.5 * 2.5], [0.6 * 0.5 * 2.5, 6.25]])
+    # 40,000 draws: the entries' standard errors are below 0.05 (the largest, var 6.25, has
+    # 6.25 * sqrt(2 / 40000) = 0.044); 0.15 is more than three of them.
+    torch.testing.assert_close(covariance, expected, rtol=0, atol=0.15)
+    torch.testing.assert_close(draws.mean(0), torch.tensor([1.0, -2.0]), rtol=0, atol=0.05)
+
+
+def correlated_data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    z, e = rng.standard_normal((2, n))
+    y = np.stack([0.3 * z, 0.2 * (0.8 * z + 0.6 * e)], axis=1).astype(np.float32)
+    return rng.uniform(-1, 1, (n, 1)).astype(np.float32), y
+
+
+@pytest.mark.parametrize("model", ["SNN", "MDN"])
+def test_em_fits_the_sample_covariance_of_correlated_noise(model):
+    x, y = correlated_data(2000, 0)
+    torch.manual_seed(0)
+    if model == "SNN":
+        net: SNN | MDN = SNN(1, 2, (8,), (0,), output_covariance="full")
+    else:
+        net = MDN(1, 2, (8,), 1, output_std="learned", output_covariance="full")
+    EMTrainer(lr=1e-2, batch_size=200, seed=0).fit(net, x, y, epochs=60, progress=False)
+    with torch.no_grad():
+        comps = net.components(torch.as_tensor(x[:1]), None)
+    assert comps.scale_tril is not None
+    fitted = (comps.scale_tril @ comps.scale_tril.transpose(-1, -2)).reshape(2, 2)
+    sample = torch.cov(torch.as_tensor(y).T)  # the maximum-likelihood covariance, x carries none
+    correlation = fitted[0, 1] / fitted.diagonal().prod().sqrt()
+    # The true correlation is 0.8, the sample one within 0.01 of it; training to 0.03.
+    assert abs(float(correlation) - float(sample[0, 1] / sample.diagonal().prod().sqrt())) < 0.03
+    torch.testing.assert_close(fitted.diagonal(), sample.diagonal(), rtol=0.1, atol=0)
+
+
+def test_the_mdn_mixture_is_the_enumerated_mixture_of_full_gaussians():
+    torch.manual_seed(0)
+    net = MDN(1, 2, (8,), 3, output_covariance="full")
+    randomize(net, 2)
+    x, y = torch.randn(4, 1), torch.randn(4, 2)
+    comps = net.components(x)
+    assert comps.scale_tril is not None and comps.scale_tril.shape == (3, 4, 2, 2)
+    components = MultivariateNormal(comps.means.transpose(0, 1),
+                                    scale_tril=comps.scale_tril.transpose(0, 1))
+    expected = MixtureSameFamily(Categorical(logits=comps.log_prior.T), components).log_prob(y)
+    torch.testing.assert_close(net.log_likelihood(x, y, None), expected, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("model", ["SNN", "MDN"])
+def test_setting_the_std_from_precisions_leaves_a_diagonal_covariance(model):
+    torch.manual_seed(0)
+    net = (SNN(1, 2, (8,), (2,), output_std="predicted", output_covariance="full")
+           if model == "SNN" else MDN(1, 2, (8,), 2, output_covariance="full"))
+    randomize(net, 3)
+    log_std = torch.tensor([-1.0, 0.5])
+    net.set_output_std(log_std)
+    comps = net.components(torch.randn(3, 1), None)
+    assert comps.scale_tril is not None
+    expected = torch.diag(log_std.exp()).expand_as(torch.broadcast_to(
+        comps.scale_tril, (*comps.means.shape, 2)))
+    torch.testing.assert_close(torch.broadcast_to(comps.scale_tril, expected.shape), expected)
+
+
+def test_a_full_snn_policy_saves_loads_and_samples_its_mixture(tmp_path):
+    box = spaces.Box(-1.0, 1.0, (2,), np.float32)
+    policy = SNNPolicy(spaces.Box(-1.0, 1.0, (3,), np.float32), box, lambda _: 1e-3,
+                       hidden_sizes=(8, 8), stochastic_sizes=(2, 0), output_std="predicted",
+                       output_covariance="full")
+    randomize(policy.snn, 4)
+    obs = torch.randn(5, 3)
+    distribution = policy.get_distribution(obs)
+    actions = torch.randn(5, 2)
+    latent = policy.mlp_extractor.forward_actor(policy.extract_features(obs))
+    torch.testing.assert_close(distribution.log_prob(actions),
+                               policy.snn.log_likelihood(latent, actions, None))
+    policy.save(tmp_path / "policy.zip")
+    loaded = SNNPolicy.load(tmp_path / "policy.zip")
+    assert loaded.snn.output_covariance == "full"
+    torch.testing.assert_close(loaded.get_distribution(obs).log_prob(actions),
+                               distribution.log_prob(actions))
+    sampled, _ = policy.predict(obs.numpy(), deterministic=False)
+    assert sampled.shape == (5, 2) and np.isfinite(sampled).all()
+
+
+def test_bad_covariance_settings_are_refused_by_name():
+    with pytest.raises(ValueError, match="output_covariance must be 'diagonal' or 'full'"):
+        SNN(1, 2, (4,), (1,), output_covariance="dense")
+    with pytest.raises(ValueError, match=r"needs output_std 'learned' or 'predicted', got 0\.3"):
+        SNN(1, 2, (4,), (1,), output_std=0.3, output_covariance="full")
+    with pytest.raises(ValueError, match="needs output_std"):
+        MDN(1, 2, (4,), 2, output_std=0.3, output_covariance="full")
+    with pytest.raises(ValueError, match="RecurrentSNN has a diagonal output covariance"):
+        RecurrentSNN.from_snn(SNN(1, 2, (4,), (1,), output_covariance="full"))
+
+
+def test_a_one_dimensional_full_covariance_is_the_diagonal_one():
+    torch.manual_seed(0)
+    full = SNN(1, 1, (6,), (2,), output_std="predicted", output_covariance="full")
+    assert full.tril is not None and full.tril.numel() == 0
+    x, y = torch.randn(4, 1), torch.randn(4, 1)
+    comps = full.components(x, None)
+    std = torch.exp(torch.broadcast_to(comps.log_std, comps.means.shape))
+    by_hand = torch.logsumexp(comps.log_prior - 0.5 * ((y - comps.means) / std).square().sum(-1)
+                              - torch.log(std).sum(-1) - 0.5 * math.log(2 * math.pi), dim=0)
+    torch.testing.assert_close(full.log_likelihood(x, y, None), by_hand)
