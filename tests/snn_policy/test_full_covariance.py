@@ -194,3 +194,34 @@ def test_a_one_dimensional_full_covariance_is_the_diagonal_one():
     by_hand = torch.logsumexp(comps.log_prior - 0.5 * ((y - comps.means) / std).square().sum(-1)
                               - torch.log(std).sum(-1) - 0.5 * math.log(2 * math.pi), dim=0)
     torch.testing.assert_close(full.log_likelihood(x, y, None), by_hand)
+
+
+def ring_draw(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The ring probe's data: y on the unit circle plus N(0, 0.05^2) noise, x uninformative."""
+    angle = rng.uniform(0, 2 * np.pi, n)
+    y = np.stack([np.cos(angle), np.sin(angle)], 1) + 0.05 * rng.standard_normal((n, 2))
+    return rng.uniform(-1, 1, (n, 1)).astype(np.float32), y.astype(np.float32)
+
+
+def test_on_the_ring_a_full_covariance_keeps_the_samples_on_the_circle():
+    """The ring probe (``benchmarks/em_modes.py``), fast: 1,000 points and 100 epochs."""
+    x, y = ring_draw(1000, np.random.default_rng(0))
+    xt, yt = ring_draw(2000, np.random.default_rng(100))
+    results = {}
+    for covariance in ("full", "diagonal"):
+        torch.manual_seed(0)
+        net = SNN(1, 2, (32, 32), (3, 0), activation="tanh", output_std="predicted",
+                  output_covariance=covariance)
+        trainer = EMTrainer(lr=3e-3, batch_size=100, seed=0)
+        trainer.fit(net, x, y, epochs=100, progress=False)
+        with torch.no_grad():
+            samples = net.sample(torch.as_tensor(xt), 1, torch.Generator().manual_seed(0))[0]
+        off = float((samples.norm(dim=1) - 1).abs().gt(0.2).float().mean())  # 4 noise stds
+        results[covariance] = trainer.evaluate(net, xt, yt), off
+    (full_nats, full_off), (diagonal_nats, diagonal_off) = results["full"], results["diagonal"]
+    # Measured on seeds 0-2: full 2.0-5.1% off the circle, diagonal 11.5-13.8% (a std per axis
+    # cannot stretch along the ring between the axes); full -0.54 to -0.65 nats, diagonal
+    # -0.86 to -0.89. The bounds sit between the two sets.
+    assert full_off < 0.08
+    assert diagonal_off > 0.09
+    assert full_nats > diagonal_nats + 0.1
