@@ -901,6 +901,8 @@ def policy_mixture(model: nn.Module) -> MixtureFunction:
 
     Raises:
         TypeError: ``model`` is none of these.
+        ValueError: its covariance is full (``output_covariance="full"``): MDGPS's mixture
+            has a std per action dimension.
     """
     import torch
     from stable_baselines3.common.distributions import DiagGaussianDistribution
@@ -912,6 +914,10 @@ def policy_mixture(model: nn.Module) -> MixtureFunction:
             isinstance(model.action_dist, DiagGaussianDistribution)):
         raise TypeError(f"need an SB3 policy with a DiagGaussian action distribution, got "
                         f"{type(model.action_dist).__name__}")
+    covariance_of = model.snn if isinstance(model, SNNPolicy) else model
+    if getattr(covariance_of, "output_covariance", "diagonal") != "diagonal":
+        raise ValueError("MDGPS's policy mixture has a std per action dimension; this model has "
+                         "output_covariance='full'")
     if isinstance(model, ActorCriticPolicy):
         policy = model
         actor = partial(actor_latent, policy)

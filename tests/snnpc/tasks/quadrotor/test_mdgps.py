@@ -14,7 +14,7 @@ from gymnasium import spaces
 from stable_baselines3.common.utils import ConstantSchedule
 
 import gps
-from snn_policy import MDN, EMTrainer, SNNPolicy
+from snn_policy import MDN, SNN, EMTrainer, SNNPolicy
 from snnpc.cli import main
 from snnpc.pipeline import Settings
 from snnpc.tasks import quadrotor
@@ -90,6 +90,8 @@ def test_an_snn_policy_is_read_through_its_features_extractor():
                                stds[:, k].numpy() ** 2, rtol=1e-5)
     with pytest.raises(TypeError, match="need an SNNPolicy or a ConditionalGaussianMixture"):
         quadrotor.policy_mixture(torch.nn.Linear(3, 2))
+    with pytest.raises(ValueError, match="output_covariance='full'"):
+        quadrotor.policy_mixture(SNN(3, 2, (4,), (1,), output_covariance="full"))
 
 
 # -- controllers and samples in the env --------------------------------------------------------
