@@ -30,7 +30,8 @@ class Components:
     Attributes:
         means: Gaussian means of the configurations, shape ``(S, B, d)``.
         log_std: log standard deviations, broadcastable to ``(S, B, d)`` (the model's own
-            output noise; replaced by per-sample precisions when the data supplies them).
+            output noise; replaced by per-sample precisions when the data supplies them, as
+            is ``scale_tril``).
         log_prior: log p(h_s|x), shape ``(S, B)``; differentiable (the M-step uses it).
         exhaustive: True if the S configurations are all of them (``log_prior`` then sums,
             in probability, to one over S); False if they are S samples from p(h|x).
@@ -53,7 +54,8 @@ class Components:
         Args:
             targets: shape ``(B, d)``.
             factor: per-sample precision factors from
-                :func:`~snn_policy.gaussian.precision_factor`, or None for the model's own std.
+                :func:`~snn_policy.gaussian.precision_factor`, or None for the model's own
+                covariance.
         """
         return gaussian_log_prob(targets, self.means, self.log_std, factor, self.scale_tril)
 

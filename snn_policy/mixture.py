@@ -30,8 +30,8 @@ from snn_policy.normalization import InputNormalizer
 class ConditionalGaussianMixture(SavableNetwork, ABC):
     """p(y|x) = sum_h p(h|x) N(y; mu(x, h), Sigma(x, h)), with input normalization.
 
-    ``Sigma`` is ``diag(std(x, h))^2``, or a full covariance for an
-    :class:`~snn_policy.SNN` with ``output_covariance="full"``.
+    ``Sigma`` is ``diag(std(x, h))^2``, or a full covariance for a model with
+    ``output_covariance="full"`` (:class:`~snn_policy.SNN`, :class:`~snn_policy.MDN`).
 
     Args:
         input_dim: dimension of x.
