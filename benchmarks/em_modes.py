@@ -72,8 +72,8 @@ class Probe:
     stochastic: tuple[int, ...] = (0, 2)
     epochs: int = 60
     activation: str = "sigmoid"
-    output_covariance: str = "diagonal"
     output_std: str = "learned"
+    output_covariance: str = "diagonal"
 
 
 def point_modes(centres: Callable[[np.ndarray], np.ndarray]) -> tuple[Callable, Callable]:

@@ -46,7 +46,8 @@ def main() -> None:
     trained, env_id, env_kwargs = load_policy(args.policy)
     kwargs = trained._get_constructor_parameters()
     policy_kwargs = {k: kwargs[k] for k in ("hidden_sizes", "stochastic_sizes", "activation",
-                                            "log_std_init", "net_arch")}
+                                            "output_std", "output_covariance", "log_std_init",
+                                            "net_arch")}
     env = make_vec_env(env_id, n_envs=4, seed=args.seed, env_kwargs=env_kwargs)
     held = args.draws == "episode"
     model = PPO(SNNPolicy, env, policy_kwargs=policy_kwargs, n_steps=512, batch_size=256,

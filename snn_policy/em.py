@@ -127,7 +127,9 @@ class EMTrainer(Trainer[EMModel, PointData]):
 
         Given the configurations' current means and the posteriors of the last annealed
         scale: a learned std is set to the posterior-weighted root mean square residual per
-        output dimension, and, with precisions, their scale c to
+        output dimension (its maximum-likelihood value while a predicted std's head and a
+        full covariance's factor are zero, as ``init_output`` starts them), and, with
+        precisions, their scale c to
         ``N d / sum_i sum_s w_is r_is' P_i r_is`` (the temperature at which the targets'
         own covariances fit the residuals; the controllers' covariances of guided policy
         search are exploration noise, wider than the spread of their mean actions).

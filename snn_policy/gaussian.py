@@ -125,7 +125,8 @@ def gaussian_log_prob(
         factor: output of :func:`precision_factor` for these B targets: ``(B, d, d)`` lower
             Cholesky factors or ``(B, d)`` square-root diagonal precisions.
         scale_tril: lower Cholesky factors of the model's covariances
-            (:func:`covariance_scale_tril`), broadcastable to ``(S, B, d, d)``.
+            (:func:`covariance_scale_tril`), broadcastable to ``(S, B, d, d)``; their
+            diagonal is taken to be ``exp(log_std)`` when ``log_std`` is given.
 
     Returns:
         Log densities, shape ``(S, B)``.
@@ -133,10 +134,12 @@ def gaussian_log_prob(
     residual = targets - means
     dim = targets.shape[-1]
     if factor is None and scale_tril is not None:
-        tril = torch.broadcast_to(scale_tril, (*residual.shape, dim))
-        z = torch.linalg.solve_triangular(tril, residual.unsqueeze(-1), upper=False).squeeze(-1)
-        diagonal = torch.diagonal(tril, dim1=-2, dim2=-1)
-        return -0.5 * z.square().sum(-1) - torch.log(diagonal).sum(-1) - 0.5 * dim * _LOG_2PI
+        z = torch.linalg.solve_triangular(scale_tril, residual.unsqueeze(-1),
+                                          upper=False).squeeze(-1)
+        log_diagonal = (torch.log(torch.diagonal(scale_tril, dim1=-2, dim2=-1))
+                        if log_std is None else log_std)  # L's diagonal is exp(log_std)
+        log_det = torch.broadcast_to(log_diagonal, residual.shape).sum(-1)
+        return -0.5 * z.square().sum(-1) - log_det - 0.5 * dim * _LOG_2PI
     if factor is None:
         if log_std is None:
             raise ValueError("gaussian_log_prob needs log_std or a precision factor")

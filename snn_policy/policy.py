@@ -354,7 +354,10 @@ class SNNPolicy(ActorCriticPolicy):
 
     @property
     def log_std(self) -> torch.Tensor:  # type: ignore[override]  # SB3's is its head's parameter
-        """The SNN's state-independent output log std, shape ``(action_dim,)`` (PPO/A2C log it)."""
+        """The SNN's state-independent output log std, shape ``(action_dim,)`` (PPO/A2C log it).
+
+        With a full covariance it is the factor's diagonal, not each action's marginal std.
+        """
         return self.snn.log_std
 
     def __getattr__(self, name: str) -> torch.Tensor | nn.Module:

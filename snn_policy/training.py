@@ -139,8 +139,10 @@ class Trainer(ABC, Generic[ViewT, DataT]):
       None keeps PyTorch's initialization);
     - ``annealing``: deterministic annealing of the likelihood's scale over the first epochs
       (:mod:`snn_policy.annealing`); when it ends, a learned output std is set to its
-      maximum-likelihood value given the configurations found, and so is one factor on the
-      targets' precisions, used from then on (``TrainingHistory.precision_scale``);
+      maximum-likelihood value given the configurations found (exact while a predicted
+      std's head and a full covariance's factor are zero, as ``init_output`` starts them and
+      the annealing, which replaces the model's covariance, leaves them), and so is one
+      factor on the targets' precisions, used from then on (``TrainingHistory.precision_scale``);
     - ``lr_schedule="cosine"``: ``lr`` through the annealing, then a cosine decay towards 0
       (over every epoch without annealing; :func:`learning_rate_scheduler`), so that training
       ends at rest in the optimum the annealing found; ``"constant"`` keeps ``lr``;

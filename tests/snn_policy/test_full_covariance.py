@@ -124,17 +124,66 @@ def test_em_fits_the_sample_covariance_of_correlated_noise(model):
     torch.testing.assert_close(fitted.diagonal(), sample.diagonal(), rtol=0.1, atol=0)
 
 
-def test_the_mdn_mixture_is_the_enumerated_mixture_of_full_gaussians():
+def test_the_mdn_mixture_is_its_heads_mixture_of_full_gaussians():
     torch.manual_seed(0)
     net = MDN(1, 2, (8,), 3, output_covariance="full")
     randomize(net, 2)
     x, y = torch.randn(4, 1), torch.randn(4, 2)
-    comps = net.components(x)
-    assert comps.scale_tril is not None and comps.scale_tril.shape == (3, 4, 2, 2)
-    components = MultivariateNormal(comps.means.transpose(0, 1),
-                                    scale_tril=comps.scale_tril.transpose(0, 1))
-    expected = MixtureSameFamily(Categorical(logits=comps.log_prior.T), components).log_prob(y)
+    with torch.no_grad():  # the heads read by hand: component k's entries k*d .. k*d + d - 1
+        hidden = torch.sigmoid(net.layers[0].linear(x))
+        logits, means = net.logits(hidden), net.means(hidden).reshape(4, 3, 2)
+        std = net.log_stds(hidden).reshape(4, 3, 2).clamp(-7, 5).exp()
+        u = net.trils(hidden).reshape(4, 3)  # one entry below the diagonal per component
+        covariance = torch.stack([
+            torch.stack([std[..., 0] ** 2, std[..., 0] * std[..., 1] * u], -1),
+            torch.stack([std[..., 0] * std[..., 1] * u, std[..., 1] ** 2 * (1 + u**2)], -1),
+        ], -2)
+    components = MultivariateNormal(means, covariance_matrix=covariance)
+    expected = MixtureSameFamily(Categorical(logits=logits), components).log_prob(y)
     torch.testing.assert_close(net.log_likelihood(x, y, None), expected, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(net.mixture_distribution(x).log_prob(y), expected,
+                               rtol=1e-5, atol=1e-5)
+
+
+def test_diagonal_samples_keep_their_random_numbers():
+    """The draws of a diagonal model: the configurations by ``multinomial``, then the noise."""
+    torch.manual_seed(0)
+    net = MDN(1, 2, (8,), 3)
+    randomize(net, 5)
+    x = torch.randn(4, 1)
+    with torch.no_grad():
+        samples = net.sample(x, 6, torch.Generator().manual_seed(7))
+        comps = net.components(x)
+        generator = torch.Generator().manual_seed(7)
+        index = torch.multinomial(comps.log_prior.T.exp(), 6, replacement=True,
+                                  generator=generator).T  # (6, 4)
+        eps = torch.randn((6, 4, 2), generator=generator)
+        rows = torch.arange(4)
+        expected = (comps.means[index, rows] + eps * comps.log_std.exp()[index, rows])
+    torch.testing.assert_close(samples, expected)
+
+
+@pytest.mark.parametrize("model", ["SNN", "MDN"])
+def test_a_predicted_factor_follows_a_correlation_that_changes_with_x(model):
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (3000, 1)).astype(np.float32)
+    z, e = rng.standard_normal((2, 3000))
+    sign = np.sign(x[:, 0])  # correlation +0.8 for x > 0, -0.8 for x < 0
+    y = 0.3 * np.stack([z, sign * 0.8 * z + 0.6 * e], 1).astype(np.float32)
+    torch.manual_seed(0)
+    net = (SNN(1, 2, (16,), (0,), activation="tanh", output_std="predicted",
+               output_covariance="full") if model == "SNN"
+           else MDN(1, 2, (16,), 1, activation="tanh", output_covariance="full"))
+    EMTrainer(lr=1e-2, batch_size=200, seed=0).fit(net, x, y, epochs=60, progress=False)
+    with torch.no_grad():
+        comps = net.components(torch.tensor([[-0.7], [0.7]]), None)
+    assert comps.scale_tril is not None
+    tril = torch.broadcast_to(comps.scale_tril, (1, 2, 2, 2))[0]
+    covariance = tril @ tril.transpose(-1, -2)
+    correlation = covariance[:, 0, 1] / covariance.diagonal(dim1=-2, dim2=-1).prod(-1).sqrt()
+    # 3,000 points, about 1,000 on each side of |x| > 0.4: the sample correlation is within
+    # 0.02 of +-0.8 there; the fitted one, a smooth function of x, to 0.1.
+    torch.testing.assert_close(correlation, torch.tensor([-0.8, 0.8]), rtol=0, atol=0.1)
 
 
 @pytest.mark.parametrize("model", ["SNN", "MDN"])
@@ -169,8 +218,24 @@ def test_a_full_snn_policy_saves_loads_and_samples_its_mixture(tmp_path):
     assert loaded.snn.output_covariance == "full"
     torch.testing.assert_close(loaded.get_distribution(obs).log_prob(actions),
                                distribution.log_prob(actions))
-    sampled, _ = policy.predict(obs.numpy(), deterministic=False)
-    assert sampled.shape == (5, 2) and np.isfinite(sampled).all()
+    one = latent[:1].detach()
+    torch.manual_seed(0)  # the policy samples from torch's global generator
+    with torch.no_grad():
+        draws = policy.get_distribution(obs[:1].expand(40_000, 3)).sample()
+        comps = policy.snn.components(one, None)
+    weights = comps.log_prior[:, 0].exp()  # (4,)
+    means = comps.means[:, 0]
+    tril = torch.broadcast_to(comps.scale_tril, (4, 1, 2, 2))[:, 0]
+    second = tril @ tril.transpose(-1, -2) + means[:, :, None] * means[:, None, :]
+    mean = (weights[:, None] * means).sum(0)
+    covariance = (weights[:, None, None] * second).sum(0) - mean[:, None] * mean[None, :]
+    # 40,000 draws: entry (i, j)'s standard error is at most sqrt(2 v_i v_j / 40000) for a
+    # Gaussian (v the variances; the modes, close together here, change it little), a mean's
+    # sqrt(v_i / 40000); each is checked to 6 of them.
+    variances = covariance.diagonal()
+    bound = 6 * torch.sqrt(2 * variances[:, None] * variances[None, :] / 40_000)
+    assert bool(((torch.cov(draws.T) - covariance).abs() <= bound).all())
+    assert bool(((draws.mean(0) - mean).abs() <= 6 * torch.sqrt(variances / 40_000)).all())
 
 
 def test_bad_covariance_settings_are_refused_by_name():

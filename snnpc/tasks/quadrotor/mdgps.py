@@ -889,6 +889,21 @@ def floor_target_covariances(samples: DemoDataset, floors: LocalControllers) -> 
 MixtureFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
+def require_diagonal(model: nn.Module) -> None:
+    """Refuse a model with a full output covariance: MDGPS reads a std per action dimension.
+
+    Raises:
+        ValueError: ``model`` (or an `snn_policy.SNNPolicy`'s SNN) has
+            ``output_covariance="full"``.
+    """
+    from snn_policy import SNNPolicy
+
+    network = model.snn if isinstance(model, SNNPolicy) else model
+    if getattr(network, "output_covariance", "diagonal") != "diagonal":
+        raise ValueError("MDGPS's policy mixture has a std per action dimension; this model has "
+                         "output_covariance='full'")
+
+
 def policy_mixture(model: nn.Module) -> MixtureFunction:
     """A trained model's exact action mixture (`snn_policy.ConditionalGaussianMixture.mixture`).
 
@@ -901,8 +916,7 @@ def policy_mixture(model: nn.Module) -> MixtureFunction:
 
     Raises:
         TypeError: ``model`` is none of these.
-        ValueError: its covariance is full (``output_covariance="full"``): MDGPS's mixture
-            has a std per action dimension.
+        ValueError: its covariance is full (see :func:`require_diagonal`).
     """
     import torch
     from stable_baselines3.common.distributions import DiagGaussianDistribution
@@ -914,10 +928,7 @@ def policy_mixture(model: nn.Module) -> MixtureFunction:
             isinstance(model.action_dist, DiagGaussianDistribution)):
         raise TypeError(f"need an SB3 policy with a DiagGaussian action distribution, got "
                         f"{type(model.action_dist).__name__}")
-    covariance_of = model.snn if isinstance(model, SNNPolicy) else model
-    if getattr(covariance_of, "output_covariance", "diagonal") != "diagonal":
-        raise ValueError("MDGPS's policy mixture has a std per action dimension; this model has "
-                         "output_covariance='full'")
+    require_diagonal(model)
     if isinstance(model, ActorCriticPolicy):
         policy = model
         actor = partial(actor_latent, policy)
@@ -975,9 +986,13 @@ class HeldConfiguration:
         """An `snn_policy.SNNPolicy`'s or `snn_policy.SNN`'s, with Bernoulli units.
 
         None for any other model (an MDN's components have no units).
+
+        Raises:
+            ValueError: a full output covariance (see :func:`require_diagonal`).
         """
         from snn_policy import SNN, SNNPolicy, actor_latent
 
+        require_diagonal(model)
         if isinstance(model, SNNPolicy) and model.snn.n_stochastic:
             return cls(model.snn, partial(actor_latent, model), model.snn.n_stochastic)
         if isinstance(model, SNN) and model.n_stochastic:

@@ -90,8 +90,11 @@ def test_an_snn_policy_is_read_through_its_features_extractor():
                                stds[:, k].numpy() ** 2, rtol=1e-5)
     with pytest.raises(TypeError, match="need an SNNPolicy or a ConditionalGaussianMixture"):
         quadrotor.policy_mixture(torch.nn.Linear(3, 2))
+    full = SNN(3, 2, (4,), (1,), output_covariance="full")
     with pytest.raises(ValueError, match="output_covariance='full'"):
-        quadrotor.policy_mixture(SNN(3, 2, (4,), (1,), output_covariance="full"))
+        quadrotor.policy_mixture(full)
+    with pytest.raises(ValueError, match="output_covariance='full'"):
+        quadrotor.mdgps.HeldConfiguration.of(full)
 
 
 # -- controllers and samples in the env --------------------------------------------------------
