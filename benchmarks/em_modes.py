@@ -76,13 +76,19 @@ class Probe:
     output_covariance: str = "diagonal"
 
 
-def point_modes(centres: Callable[[np.ndarray], np.ndarray]) -> tuple[Callable, Callable]:
-    """Density and mode assignment of equal-weight Gaussian modes at ``centres(x)`` (n, K)."""
+def point_modes(centres: Callable[[np.ndarray], np.ndarray],
+                weights: tuple[float, ...] | None = None) -> tuple[Callable, Callable]:
+    """Density and mode assignment of Gaussian modes at ``centres(x)`` (n, K).
+
+    ``weights``: the modes' probabilities (K,); None: equal.
+    """
 
     def log_density(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         c = centres(x)
         sq = (y - c) ** 2 / NOISE**2
-        return (np.logaddexp.reduce(-0.5 * sq, axis=1) - math.log(c.shape[1])
+        log_weights = np.log(np.full(c.shape[1], 1 / c.shape[1]) if weights is None
+                             else np.array(weights))
+        return (np.logaddexp.reduce(-0.5 * sq + log_weights, axis=1)
                 - math.log(NOISE * math.sqrt(2 * math.pi)))
 
     def modes(x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -105,11 +111,15 @@ def moving_centres(x: np.ndarray) -> np.ndarray:
     return np.stack([base - 0.4, base + 0.4], axis=1)
 
 
-def draw_points(centres: Callable[[np.ndarray], np.ndarray], x_draw: Callable) -> Callable:
+def draw_points(centres: Callable[[np.ndarray], np.ndarray], x_draw: Callable,
+                weights: tuple[float, ...] | None = None) -> Callable:
+    """Draws of the modes at ``centres(x)``, each picked with its weight (None: equal)."""
+
     def draw(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         x = x_draw(n, rng)
         c = centres(x)
-        pick = rng.integers(0, c.shape[1], n)
+        pick = (rng.integers(0, c.shape[1], n) if weights is None
+                else rng.choice(c.shape[1], n, p=weights))
         return x, (c[np.arange(n), pick] + NOISE * rng.standard_normal(n))[:, None]
     return draw
 
@@ -193,6 +203,12 @@ def make_probes() -> dict[str, Probe]:
         epochs = 200 if name == "moving_modes" else 60
         probes[name] = Probe(draw_points(centres, x_draw), log_density, modes, (1 / k,) * k,
                              epochs=epochs)
+    # Unequal weights, which a factorized Bernoulli prior must reach by grouping
+    # configurations: its units and epochs were chosen on validation draws (docs/em.md).
+    unequal = (0.5, 0.3, 0.2)
+    log_density, modes = point_modes(fixed([-0.6, 0.0, 0.6]), unequal)
+    probes["unequal_modes"] = Probe(draw_points(fixed([-0.6, 0.0, 0.6]), uninformative, unequal),
+                                    log_density, modes, unequal, stochastic=(3, 0), epochs=200)
     # The ring's and the inverse problem's layers, epochs and SNN std were chosen on
     # validation draws (docs/em.md): a std per configuration, as the MDN's components have,
     # and on the ring a full covariance per configuration (and per MDN component).
