@@ -120,3 +120,38 @@ def test_the_schedule_falls_geometrically_then_ends():
         OutputAnnealing(ratio=1.0)
     with pytest.raises(TypeError, match="OutputAnnealing"):
         EMTrainer(annealing=0.5)  # type: ignore[arg-type]
+
+
+LEVELS, WEIGHTS = np.array([-0.6, 0.0, 0.6]), np.array([0.5, 0.3, 0.2])
+
+
+def unequal_modes(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x carries no information; y at -0.6, 0 or 0.6 with probabilities 0.5, 0.3 and 0.2."""
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(3, n, p=WEIGHTS)
+    y = LEVELS[pick] + NOISE * rng.standard_normal(n)
+    x = rng.uniform(-0.05, 0.05, (n, 1))
+    return x.astype(np.float32), y[:, None].astype(np.float32), pick
+
+
+def test_units_before_a_deterministic_layer_match_unequal_mode_weights():
+    """The unequal-weights probe (``benchmarks/em_modes.py``), fast: 1,000 points."""
+    x, y, pick = unequal_modes(1000, seed=0)
+    torch.manual_seed(0)
+    net = SNN(1, 1, (32, 32), (3, 0), activation="tanh")
+    trainer = EMTrainer(lr=3e-3, batch_size=100, seed=0)
+    trainer.fit(net, x, y, epochs=200, progress=False)
+    with torch.no_grad():
+        samples = net.sample(torch.zeros(20_000, 1), 1, torch.Generator().manual_seed(0))[0, :, 0]
+    nearest = (samples[:, None] - torch.as_tensor(LEVELS, dtype=samples.dtype)).abs()
+    shares = np.bincount(nearest.argmin(1).numpy(), minlength=3) / len(samples)
+    # A factorized Bernoulli prior reaches 0.5 / 0.3 / 0.2 only by grouping its 8
+    # configurations; measured on 12 starts: every share within 0.01 of the data's own
+    # (20,000 samples: standard errors below 0.004), none between the modes.
+    np.testing.assert_allclose(shares, np.bincount(pick, minlength=3) / len(pick), atol=0.02)
+    assert float((nearest.min(1).values > 4 * NOISE).float().mean()) < 0.01
+    sq = ((y - LEVELS[None]) / NOISE) ** 2
+    true = float(np.mean(np.log((WEIGHTS * np.exp(-0.5 * sq)).sum(1)))
+                 - math.log(NOISE * math.sqrt(2 * math.pi)))
+    # The fit's training nats against the true density's, 1,000 points: within 0.02.
+    assert abs(trainer.evaluate(net, x, y) - true) < 0.02
