@@ -29,8 +29,10 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
 
     Architecture note: stochastic units in the last hidden layer reach the mean only through the
     linear output, so the configurations' means are f(x) + sum_j w_j h_j, additive offsets of
-    one curve; a deterministic layer after the stochastic units lets each configuration shape its
-    own curve (the synthetic example uses hidden (32, 36, 32) with stochastic (0, 4, 0)).
+    one curve, whose weights cannot match every set of mode weights (three modes weighted 0.5,
+    0.3 and 0.2 cannot be reached with two units; ``docs/em.md``); a deterministic layer after
+    the stochastic units lets each configuration shape its own curve (the synthetic example
+    uses hidden (32, 36, 32) with stochastic (0, 4, 0)).
 
     Stochastic units are numbered in layer order; configuration c of the exact enumeration sets
     unit j to bit j of c. Samples are a leading tensor dimension throughout; layers before the
