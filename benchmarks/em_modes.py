@@ -16,7 +16,7 @@ The recurrent probe draws a side once per 20-step sequence with nothing in the o
 only a state can keep it: a ``RecurrentSNNPolicy`` trained by ``SMCEMTrainer()`` is rolled out
 and counted as keeping its mode when every action of the rollout has the sign of the first.
 
-    python benchmarks/em_modes.py                 # every probe, 5 seeds (about 20 minutes)
+    python benchmarks/em_modes.py                 # every probe, 5 seeds (about 25 minutes)
     python benchmarks/em_modes.py --probes two_modes four_modes --seeds 2
     python benchmarks/em_modes.py --probes inverse --split validation --stochastic 0 4 0
     python benchmarks/em_modes.py --probes ring --fan-out-std none --lr-schedule constant \
