@@ -123,12 +123,15 @@ class PolicyAdapter:
         return self.policy.log_std if isinstance(self.policy.log_std, nn.Parameter) else None
 
     @torch.no_grad()
-    def set_output_std(self, log_std: torch.Tensor) -> None:
-        """The SNN's `~snn_policy.SNN.set_output_std`, or SB3's ``log_std`` set to ``log_std``."""
+    def set_output_covariance(self, covariance: torch.Tensor) -> None:
+        """The SNN's `~snn_policy.SNN.set_output_covariance`, or SB3's ``log_std`` from it.
+
+        SB3's Gaussian head takes the log of the square roots of ``covariance``'s diagonal.
+        """
         if isinstance(self.policy, SNNPolicy):
-            self.policy.snn.set_output_std(log_std)
+            self.policy.snn.set_output_covariance(covariance)
         elif isinstance(self.policy.log_std, nn.Parameter):
-            self.policy.log_std.copy_(log_std)
+            self.policy.log_std.copy_(0.5 * torch.log(torch.diagonal(covariance)))
 
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator

@@ -105,6 +105,24 @@ def covariance_scale_tril(log_std: torch.Tensor, entries: torch.Tensor) -> torch
     return torch.exp(log_std)[..., :, None] * unit
 
 
+def covariance_factors(covariance: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``log_std`` and entries of U with ``covariance_scale_tril(log_std, entries)`` = chol.
+
+    The inverse of :func:`covariance_scale_tril`: the lower Cholesky factor ``L`` of
+    ``covariance`` is ``diag(exp(log_std)) (I + U)``.
+
+    Args:
+        covariance: a symmetric positive definite matrix ``(d, d)``.
+
+    Returns:
+        ``log_std`` ``(d,)`` and U's d(d-1)/2 entries below the diagonal, row by row.
+    """
+    factor = torch.linalg.cholesky(covariance)
+    diagonal = torch.diagonal(factor)
+    rows, cols = torch.tril_indices(len(diagonal), len(diagonal), -1, device=factor.device)
+    return torch.log(diagonal), (factor / diagonal[:, None])[rows, cols]
+
+
 def gaussian_log_prob(
     targets: torch.Tensor,
     means: torch.Tensor,

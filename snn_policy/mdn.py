@@ -9,7 +9,7 @@ from torch import nn
 
 from snn_policy.checks import check_positive_int
 from snn_policy.components import Components
-from snn_policy.gaussian import covariance_scale_tril
+from snn_policy.gaussian import covariance_factors, covariance_scale_tril
 from snn_policy.layers import check_activation
 from snn_policy.mixture import ConditionalGaussianMixture
 from snn_policy.network import (
@@ -46,7 +46,7 @@ class MDN(ConditionalGaussianMixture):
             components) or a fixed float. Data with per-sample precisions
             (``target_precisions``) replaces it in the likelihood; the trainers then set a
             predicted or learned std from the targets' covariances after training, the same
-            for every input and component (:meth:`set_output_std`), so that :meth:`sample`
+            for every input and component (:meth:`set_output_covariance`), so that :meth:`sample`
             and :meth:`mixture` use a std fitted to the data, never the initial one.
         log_std_init: initial log std (the bias of the predicted log std, or the learned
             parameter).
@@ -54,7 +54,8 @@ class MDN(ConditionalGaussianMixture):
             ``L_k = diag(std_k) (I + U_k)``, U_k strictly lower triangular
             (:func:`~snn_policy.gaussian.covariance_scale_tril`): a head per component with a
             predicted std, one parameter shared by the components with a learned one, both
-            starting at zero (a diagonal covariance), and zeroed by :meth:`set_output_std`.
+            starting at zero (a diagonal covariance); :meth:`set_output_covariance` sets them
+            from the targets' mean covariance after training with precisions.
             :meth:`mixture` refuses it; :meth:`mixture_distribution` has it.
     """
 
@@ -127,6 +128,24 @@ class MDN(ConditionalGaussianMixture):
             self.log_stds.bias.copy_(log_std.repeat(self.n_components))
         else:
             super().set_output_std(log_std)
+
+    @torch.no_grad()
+    def set_output_covariance(self, covariance: torch.Tensor) -> None:
+        """Make the covariance ``covariance`` ``(d, d)`` for every input and component.
+
+        A diagonal MDN takes the square roots of its diagonal as its std; a full one its
+        Cholesky factor (:func:`~snn_policy.gaussian.covariance_factors`), as every
+        component's bias with zero weights, or as the shared parameter.
+        """
+        if self.output_covariance != FULL:
+            super().set_output_covariance(covariance)
+            return
+        log_std, entries = covariance_factors(covariance)
+        self.set_output_std(log_std)
+        if self.trils is not None:
+            self.trils.bias.copy_(entries.repeat(self.n_components))
+        if self.tril is not None:
+            self.tril.copy_(entries)
 
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator

@@ -62,9 +62,9 @@ class ConditionalGaussianMixture(SavableNetwork, ABC):
     def set_output_std(self, log_std: torch.Tensor) -> None:
         """Make a learned or predicted output std ``exp(log_std)`` for every input and config.
 
-        What the trainers call after fitting with target precisions, under which the model's
-        own std never enters the likelihood: it is then set from the targets' covariances. A
-        fixed std (a float ``output_std``) stays as it is.
+        After fitting with target precisions, under which the model's own std never enters
+        the likelihood, the trainers set it from the targets' covariances through
+        :meth:`set_output_covariance`. A fixed std (a float ``output_std``) stays as it is.
 
         Args:
             log_std: the log std per output dimension, ``(d,)``.
@@ -72,6 +72,16 @@ class ConditionalGaussianMixture(SavableNetwork, ABC):
         learned = self.learned_log_std()
         if learned is not None:
             learned.copy_(log_std)
+
+    @torch.no_grad()
+    def set_output_covariance(self, covariance: torch.Tensor) -> None:
+        """Make the output covariance ``covariance`` ``(d, d)`` for every input and config.
+
+        What the trainers call after fitting with target precisions, with the targets' mean
+        covariance. A diagonal model takes the square roots of its diagonal as its std
+        (:meth:`set_output_std`); a model with a full covariance takes its Cholesky factor.
+        """
+        self.set_output_std(0.5 * torch.log(torch.diagonal(covariance)))
 
     @abstractmethod
     def initialize_output(

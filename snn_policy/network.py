@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from snn_policy.checks import check_layer_sizes, check_positive_int
-from snn_policy.gaussian import covariance_scale_tril
+from snn_policy.gaussian import covariance_factors, covariance_scale_tril
 from snn_policy.io import write_atomic
 from snn_policy.layers import HybridLayer, check_activation
 
@@ -249,16 +249,31 @@ class HybridNetwork(SavableNetwork):
     def set_output_std(self, log_std: torch.Tensor) -> None:
         """Make the std ``exp(log_std)`` ``(d,)`` for every input and configuration.
 
-        What the trainers call after fitting with target precisions (see
-        `snn_policy.ConditionalGaussianMixture.set_output_std`): the learned log std is set,
-        a predicted std's head and a full covariance's off-diagonal factor zeroed; a fixed
-        std stays.
+        The learned log std is set, a predicted std's head and a full covariance's
+        off-diagonal factor zeroed; a fixed std stays (see
+        `snn_policy.ConditionalGaussianMixture.set_output_std`).
         """
         learned = self.learned_log_std()
         if learned is None:
             return
         learned.copy_(log_std)
         self._zero_heads()
+
+    @torch.no_grad()
+    def set_output_covariance(self, covariance: torch.Tensor) -> None:
+        """Make the covariance ``covariance`` ``(d, d)`` for every input and configuration.
+
+        What the trainers call after fitting with target precisions, with the targets' mean
+        covariance: the std is set to the square roots of its diagonal, or, with a full
+        covariance, the std and ``tril`` to its Cholesky factor
+        (:func:`~snn_policy.gaussian.covariance_factors`), the heads zeroed.
+        """
+        if self.tril is None:
+            self.set_output_std(0.5 * torch.log(torch.diagonal(covariance)))
+            return
+        log_std, entries = covariance_factors(covariance)
+        self.set_output_std(log_std)
+        self.tril.copy_(entries)
 
     def _zero_heads(self) -> None:
         """Zero a predicted std's head and a full covariance's factor: the std alone is left."""

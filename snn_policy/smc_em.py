@@ -74,9 +74,9 @@ class RecurrentModel(NamedTuple):
         """The net's learned output log std, or None."""
         return self.net.learned_log_std()
 
-    def set_output_std(self, log_std: torch.Tensor) -> None:
-        """The net's `~snn_policy.RecurrentSNN.set_output_std`."""
-        self.net.set_output_std(log_std)
+    def set_output_covariance(self, covariance: torch.Tensor) -> None:
+        """The net's `~snn_policy.RecurrentSNN.set_output_covariance`."""
+        self.net.set_output_covariance(covariance)
 
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator

@@ -68,8 +68,9 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
             With ``"predicted"`` each configuration then has its own full covariance, which
             stretches along data that are correlated, such as a ring, where a std per
             dimension widens across it (``docs/em.md``). Target precisions replace it in the
-            likelihood, as they replace the std (and when the std is set from them the
-            factor is zeroed). :meth:`mixture` refuses a full covariance (a std per
+            likelihood, as they replace the std; after training with them it is set to
+            their mean covariance, the same for every input and configuration
+            (:meth:`set_output_covariance`). :meth:`mixture` refuses a full covariance (a std per
             dimension does not describe it); :meth:`mixture_distribution` has it.
     """
 

@@ -38,8 +38,8 @@ class TrainedModel(Protocol):
     def learned_log_std(self) -> nn.Parameter | None:
         """The learned state-independent output log std ``(d,)``, or None."""
 
-    def set_output_std(self, log_std: torch.Tensor) -> None:
-        """Make a learned or predicted output std ``exp(log_std)`` ``(d,)`` everywhere."""
+    def set_output_covariance(self, covariance: torch.Tensor) -> None:
+        """Make a learned or predicted output covariance ``(d, d)`` everywhere."""
 
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator
@@ -78,6 +78,24 @@ class BatchObjective(NamedTuple):
     surrogate: torch.Tensor
     log_likelihood: torch.Tensor
 
+
+def mean_covariance(factor: torch.Tensor) -> torch.Tensor:
+    """The targets' mean covariance ``(d, d)`` from their precision factors.
+
+    Args:
+        factor: full ``(n, d, d)`` or diagonal ``(n, d)`` factors
+            (:func:`~snn_policy.gaussian.precision_factor`).
+
+    Returns:
+        The mean of the covariances ``P_i^-1``; its diagonal is the mean of their variances
+        (:func:`~snn_policy.annealing.factor_variances`).
+    """
+    full = factor.ndim == 3
+    covariance = torch.diag(factor_variances(factor, full).mean(dim=0))
+    if full:
+        mean = torch.cholesky_inverse(factor).mean(dim=0)
+        covariance = covariance + mean - torch.diag(torch.diagonal(mean))
+    return covariance
 
 @dataclass
 class TrainingHistory:
@@ -147,9 +165,10 @@ class Trainer(ABC, Generic[ViewT, DataT]):
       (over every epoch without annealing; :func:`learning_rate_scheduler`), so that training
       ends at rest in the optimum the annealing found; ``"constant"`` keeps ``lr``;
     - with ``target_precisions``, the model's own std (learned or predicted) is not in the
-      objective; after training it is set from the targets' covariances, the same for every
-      input and configuration (the square root of their mean diagonal, `set_output_std`),
-      so that sampling the trained model draws noise of the demonstrations' size.
+      objective; after training it is set from the targets' mean covariance, the same for
+      every input and configuration (the square roots of its diagonal, or for a full
+      covariance its Cholesky factor: `set_output_covariance`), so that sampling the trained
+      model draws noise of the demonstrations' size.
 
     The first three are for training from scratch: to fine-tune a trained model (e.g. a
     recurrent SNN started from a trained SNN), pass ``init_output=False, annealing=None``, or
@@ -320,10 +339,8 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             partial(self._diagnose, view, model, self._head(data, self.batch_size), seed),
         )
         if data.factor is not None:
-            flat_factor = self._flat_factor(current[0])
-            variances = factor_variances(flat_factor, full=flat_factor.ndim == 3)
             with torch.no_grad():
-                view.set_output_std(0.5 * torch.log(variances.mean(dim=0)))
+                view.set_output_covariance(mean_covariance(self._flat_factor(current[0])))
         return history
 
     def evaluate(

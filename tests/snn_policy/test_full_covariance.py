@@ -290,3 +290,28 @@ def test_on_the_ring_a_full_covariance_keeps_the_samples_on_the_circle():
     assert full_off < 0.08
     assert diagonal_off > 0.09
     assert full_nats > diagonal_nats + 0.1
+
+
+@pytest.mark.parametrize("model", ["SNN", "MDN"])
+def test_after_training_with_precisions_a_full_model_has_their_mean_covariance(model):
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (400, 1)).astype(np.float32)
+    y = np.where(rng.random((400, 1)) < 0.5, 0.5, -0.5) * np.array([[1.0, 0.6]])
+    y = (y + 0.05 * rng.standard_normal((400, 2))).astype(np.float32)
+    half = rng.normal(size=(400, 2, 2))
+    precisions = (half @ half.transpose(0, 2, 1) + 0.5 * np.eye(2)) * 400.0  # correlated
+    torch.manual_seed(0)
+    net = (SNN(1, 2, (8,), (1,), output_std="predicted", output_covariance="full")
+           if model == "SNN" else MDN(1, 2, (8,), 2, output_covariance="full"))
+    history = EMTrainer(lr=1e-2, batch_size=100, seed=0).fit(
+        net, x, y, target_precisions=precisions, epochs=6, progress=False)
+    with torch.no_grad():
+        comps = net.components(torch.as_tensor(x[:3]), None)
+    assert comps.scale_tril is not None
+    tril = torch.broadcast_to(comps.scale_tril, (*comps.means.shape, 2))
+    covariance = (tril @ tril.transpose(-1, -2)).double()
+    # The precisions as the trainer used them after the annealing (scaled by its fit), inverted
+    # in float64; the model's factor is float32 (relative round-off near 1e-6).
+    expected = np.linalg.inv(precisions * history.precision_scale).mean(axis=0)
+    torch.testing.assert_close(covariance, torch.as_tensor(expected).expand_as(covariance),
+                               rtol=1e-4, atol=1e-9)
