@@ -87,14 +87,16 @@ def mean_covariance(factor: torch.Tensor) -> torch.Tensor:
             (:func:`~snn_policy.gaussian.precision_factor`).
 
     Returns:
-        The mean of the covariances ``P_i^-1``; its diagonal is the mean of their variances
-        (:func:`~snn_policy.annealing.factor_variances`).
+        The mean of the covariances ``P_i^-1``, its diagonal taken as the mean of their
+        variances (:func:`~snn_policy.annealing.factor_variances`, the same reduction that
+        sets a diagonal model's std).
     """
     full = factor.ndim == 3
-    covariance = torch.diag(factor_variances(factor, full).mean(dim=0))
-    if full:
-        mean = torch.cholesky_inverse(factor).mean(dim=0)
-        covariance = covariance + mean - torch.diag(torch.diagonal(mean))
+    variances = factor_variances(factor, full).mean(dim=0)
+    if not full:
+        return torch.diag(variances)
+    covariance = torch.cholesky_inverse(factor).mean(dim=0)
+    covariance.diagonal().copy_(variances)
     return covariance
 
 @dataclass

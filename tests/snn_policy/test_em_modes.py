@@ -135,7 +135,11 @@ def unequal_modes(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def test_units_before_a_deterministic_layer_match_unequal_mode_weights():
-    """The unequal-weights probe (``benchmarks/em_modes.py``), fast: 1,000 points."""
+    """A fast version of the unequal-weights probe (``benchmarks/em_modes.py``).
+
+    Its own draw of 1,000 points, and hidden (32, 32) tanh, which reached the weights from
+    every one of 12 starts on that draw (the probe's (16, 16) sigmoid, from 9).
+    """
     x, y, pick = unequal_modes(1000, seed=0)
     torch.manual_seed(0)
     net = SNN(1, 1, (32, 32), (3, 0), activation="tanh")

@@ -11,7 +11,9 @@ from gymnasium import spaces
 from torch.distributions import Categorical, MixtureSameFamily, MultivariateNormal
 
 from snn_policy import MDN, SNN, EMTrainer, RecurrentSNN, SNNPolicy
-from snn_policy.gaussian import covariance_scale_tril, gaussian_log_prob
+from snn_policy.annealing import factor_variances
+from snn_policy.gaussian import covariance_factors, covariance_scale_tril, gaussian_log_prob
+from snn_policy.training import mean_covariance
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -187,7 +189,7 @@ def test_a_predicted_factor_follows_a_correlation_that_changes_with_x(model):
 
 
 @pytest.mark.parametrize("model", ["SNN", "MDN"])
-def test_setting_the_std_from_precisions_leaves_a_diagonal_covariance(model):
+def test_set_output_std_leaves_a_diagonal_covariance(model):
     torch.manual_seed(0)
     net = (SNN(1, 2, (8,), (2,), output_std="predicted", output_covariance="full")
            if model == "SNN" else MDN(1, 2, (8,), 2, output_covariance="full"))
@@ -292,7 +294,30 @@ def test_on_the_ring_a_full_covariance_keeps_the_samples_on_the_circle():
     assert full_nats > diagonal_nats + 0.1
 
 
-@pytest.mark.parametrize("model", ["SNN", "MDN"])
+@pytest.mark.parametrize("dim", [1, 3, 5])
+def test_the_factors_of_a_covariance_rebuild_its_cholesky_factor(dim):
+    half = torch.randn(dim, dim, generator=torch.Generator().manual_seed(dim), dtype=torch.float64)
+    covariance = half @ half.T + 0.1 * torch.eye(dim, dtype=torch.float64)
+    log_std, entries = covariance_factors(covariance)
+    tril = covariance_scale_tril(log_std, entries)
+    torch.testing.assert_close(tril, torch.linalg.cholesky(covariance))
+    torch.testing.assert_close(tril @ tril.T, covariance)
+
+
+@pytest.mark.parametrize("full", [True, False])
+def test_the_mean_covariance_has_the_variances_mean_as_its_diagonal(full):
+    """Bit for bit: a diagonal model's std after training with precisions is 0.5 log of it."""
+    generator = torch.Generator().manual_seed(0)
+    half = torch.randn(20_000, 3, 3, generator=generator)
+    factor = (torch.linalg.cholesky(half @ half.transpose(1, 2) + torch.eye(3)) if full
+              else torch.rand(20_000, 3, generator=generator) + 0.1)
+    covariance = mean_covariance(factor)
+    assert torch.equal(torch.diagonal(covariance), factor_variances(factor, full).mean(dim=0))
+    if full:
+        torch.testing.assert_close(covariance, torch.cholesky_inverse(factor).mean(dim=0))
+
+
+@pytest.mark.parametrize("model", ["SNN", "SNN learned", "MDN", "MDN learned"])
 def test_after_training_with_precisions_a_full_model_has_their_mean_covariance(model):
     rng = np.random.default_rng(0)
     x = rng.uniform(-1, 1, (400, 1)).astype(np.float32)
@@ -301,8 +326,10 @@ def test_after_training_with_precisions_a_full_model_has_their_mean_covariance(m
     half = rng.normal(size=(400, 2, 2))
     precisions = (half @ half.transpose(0, 2, 1) + 0.5 * np.eye(2)) * 400.0  # correlated
     torch.manual_seed(0)
-    net = (SNN(1, 2, (8,), (1,), output_std="predicted", output_covariance="full")
-           if model == "SNN" else MDN(1, 2, (8,), 2, output_covariance="full"))
+    std = "learned" if model.endswith("learned") else "predicted"
+    net = (SNN(1, 2, (8,), (1,), output_std=std, output_covariance="full")
+           if model.startswith("SNN") else MDN(1, 2, (8,), 2, output_std=std,
+                                               output_covariance="full"))
     history = EMTrainer(lr=1e-2, batch_size=100, seed=0).fit(
         net, x, y, target_precisions=precisions, epochs=6, progress=False)
     with torch.no_grad():
