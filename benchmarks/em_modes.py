@@ -83,12 +83,14 @@ def point_modes(centres: Callable[[np.ndarray], np.ndarray],
     ``weights``: the modes' probabilities (K,); None: equal.
     """
 
+    log_weights = None if weights is None else np.log(np.array(weights))
+
     def log_density(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         c = centres(x)
         sq = (y - c) ** 2 / NOISE**2
-        log_weights = np.log(np.full(c.shape[1], 1 / c.shape[1]) if weights is None
-                             else np.array(weights))
-        return (np.logaddexp.reduce(-0.5 * sq + log_weights, axis=1)
+        weighted = -0.5 * sq if log_weights is None else -0.5 * sq + log_weights
+        equal = math.log(c.shape[1]) if log_weights is None else 0.0  # equal weights: 1 / K
+        return (np.logaddexp.reduce(weighted, axis=1) - equal
                 - math.log(NOISE * math.sqrt(2 * math.pi)))
 
     def modes(x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -205,10 +207,10 @@ def make_probes() -> dict[str, Probe]:
                              epochs=epochs)
     # Unequal weights, which a factorized Bernoulli prior must reach by grouping
     # configurations: its units and epochs were chosen on validation draws (docs/em.md).
-    unequal = (0.5, 0.3, 0.2)
-    log_density, modes = point_modes(fixed([-0.6, 0.0, 0.6]), unequal)
-    probes["unequal_modes"] = Probe(draw_points(fixed([-0.6, 0.0, 0.6]), uninformative, unequal),
-                                    log_density, modes, unequal, stochastic=(3, 0), epochs=200)
+    unequal, levels = (0.5, 0.3, 0.2), fixed([-0.6, 0.0, 0.6])
+    log_density, modes = point_modes(levels, unequal)
+    probes["unequal_modes"] = Probe(draw_points(levels, uninformative, unequal), log_density,
+                                    modes, unequal, stochastic=(3, 0), epochs=200)
     # The ring's and the inverse problem's layers, epochs and SNN std were chosen on
     # validation draws (docs/em.md): a std per configuration, as the MDN's components have,
     # and on the ring a full covariance per configuration (and per MDN component).

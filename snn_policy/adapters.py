@@ -23,6 +23,7 @@ from torch import nn
 
 from snn_policy.checks import ArrayLike, space_shape
 from snn_policy.components import Components
+from snn_policy.gaussian import diagonal_log_std
 from snn_policy.mixture import ConditionalGaussianMixture
 from snn_policy.normalization import NormalizedFlattenExtractor
 from snn_policy.policy import SNNPolicy, actor_latent
@@ -131,7 +132,7 @@ class PolicyAdapter:
         if isinstance(self.policy, SNNPolicy):
             self.policy.snn.set_output_covariance(covariance)
         elif isinstance(self.policy.log_std, nn.Parameter):
-            self.policy.log_std.copy_(0.5 * torch.log(torch.diagonal(covariance)))
+            self.policy.log_std.copy_(diagonal_log_std(covariance))
 
     def initialize_output(
         self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator

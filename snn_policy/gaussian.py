@@ -105,6 +105,11 @@ def covariance_scale_tril(log_std: torch.Tensor, entries: torch.Tensor) -> torch
     return torch.exp(log_std)[..., :, None] * unit
 
 
+def diagonal_log_std(covariance: torch.Tensor) -> torch.Tensor:
+    """The log std per dimension ``(d,)`` of a covariance ``(d, d)``: half the log variances."""
+    return 0.5 * torch.log(torch.diagonal(covariance))
+
+
 def covariance_factors(covariance: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The ``log_std`` and entries of U with ``covariance_scale_tril(log_std, entries)`` = chol.
 

@@ -22,7 +22,7 @@ from torch.distributions import (
 
 from snn_policy.checks import ArrayLike, as_tensor, check_positive_int
 from snn_policy.components import Components, chunked_log_marginal
-from snn_policy.gaussian import precision_factor
+from snn_policy.gaussian import diagonal_log_std, precision_factor
 from snn_policy.network import SavableNetwork
 from snn_policy.normalization import InputNormalizer
 
@@ -81,7 +81,7 @@ class ConditionalGaussianMixture(SavableNetwork, ABC):
         covariance. A diagonal model takes the square roots of its diagonal as its std
         (:meth:`set_output_std`); a model with a full covariance takes its Cholesky factor.
         """
-        self.set_output_std(0.5 * torch.log(torch.diagonal(covariance)))
+        self.set_output_std(diagonal_log_std(covariance))
 
     @abstractmethod
     def initialize_output(

@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from snn_policy.checks import check_layer_sizes, check_positive_int
-from snn_policy.gaussian import covariance_factors, covariance_scale_tril
+from snn_policy.gaussian import covariance_factors, covariance_scale_tril, diagonal_log_std
 from snn_policy.io import write_atomic
 from snn_policy.layers import HybridLayer, check_activation
 
@@ -269,7 +269,7 @@ class HybridNetwork(SavableNetwork):
         (:func:`~snn_policy.gaussian.covariance_factors`), the heads zeroed.
         """
         if self.tril is None:
-            self.set_output_std(0.5 * torch.log(torch.diagonal(covariance)))
+            self.set_output_std(diagonal_log_std(covariance))
             return
         log_std, entries = covariance_factors(covariance)
         self.set_output_std(log_std)

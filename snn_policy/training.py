@@ -99,6 +99,7 @@ def mean_covariance(factor: torch.Tensor) -> torch.Tensor:
     covariance.diagonal().copy_(variances)
     return covariance
 
+
 @dataclass
 class TrainingHistory:
     """Per-epoch record of a trainer's ``fit`` (all values in nats per data point).
