@@ -12,6 +12,15 @@ printed too):
 - sync: gymnasium's ``SyncVectorEnv`` of N ``gym.make("QuadrotorObstacle-v0")``, the way
   gymnasium batches single envs (``vectorization_mode="sync"``).
 
+After the rounds, one more vector run and one more loop run time the PyBullet calls inside them
+(`pybullet_clock`): the laser's ray batches, the force and torque calls, the physics steps,
+the state reads, the resets and contact queries. A vector env whose trajectories equal the
+single env's bit for bit must make these calls (it casts only the beams that can hit, and
+Bullet sums each call's force into its accumulators, so fewer calls give other bits), so the
+loop's time per vehicle step over the vector run's PyBullet time per vehicle step bounds what
+any such vector env can reach against the loop on this machine, with no Python at all. Pure
+conversions (``getEulerFromQuaternion`` and the like) are left out of that floor.
+
 Actions are uniformly random in the rotor mode (as in ``env_step.py``) and random set points
 about hover in the attitude and velocity modes (``hover + 0.3 U(-1, 1)``). The vector env flies
 each vehicle as a single env does, bit for bit (``tests/quadrotor_gym/test_vector_env.py``), so
@@ -25,9 +34,13 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import pybullet as pb
 
 import quadrotor_gym  # noqa: F401  # registers the env
 from quadrotor_gym import QuadrotorObstacleEnv
@@ -35,6 +48,66 @@ from quadrotor_gym.obstacle_env import ACTION_MODES
 from quadrotor_gym.vector_env import PyBulletVectorEnv
 
 TIME_LIMIT = 300  # the registered env's max_episode_steps
+# The PyBullet calls the envs make, by what they do (`pybullet_clock` times them).
+PYBULLET_CALLS = {
+    "laser": ("rayTestBatch",),
+    "forces": ("applyExternalForce", "applyExternalTorque"),
+    "physics": ("stepSimulation",),
+    "state reads": ("getBasePositionAndOrientation", "getBaseVelocity"),
+    "resets, contacts": ("resetBasePositionAndOrientation", "resetBaseVelocity",
+                         "getContactPoints"),
+}
+
+
+def _timed(function: Callable[..., Any], group: str, totals: dict[str, float],
+           overhead: float) -> Callable[..., Any]:
+    """``function``, adding the seconds spent in each call (less ``overhead``) to ``totals``."""
+    clock = time.perf_counter
+
+    def call(*args: Any, **kwargs: Any) -> Any:
+        start = clock()
+        result = function(*args, **kwargs)
+        totals[group] += clock() - start - overhead
+        return result
+
+    return call
+
+
+def _timer_overhead(calls: int = 200_000) -> float:
+    """Seconds that `_timed` counts for a call that costs next to nothing (a builtin's), per call.
+
+    Taking it off every call makes the PyBullet times a little too small, never too large, so
+    the bound printed from them errs on the high side.
+    """
+    totals = {"none": 0.0}
+    empty = _timed(abs, "none", totals, 0.0)
+    best = float("inf")
+    for _ in range(5):
+        totals["none"] = 0.0
+        for _ in range(calls):
+            empty(0)
+        best = min(best, totals["none"] / calls)
+    return best
+
+
+@contextmanager
+def pybullet_clock() -> Iterator[dict[str, float]]:
+    """Within the block, the seconds (wall clock) spent inside each group of `PYBULLET_CALLS`.
+
+    The envs look PyBullet's functions up on the module at each control step, so wrapping the
+    module's functions reaches every call they make.
+    """
+    totals = dict.fromkeys(PYBULLET_CALLS, 0.0)
+    overhead = _timer_overhead()
+    originals = {name: getattr(pb, name) for names in PYBULLET_CALLS.values() for name in names}
+    for group, names in PYBULLET_CALLS.items():
+        for name in names:
+            setattr(pb, name, _timed(originals[name], group, totals, overhead))
+    try:
+        yield totals
+    finally:
+        for name, original in originals.items():
+            setattr(pb, name, original)
 
 
 def vector_rates(env: gym.vector.VectorEnv, actions: np.ndarray) -> tuple[float, float]:
@@ -83,6 +156,7 @@ def main() -> None:
 
     n = args.envs
     best: dict[str, dict[str, tuple[float, float]]] = {}
+    inside: dict[str, dict[str, dict[str, float]]] = {}  # us per vehicle step in PyBullet calls
     for mode in ACTION_MODES:
         actions = mode_actions(mode, args.steps, n)
         vector = PyBulletVectorEnv(n, action_mode=mode)
@@ -96,6 +170,13 @@ def main() -> None:
                                ("sync", vector_rates(sync, actions))]:
                 rates[name] = (max(rates[name][0], rate[0]), max(rates[name][1], rate[1]))
         best[mode] = rates
+        steps = actions.shape[0] * actions.shape[1]
+        with pybullet_clock() as vector_calls:
+            vector_rates(vector, actions)
+        with pybullet_clock() as loop_calls:
+            loop_rates(loop, actions)
+        inside[mode] = {"vector": {group: 1e6 * t / steps for group, t in vector_calls.items()},
+                        "loop": {group: 1e6 * t / steps for group, t in loop_calls.items()}}
         vector.close()
         sync.close()
         for env in loop:
@@ -114,6 +195,18 @@ def main() -> None:
         print("  vector env, " + ", ".join(
             f"{mode} mode {best[mode]['vector'][k] / rotor:.2f}x" for mode in ACTION_MODES[1:])
             + " the rotor mode's steps/s")
+    print("inside PyBullet's calls, us per vehicle step (one more run each, wall clock):")
+    groups = list(PYBULLET_CALLS)
+    print(f"  {'mode':9} {'env':7} " + " ".join(f"{g:>16}" for g in groups)
+          + f" {'all':>7} {'total':>7}")
+    for mode, envs in inside.items():
+        for kind, calls in envs.items():
+            total = 1e6 / best[mode][kind][1]
+            print(f"  {mode:9} {kind:7} " + " ".join(f"{calls[g]:16.1f}" for g in groups)
+                  + f" {sum(calls.values()):7.1f} {total:7.1f}")
+    print("  so a vector env bit-equal to the single env reaches at most, with no Python at all: "
+          + ", ".join(f"{mode} {1e6 / best[mode]['loop'][1] / sum(envs['vector'].values()):.2f}x"
+                      for mode, envs in inside.items()) + " the loop's steps/s")
     print("targets (issue #14): vector/loop >= 2.5x in the rotor and velocity modes; the "
           "attitude and velocity modes >= 0.8x the rotor mode")
 
