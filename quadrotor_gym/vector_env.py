@@ -30,8 +30,7 @@ the same spaces, start draws, trajectories, rewards, terminations, truncations a
 | physics step | a ``stepSimulation`` per env | one ``stepSimulation`` for all |
 | laser | a ``rayTestBatch`` per env | one for all beams (2) |
 | trajectories, laser | | bit for bit the same (3) |
-| observations, rewards | | to round-off (4) |
-| ``info["quaternion"]`` | Bullet's | from the Euler angles, to round-off (4) |
+| observations, rewards, terminations, infos | | bit for bit the same (4) |
 | seeding | ``reset(seed=s)``: env ``i`` gets ``s + i`` | the same |
 | time limit | gym.make's ``TimeLimit``, 300 steps | ``max_episode_steps``, 300 |
 | autoreset | ``NEXT_STEP`` | ``NEXT_STEP``, or ``DISABLED`` (5) |
@@ -50,7 +49,10 @@ the same spaces, start draws, trajectories, rewards, terminations, truncations a
    as it reads it), and other vehicles in the world change nothing of a vehicle's dynamics.
    That matters: PyBullet's ray test turns round-off in a vehicle's pose into laser
    differences of up to millimetres (its convex cast stops within 1 mm of the surface).
-4. Computed from the 12-dim state on numpy (the single env uses Bullet's quaternion).
+4. Computed on numpy from the states and from Bullet's own rotation and quaternion, as the
+   single env reads them, with libm's ``pow`` and ``acos`` where the single env's Python floats
+   use them (numpy's ``square`` and ``arccos`` differ from them in the last bit for some
+   arguments).
 5. ``autoreset_mode=AutoresetMode.DISABLED``: a finished vehicle waits (it gets no more forces;
    its rows stay as they were, its info masks False) until ``reset(options={"reset_mask":
    ...})`` resets it; `snnpc.evaluation` flies each start once this way.
@@ -139,6 +141,10 @@ class QuadrotorVectorEnvBase(VectorEnv):
       the backend's contact detection after the last `_advance` (the geometric rules of the
       single env follow in any case).
     - ``close_extras()``: free the backend (`close` calls it once).
+
+    and may override the attitude it reports and the elementwise math of the rules (defaults:
+    from the Euler angles, numpy's): ``_tilt_cosines``, ``_body_velocities``,
+    ``_info_quaternions``, ``_square``, ``_arccos``.
 
     Args:
         num_envs: the number of vehicles N, an integer >= 1.
@@ -364,9 +370,9 @@ class QuadrotorVectorEnvBase(VectorEnv):
 
         states = self._states
         # The crash rules and the reward need the (2, 2) entry of each body-to-world rotation
-        # alone, cos(pitch) cos(roll) (`_rotations`' arithmetic); the full observation needs
-        # the whole rotations of the states it shows, after the resets (`_observe`).
-        cos_tilt = np.cos(states[:, 4]) * np.cos(states[:, 3])
+        # alone; the full observation needs the whole rotations of the states it shows, after
+        # the resets (`_observe`).
+        cos_tilt = self._tilt_cosines(states)
         crash = self._crash_codes(states, cos_tilt, contacts)
         crash[diverged] = _CRASH_CODES["diverged"]
         np.multiply(crash, flying, out=crash)  # none for the finished
@@ -377,11 +383,12 @@ class QuadrotorVectorEnvBase(VectorEnv):
             passed = updated & (self._side_codes == 0) & (x >= self.obstacles[0][0])
             self._side_codes[passed] = np.where(y[passed] >= self.obstacles[0][1], _LEFT,
                                                 _RIGHT)
-        tilt = np.arccos(np.minimum(np.maximum(cos_tilt, -1.0), 1.0))  # np.clip's values
+        square = self._square
+        tilt = self._arccos(np.minimum(np.maximum(cos_tilt, -1.0), 1.0))  # np.clip's values
         deviation = actions - self._hover_action
-        control = (deviation[:, 0] ** 2 + deviation[:, 1] ** 2 + deviation[:, 2] ** 2
-                   + deviation[:, 3] ** 2)
-        rewards = (x - x_before - self.control_cost * control - self.tilt_cost * tilt**2
+        control = (square(deviation[:, 0]) + square(deviation[:, 1]) + square(deviation[:, 2])
+                   + square(deviation[:, 3]))
+        rewards = (x - x_before - self.control_cost * control - self.tilt_cost * square(tilt)
                    - self.crash_penalty * crashed)
         rewards[diverged] = -self.crash_penalty
         rewards[finished] = 0.0
@@ -449,7 +456,7 @@ class QuadrotorVectorEnvBase(VectorEnv):
         radius = self.params.collision_radius
         inside = np.zeros(len(states), dtype=bool)
         for ox, oy, orad in self.obstacles:
-            inside |= (x - ox) ** 2 + (y - oy) ** 2 <= (orad + radius) ** 2
+            inside |= self._square(x - ox) + self._square(y - oy) <= (orad + radius) ** 2
         rules = [
             ("obstacle", inside),
             ("ground", z <= 0.5 * self.params.collision_height),
@@ -484,10 +491,12 @@ class QuadrotorVectorEnvBase(VectorEnv):
         observations = (self._observations if indices is None
                         else np.empty((k, *self._observations.shape[1:]), dtype=np.float32))
         # Computed in float64 and rounded to float32 as they are written (as astype would):
-        # the laser over its range, then angles, body velocity, rates and altitude, clipped to
-        # the space (np.clip's values), built quantity by quantity.
+        # the laser times 1 / its range (the single env's arithmetic), then angles, body
+        # velocity, rates and altitude, clipped to the space (np.clip's values), built quantity
+        # by quantity.
+        scale = 1.0 / self.laser_range
         if self.obs_mode == "full":
-            body_velocity = np.einsum("kji,kj->ki", _rotations(states[:, 3:6]), states[:, 6:9])
+            body_velocity = self._body_velocities(indices, states)
             proprio = np.empty((len(self._proprio_low), k))
             proprio[0:3], proprio[3:6] = states[:, 3:6].T, body_velocity.T
             proprio[6:9], proprio[9] = states[:, 9:12].T, states[:, 2]
@@ -496,17 +505,16 @@ class QuadrotorVectorEnvBase(VectorEnv):
                           for bound in (self._proprio_low, self._proprio_high)))
             np.minimum(np.maximum(proprio, low, out=proprio), high, out=proprio)
             observations[:, self.n_beams:] = proprio.T
-            np.divide(laser, self.laser_range, out=observations[:, :self.n_beams],
-                      casting="same_kind")
+            np.multiply(laser, scale, out=observations[:, :self.n_beams], casting="same_kind")
         else:
-            np.divide(laser, self.laser_range, out=observations, casting="same_kind")
+            np.multiply(laser, scale, out=observations, casting="same_kind")
         sides = self._side_codes if indices is None else self._side_codes[indices]
         # Each an array of its own: the state's parts are copied out of it.
         flat = np.ascontiguousarray(states).reshape(-1)
         parts = {first: (flat[self._column_index[first]].reshape(n, 3) if k == n
                          else states[:, first:first + 3].copy()) for first in (0, 6, 9)}
         values = {
-            "position": parts[0], "quaternion": _quaternions(states[:, 3:6]),
+            "position": parts[0], "quaternion": self._info_quaternions(indices, states),
             "velocity": parts[6], "angular_velocity": parts[9],
             "state": states.copy(), "laser": laser, "crashed": crash != 0,
             "crash_reason": _CRASH_REASONS[crash], "success": success, "side": _SIDES[sides],
@@ -544,6 +552,39 @@ class QuadrotorVectorEnvBase(VectorEnv):
 
     def _contacts(self) -> list[str | None]:
         raise NotImplementedError
+
+    # -- attitude and elementwise math: defaults a backend may override ----------------------
+
+    def _tilt_cosines(self, states: np.ndarray) -> np.ndarray:
+        """(N,) the cosine of each vehicle's tilt, its rotation's (2, 2) entry, from ``states``.
+
+        Default: cos(pitch) cos(roll), `_rotations`' arithmetic.
+        """
+        return np.cos(states[:, 4]) * np.cos(states[:, 3])
+
+    def _body_velocities(self, indices: np.ndarray | None, states: np.ndarray) -> np.ndarray:
+        """(k, 3) the velocities of vehicles ``indices`` (None: all) at ``states`` in body axes.
+
+        Default: the world velocities rotated by `_rotations` of the Euler angles.
+        """
+        return np.einsum("kji,kj->ki", _rotations(states[:, 3:6]), states[:, 6:9])
+
+    def _info_quaternions(self, indices: np.ndarray | None, states: np.ndarray) -> np.ndarray:
+        """(k, 4) the orientations (x, y, z, w) of vehicles ``indices`` (None: all), for infos.
+
+        Default: `_quaternions` of the Euler angles.
+        """
+        return _quaternions(states[:, 3:6])
+
+    @staticmethod
+    def _square(values: np.ndarray) -> np.ndarray:
+        """Elementwise square, for the reward and the crash rules (default: numpy's)."""
+        return np.square(values)
+
+    @staticmethod
+    def _arccos(values: np.ndarray) -> np.ndarray:
+        """Elementwise arc cosine in rad, for the reward's tilt (default: numpy's)."""
+        return np.arccos(values)
 
 
 def _rotations(euler: np.ndarray) -> np.ndarray:
@@ -626,6 +667,10 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
         self._beam_cos = np.array(np.cos(self.laser_angles).tolist())
         self._beam_sin = np.array(np.sin(self.laser_angles).tolist())
         self._held = np.zeros((self.num_envs, STATE_DIM))  # the states read last
+        # Bullet's orientation of each vehicle's last finite state read, as the single env keeps
+        # it: the row-major body-to-world rotation and the quaternion (x, y, z, w).
+        self._bullet_rotations = np.tile(np.eye(3).ravel(), (self.num_envs, 1))
+        self._bullet_quaternions = np.tile([0.0, 0.0, 0.0, 1.0], (self.num_envs, 1))
         self._parked = np.zeros(self.num_envs, dtype=bool)
 
     def close_extras(self, **kwargs: Any) -> None:
@@ -635,12 +680,22 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
     def _read(self, indices: Sequence[int] | np.ndarray) -> np.ndarray:
         """The states (k, 12) of vehicles ``indices``, read as the single env reads its own.
 
-        (`quadrotor_gym.obstacle_env.body_state`); they are kept as the states read last.
+        (`quadrotor_gym.obstacle_env.body_state`); they are kept as the states read last, and
+        the rotations and quaternions of the finite ones as those of the last finite states.
         """
         cid, bodies = self._client, self._vehicles
-        states = np.array([body_state(cid, bodies[i])[0] for i in indices])
-        states = states.reshape(len(indices), STATE_DIM)
+        reads = [body_state(cid, bodies[i]) for i in indices]
+        states = np.array([state for state, _, _ in reads]).reshape(len(indices), STATE_DIM)
         self._held[indices] = states
+        finite = np.isfinite(states).all(axis=1)
+        if finite.all():
+            self._bullet_quaternions[indices] = [quaternion for _, quaternion, _ in reads]
+            self._bullet_rotations[indices] = [rotation for _, _, rotation in reads]
+        elif finite.any():
+            kept = [read for read, ok in zip(reads, finite, strict=True) if ok]
+            rows = np.asarray(indices)[finite]
+            self._bullet_quaternions[rows] = [quaternion for _, quaternion, _ in kept]
+            self._bullet_rotations[rows] = [rotation for _, _, rotation in kept]
         return states
 
     def _place(self, indices: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -738,6 +793,37 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
                 fractions += [h[2] for h in hits]
             distances[rows, beams] = reach * np.array(fractions)  # a miss has fraction 1
         return distances
+
+    # The attitude and the math of the single env, so that rewards, crash rules, observations
+    # and infos come out as its own, bit for bit: Bullet's rotation and quaternion (the Euler
+    # angles' differ from them by round-off), and libm's pow and acos, which Python's float
+    # arithmetic uses (numpy's square and arccos differ from them in the last bit for about
+    # 0.1% and 8% of arguments).
+
+    def _tilt_cosines(self, states: np.ndarray) -> np.ndarray:
+        return self._bullet_rotations[:, 8].copy()
+
+    def _body_velocities(self, indices: np.ndarray | None, states: np.ndarray) -> np.ndarray:
+        r = self._bullet_rotations if indices is None else self._bullet_rotations[indices]
+        vx, vy, vz = states[:, 6], states[:, 7], states[:, 8]
+        # `quadrotor_gym.obstacle_env._to_body`'s sums, elementwise.
+        body = np.empty((len(states), 3))
+        body[:, 0] = r[:, 0] * vx + r[:, 3] * vy + r[:, 6] * vz
+        body[:, 1] = r[:, 1] * vx + r[:, 4] * vy + r[:, 7] * vz
+        body[:, 2] = r[:, 2] * vx + r[:, 5] * vy + r[:, 8] * vz
+        return body
+
+    def _info_quaternions(self, indices: np.ndarray | None, states: np.ndarray) -> np.ndarray:
+        quaternions = self._bullet_quaternions
+        return quaternions.copy() if indices is None else quaternions[indices]
+
+    @staticmethod
+    def _square(values: np.ndarray) -> np.ndarray:
+        return np.float_power(values, 2.0)  # libm's pow, as Python's ``v ** 2``
+
+    @staticmethod
+    def _arccos(values: np.ndarray) -> np.ndarray:
+        return np.array([math.acos(v) for v in values.tolist()])
 
     def _contacts(self) -> list[str | None]:
         contacts: list[str | None] = [None] * self.num_envs

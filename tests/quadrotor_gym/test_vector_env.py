@@ -17,15 +17,14 @@ from quadrotor_gym.obstacle_env import _WORLD_GROUP, ACTION_MODES, MAX_BEAMS
 from quadrotor_gym.vector_env import PyBulletVectorEnv, make_vector_env
 
 # Tolerances. The vector env does each vehicle's physics and laser with the same floating-point
-# operations as the single env, so states, laser distances and observations come out equal bit
-# for bit (measured: difference exactly 0 in every action and observation mode below). The
-# asserts still allow round-off, for a numpy or Bullet build that orders a sum differently:
+# operations as the single env, and its rewards, crash rules, observations and infos from
+# Bullet's own orientation with the same elementwise math (libm's pow and acos), so all of them
+# come out equal bit for bit (`test_every_output_is_the_single_envs_bit_for_bit`). The
+# tolerances of the other tests allow round-off, for a numpy or Bullet build that orders a
+# sum differently:
 STATE_ATOL = 1e-9  # m, rad, m/s, rad/s: round-off grown over 40 steps, far below any effect
 OBS_RTOL = 1e-6  # float32 observations: a few ulps (2**-23 = 1.2e-7 relative)
-# The rewards' tilt term and info["quaternion"] are computed from the Euler angles on numpy in
-# the vector env, from Bullet's quaternion in the single env (measured: rewards within 4e-17,
-# quaternions within 2.3e-16): a few ulps.
-REWARD_ATOL = 1e-12
+REWARD_ATOL = 1e-12  # a reward is of order 0.1-100: a few ulps
 QUATERNION_ATOL = 1e-12
 
 
@@ -113,34 +112,49 @@ def test_vehicles_fly_as_single_envs(action_mode, obs_mode):
     assert truncations >= 1
 
 
+@pytest.mark.parametrize("obs_mode", ["full", "laser"])
 @pytest.mark.parametrize("action_mode", ACTION_MODES)
-def test_states_and_laser_are_the_single_envs_bit_for_bit(action_mode):
+def test_every_output_is_the_single_envs_bit_for_bit(action_mode, obs_mode):
     """Not one ulp apart: each vehicle gets the single env's forces from the same float code.
 
     The onboard loop is the single env's (`hold`, on the state read by the same
     `body_state`), the wrench the same floats, and Bullet steps each body on its own; the laser
-    casts the same beams. Saturating actions and a start heading back (yaw 3.1 rad: yaw errors
-    wrap past pi) take the loops through their branches. (Observations and rewards are made on
-    numpy from the state, so they agree only to round-off: see the test above.)
+    casts the same beams. Rewards, crash rules, observations and quaternions come from Bullet's
+    rotation and quaternion with libm's pow and acos, as the single env's Python floats do
+    (numpy's ``**2`` and ``arccos`` differ in the last bit for some arguments: on the Euler
+    angles with numpy, about 300 of these rows' rewards differed by an ulp). Saturating actions
+    and a start heading back (yaw 3.1 rad: yaw errors wrap past pi) take the loops through
+    their branches; crashes into the cylinder and the ground and the time limit end episodes.
     """
-    kwargs = {"action_mode": action_mode}
-    starts = np.stack([level(y=0.2, vx=0.5), level(x=1.0, y=-0.25), level(x=0.5)])
+    kwargs = {"action_mode": action_mode, "obs_mode": obs_mode}
+    starts = np.stack([level(y=0.2, vx=0.5), level(x=1.0, y=-0.25), level(x=0.5),
+                       level(x=2.0, vx=2.5), level(z=0.3, vz=-2.0)])
     starts[2, 5] = 3.1
     rng = np.random.default_rng(9)
     env = PyBulletVectorEnv(len(starts), max_episode_steps=30, **kwargs)
-    actions = random_actions(env, rng, 40)
+    actions = random_actions(env, rng, 60)
     actions[::4] = rng.uniform(-1.5, 1.5, actions[::4].shape)
     first, reference = single_rollouts(kwargs, starts, 11, actions, 30)
-    _, info = env.reset(seed=11, options={"initial_state": starts})
-    results = [(info, first)]
+    obs, info = env.reset(seed=11, options={"initial_state": starts})
+    results = [((obs, info), first)]
     for row in actions:
-        results.append((env.step(row)[-1], reference[len(results) - 1]))
+        results.append((env.step(row), reference[len(results) - 1]))
     env.close()
-    for info, single in results:
+    reasons = set()
+    for ours, single in results:
+        info = ours[-1]
         for i, result in enumerate(single):
-            np.testing.assert_array_equal(info["state"][i], result[-1]["state"])
-            np.testing.assert_array_equal(info["laser"][i], result[-1]["laser"])
-    assert any((info["laser"] < env.laser_range).any() for info, _ in results)  # hits compared
+            np.testing.assert_array_equal(ours[0][i], result[0])
+            for k in range(1, len(ours) - 1):  # reward, terminated, truncated
+                assert ours[k][i] == result[k], (k, i)
+            for key in ("state", "laser", "quaternion", "position", "velocity",
+                        "angular_velocity"):
+                np.testing.assert_array_equal(info[key][i], result[-1][key])
+            for key in ("crashed", "crash_reason", "success", "side"):
+                assert info[key][i] == result[-1][key], (key, i)
+        reasons |= {r for r in info["crash_reason"] if r is not None}
+    assert any((info["laser"] < env.laser_range).any() for (*_, info), _ in results)  # hits
+    assert {"obstacle", "ground"} <= reasons  # the scenario did what it is for
 
 
 def test_seeded_starts_are_single_envs_seeded_s_plus_i():
