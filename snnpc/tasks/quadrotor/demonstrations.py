@@ -29,27 +29,40 @@ steps, chosen so that the goal line is crossed well before (about 130 of 150 ste
 cruise speed); an episode that outlives it keeps the last step's gains, offsets and covariance.
 Episodes end as the env ends them (goal, crash, or the registered time limit). Each rollout
 keeps the env's rewards, its last ``terminated`` / ``truncated`` and the final observation.
+
+**Where they fly.** `collect_demonstrations` solves each condition as a task of its own, then
+flies the rollouts of up to `FLIGHT_GROUP` conditions in one PyBullet vector env
+(`rollout_controllers`): each vehicle flies its condition's rollouts one after the other, with
+the condition's own noise generator, so each rollout is the one `rollout_controller` gives in a
+single env, bit for bit.
 """
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Sequence
-from concurrent.futures import Executor, as_completed
+from concurrent.futures import Executor, Future, as_completed
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
 from tqdm.auto import tqdm
 
 from gps import DemoDataset, Dynamics, ILQGResult, LinearGaussianController, ilqg
 from quadrotor_gym import QuadrotorObstacleEnv  # importing it registers QuadrotorObstacle-v0
+from quadrotor_gym.dynamics import STATE_DIM
+from quadrotor_gym.vector_env import QuadrotorVectorEnvBase
 from snnpc.tasks.quadrotor.cost import LateralGuidance, ObstacleAvoidanceCost, ObstacleCostWeights
 from snnpc.workers import process_pool
 
 SIDES = ("left", "right")
+# At most this many conditions' rollouts fly in one vector env (the vector env's speed-up over
+# single envs levels off about there: benchmarks/vector_env.py).
+FLIGHT_GROUP = 32
 PLANS = ("left", "right", "both", "natural")
 
 
@@ -300,6 +313,57 @@ class DemoRollout:
     crash_reason: str | None
 
 
+class _Episode:
+    """A controller's episode as it is flown: each action drawn, each step recorded."""
+
+    def __init__(self, controller: LinearGaussianController, observation: np.ndarray,
+                 state: np.ndarray) -> None:
+        self.controller = controller
+        self.observation = np.asarray(observation, dtype=float)  # the one to act on
+        self.observations: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.means: list[np.ndarray] = []
+        self.covariances: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.states = [state]
+
+    def act(self, rng: np.random.Generator, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """The next action, ``clip(K_s x_t + k_s + e_t, low, high)``, ``e_t`` from ``rng``."""
+        controller = self.controller
+        step = min(len(self.actions), controller.horizon - 1)
+        mean = controller.mean(step, self.states[-1])
+        action = np.clip(mean + controller.chol[step] @ rng.standard_normal(mean.shape[0]),
+                         low, high)
+        self.observations.append(self.observation)
+        self.actions.append(action)
+        self.means.append(mean)
+        self.covariances.append(controller.covariance[step])
+        return action
+
+    def record(self, observation: np.ndarray, reward: float, state: np.ndarray) -> None:
+        """What the env returned for the last action."""
+        self.observation = np.asarray(observation, dtype=float)
+        self.rewards.append(float(reward))
+        self.states.append(state)
+
+    def finish(self, terminated: bool, truncated: bool, success: bool, side: str | None,
+               crash_reason: str | None) -> DemoRollout:
+        """The episode, ended with the env's last ``terminated`` / ``truncated`` and outcome."""
+        return DemoRollout(observations=np.array(self.observations),
+                           actions=np.array(self.actions), action_means=np.array(self.means),
+                           action_covariances=np.array(self.covariances),
+                           states=np.array(self.states), rewards=np.array(self.rewards),
+                           final_observation=self.observation, terminated=bool(terminated),
+                           truncated=bool(truncated), success=bool(success), side=side,
+                           crash_reason=crash_reason)
+
+
+def _action_bounds(action_space: spaces.Space) -> tuple[np.ndarray, np.ndarray]:
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(f"need a Box action space, got {action_space}")
+    return action_space.low.astype(float), action_space.high.astype(float)
+
+
 def rollout_controller(env: gym.Env, controller: LinearGaussianController, x0: np.ndarray,
                        rng: np.random.Generator) -> DemoRollout:
     """Run ``controller`` in ``env`` from state ``x0`` until the episode ends.
@@ -307,41 +371,82 @@ def rollout_controller(env: gym.Env, controller: LinearGaussianController, x0: n
     The action at step ``t`` is ``clip(K_s x_t + k_s + e_t, -1, 1)`` with ``s = min(t, T - 1)``
     and ``e_t ~ N(0, Sigma_s)`` drawn from ``rng``; ``x_t`` is ``info["state"]``. The env's
     rewards, its last ``terminated`` / ``truncated`` and the final observation are recorded
-    too, so the episode is complete without a replay.
+    too, so the episode is complete without a replay. `rollout_controllers` flies many in
+    lockstep, with the same results.
     """
-    action_space = env.action_space
-    if not isinstance(action_space, spaces.Box):
-        raise ValueError(f"need a Box action space, got {action_space}")
-    low, high = action_space.low.astype(float), action_space.high.astype(float)
+    low, high = _action_bounds(env.action_space)
     observation, info = env.reset(options={"initial_state": np.asarray(x0, dtype=float)})
-    observations: list[np.ndarray] = []
-    actions: list[np.ndarray] = []
-    means: list[np.ndarray] = []
-    covariances: list[np.ndarray] = []
-    rewards: list[float] = []
-    states = [info["state"]]
-    last = controller.horizon - 1
+    episode = _Episode(controller, observation, info["state"])
     while True:
-        step = min(len(actions), last)
-        mean = controller.mean(step, states[-1])
-        action = np.clip(mean + controller.chol[step] @ rng.standard_normal(mean.shape[0]),
-                         low, high)
-        observations.append(np.asarray(observation, dtype=float))
-        actions.append(action)
-        means.append(mean)
-        covariances.append(controller.covariance[step])
-        observation, reward, terminated, truncated, info = env.step(action)
-        rewards.append(float(reward))
-        states.append(info["state"])
+        observation, reward, terminated, truncated, info = env.step(episode.act(rng, low, high))
+        episode.record(observation, float(reward), info["state"])
         if terminated or truncated:
-            break
-    return DemoRollout(observations=np.array(observations), actions=np.array(actions),
-                   action_means=np.array(means), action_covariances=np.array(covariances),
-                   states=np.array(states), rewards=np.array(rewards),
-                   final_observation=np.asarray(observation, dtype=float),
-                   terminated=bool(terminated), truncated=bool(truncated),
-                   success=bool(info["success"]), side=info["side"],
-                   crash_reason=info["crash_reason"])
+            return episode.finish(terminated, truncated, info["success"], info["side"],
+                                  info["crash_reason"])
+
+
+def rollout_controllers(env: QuadrotorVectorEnvBase, initial_states: np.ndarray,
+                        controllers: Sequence[Sequence[LinearGaussianController]],
+                        rngs: Sequence[np.random.Generator]) -> list[list[DemoRollout]]:
+    """Fly the controllers of N vehicles in lockstep, in one vector env.
+
+    Vehicle ``i`` flies ``controllers[i]`` one after the other, each from
+    ``initial_states[i]``, with noise drawn from ``rngs[i]``: its rollouts are those that
+    `rollout_controller` gives for the same controllers, start and generator in a single env
+    of the same kind, one after the other (bit for bit in `PyBulletVectorEnv`, which flies each
+    vehicle as the single env does). A vehicle whose rollouts are done waits for the others.
+
+    Args:
+        env: a vector env of ``QuadrotorObstacle-v0`` (`quadrotor_gym.vector_env`) with N
+            vehicles and ``autoreset_mode="Disabled"``.
+        initial_states: ``(N, 12)`` each vehicle's start.
+        controllers: N sequences of controllers (a sequence may be empty).
+        rngs: N generators, vehicle ``i``'s noise.
+
+    Returns:
+        N lists: vehicle ``i``'s rollouts, in the order of ``controllers[i]``.
+
+    Raises:
+        ValueError: if ``env`` does not have N vehicles or does not leave finished vehicles
+            waiting, or the lengths disagree.
+    """
+    n = env.num_envs
+    initial_states = np.asarray(initial_states, dtype=float)
+    if initial_states.shape != (n, STATE_DIM) or len(controllers) != n or len(rngs) != n:
+        raise ValueError(f"need ({n}, {STATE_DIM}) initial states and {n} controller sequences "
+                         f"and generators for {n} vehicles, got {initial_states.shape}, "
+                         f"{len(controllers)} and {len(rngs)}")
+    if env.autoreset_mode != AutoresetMode.DISABLED:
+        raise ValueError(f"need a vector env with autoreset_mode='Disabled', got "
+                         f"{env.autoreset_mode}")
+    low, high = _action_bounds(env.single_action_space)
+    queues = [list(sequence) for sequence in controllers]
+    rollouts: list[list[DemoRollout]] = [[] for _ in range(n)]
+    episodes: list[_Episode | None] = [None] * n
+    actions = np.zeros((n, low.shape[0]))
+    observations, info = env.reset(options={"initial_state": initial_states})  # all of them
+    starting = [i for i in range(n) if queues[i]]
+    while starting or any(episode is not None for episode in episodes):
+        for i in starting:
+            episodes[i] = _Episode(queues[i].pop(0), observations[i], info["state"][i])
+        flying = [i for i in range(n) if episodes[i] is not None]
+        for i in flying:
+            actions[i] = cast(_Episode, episodes[i]).act(rngs[i], low, high)
+        observations, rewards, terminated, truncated, info = env.step(actions)
+        for i in flying:
+            episode = cast(_Episode, episodes[i])
+            episode.record(observations[i], rewards[i], info["state"][i])
+            if terminated[i] or truncated[i]:
+                rollouts[i].append(episode.finish(terminated[i], truncated[i], info["success"][i],
+                                                  info["side"][i], info["crash_reason"][i]))
+                episodes[i] = None
+        starting = [i for i in flying if episodes[i] is None and queues[i]]
+        if starting:  # their next rollouts start where their first did
+            mask = np.zeros(n, dtype=bool)
+            mask[starting] = True
+            observations, info = env.reset(options={"initial_state": initial_states,
+                                                    "reset_mask": mask})
+    return rollouts
 
 
 @dataclass(frozen=True, eq=False)
@@ -360,13 +465,12 @@ class _ConditionTask:
 
 
 @dataclass(frozen=True, eq=False)
-class _ConditionOutcome:
+class _SolvedCondition:
     condition_id: int
     solutions: dict[str, dict[str, Any]]
+    controllers: list[LinearGaussianController]  # one per rollout, in order
     planned_sides: list[str]
-    rollouts: list[DemoRollout]
     solve_time: float
-    rollout_time: float
 
 
 def _rollout_sides(task: _ConditionTask, solutions: dict[str, DemoSolution]) -> list[str]:
@@ -380,25 +484,55 @@ def _rollout_sides(task: _ConditionTask, solutions: dict[str, DemoSolution]) -> 
     return [task.first_side if j % 2 == 0 else other for j in range(task.n_rollouts)]
 
 
-def _demonstrate_condition(task: _ConditionTask) -> _ConditionOutcome:
-    """Solve one condition (one or both sides) and roll its controllers out in a fresh env."""
+def _solve_condition(task: _ConditionTask) -> _SolvedCondition:
+    """Solve one condition (one or both sides): its rollouts' controllers."""
     env = gym.make(task.env_id, **task.env_kwargs)
     try:
         start = time.perf_counter()
         sides = [task.plan] if task.plan in SIDES else list(SIDES)
         solutions = {side: solve_condition(env, task.x0, side, task.settings) for side in sides}
-        solved = time.perf_counter()
         planned = _rollout_sides(task, solutions)
         controllers = {side: solution.controller() for side, solution in solutions.items()}
-        rng = np.random.default_rng(task.seed)
-        rollouts = [rollout_controller(env, controllers[side], task.x0, rng) for side in planned]
-        return _ConditionOutcome(
+        return _SolvedCondition(
             condition_id=task.condition_id,
             solutions={side: solution.summary() for side, solution in solutions.items()},
-            planned_sides=planned, rollouts=rollouts, solve_time=solved - start,
-            rollout_time=time.perf_counter() - solved)
+            controllers=[controllers[side] for side in planned], planned_sides=planned,
+            solve_time=time.perf_counter() - start)
     finally:
         env.close()
+
+
+@dataclass(frozen=True, eq=False)
+class _FlightTask:
+    """Conditions whose rollouts fly in lockstep in one vector env (picklable)."""
+
+    env_id: str
+    env_kwargs: dict[str, Any]
+    initial_states: np.ndarray  # (k, 12)
+    controllers: list[list[LinearGaussianController]]
+    seeds: list[np.random.SeedSequence]
+
+
+def _fly(task: _FlightTask) -> tuple[list[list[DemoRollout]], float]:
+    """The rollouts of each condition of ``task`` (`rollout_controllers`), and the seconds."""
+    start = time.perf_counter()
+    env = gym.make_vec(task.env_id, num_envs=len(task.seeds),
+                       vectorization_mode="vector_entry_point",
+                       autoreset_mode=AutoresetMode.DISABLED, **task.env_kwargs)
+    try:
+        rollouts = rollout_controllers(cast(QuadrotorVectorEnvBase, env), task.initial_states,
+                                       task.controllers,
+                                       [np.random.default_rng(seed) for seed in task.seeds])
+    finally:
+        env.close()
+    return rollouts, time.perf_counter() - start
+
+
+def _flight_groups(n_conditions: int, parallel: int) -> list[range]:
+    """Consecutive conditions, in groups of at most `FLIGHT_GROUP`, at least ``parallel``."""
+    count = min(n_conditions, max(parallel, -(-n_conditions // FLIGHT_GROUP)))
+    bounds = np.linspace(0, n_conditions, count + 1).round().astype(int).tolist()
+    return [range(a, b) for a, b in itertools.pairwise(bounds)]
 
 
 def _condition_plans(sides: str | Sequence[str], n_conditions: int) -> list[str]:
@@ -496,14 +630,16 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
                             first_side=SIDES[i % 2], n_rollouts=n_rollouts,
                             seed=rollout_seeds[i], env_id=env_id, env_kwargs=dict(env_kwargs),
                             settings=settings) for i in range(n_conditions)]
-    outcomes = _run_tasks(tasks, n_workers, executor, progress)
+    groups = _flight_groups(n_conditions, n_workers if executor is None else 1)
+    solved, flights = _run_tasks(tasks, groups, n_workers, executor, progress)
 
     trajectories: dict[str, list[Any]] = {key: [] for key in (
         "observations", "actions", "action_means", "action_covariances", "states", "rewards")}
     condition_ids, success, passed, crashes, planned = [], [], [], [], []
     finals, terminated, truncated = [], [], []
-    for outcome in outcomes:
-        for side, rollout in zip(outcome.planned_sides, outcome.rollouts, strict=True):
+    rollouts_of = [rollouts for flown, _ in flights for rollouts in flown]
+    for outcome, rollouts in zip(solved, rollouts_of, strict=True):
+        for side, rollout in zip(outcome.planned_sides, rollouts, strict=True):
             for key, values in trajectories.items():
                 values.append(getattr(rollout, key))
             finals.append(rollout.final_observation)
@@ -522,10 +658,11 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
         "seeding": "np.random.SeedSequence(seed).spawn(n_conditions + 1): child 0 draws the "
                    "conditions, child 1 + i the rollout noise of condition i",
         "settings": _jsonable(asdict(settings)), "cost": cost.config(),
-        "solutions": [outcome.solutions for outcome in outcomes],
+        "solutions": [outcome.solutions for outcome in solved],
         "timings": {"total": time.perf_counter() - start,
-                    "solve": [outcome.solve_time for outcome in outcomes],
-                    "rollout": [outcome.rollout_time for outcome in outcomes],
+                    "solve": [outcome.solve_time for outcome in solved],
+                    "rollout": [seconds for _, seconds in flights],
+                    "rollout_groups": [[group.start, group.stop] for group in groups],
                     "n_workers": n_workers if executor is None else type(executor).__name__},
     }
     return DemoDataset(**trajectories, condition_ids=condition_ids, success=success,
@@ -533,23 +670,53 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
                        final_observations=finals, terminated=terminated, truncated=truncated)
 
 
-def _run_tasks(tasks: list[_ConditionTask], n_workers: int, executor: Executor | None,
-               progress: bool) -> list[_ConditionOutcome]:
-    """Outcomes in condition order, run here, on ``executor`` or on a process pool."""
-    bar = tqdm(total=len(tasks), desc="demonstrations", unit="condition", disable=not progress)
+def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
+               executor: Executor | None, progress: bool
+               ) -> tuple[list[_SolvedCondition], list[tuple[list[list[DemoRollout]], float]]]:
+    """The solved conditions, in order, and each group's flight, in order.
+
+    Run here, on ``executor`` or on a process pool; there a group flies as soon as its
+    conditions are solved, while the others are still being solved.
+    """
+    bar = tqdm(total=2 * len(tasks), desc="demonstrations (solve, fly)", unit="condition",
+               disable=not progress)
+
+    def flight(group: range, solved: Sequence[_SolvedCondition] | dict[int, _SolvedCondition]
+               ) -> _FlightTask:
+        return _FlightTask(env_id=tasks[0].env_id, env_kwargs=tasks[0].env_kwargs,
+                           initial_states=np.array([tasks[i].x0 for i in group]),
+                           controllers=[solved[i].controllers for i in group],
+                           seeds=[tasks[i].seed for i in group])
+
     try:
         if executor is None and n_workers == 1:
-            outcomes = []
+            solved = []
             for task in tasks:
-                outcomes.append(_demonstrate_condition(task))
+                solved.append(_solve_condition(task))
                 bar.update()
-            return outcomes
+            flights = []
+            for group in groups:
+                flights.append(_fly(flight(group, solved)))
+                bar.update(len(group))
+            return solved, flights
         pool = executor if executor is not None else process_pool(min(n_workers, len(tasks)))
         try:
-            futures = [pool.submit(_demonstrate_condition, task) for task in tasks]
-            for _ in as_completed(futures):
+            solving = {pool.submit(_solve_condition, task): task.condition_id for task in tasks}
+            done: dict[int, _SolvedCondition] = {}
+            unsolved = [set(group) for group in groups]
+            flying: dict[Future[Any], int] = {}
+            for solve in as_completed(solving):
+                done[solving[solve]] = solve.result()
                 bar.update()
-            return [future.result() for future in futures]
+                for g, group in enumerate(groups):
+                    unsolved[g].discard(solving[solve])
+                    if not unsolved[g] and g not in flying.values():
+                        flying[pool.submit(_fly, flight(group, done))] = g
+            flown: dict[int, tuple[list[list[DemoRollout]], float]] = {}
+            for fly in as_completed(flying):
+                flown[flying[fly]] = fly.result()
+                bar.update(len(groups[flying[fly]]))
+            return [done[i] for i in range(len(tasks))], [flown[g] for g in range(len(groups))]
         finally:
             if executor is None:
                 pool.shutdown(cancel_futures=True)

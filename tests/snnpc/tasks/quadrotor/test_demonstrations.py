@@ -4,6 +4,7 @@ recorded covariance, identical results for any worker count, the GPS loop and th
 command."""
 
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
@@ -218,14 +219,95 @@ def test_worker_processes_come_from_the_watched_pool_and_a_given_executor_is_lef
         made.append(max_workers)
         return ThreadPoolExecutor(max_workers)
 
+    def tasks(ids):
+        return [SimpleNamespace(condition_id=i, env_id=ENV_ID, env_kwargs={}, x0=np.zeros(12),
+                                seed=i) for i in ids]
+
     monkeypatch.setattr(demonstrations, "process_pool", fake_pool)
-    monkeypatch.setattr(demonstrations, "_demonstrate_condition", lambda task: task)
-    assert demonstrations._run_tasks([10, 11, 12], 2, None, progress=False) == [10, 11, 12]
+    monkeypatch.setattr(demonstrations, "_solve_condition",
+                        lambda task: SimpleNamespace(controllers=[task.condition_id]))
+    monkeypatch.setattr(demonstrations, "_fly", lambda flight: (flight.controllers, 0.0))
+    solved, flights = demonstrations._run_tasks(tasks([0, 1, 2]), [range(0, 2), range(2, 3)],
+                                                2, None, progress=False)
+    assert [s.controllers for s in solved] == [[0], [1], [2]]
+    assert flights == [([[0], [1]], 0.0), ([[2]], 0.0)]  # each group from its own conditions
     assert made == [2]
     with ThreadPoolExecutor(1) as executor:
-        assert demonstrations._run_tasks([13], 1, executor, progress=False) == [13]
+        _, flights = demonstrations._run_tasks(tasks([0]), [range(0, 1)], 1, executor,
+                                               progress=False)
+        assert flights == [([[0]], 0.0)]
         assert executor.submit(abs, -1).result() == 1  # not shut down
     assert made == [2]
+
+
+@pytest.mark.parametrize(("n", "parallel", "sizes"), [
+    (15, 1, [15]), (15, 2, [8, 7]), (3, 8, [1, 1, 1]), (70, 1, [23, 24, 23]), (64, 2, [32, 32]),
+])
+def test_flight_groups_are_consecutive_and_at_most_a_vector_env_wide(n, parallel, sizes):
+    groups = demonstrations._flight_groups(n, parallel)
+    assert [len(group) for group in groups] == sizes
+    assert [i for group in groups for i in group] == list(range(n))
+    assert max(sizes) <= demonstrations.FLIGHT_GROUP
+
+
+def test_lockstep_flights_are_the_single_env_rollouts_bit_for_bit(env, axis_solutions):
+    """Vehicles flying several controllers in one vector env, against one single env each.
+
+    Episodes of different lengths (a crash with the rotors off after a few dozen steps, a
+    goal after about 130, the 300-step time limit of a 10-step controller that holds its last
+    gains) make the vehicles start their next rollouts at different steps, each drawing on
+    from its own generator; one vehicle has nothing to fly.
+    """
+    left, right = axis_solutions["left"].controller(), axis_solutions["right"].controller()
+    short = gps.LinearGaussianController(left.K[:10], left.k[:10], left.covariance[:10])
+    falling = gps.LinearGaussianController(np.zeros((5, 4, 12)), -np.ones((5, 4)),
+                                           np.broadcast_to(1e-4 * np.eye(4), (5, 4, 4)))
+    x0 = axis_solutions["left"].x0
+    shifted = x0.copy()
+    shifted[1] = 0.3
+    starts = np.stack([x0, shifted, x0, shifted])
+    plans = [[falling, left, right], [right, falling], [], [short, falling, left]]
+    vector = gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point",
+                          autoreset_mode="Disabled")
+    try:
+        flown = quadrotor.rollout_controllers(
+            vector, starts, plans, [np.random.default_rng(seed) for seed in range(4)])
+    finally:
+        vector.close()
+    assert [len(rollouts) for rollouts in flown] == [3, 2, 0, 3]
+    ends = set()
+    for i, (start, plan) in enumerate(zip(starts, plans, strict=True)):
+        rng = np.random.default_rng(i)
+        for controller, ours in zip(plan, flown[i], strict=True):
+            single = quadrotor.rollout_controller(env, controller, start, rng)
+            for name in (*STEP_ARRAYS, "final_observation"):
+                np.testing.assert_array_equal(getattr(ours, name), getattr(single, name),
+                                              err_msg=name)
+            for name in ("terminated", "truncated", "success", "side", "crash_reason"):
+                assert getattr(ours, name) == getattr(single, name), name
+            ends.add("truncated" if ours.truncated else ours.crash_reason or "goal")
+    assert ends == {"truncated", "ground", "goal"}  # the scenario did what it is for
+
+
+def test_lockstep_flights_need_a_waiting_vector_env_of_the_right_width(axis_solutions):
+    controller = axis_solutions["left"].controller()
+    starts = np.stack([axis_solutions["left"].x0] * 2)
+    rngs = [np.random.default_rng(0), np.random.default_rng(1)]
+    vector = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point")
+    try:
+        with pytest.raises(ValueError, match="autoreset_mode='Disabled'"):
+            quadrotor.rollout_controllers(vector, starts, [[controller]] * 2, rngs)
+    finally:
+        vector.close()
+    vector = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
+                          autoreset_mode="Disabled")
+    try:
+        with pytest.raises(ValueError, match="for 2 vehicles"):
+            quadrotor.rollout_controllers(vector, starts[:1], [[controller]] * 2, rngs)
+        with pytest.raises(ValueError, match="for 2 vehicles"):
+            quadrotor.rollout_controllers(vector, starts, [[controller]], rngs)
+    finally:
+        vector.close()
 
 
 @pytest.mark.slow
