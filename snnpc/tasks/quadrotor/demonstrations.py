@@ -678,7 +678,8 @@ def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
     Run here, on ``executor`` or on a process pool; there a group flies as soon as its
     conditions are solved, while the others are still being solved.
     """
-    bar = tqdm(total=2 * len(tasks), desc="demonstrations (solve, fly)", unit="condition",
+    # Tasks: a solve per condition, then a flight per group.
+    bar = tqdm(total=len(tasks) + len(groups), desc="demonstrations", unit="task",
                disable=not progress)
 
     def flight(group: range, solved: Sequence[_SolvedCondition] | dict[int, _SolvedCondition]
@@ -697,7 +698,7 @@ def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
             flights = []
             for group in groups:
                 flights.append(_fly(flight(group, solved)))
-                bar.update(len(group))
+                bar.update()
             return solved, flights
         pool = executor if executor is not None else process_pool(min(n_workers, len(tasks)))
         try:
@@ -715,7 +716,7 @@ def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
             flown: dict[int, tuple[list[list[DemoRollout]], float]] = {}
             for fly in as_completed(flying):
                 flown[flying[fly]] = fly.result()
-                bar.update(len(groups[flying[fly]]))
+                bar.update()
             return [done[i] for i in range(len(tasks))], [flown[g] for g in range(len(groups))]
         finally:
             if executor is None:
