@@ -275,6 +275,28 @@ class HybridNetwork(SavableNetwork):
         self.set_output_std(log_std)
         self.tril.copy_(entries)
 
+    @torch.no_grad()
+    def copy_output_noise(self, other: HybridNetwork) -> None:
+        """Take ``other``'s output noise as far as it does not depend on the input.
+
+        Its learned std and, with a full covariance, its factor ``tril`` are copied, and this
+        network's heads zeroed: after `set_output_covariance` (the trainers' last step with
+        target precisions) ``other``'s noise is exactly that. Checkpoints saved during training
+        take it, so that they sample with the noise the trained model ends with.
+
+        Raises:
+            ValueError: if ``other`` has another output size or covariance kind.
+        """
+        if (other.output_dim, other.output_covariance) != (self.output_dim,
+                                                           self.output_covariance):
+            raise ValueError(f"cannot copy the output noise of a network with output_dim "
+                             f"{other.output_dim} and output_covariance "
+                             f"{other.output_covariance!r} into one with {self.output_dim} and "
+                             f"{self.output_covariance!r}")
+        self.set_output_std(other.log_std.detach())
+        if self.tril is not None and other.tril is not None:
+            self.tril.copy_(other.tril)
+
     def _zero_heads(self) -> None:
         """Zero a predicted std's head and a full covariance's factor: the std alone is left."""
         for head in (self.log_std_head, self.tril_head):

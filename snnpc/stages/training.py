@@ -347,10 +347,10 @@ def fit_models(settings: Settings, dataset: gps.DemoDataset, seed_index: int, se
         if kind == "SNN":
             assert isinstance(model, SNNPolicy)
             for snapshot in snapshots.values():
-                # Copied before the trainer set the std from the precisions, after the last
-                # epoch: every checkpoint samples with that std, as the trained SNN does.
+                # Copied before the trainer set the noise from the precisions, after the last
+                # epoch: every checkpoint samples with that noise, as the trained SNN does.
                 assert isinstance(snapshot, SNNPolicy)
-                snapshot.snn.set_output_std(model.snn.log_std.detach())
+                snapshot.snn.copy_output_noise(model.snn)
             models.update({f"SNN({e})": m.eval() for e, m in snapshots.items()})
         else:
             models[kind] = model.eval()

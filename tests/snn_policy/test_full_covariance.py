@@ -203,6 +203,34 @@ def test_set_output_std_leaves_a_diagonal_covariance(model):
     torch.testing.assert_close(torch.broadcast_to(comps.scale_tril, expected.shape), expected)
 
 
+@pytest.mark.parametrize("covariance", ["diagonal", "full"])
+def test_a_checkpoint_takes_the_trained_models_output_noise(covariance):
+    """What the pipeline does to the SNN's checkpoints after training with precisions."""
+    trained, checkpoint = (SNN(1, 3, (8,), (2,), output_std="predicted",
+                               output_covariance=covariance) for _ in range(2))
+    randomize(trained, 1)
+    randomize(checkpoint, 2)  # heads and factor too: they must not survive the copy
+    root = torch.tensor([[1.0, 0.0, 0.0], [0.4, 0.6, 0.0], [-0.3, 0.2, 0.5]])
+    target = root @ root.T if covariance == "full" else torch.diag(torch.tensor([0.2, 1.5, 0.7]))
+    trained.set_output_covariance(target)
+    checkpoint.copy_output_noise(trained)
+    inputs = torch.randn(5, 1)
+    ours, theirs = checkpoint.components(inputs, None), trained.components(inputs, None)
+    assert torch.equal(torch.broadcast_to(ours.log_std, ours.means.shape),
+                       torch.broadcast_to(theirs.log_std, theirs.means.shape))
+    if covariance == "full":
+        assert ours.scale_tril is not None and theirs.scale_tril is not None
+        assert torch.equal(ours.scale_tril, theirs.scale_tril)
+        factor = ours.scale_tril.reshape(-1, 3, 3)[0]
+    else:
+        factor = torch.diag(ours.log_std.reshape(-1, 3)[0].exp())
+    # float32 Cholesky factor and its product: a few ulps of entries of order one.
+    torch.testing.assert_close(factor @ factor.T, target, rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="output_covariance"):
+        SNN(1, 3, (8,), (2,), output_covariance="diagonal").copy_output_noise(
+            SNN(1, 3, (8,), (2,), output_covariance="full"))
+
+
 def test_a_full_snn_policy_saves_loads_and_samples_its_mixture(tmp_path):
     box = spaces.Box(-1.0, 1.0, (2,), np.float32)
     policy = SNNPolicy(spaces.Box(-1.0, 1.0, (3,), np.float32), box, lambda _: 1e-3,
