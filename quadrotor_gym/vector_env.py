@@ -50,8 +50,8 @@ the same spaces, start draws, trajectories, rewards, terminations, truncations a
    That matters: PyBullet's ray test turns round-off in a vehicle's pose into laser
    differences of up to millimetres (its convex cast stops within 1 mm of the surface).
 4. Computed on numpy from the states and from Bullet's own rotation and quaternion, as the
-   single env reads them, with libm's ``pow`` and ``acos`` where the single env's Python floats
-   use them (numpy's ``square`` and ``arccos`` differ from them in the last bit for some
+   single env reads them, with squares and arc cosines on Python floats as the single env
+   takes them (numpy's ``square`` and ``arccos`` differ from them in the last bit for some
    arguments).
 5. ``autoreset_mode=AutoresetMode.DISABLED``: a finished vehicle waits (it gets no more forces;
    its rows stay as they were, its info masks False) until ``reset(options={"reset_mask":
@@ -100,8 +100,11 @@ BACKENDS = ("pybullet", "analytic")
 # farther, so the beams left out are misses there too.
 _CAST_MARGIN = 0.05
 # Where a vehicle whose episode has ended waits for its reset: far above the course, away from
-# every contact (it falls freely, a few hundred metres in an episode) and from every beam.
+# every contact and from every beam. It falls freely from rest, and is put back after
+# _PARKED_STEPS control steps (33 s at 30 Hz): by then it has fallen at most 2.9 km (Bullet
+# clamps its speed to 100 m/s), so a vehicle can wait for any number of steps.
 _PARKING = [0.0, 0.0, 1.0e4]
+_PARKED_STEPS = 1000
 _AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED)
 _INFO_KEYS = ("position", "quaternion", "velocity", "angular_velocity", "state", "laser",
               "crashed", "crash_reason", "success", "side")
@@ -671,7 +674,7 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
         # it: the row-major body-to-world rotation and the quaternion (x, y, z, w).
         self._bullet_rotations = np.tile(np.eye(3).ravel(), (self.num_envs, 1))
         self._bullet_quaternions = np.tile([0.0, 0.0, 0.0, 1.0], (self.num_envs, 1))
-        self._parked = np.zeros(self.num_envs, dtype=bool)
+        self._parked_for = np.full(self.num_envs, -1)  # control steps since parked (-1: not)
 
     def close_extras(self, **kwargs: Any) -> None:
         """Disconnect from the PyBullet server (`close` calls it once)."""
@@ -683,6 +686,8 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
         (`quadrotor_gym.obstacle_env.body_state`); they are kept as the states read last, and
         the rotations and quaternions of the finite ones as those of the last finite states.
         """
+        if len(indices) == 0:  # no vehicle flying
+            return np.empty((0, STATE_DIM))
         cid, bodies = self._client, self._vehicles
         reads = [body_state(cid, bodies[i]) for i in indices]
         states = np.array([state for state, _, _ in reads]).reshape(len(indices), STATE_DIM)
@@ -700,7 +705,7 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
 
     def _place(self, indices: np.ndarray, states: np.ndarray) -> np.ndarray:
         cid = self._client
-        self._parked[indices] = False
+        self._parked_for[indices] = -1
         for i, state in zip(indices, states, strict=True):
             body = self._vehicles[i]
             quaternion = pb.getQuaternionFromEuler(state[3:6].tolist())
@@ -719,10 +724,13 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
         controller = self.controller
         # Only the flying vehicles get forces. A finished one waits at the parking place until
         # its reset, so that it costs no contact solving meanwhile.
-        for i in np.flatnonzero(~self._flying & ~self._parked):
+        waiting = np.flatnonzero(~self._flying)
+        parked_for = self._parked_for[waiting]
+        for i in waiting[(parked_for < 0) | (parked_for >= _PARKED_STEPS)].tolist():
             pb.resetBasePositionAndOrientation(bodies[i], _PARKING, [0.0, 0.0, 0.0, 1.0], cid)
             pb.resetBaseVelocity(bodies[i], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], cid)
-            self._parked[i] = True
+            self._parked_for[i] = 0
+        self._parked_for[waiting] += 1
         flying = np.flatnonzero(self._flying).tolist()
         bodies = [bodies[i] for i in flying]
         # Each vehicle gets the single env's wrench, computed with the same floating-point
@@ -796,9 +804,10 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
 
     # The attitude and the math of the single env, so that rewards, crash rules, observations
     # and infos come out as its own, bit for bit: Bullet's rotation and quaternion (the Euler
-    # angles' differ from them by round-off), and libm's pow and acos, which Python's float
-    # arithmetic uses (numpy's square and arccos differ from them in the last bit for about
-    # 0.1% and 8% of arguments).
+    # angles' differ from them by round-off), and squares and arc cosines on Python floats, as
+    # the single env takes them (Python's ``v ** 2`` and ``math.acos`` call libm's pow and
+    # acos; numpy's square and arccos differ from them in the last bit for about 0.1% and 8%
+    # of arguments).
 
     def _tilt_cosines(self, states: np.ndarray) -> np.ndarray:
         return self._bullet_rotations[:, 8].copy()
@@ -819,7 +828,7 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
 
     @staticmethod
     def _square(values: np.ndarray) -> np.ndarray:
-        return np.float_power(values, 2.0)  # libm's pow, as Python's ``v ** 2``
+        return np.array([v**2 for v in values.tolist()])
 
     @staticmethod
     def _arccos(values: np.ndarray) -> np.ndarray:

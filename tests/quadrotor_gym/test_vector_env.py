@@ -18,8 +18,8 @@ from quadrotor_gym.vector_env import PyBulletVectorEnv, make_vector_env
 
 # Tolerances. The vector env does each vehicle's physics and laser with the same floating-point
 # operations as the single env, and its rewards, crash rules, observations and infos from
-# Bullet's own orientation with the same elementwise math (libm's pow and acos), so all of them
-# come out equal bit for bit (`test_every_output_is_the_single_envs_bit_for_bit`). The
+# Bullet's own orientation with the same elementwise math (Python's squares and acos), so all
+# of them come out equal bit for bit (`test_every_output_is_the_single_envs_bit_for_bit`). The
 # tolerances of the other tests allow round-off, for a numpy or Bullet build that orders a
 # sum differently:
 STATE_ATOL = 1e-9  # m, rad, m/s, rad/s: round-off grown over 40 steps, far below any effect
@@ -120,7 +120,7 @@ def test_every_output_is_the_single_envs_bit_for_bit(action_mode, obs_mode):
     The onboard loop is the single env's (`hold`, on the state read by the same
     `body_state`), the wrench the same floats, and Bullet steps each body on its own; the laser
     casts the same beams. Rewards, crash rules, observations and quaternions come from Bullet's
-    rotation and quaternion with libm's pow and acos, as the single env's Python floats do
+    rotation and quaternion with squares and arc cosines on Python floats, as the single env's
     (numpy's ``**2`` and ``arccos`` differ in the last bit for some arguments: on the Euler
     angles with numpy, about 300 of these rows' rewards differed by an ulp). Saturating actions
     and a start heading back (yaw 3.1 rad: yaw errors wrap past pi) take the loops through
@@ -347,6 +347,50 @@ def test_disabled_autoreset_leaves_finished_vehicles_waiting():
     fresh.close()
     env.close()
     single.close()
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_steps_after_every_vehicle_ended_at_once(n):
+    """NEXT_STEP: every vehicle truncated on the same step, so the next step flies none."""
+    kwargs, limit = {"action_mode": "attitude"}, 4
+    starts = np.stack([level(y=0.1 * i) for i in range(n)])
+    env = PyBulletVectorEnv(n, max_episode_steps=limit, **kwargs)
+    actions = random_actions(env, np.random.default_rng(0), 3 * limit + 2)
+    _, reference = single_rollouts(kwargs, starts, 5, actions, limit)
+    env.reset(seed=5, options={"initial_state": starts})
+    for row, single in zip(actions, reference, strict=True):
+        obs, rewards, terminated, truncated, info = env.step(row)
+        for i, result in enumerate(single):
+            np.testing.assert_array_equal(obs[i], result[0])
+            assert (rewards[i], terminated[i], truncated[i]) == result[1:4]
+            np.testing.assert_array_equal(info["state"][i], result[-1]["state"])
+    env.close()
+
+
+def test_finished_vehicles_wait_clear_of_every_contact_for_as_long_as_it_takes():
+    """DISABLED: both crash, then 2,000 steps (67 s) fly none; the parked bodies are put back.
+
+    Unheld, a body parked at 10 km would fall about 6 km in that time (Bullet clamps its speed
+    to 100 m/s); put back every 1,000 steps it falls at most 2.9 km at a time.
+    """
+    env = PyBulletVectorEnv(2, max_episode_steps=None, autoreset_mode=AutoresetMode.DISABLED)
+    env.reset(options={"initial_state": np.stack([level(z=0.3, vz=-2.0)] * 2)})
+    off = np.full((2, 4), -1.0)  # rotors off
+    ended = None
+    for _ in range(2000):
+        obs, rewards, terminated, _, info = env.step(off)
+        if ended is None:
+            if terminated.all():  # both crash on the same step: the same start
+                ended = obs.copy()
+        else:
+            np.testing.assert_array_equal(obs, ended)
+            assert not (rewards.any() or terminated.any() or info["_state"].any())
+    assert ended is not None
+    client = env._client
+    for body in env._vehicles:  # far above the course, touching nothing
+        assert pb.getBasePositionAndOrientation(body, client)[0][2] > 7000.0
+        assert pb.getContactPoints(bodyA=body, physicsClientId=client) == ()
+    env.close()
 
 
 def test_make_vec_uses_the_vector_entry_point():

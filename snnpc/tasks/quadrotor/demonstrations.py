@@ -391,10 +391,10 @@ def rollout_controllers(env: QuadrotorVectorEnvBase, initial_states: np.ndarray,
     """Fly the controllers of N vehicles in lockstep, in one vector env.
 
     Vehicle ``i`` flies ``controllers[i]`` one after the other, each from
-    ``initial_states[i]``, with noise drawn from ``rngs[i]``: its rollouts are those that
-    `rollout_controller` gives for the same controllers, start and generator in a single env
-    of the same kind, one after the other (bit for bit in `PyBulletVectorEnv`, which flies each
-    vehicle as the single env does). A vehicle whose rollouts are done waits for the others.
+    ``initial_states[i]``, with noise drawn from ``rngs[i]``. In `PyBulletVectorEnv`, which
+    flies each vehicle as the single env does, its rollouts are those that `rollout_controller`
+    gives for the same controllers, start and generator in the single env, one after the other,
+    bit for bit. A vehicle whose rollouts are done waits for the others.
 
     Args:
         env: a vector env of ``QuadrotorObstacle-v0`` (`quadrotor_gym.vector_env`) with N
@@ -513,15 +513,32 @@ class _FlightTask:
     seeds: list[np.random.SeedSequence]
 
 
+def _flight_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any]
+                ) -> QuadrotorVectorEnvBase:
+    """``env_id``'s vector env of ``num_envs`` vehicles, finished vehicles waiting.
+
+    Raises:
+        ValueError: if ``env_id`` has no vector env of ``quadrotor_gym`` or ``env_kwargs``
+            does not suit it (e.g. a ``render_mode``).
+    """
+    if gym.spec(env_id).vector_entry_point is None:
+        raise ValueError(f"{env_id} has no vector_entry_point: the demonstrations' rollouts fly "
+                         f"in its vector env")
+    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
+                       autoreset_mode=AutoresetMode.DISABLED, **env_kwargs)
+    if not isinstance(env, QuadrotorVectorEnvBase):
+        env.close()
+        raise ValueError(f"{env_id}'s vector env is a {type(env).__name__}, not one of "
+                         f"quadrotor_gym.vector_env")
+    return env
+
+
 def _fly(task: _FlightTask) -> tuple[list[list[DemoRollout]], float]:
     """The rollouts of each condition of ``task`` (`rollout_controllers`), and the seconds."""
     start = time.perf_counter()
-    env = gym.make_vec(task.env_id, num_envs=len(task.seeds),
-                       vectorization_mode="vector_entry_point",
-                       autoreset_mode=AutoresetMode.DISABLED, **task.env_kwargs)
+    env = _flight_env(task.env_id, len(task.seeds), task.env_kwargs)
     try:
-        rollouts = rollout_controllers(cast(QuadrotorVectorEnvBase, env), task.initial_states,
-                                       task.controllers,
+        rollouts = rollout_controllers(env, task.initial_states, task.controllers,
                                        [np.random.default_rng(seed) for seed in task.seeds])
     finally:
         env.close()
@@ -529,7 +546,10 @@ def _fly(task: _FlightTask) -> tuple[list[list[DemoRollout]], float]:
 
 
 def _flight_groups(n_conditions: int, parallel: int) -> list[range]:
-    """Consecutive conditions, in groups of at most `FLIGHT_GROUP`, at least ``parallel``."""
+    """Consecutive conditions in groups of at most `FLIGHT_GROUP`.
+
+    At least ``parallel`` groups (one per condition if there are fewer conditions).
+    """
     count = min(n_conditions, max(parallel, -(-n_conditions // FLIGHT_GROUP)))
     bounds = np.linspace(0, n_conditions, count + 1).round().astype(int).tolist()
     return [range(a, b) for a, b in itertools.pairwise(bounds)]
@@ -580,7 +600,7 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
             process dies, `snnpc.workers.process_pool`); 1 runs in this process.
         executor: any ``concurrent.futures.Executor`` (a Dask or Ray pool, ...) to run the
             conditions on instead; then ``n_workers`` must stay 1.
-        progress: show a tqdm progress bar over conditions.
+        progress: show a tqdm progress bar over the tasks (solves and flights).
         settings: solver and rollout settings.
         sides: ``"both"`` (default): every condition is solved on both sides and its rollouts
             alternate left/right, starting left on even and right on odd conditions (balanced
@@ -617,6 +637,7 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
     env = gym.make(env_id, **env_kwargs)
     try:
         quadrotor = _scene(env)
+        _flight_env(env_id, 1, env_kwargs).close()  # its errors before any solve
         if not quadrotor.obstacles and any(plan != "natural" for plan in plans):
             raise ValueError(f"{env_id} with {env_kwargs} has no obstacle to pass on a side")
         conditions = sample_conditions(env, n_conditions, int(condition_seed.generate_state(1)[0]))
@@ -675,8 +696,9 @@ def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
                ) -> tuple[list[_SolvedCondition], list[tuple[list[list[DemoRollout]], float]]]:
     """The solved conditions, in order, and each group's flight, in order.
 
-    Run here, on ``executor`` or on a process pool; there a group flies as soon as its
-    conditions are solved, while the others are still being solved.
+    Run here, on ``executor`` or on a process pool; there a group's flight is submitted as
+    soon as its conditions are solved (it then waits behind the solves submitted before it),
+    and the results are put in order as they come.
     """
     # Tasks: a solve per condition, then a flight per group.
     bar = tqdm(total=len(tasks) + len(groups), desc="demonstrations", unit="task",
@@ -701,11 +723,13 @@ def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
                 bar.update()
             return solved, flights
         pool = executor if executor is not None else process_pool(min(n_workers, len(tasks)))
+        solving: dict[Future[Any], int] = {}
+        flying: dict[Future[Any], int] = {}
         try:
-            solving = {pool.submit(_solve_condition, task): task.condition_id for task in tasks}
+            solving.update({pool.submit(_solve_condition, task): task.condition_id
+                            for task in tasks})
             done: dict[int, _SolvedCondition] = {}
             unsolved = [set(group) for group in groups]
-            flying: dict[Future[Any], int] = {}
             for solve in as_completed(solving):
                 done[solving[solve]] = solve.result()
                 bar.update()
@@ -721,6 +745,9 @@ def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
         finally:
             if executor is None:
                 pool.shutdown(cancel_futures=True)
+            else:  # after a failure, nothing of this collection stays queued on the cluster
+                for future in (*solving, *flying):
+                    future.cancel()
     finally:
         bar.close()
 

@@ -357,10 +357,22 @@ def test_summary(dataset):
     ({"n_workers": 2, "executor": ProcessPoolExecutor}, "either"),
     ({"executor": 3}, "Executor"),
     ({"n_obstacles": 0}, "no obstacle"),
+    ({"render_mode": "rgb_array"}, "render_mode must be None"),  # before any solve
+    ({"env_id": "CartPole-v1"}, "need a QuadrotorObstacleEnv"),
 ])
 def test_bad_collection_arguments_are_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
         quadrotor.collect_demonstrations(**{"n_conditions": 2, "progress": False, **kwargs})
+
+
+def test_an_env_id_without_a_vector_env_is_refused_before_any_solve():
+    gym.register("QuadrotorNoVector-v0", entry_point="quadrotor_gym:QuadrotorObstacleEnv")
+    try:
+        with pytest.raises(ValueError, match="no vector_entry_point"):
+            quadrotor.collect_demonstrations("QuadrotorNoVector-v0", n_conditions=2,
+                                             progress=False)
+    finally:
+        del gym.registry["QuadrotorNoVector-v0"]
 
 
 def test_bad_settings_are_named():
