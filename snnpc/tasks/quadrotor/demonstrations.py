@@ -60,8 +60,9 @@ from snnpc.tasks.quadrotor.cost import LateralGuidance, ObstacleAvoidanceCost, O
 from snnpc.workers import process_pool
 
 SIDES = ("left", "right")
-# At most this many conditions' rollouts fly in one vector env (the vector env's speed-up over
-# single envs levels off about there: benchmarks/vector_env.py).
+# At most this many conditions' rollouts fly in one vector env, as many as the evaluation's
+# lockstep groups hold (`snnpc.stages.evaluation.EVALUATION_BATCH`). Per vehicle, worlds of 4
+# to 64 vehicles stepped about equally fast (rotor and velocity modes), 128 about 15% slower.
 FLIGHT_GROUP = 32
 PLANS = ("left", "right", "both", "natural")
 
