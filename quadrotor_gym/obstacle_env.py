@@ -643,7 +643,7 @@ class QuadrotorObstacleEnv(gym.Env):
             loop, state = self.controller.hold(values), self._state_list
             for substep in range(self.dynamics.substeps):
                 if substep:
-                    state = self._physics_state()[0]
+                    state = body_state(cid, drone)[0]  # `_physics_state`, inlined
                 t0, t1, t2, t3 = loop(state)
                 force(drone, -1, [0.0, 0.0, t0], p0, frame, cid)
                 force(drone, -1, [0.0, 0.0, t1], p1, frame, cid)
