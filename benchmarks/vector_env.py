@@ -91,14 +91,14 @@ def _timer_overhead(calls: int = 200_000) -> float:
 
 
 @contextmanager
-def pybullet_clock() -> Iterator[dict[str, float]]:
+def pybullet_clock(overhead: float) -> Iterator[dict[str, float]]:
     """Within the block, the seconds (wall clock) spent inside each group of `PYBULLET_CALLS`.
 
     The envs look PyBullet's functions up on the module at each control step, so wrapping the
-    module's functions reaches every call they make.
+    module's functions reaches every call they make. ``overhead``: `_timer_overhead`'s seconds,
+    taken off each call.
     """
     totals = dict.fromkeys(PYBULLET_CALLS, 0.0)
-    overhead = _timer_overhead()
     originals = {name: getattr(pb, name) for names in PYBULLET_CALLS.values() for name in names}
     for group, names in PYBULLET_CALLS.items():
         for name in names:
@@ -155,6 +155,7 @@ def main() -> None:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
 
     n = args.envs
+    overhead = _timer_overhead()
     best: dict[str, dict[str, tuple[float, float]]] = {}
     inside: dict[str, dict[str, dict[str, float]]] = {}  # us per vehicle step in PyBullet calls
     for mode in ACTION_MODES:
@@ -171,9 +172,9 @@ def main() -> None:
                 rates[name] = (max(rates[name][0], rate[0]), max(rates[name][1], rate[1]))
         best[mode] = rates
         steps = actions.shape[0] * actions.shape[1]
-        with pybullet_clock() as vector_calls:
+        with pybullet_clock(overhead) as vector_calls:
             vector_rates(vector, actions)
-        with pybullet_clock() as loop_calls:
+        with pybullet_clock(overhead) as loop_calls:
             loop_rates(loop, actions)
         inside[mode] = {"vector": {group: 1e6 * t / steps for group, t in vector_calls.items()},
                         "loop": {group: 1e6 * t / steps for group, t in loop_calls.items()}}

@@ -693,11 +693,8 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
         states = np.array([state for state, _, _ in reads]).reshape(len(indices), STATE_DIM)
         self._held[indices] = states
         finite = np.isfinite(states).all(axis=1)
-        if finite.all():
-            self._bullet_quaternions[indices] = [quaternion for _, quaternion, _ in reads]
-            self._bullet_rotations[indices] = [rotation for _, _, rotation in reads]
-        elif finite.any():
-            kept = [read for read, ok in zip(reads, finite, strict=True) if ok]
+        kept = [read for read, ok in zip(reads, finite, strict=True) if ok]
+        if kept:
             rows = np.asarray(indices)[finite]
             self._bullet_quaternions[rows] = [quaternion for _, quaternion, _ in kept]
             self._bullet_rotations[rows] = [rotation for _, _, rotation in kept]

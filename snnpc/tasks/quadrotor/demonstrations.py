@@ -705,31 +705,29 @@ def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
     bar = tqdm(total=len(tasks) + len(groups), desc="demonstrations", unit="task",
                disable=not progress)
 
-    def flight(group: range, solved: Sequence[_SolvedCondition] | dict[int, _SolvedCondition]
-               ) -> _FlightTask:
+    def flight(group: range, solved: dict[int, _SolvedCondition]) -> _FlightTask:
         return _FlightTask(env_id=tasks[0].env_id, env_kwargs=tasks[0].env_kwargs,
                            initial_states=np.array([tasks[i].x0 for i in group]),
                            controllers=[solved[i].controllers for i in group],
                            seeds=[tasks[i].seed for i in group])
 
     try:
+        done: dict[int, _SolvedCondition] = {}
         if executor is None and n_workers == 1:
-            solved = []
             for task in tasks:
-                solved.append(_solve_condition(task))
+                done[task.condition_id] = _solve_condition(task)
                 bar.update()
             flights = []
             for group in groups:
-                flights.append(_fly(flight(group, solved)))
+                flights.append(_fly(flight(group, done)))
                 bar.update()
-            return solved, flights
+            return [done[i] for i in range(len(tasks))], flights
         pool = executor if executor is not None else process_pool(min(n_workers, len(tasks)))
         solving: dict[Future[Any], int] = {}
         flying: dict[Future[Any], int] = {}
         try:
             solving.update({pool.submit(_solve_condition, task): task.condition_id
                             for task in tasks})
-            done: dict[int, _SolvedCondition] = {}
             unsolved = [set(group) for group in groups]
             for solve in as_completed(solving):
                 done[solving[solve]] = solve.result()
