@@ -475,10 +475,11 @@ class DemoDataset:
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the dataset to ``path`` (used as given; ``.npz`` is conventional) atomically.
 
-        See the module docstring for the temporary file, the permissions and the removal of
-        leftovers. Two processes must not save the same path at once: the one that finishes
-        first removes the other's temporary file, whose save then fails with
-        ``FileNotFoundError`` (``path`` holds the complete file of the first).
+        Missing folders of ``path`` are created. See the module docstring for the temporary
+        file, the permissions and the removal of leftovers. Two processes must not save the
+        same path at once: the one that finishes first removes the other's temporary file,
+        whose save then fails with ``FileNotFoundError`` (``path`` holds the complete file of
+        the first).
         """
         path = os.fspath(path)
         header = {"format": FORMAT_NAME, "version": FORMAT_VERSION,
@@ -498,6 +499,7 @@ class DemoDataset:
                            final_observations=outcomes["final_observations"],
                            terminated=outcomes["terminated"], truncated=outcomes["truncated"])
         directory = os.path.dirname(os.path.abspath(path))
+        os.makedirs(directory, exist_ok=True)
         name = os.path.basename(path)
         temporary = os.path.join(directory, f".{name}.{os.urandom(8).hex()}.tmp")
         # os.open with mode 0o666 lets the kernel apply the umask, as a plain open does

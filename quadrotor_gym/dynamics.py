@@ -313,8 +313,10 @@ class QuadrotorDynamics:
         mixer_alpha = self._mixer_alpha_rows
 
         def effects(thrust: list[float]) -> tuple[float, float, float, float]:
-            return (sum(thrust) / mass,
-                    *(sum(m * t for m, t in zip(row, thrust, strict=True)) for row in mixer_alpha))
+            # Sums from 0.0: the same floats as from sum's int 0, and typed as floats.
+            return (sum(thrust, 0.0) / mass,
+                    *(sum((m * t for m, t in zip(row, thrust, strict=True)), 0.0)
+                      for row in mixer_alpha))
 
         if controller is None:
             thrust = [(min(1.0, max(-1.0, v)) + 1.0) * self._half_max_thrust for v in u]

@@ -50,6 +50,13 @@ def _display_available() -> bool:
     return sys.platform in ("darwin", "win32") or bool(os.environ.get("DISPLAY"))
 
 
+# The env's metadata before __init__ sets its render_fps: "human" only where a display is
+# (decided once, at import; see Rendering in QuadrotorObstacleEnv's docstring).
+DEFAULT_METADATA: dict[str, Any] = {
+    "render_modes": [mode for mode in RENDER_MODES if mode != "human" or _display_available()],
+    "render_fps": 30}
+
+
 def _real(name: str, value: Any, ok: Callable[[float], bool] = lambda _: True,
           expected: str = "") -> float:
     """A constructor argument, checked to be a finite real number in range.
@@ -328,10 +335,9 @@ class QuadrotorObstacleEnv(gym.Env):
     it only where one is available, decided once when this module is imported (``DISPLAY`` set
     on Linux and the other X11 systems, always on macOS and Windows). So
     `gymnasium.utils.env_checker.check_env`, which makes the env in every listed mode, passes
-    headless. Without a display, constructing the env with ``render_mode="human"`` raises
-    ``RuntimeError`` (PyBullet's GUI would end the process), and ``gym.make(...,
-    render_mode="human")`` applies Gymnasium's ``HumanRendering`` wrapper on ``"rgb_array"``
-    instead, with a warning (it shows frames with pygame). `gymnasium.wrappers.RecordVideo`
+    headless. Without a display, ``render_mode="human"`` (constructed directly or through
+    ``gym.make``) raises ``RuntimeError`` saying so: PyBullet's GUI would end the process, and a
+    window of any other kind has no display either. `gymnasium.wrappers.RecordVideo`
     records ``"rgb_array"`` frames; it needs moviepy: ``pip install "snnpc[video]"``.
 
     ## Copying and Pickling
@@ -382,12 +388,20 @@ class QuadrotorObstacleEnv(gym.Env):
             PyBullet's GUI cannot connect.
     """
 
-    # Not a ClassVar: gymnasium's Env declares ``metadata`` per instance, and __init__ rebinds
-    # it per instance (render_fps); the class-level dict itself is never mutated. "human" only
-    # where a display is (see Rendering in the class docstring).
-    metadata: dict[str, Any] = {  # noqa: RUF012
-        "render_modes": [mode for mode in RENDER_MODES if mode != "human" or _display_available()],
-        "render_fps": 30}
+    @property  # type: ignore[override]
+    def metadata(self) -> dict[str, Any]:
+        """The render modes (``"human"`` only where a display is) and ``render_fps``.
+
+        A property, not a class-level dict: ``gym.make`` reads no render modes from a class
+        whose ``metadata`` is a property, so ``render_mode="human"`` without a display reaches
+        this env's own clear error instead of Gymnasium's pygame-based ``HumanRendering``
+        fallback (see Rendering). `check_env` and the wrappers read it from the instance.
+        """
+        return self.__dict__.get("_metadata", DEFAULT_METADATA)
+
+    @metadata.setter
+    def metadata(self, value: dict[str, Any]) -> None:
+        self.__dict__["_metadata"] = value
 
     def __init__(
         self,
@@ -542,8 +556,9 @@ class QuadrotorObstacleEnv(gym.Env):
         # Read again here, not only at import: PyBullet's GUI would end the whole process
         # without a display.
         if self.render_mode == "human" and not _display_available():
-            raise RuntimeError("render_mode='human' needs a display (DISPLAY is not set); use "
-                               "'rgb_array'")
+            raise RuntimeError("render_mode='human' opens PyBullet's GUI, which needs a display, "
+                               "and DISPLAY is not set; use render_mode='rgb_array' (offscreen "
+                               "frames; gymnasium.wrappers.RecordVideo saves them as a video)")
         mode = pb.GUI if self.render_mode == "human" else pb.DIRECT
         self._client = pb.connect(mode)
         if self._client < 0:

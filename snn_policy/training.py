@@ -262,7 +262,9 @@ class Trainer(ABC, Generic[ViewT, DataT]):
 
         Raises:
             FloatingPointError: an epoch diverged (a non-finite loss, weights or training
-                likelihood); the model keeps its weights from before that epoch.
+                likelihood) or collapsed the fit (`collapsed`: the log-likelihood of a fixed
+                batch of training points fell by far more than an EM step can lower it); the
+                model keeps its weights from before that epoch.
         """
         view = self._view(model)
         epochs = check_positive_int(epochs, "epochs")
@@ -329,6 +331,9 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             factor = annealed_factor(data.factor, scale, self._targets(data).shape)
             return self._epoch(view, optimizer, self._with_factor(data, factor), generator)
 
+        diagnose = partial(self._diagnose, view, model, self._head(data, self.batch_size), seed,
+                           [])
+        diagnose()  # the start's log-likelihood, which epoch 1 is held to (if it is finite)
         run_epochs(
             model,
             epochs,
@@ -339,7 +344,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             f"{self.label} {type(model).__name__}",
             early_stopping,
             callback,
-            partial(self._diagnose, view, model, self._head(data, self.batch_size), seed),
+            diagnose,
         )
         if data.factor is not None:
             with torch.no_grad():
@@ -394,12 +399,15 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         return self._objective(view, self._data(view, inputs, targets, target_precisions),
                                generator)
 
-    def _diagnose(self, view: ViewT, model: nn.Module, batch: DataT, seed: int) -> str | None:
+    def _diagnose(self, view: ViewT, model: nn.Module, batch: DataT, seed: int,
+                  last: list[float]) -> str | None:
         """What is wrong with the model after an epoch, or None.
 
-        Checks that every weight is finite and that the log-likelihood of ``batch`` (a few
-        training points, the same at every call) is finite: a too large step can leave finite
-        weights at which the data is impossible.
+        Checks that every weight is finite, that the log-likelihood of ``batch`` (a few
+        training points, the same at every call, with the same draws) is finite, and that its
+        mean has not collapsed since the last call (`collapsed`): a too large step can leave
+        finite weights at which the data is impossible, or merely very unlikely. ``last``
+        holds the mean of the last call (empty before the first) and is updated.
         """
         for name, parameter in model.named_parameters():
             if not bool(torch.isfinite(parameter).all()):
@@ -409,6 +417,11 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             log_likelihood = self._objective(view, batch, generator).log_likelihood
         if not bool(torch.isfinite(log_likelihood).all()):
             return "the log-likelihood of the training data is no longer finite"
+        mean = float(log_likelihood.mean())
+        before, last[:] = (last[0] if last else None), [mean]
+        if before is not None and collapsed(before, mean):
+            return (f"the log-likelihood of a fixed batch of training points fell from "
+                    f"{before:.4g} to {mean:.4g} nats per point in one epoch")
         return None
 
     @abstractmethod
@@ -502,6 +515,19 @@ def check_optimizer_settings(
 
 #: the learning-rate schedules of ``lr_schedule``
 LR_SCHEDULES = ("constant", "cosine")
+
+#: An epoch collapses the fit when the mean log-likelihood of a fixed batch of training points
+#: falls by more than this many nats per point, and by more than `COLLAPSE_FRACTION` of its
+#: size before the epoch: a density e^10 times lower at every point, which no sane step of EM
+#: (whose M-step raises its surrogate) gives; the fraction keeps fits of very precise data,
+#: whose log-likelihood is large in size, from tripping on ordinary noise.
+COLLAPSE_NATS = 10.0
+COLLAPSE_FRACTION = 0.5
+
+
+def collapsed(before: float, after: float) -> bool:
+    """Whether a mean log-likelihood that went from ``before`` to ``after`` (nats) collapsed."""
+    return before - after > max(COLLAPSE_NATS, COLLAPSE_FRACTION * abs(before))
 
 
 def check_fan_out_std(std: float | None) -> float | None:

@@ -114,7 +114,9 @@ def open_executor(spec: ExecutorSpec, workers: int = 1,
         executor = RayExecutor(spec.address, num_cpus=workers if spec.address is None else None,
                                connect_timeout=connect_timeout)
     elif workers > 1:
-        executor = process_pool(workers)
+        with process_pool(workers) as pool:  # an error or Ctrl-C here ends its workers at once
+            yield pool
+        return
     else:
         yield None
         return

@@ -18,31 +18,56 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import threading
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor
+from typing import Any
 
 POLL_INTERVAL = 1.0  # seconds between two checks of the parent
 
 
-def process_pool(max_workers: int) -> ProcessPoolExecutor:
-    """A `ProcessPoolExecutor` whose workers exit within `POLL_INTERVAL` of their parent's death.
+class WorkerPool(ProcessPoolExecutor):
+    """A `ProcessPoolExecutor` that stops its work at once when its ``with`` block fails.
+
+    Leaving the block by an exception (an error, or Ctrl-C's ``KeyboardInterrupt``) cancels the
+    tasks not started and ends the workers, where `ProcessPoolExecutor` would wait for every
+    running task (minutes of iLQG) before the exception could go on. Leaving it normally waits,
+    as `ProcessPoolExecutor` does.
+    """
+
+    def __exit__(self, exc_type: Any, exc_value: Any, traceback: Any) -> bool | None:
+        if exc_type is not None:
+            self.shutdown(wait=False, cancel_futures=True)
+            # ProcessPoolExecutor has no public call that ends running tasks before 3.14.
+            for process in list((self._processes or {}).values()):
+                process.terminate()
+        return super().__exit__(exc_type, exc_value, traceback)
+
+
+def process_pool(max_workers: int) -> WorkerPool:
+    """A `WorkerPool` whose workers exit within `POLL_INTERVAL` of their parent's death.
+
+    Its workers ignore Ctrl-C (SIGINT, which a terminal sends to the whole process group): the
+    parent alone is interrupted, and ends them (`WorkerPool`), so that an interrupt prints no
+    worker's traceback.
 
     Args:
         max_workers: worker processes.
     """
-    return ProcessPoolExecutor(max_workers=max_workers, initializer=exit_with_parent)
+    return WorkerPool(max_workers=max_workers, initializer=exit_with_parent)
 
 
 def exit_with_parent(poll_interval: float = POLL_INTERVAL) -> None:
-    """Start a daemon thread that ends this process (``os._exit(1)``) once its parent is gone.
+    """Ignore SIGINT, and end this process (``os._exit(1)``) once its parent is gone.
 
-    Meant as a pool's ``initializer``, called in the worker as it starts; see the module
-    docstring for how the parent's end is noticed.
+    Meant as a pool's ``initializer``, called in the worker as it starts: a daemon thread
+    watches the parent; see the module docstring for how its end is noticed.
 
     Args:
         poll_interval: seconds between two checks of the parent.
     """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent_pid = os.getppid()
     parent = multiprocessing.parent_process()
 

@@ -131,6 +131,14 @@ def test_save_load_round_trip_is_exact(tmp_path, outcomes):
         assert ("rewards" in archive.files) == outcomes
 
 
+def test_save_creates_missing_folders(tmp_path):
+    # The README's demos.save("demos/demos.npz") in a fresh folder raised FileNotFoundError.
+    data = make_dataset()
+    path = tmp_path / "demos" / "set" / "demos.npz"
+    data.save(path)
+    assert_same(gps.DemoDataset.load(path), data)
+
+
 def test_a_version_1_file_loads_without_outcomes_and_is_saved_as_version_2(tmp_path):
     # A version-1 file is a version-2 file without the outcome members, with version 1.
     path = tmp_path / "demos.npz"

@@ -86,11 +86,26 @@ def test_gymnasium_checker_passes_with_its_defaults_headless():
                                                 (":0", ["human", "rgb_array"])])
 def test_human_render_mode_is_listed_only_with_a_display(display, modes):
     environment = without_display() | ({"DISPLAY": display} if display else {})
-    code = ("from quadrotor_gym import QuadrotorObstacleEnv\n"
-            "print(' '.join(QuadrotorObstacleEnv.metadata['render_modes']))\n")
+    code = ("from quadrotor_gym.obstacle_env import DEFAULT_METADATA\n"
+            "print(' '.join(DEFAULT_METADATA['render_modes']))\n")
     out = subprocess.run([sys.executable, "-c", code], env=environment, check=True,
                          capture_output=True, text=True)
     assert out.stdout.splitlines()[-1].split() == modes  # after PyBullet's build-time line
+
+
+@pytest.mark.skipif(sys.platform in ("darwin", "win32"), reason="always has a display")
+def test_gym_make_human_without_a_display_says_so_instead_of_asking_for_pygame():
+    # Before, gym.make fell back to Gymnasium's HumanRendering, which raised
+    # DependencyNotInstalled for pygame; now the env's own error names the display.
+    code = ("import gymnasium as gym, quadrotor_gym\n"
+            "try:\n"
+            "    gym.make('QuadrotorObstacle-v0', render_mode='human')\n"
+            "except RuntimeError as error:\n"
+            "    print('refused:', error)\n")
+    out = subprocess.run([sys.executable, "-c", code], env=without_display(), check=True,
+                         capture_output=True, text=True)
+    assert "refused:" in out.stdout and "DISPLAY is not set" in out.stdout
+    assert "rgb_array" in out.stdout and "pygame" not in out.stdout + out.stderr
 
 
 def test_record_video_writes_an_mp4(tmp_path):

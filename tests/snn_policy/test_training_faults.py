@@ -73,6 +73,59 @@ def test_a_later_divergence_keeps_the_last_good_epoch(monkeypatch):
     assert same_weights(weights(model), after_first)
 
 
+def test_a_collapse_that_stays_finite_raises_and_keeps_the_last_good_epoch(monkeypatch):
+    """The issue's case: after one sane epoch the rate goes to 1e8 for an epoch. The weights
+    stay finite and so does the log-likelihood, but it falls from about -1.4 to about -3e7
+    nats per point: that is a collapse, not training, and the model keeps epoch 1's
+    weights. (Before the check, fit returned the collapsed model.)"""
+    optimizers = []
+    original = torch.optim.AdamW.__init__
+
+    def remember(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        optimizers.append(self)
+
+    monkeypatch.setattr(torch.optim.AdamW, "__init__", remember)
+    x, y = points()
+    torch.manual_seed(0)
+    model = SNN(2, 1, (8, 8), (0, 2), activation="tanh")
+    after_first, seen = {}, {}
+
+    def raise_the_rate(epoch, history):
+        after_first.update(weights(model))
+        seen["ll"] = history.train_log_likelihood[-1]
+        for group in optimizers[-1].param_groups:
+            group["lr"] = 1e8
+
+    trainer = EMTrainer(lr=3e-3, batch_size=100, seed=0, lr_schedule="constant")
+    with pytest.raises(FloatingPointError, match=r"diverged in epoch 2.*fell from"):
+        trainer.fit(model, x, y, epochs=2, progress=False, callback=raise_the_rate)
+    assert same_weights(weights(model), after_first)
+    assert trainer.evaluate(model, x, y) > -5.0  # epoch 1's sane fit (the collapse: < -10)
+
+
+def test_ordinary_noisy_training_never_trips_the_collapse_check():
+    # Small batches at a high rate for many epochs: the fit fluctuates, and trains to the end.
+    x, y = points(400)
+    torch.manual_seed(1)
+    model = SNN(2, 1, (16, 16), (0, 4))
+    history = EMTrainer(lr=3e-2, batch_size=10, seed=1).fit(model, x, y, epochs=20,
+                                                           progress=False)
+    assert len(history.train_log_likelihood) == 20
+
+
+@pytest.mark.parametrize(("before", "after", "expected"), [
+    (1.0, -8.0, False),     # 9 nats: within the absolute margin
+    (1.0, -40.0, True),     # the issue's collapse
+    (-100.0, -140.0, False),  # 40 nats, but under half of a large magnitude
+    (-100.0, -160.0, True),
+    (-2.0, 50.0, False),    # a rise is never a collapse
+])
+def test_the_collapse_rule(before, after, expected):
+    from snn_policy.training import collapsed
+    assert collapsed(before, after) is expected
+
+
 def test_a_diverging_recurrent_step_raises_and_restores_the_weights():
     rng = np.random.default_rng(0)
     obs = rng.standard_normal((8, 6, 2)).astype(np.float32)

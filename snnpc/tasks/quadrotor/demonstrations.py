@@ -39,9 +39,10 @@ single env, bit for bit.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import Executor, Future, as_completed
 from dataclasses import asdict, dataclass, field
 from typing import Any, cast
@@ -722,10 +723,13 @@ def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
                 flights.append(_fly(flight(group, done)))
                 bar.update()
             return [done[i] for i in range(len(tasks))], flights
-        pool = executor if executor is not None else process_pool(min(n_workers, len(tasks)))
+        own_pool = process_pool(min(n_workers, len(tasks))) if executor is None else None
+        pool = cast(Executor, own_pool if own_pool is not None else executor)
         solving: dict[Future[Any], int] = {}
         flying: dict[Future[Any], int] = {}
-        try:
+        # Our own pool ends its workers at once on an error or Ctrl-C (WorkerPool).
+        with own_pool if own_pool is not None else contextlib.nullcontext(), \
+                _cancelled_on_exit(solving, flying, executor is not None):
             solving.update({pool.submit(_solve_condition, task): task.condition_id
                             for task in tasks})
             unsolved = [set(group) for group in groups]
@@ -741,14 +745,20 @@ def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
                 flown[flying[fly]] = fly.result()
                 bar.update()
             return [done[i] for i in range(len(tasks))], [flown[g] for g in range(len(groups))]
-        finally:
-            if executor is None:
-                pool.shutdown(cancel_futures=True)
-            else:  # after a failure, nothing of this collection stays queued on the cluster
-                for future in (*solving, *flying):
-                    future.cancel()
     finally:
         bar.close()
+
+
+@contextlib.contextmanager
+def _cancelled_on_exit(solving: dict[Future[Any], int], flying: dict[Future[Any], int],
+                       on_users_executor: bool) -> Iterator[None]:
+    """Cancel the futures left on a user's executor when the block ends (its own pool ends them)."""
+    try:
+        yield
+    finally:
+        if on_users_executor:  # after a failure, nothing of this collection stays queued there
+            for future in (*solving, *flying):
+                future.cancel()
 
 
 class DemonstrationPhase:
