@@ -5,7 +5,9 @@ then optimizes it on the env's reward, in the env it was trained for (its id and
 recorded next to the policy). The policy's mixture log-probability is exact (all 2^2
 configurations enumerated), so PPO's probability ratio is exactly 1 before each update.
 
-What to expect (measured, docs/results.md): the env's reward has no term for the side taken,
+What to expect (measured in docs/history/results-log.md on a policy that train_snn_policy.py trained
+with the pipeline's settings of then, a constant rate and no fan-out std): the env's reward
+has no term for the side taken,
 so PPO is free to shift the modes' shares. With the defaults (20,000 steps) the return stays
 where it was and the crash rate at 0%, while the left/right split drifts (44/56 to 32/68; 20/80
 after 100,000 steps). Fine-tuning here does not improve the policy; it is a recipe for tasks
@@ -29,7 +31,8 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
 from snn_policy import HeldDrawsPerEpisode, SNNPolicy
-from snnpc.policy_files import load_policy, save_policy
+from snnpc.policy_files import PolicyEnvError, load_policy, save_policy
+from snnpc.threads import set_torch_threads
 
 
 def main() -> None:
@@ -41,9 +44,20 @@ def main() -> None:
     parser.add_argument("--draws", choices=["step", "episode"], default="step",
                         help="PPO's rollouts draw the SNN's configuration at every step, or "
                              "hold one draw per episode (use_sde=True with HeldDrawsPerEpisode)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace a fine-tuned model already saved at --out")
     args = parser.parse_args()
+    set_torch_threads()  # one thread: the fastest for networks this small (4-10x here)
+    policy_path = args.out.with_name(args.out.name + "_policy.pt")
+    existing = [str(p) for p in (args.out.with_name(args.out.name + ".zip"), policy_path)
+                if p.exists()]
+    if existing and not args.overwrite:
+        parser.error(f"{', '.join(existing)} exists; pass --overwrite to replace it")
 
-    trained, env_id, env_kwargs = load_policy(args.policy)
+    try:
+        trained, env_id, env_kwargs = load_policy(args.policy)
+    except (FileNotFoundError, PolicyEnvError) as error:
+        parser.error(str(error))
     kwargs = trained._get_constructor_parameters()
     policy_kwargs = {k: kwargs[k] for k in ("hidden_sizes", "stochastic_sizes", "activation",
                                             "output_std", "output_covariance", "log_std_init",
@@ -55,7 +69,6 @@ def main() -> None:
     model.policy.load_state_dict(trained.state_dict())  # start from the EM-trained actor
     model.learn(args.steps, callback=HeldDrawsPerEpisode() if held else None, progress_bar=False)
     model.save(args.out)
-    policy_path = args.out.with_name(args.out.name + "_policy.pt")
     save_policy(model.policy, policy_path, {"env_id": env_id, "env_kwargs": env_kwargs})
     print(f"saved {args.out}.zip (load with PPO.load) and {policy_path} (evaluate with "
           "examples/evaluate_policy.py --policy ...)")

@@ -26,7 +26,7 @@ reward normalization (``VecNormalize``, which the policy's inputs need) as
 Measured on the project's 2-core CPU machine (2026-12-15), one torch thread, seeds 0-2:
 1,015,808 steps in 53-65 s. At the end every episode on the twin reaches the goal, and the
 policy passes the cylinder in all 50 PyBullet flights of each seed, sampled or deterministic
-(docs/results.md). Keep ``--threads`` at the free cores: two torch threads on the two busy
+(docs/history/results-log.md). Keep ``--threads`` at the free cores: two torch threads on the two busy
 cores ran PPO 5-7x slower.
 """
 
@@ -165,7 +165,7 @@ def main() -> None:
         torch.manual_seed(args.seed)  # the sampled flights' draws
         env = gym.make("QuadrotorObstacle-v0", **env_kwargs)
         # Sampled, as PPO trained it, and deterministic (the most probable configuration's
-        # mean), which can fly differently (docs/results.md).
+        # mean), which can fly differently (docs/history/results-log.md).
         for deterministic in (False, True):
             outcomes = []
             for episode in range(args.eval_episodes):

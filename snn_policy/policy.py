@@ -135,6 +135,10 @@ def _features_extractor_class(
     return features_extractor_class
 
 
+# What SB3's off-policy algorithms read of their policy as they set up.
+OFF_POLICY_PARTS = ("actor", "critic", "critic_target", "actor_target", "q_net", "q_net_target")
+
+
 class SNNPolicy(ActorCriticPolicy):
     """Actor-critic policy whose actor is a hybrid stochastic network (SNN).
 
@@ -361,14 +365,22 @@ class SNNPolicy(ActorCriticPolicy):
         return self.snn.log_std
 
     def __getattr__(self, name: str) -> torch.Tensor | nn.Module:
-        """Submodules, parameters and buffers (``nn.Module``), with a clear error for an LSTM.
+        """Submodules, parameters and buffers (``nn.Module``), with clear errors for misuse.
 
-        sb3-contrib's ``RecurrentPPO`` reads its policy's ``lstm_actor`` before it checks the
-        policy's class; for SNNPolicy that read says which algorithms the policy is for.
+        sb3-contrib's ``RecurrentPPO`` reads its policy's ``lstm_actor``, and SB3's off-policy
+        algorithms (SAC, TD3, DQN) their policy's ``actor``/``critic`` or ``q_net``,
+        before any check of the policy's class; for SNNPolicy that read says which algorithms
+        the policy is for.
 
         Raises:
             AttributeError: ``name`` is no attribute (as ``nn.Module``).
         """
+        if name in OFF_POLICY_PARTS:
+            raise AttributeError(
+                f"SNNPolicy has no {name}: it is an ActorCriticPolicy for SB3's on-policy "
+                "algorithms (PPO, A2C); SAC, TD3, DDPG and DQN build their own actor and "
+                "critics and need their own policy classes"
+            )
         if name == "lstm_actor":
             raise AttributeError(
                 "SNNPolicy has no lstm_actor: it is a feed-forward policy for PPO and A2C, and "

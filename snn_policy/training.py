@@ -120,6 +120,9 @@ class TrainingHistory:
         precision_scale: the factor on the targets' precisions fitted when the annealing ended
             (maximum likelihood; 1 without precisions or annealing), used from then on.
         learning_rate: the learning rate of each epoch's updates (see ``lr_schedule``).
+        annealed_epochs: how many of the first epochs trained on the annealed likelihood
+            (0 without annealing). Their ``train_log_likelihood`` is of that broader
+            likelihood, so it jumps when the annealing ends.
     """
 
     objective: list[float] = field(default_factory=list)
@@ -131,6 +134,7 @@ class TrainingHistory:
     stopped_early: bool = False
     precision_scale: float = 1.0
     learning_rate: list[float] = field(default_factory=list)
+    annealed_epochs: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serializable dict of the history."""
@@ -309,7 +313,8 @@ class Trainer(ABC, Generic[ViewT, DataT]):
 
         scheduler = learning_rate_scheduler(optimizer, self.lr_schedule, epochs,
                                             sum(scale is not None for scale in scales))
-        history = TrainingHistory(seed=seed)
+        history = TrainingHistory(seed=seed,
+                                  annealed_epochs=sum(scale is not None for scale in scales))
         current = [data]  # the data with the fitted precision scale, once the annealing ends
 
         def train_epoch(epoch: int) -> tuple[float, float]:

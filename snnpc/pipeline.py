@@ -60,6 +60,13 @@ DIFFUSION_TIMESTEPS: int = (
 SETTINGS_BEFORE_THEY_EXISTED: dict[str, Any] = {"lr_schedule": "constant", "fan_out_std": None}
 
 
+# The sizes of `Settings.quick`, the smoke run: every stage runs; nothing is trained enough.
+QUICK_SIZES: dict[str, Any] = dict(
+    n_conditions=2, n_rollouts=2, epochs=3, checkpoints=(1, 3), test_rollouts=4, max_steps=150,
+    rsnn_epochs=1, peer_hidden_sizes=(32, 32), peer_epochs=20, mdn_components_grid=(2, 4),
+    mdn_lr_grid=(3e-3, 1e-2))
+
+
 @dataclass(frozen=True)
 class Settings:
     """Everything that defines a run (saved as the run folder's ``settings.json``).
@@ -163,7 +170,7 @@ class Settings:
             controller of the condition, each sample assigned to the controller of the side
             it passed, so the policy is trained on the states it visits itself; or
             ``"controllers"``: the local controllers, ``gps_samples`` each (the policy enters
-            only through the KL constraint). Chosen by measurement (docs/results.md, "Guided
+            only through the KL constraint). Chosen by measurement (docs/history/results-log.md, "Guided
             policy search beyond one iteration").
         gps_methods: the kinds the loop guides, some of ``"MLP"``, ``"SNN"`` (the SNN of
             ``epochs`` epochs), ``"MDN"`` (all three by default); those not in ``methods`` are
@@ -178,7 +185,7 @@ class Settings:
             (`quadrotor.mdgps.floor_target_covariances`), or ``"controllers"``, their own:
             each C-step's covariance is bounded by the policy's, which the S-step sets from
             them times the fitted precision scale, so the policy's std shrinks 3-10x per
-            iteration (docs/results.md).
+            iteration (docs/history/results-log.md).
         gps_train_on: the S-step's data: ``"all"`` (the default), the demonstrations and
             every iteration's samples so far, or ``"newest"``, the iteration's own samples.
         gps_epochs: S-step epochs (None: ``epochs``).
@@ -241,10 +248,15 @@ class Settings:
     @classmethod
     def quick(cls, **overrides: Any) -> Settings:
         """A minutes-long smoke run: few demonstrations, epochs and test rollouts."""
-        small = dict(n_conditions=2, n_rollouts=2, epochs=3, checkpoints=(1, 3), test_rollouts=4,
-                     max_steps=150, rsnn_epochs=1, peer_hidden_sizes=(32, 32), peer_epochs=20,
-                     mdn_components_grid=(2, 4), mdn_lr_grid=(3e-3, 1e-2))
-        return cls(**{**small, **overrides})
+        return cls(**{**QUICK_SIZES, **overrides})
+
+    @staticmethod
+    def is_quick(settings: dict[str, Any]) -> bool:
+        """Whether the settings dict (`to_dict`'s) has the sizes of a `quick` smoke run."""
+        def plain(value: Any) -> Any:  # tuples as settings.json's lists
+            return list(value) if isinstance(value, tuple) else value
+
+        return all(plain(settings.get(key)) == plain(value) for key, value in QUICK_SIZES.items())
 
     def __post_init__(self) -> None:
         if self.obs_mode not in ("full", "laser"):

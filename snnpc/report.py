@@ -76,8 +76,14 @@ def _cell(row: dict[str, Any], metric: str, percent: bool) -> str:
         f"{text} [{low:.2f}, {high:.2f}]")
 
 
-def table1_markdown(methods: dict[str, dict], settings: dict[str, Any]) -> str:
-    """Our Table 1 beside the paper's."""
+QUICK_NOTE = ("> A `--quick` smoke run: a few demonstrations and epochs check that every stage "
+              "runs. Its models are barely trained, so crash rates up to 100% are expected and "
+              "say nothing of the methods; run without `--quick` for Table 1.")
+
+
+def table1_markdown(methods: dict[str, dict], settings: dict[str, Any],
+                    quick: bool = False) -> str:
+    """Our Table 1 beside the paper's; ``quick``: with `QUICK_NOTE` (a smoke run's table)."""
     spread = ("mean +- std over seeds" if settings["n_seeds"] > 1
               else "95% intervals over rollouts in brackets")
     lines = [
@@ -93,6 +99,7 @@ def table1_markdown(methods: dict[str, dict], settings: dict[str, Any]) -> str:
         + (" The SNN rows hold one uniform per Bernoulli unit for the episode (`--snn-draws "
            "episode`)." if settings.get("snn_draws", "step") == "episode" else ""),
         "",
+        *([QUICK_NOTE, ""] if quick else []),
         "| method | %crash | %left | %right | %success | side entropy | oscillation "
         "| time to goal | paper %crash | paper %left |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -153,11 +160,17 @@ COLORS = {"MLP": "tab:gray", "SNN": "tab:blue", "MDN": "tab:green", "RSNN": "tab
 
 
 def plot_training_curves(path: Path, histories: list[dict[str, dict]]) -> None:
+    """Save `training_curves_figure` of ``histories`` as the PNG ``path``."""
+    _save_figure(training_curves_figure(histories), path)
+
+
+def training_curves_figure(histories: list[dict[str, dict]]) -> Figure:
     """Training curves per epoch, every model and seed.
 
     The EM-trained models (a ``train_log_likelihood`` in their history) share one axis; the
     diffusion and flow peers, which have no likelihood, plot their training ``loss`` on a
-    second axis beside it. A history with neither is left out, named in the title.
+    second axis beside it. A history with neither is left out, named in the title. Where an
+    annealing ends, a dotted line says so (the curves jump there).
     """
     kinds = {kind: history for seed_histories in histories
              for kind, history in seed_histories.items()}
@@ -177,6 +190,12 @@ def plot_training_curves(path: Path, histories: list[dict[str, dict]]) -> None:
             target = ax if key == "train_log_likelihood" else axes[1]
             target.plot(range(1, len(values) + 1), values, color=COLORS.get(kind, "k"),
                         label=kind if seed_index == 0 else None, alpha=0.8)
+    annealed = sorted({int(h.get("annealed_epochs", 0)) for h in kinds.values()} - {0})
+    for i, epochs in enumerate(annealed):  # the likelihood's added noise ends: a jump
+        annealed_kinds = [k for k, h in kinds.items() if h.get("annealed_epochs") == epochs]
+        ax.axvline(epochs + 0.5, color="0.5", linestyle=":",
+                   label=(f"annealing ends ({', '.join(annealed_kinds)}): the curve before is "
+                          "of the broadened likelihood") if i == 0 else None)
     title = "EM training on the demonstrations"
     if skipped:
         title += f" ({', '.join(skipped)}: no curve)"
@@ -188,7 +207,7 @@ def plot_training_curves(path: Path, histories: list[dict[str, dict]]) -> None:
                     title="denoising-loss training (no likelihood)")
         axes[1].legend()
     fig.tight_layout()
-    _save_figure(fig, path)
+    return fig
 
 
 def write_report(run: Path, env_id: str, settings, seeds, dataset, per_seed: list[dict],
@@ -223,7 +242,8 @@ def write_report(run: Path, env_id: str, settings, seeds, dataset, per_seed: lis
         "paper_table1": PAPER_TABLE1,
     }
     write_json_atomic(run / "results.json", results)
-    write_text_atomic(run / "table1.md", table1_markdown(methods, settings.to_dict()))
+    write_text_atomic(run / "table1.md", table1_markdown(
+        methods, settings.to_dict(), quick=settings.is_quick(settings.to_dict())))
     env = gym.make(env_id)
     scene = env.unwrapped
     env.close()

@@ -64,6 +64,29 @@ def test_demonstrations_to_em_to_evaluation_to_ppo_with_held_draws(tmp_path):
                  "--out", tmp_path / "ft", cwd=tmp_path)
     assert "one test flight" in stdout
     assert (tmp_path / "ft.zip").exists() and (tmp_path / "ft_policy.pt").exists()
+    # Nothing is overwritten without being asked, and a mistyped file is named, not replaced
+    # by a default collection.
+    saved = {p: p.read_bytes() for p in (tmp_path / "ft.zip", policy)}
+    refused = fails("finetune_ppo.py", "--policy", policy, "--out", tmp_path / "ft",
+                    cwd=tmp_path)
+    assert "ft.zip" in refused and "--overwrite" in refused
+    refused = fails("train_snn_policy.py", "--demos", demos, "--out", tmp_path / "policies",
+                    cwd=tmp_path)
+    assert "snn_policy.pt exists" in refused and "--overwrite" in refused
+    assert all(p.read_bytes() == content for p, content in saved.items())
+    refused = fails("train_snn_policy.py", "--demos", tmp_path / "typo.npz", "--out",
+                    tmp_path / "other", cwd=tmp_path)
+    assert "typo.npz: no such file" in refused and not (tmp_path / "other").exists()
+    refused = fails("evaluate_policy.py", "--policy", tmp_path / "missing.pt", cwd=tmp_path)
+    assert "no policy file" in refused and "env record" not in refused
+
+
+def fails(script: str, *args: str | Path, cwd: Path) -> str:
+    """Run ``examples/<script>``, which must refuse at once (argparse's status 2); its stderr."""
+    result = subprocess.run([sys.executable, str(EXAMPLES / script), *map(str, args)],
+                            cwd=cwd, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, f"{script} did not refuse:\n{result.stderr[-3000:]}"
+    return result.stderr
 
 
 @pytest.mark.parametrize("script, args", [("synthetic.py", ["--quick"]),

@@ -161,7 +161,7 @@ def mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
                     trainer, epochs, scale, progress)
                 write_json_artifact(run, history_path, {**history.to_dict(),
                                                         "seconds": time.perf_counter() - start})
-                save_model(policy, run, policy_path)
+                save_model(policy, run, policy_path, settings)
             record = quadrotor.iteration_record(output.record, sampler.outcomes,
                                                 follower.chosen, k)
             if not has_artifact(run, folder / "record.json"):
@@ -298,7 +298,8 @@ def gps_policy_search(settings: Settings, run: Path, dataset: gps.DemoDataset,
                        "dynamics": "analytic (QuadrotorDynamics linearized along the samples)",
                        "seconds": time.perf_counter() - start}}
     write_json_atomic(run / "results.json", results)
-    write_text_atomic(run / "table1.md", table1_markdown(methods, settings.to_dict()) + "\n"
+    write_text_atomic(run / "table1.md", table1_markdown(
+        methods, settings.to_dict(), quick=settings.is_quick(settings.to_dict())) + "\n"
                       + quadrotor.iterations_markdown(rows))
     quadrotor.plot_iterations(run / "gps_iterations.png", rows)
     return results

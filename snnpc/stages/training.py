@@ -49,6 +49,7 @@ from snn_policy import (
 from snn_policy.annealing import DEFAULT_ANNEALING
 from snn_policy.model_selection import validation_split
 from snnpc.pipeline import ENV_ID, Seeds, Settings
+from snnpc.policy_files import env_record_path, env_record_text
 from snnpc.runfolder import has_artifact, write_artifact, write_json_artifact
 
 
@@ -121,11 +122,18 @@ def method_kind(name: str) -> str:
     return name.split("(")[0]
 
 
-def save_model(model: nn.Module, run: Path, path: Path) -> None:
+def env_metadata(settings: Settings) -> dict[str, Any]:
+    """The env every model of a run with ``settings`` was trained for (its env record)."""
+    return {"env_id": ENV_ID, "env_kwargs": settings.env_kwargs}
+
+
+def save_model(model: nn.Module, run: Path, path: Path, settings: Settings) -> None:
     """Save as a checksummed artifact of run folder ``run``, atomically, as its ``save`` does.
 
     That is SB3's format for policies, and constructor arguments and weights for bare networks
-    (see `snnpc.runfolder.write_artifact` for the checksum).
+    (see `snnpc.runfolder.write_artifact` for the checksum). Its env record (the env of
+    ``settings``, and the model's class; `snnpc.policy_files`) goes beside it, so that
+    ``snnpc.policy_files.load_policy(path)`` loads it with the env it flies.
 
     Raises:
         TypeError: ``model`` is neither an SB3 policy nor an `snn_policy` mixture network.
@@ -134,6 +142,13 @@ def save_model(model: nn.Module, run: Path, path: Path) -> None:
         raise TypeError(f"cannot save a {type(model).__name__}: not an SB3 policy or an "
                         f"snn_policy mixture network")
     write_artifact(run, path, lambda tmp: model.save(str(tmp)))
+    save_env_record(model, run, path, settings)
+
+
+def save_env_record(model: nn.Module, run: Path, path: Path, settings: Settings) -> None:
+    """Write the env record of the model saved at ``path`` as an artifact of ``run``."""
+    text = env_record_text(model, env_metadata(settings))
+    write_artifact(run, env_record_path(path), lambda tmp: Path(tmp).write_text(text))
 
 
 def load_model(name: str, path: Path) -> nn.Module:
@@ -256,15 +271,18 @@ def load_trained(settings: Settings, run: Path, seed_index: int) -> dict[str, An
     paths, histories_path = _paths(settings, run, seed_index)
     if not all(has_artifact(run, p) for p in [*paths.values(), histories_path]):
         return None
-    return {"models": {n: load_model(n, p) for n, p in paths.items()},
-            "histories": json.loads(histories_path.read_text())}
+    models = {n: load_model(n, p) for n, p in paths.items()}
+    for name, path in paths.items():  # runs saved before models had env records get them
+        if not has_artifact(run, env_record_path(path)):
+            save_env_record(models[name], run, path, settings)
+    return {"models": models, "histories": json.loads(histories_path.read_text())}
 
 
 def save_trained(settings: Settings, run: Path, seed_index: int, trained: dict[str, Any]) -> None:
     """Save what `fit_models` returned as artifacts of ``run`` (the histories last)."""
     paths, histories_path = _paths(settings, run, seed_index)
     for name, model in trained["models"].items():
-        save_model(model, run, paths[name])
+        save_model(model, run, paths[name], settings)
     write_json_artifact(run, histories_path, trained["histories"])
 
 

@@ -559,3 +559,13 @@ def test_recurrent_ppo_refuses_a_feed_forward_policy():
 
     with pytest.raises(AttributeError, match=r"SNNPolicy has no lstm_actor.*RecurrentActorCritic"):
         RecurrentPPO(SNNPolicy, "Pendulum-v1", policy_kwargs=SNN)
+
+
+@pytest.mark.parametrize("algorithm", ["SAC", "TD3"])
+def test_off_policy_algorithms_refuse_it_saying_what_it_is_for(algorithm):
+    # Before, SAC failed with nn.Module's bare "'SNNPolicy' object has no attribute 'actor'".
+    import stable_baselines3
+
+    cls = getattr(stable_baselines3, algorithm)
+    with pytest.raises(AttributeError, match=r"SNNPolicy has no actor.*on-policy.*PPO, A2C"):
+        cls(SNNPolicy, "Pendulum-v1", policy_kwargs=SNN)

@@ -247,3 +247,14 @@ def test_training_curves_without_a_likelihood(tmp_path):
                   "Flow": {"loss": [1.2, 0.9, 0.8]}, "Odd": {"seconds": 1.0}}]
     plot_training_curves(tmp_path / "curves.png", histories)
     assert (tmp_path / "curves.png").stat().st_size > 0
+
+
+def test_the_end_of_the_annealing_is_marked_where_the_curves_jump():
+    from snnpc.report import training_curves_figure
+
+    histories = [{"SNN": {"train_log_likelihood": [-9.0] * 8 + [2.0] * 7, "annealed_epochs": 8},
+                  "MLP": {"train_log_likelihood": [1.0] * 15, "annealed_epochs": 0}}]
+    ax = training_curves_figure(histories).axes[0]
+    marks = [line for line in ax.get_lines() if line.get_linestyle() == ":"]
+    assert len(marks) == 1 and marks[0].get_xdata()[0] == 8.5  # between epochs 8 and 9
+    assert "annealing ends (SNN)" in marks[0].get_label()

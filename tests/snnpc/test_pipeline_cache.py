@@ -25,7 +25,7 @@ def cached_models(tmp_path):
     models = {name: built[training.method_kind(name)] for name in SETTINGS.method_names}
     folder = tmp_path / "models" / "seed0"
     for name, model in models.items():
-        training.save_model(model, tmp_path, folder / f"{name}.pt")
+        training.save_model(model, tmp_path, folder / f"{name}.pt", SETTINGS)
     write_json_artifact(tmp_path, folder / "histories.json", {"MLP": {"loss": [1.0]}})
     return tmp_path, models
 

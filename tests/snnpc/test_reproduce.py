@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 import gps
@@ -29,6 +30,59 @@ def test_outputs_exist(run):
         assert (run / "models" / "seed0" / f"{method}.pt").exists()
         assert (run / "evaluation" / "seed0" / f"{method}.json").exists()
     assert not list(run.rglob("*.tmp"))
+
+
+@pytest.mark.slow
+def test_every_model_of_a_run_loads_with_its_env_and_refuses_another(run):
+    import gymnasium as gym
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.policies import BasePolicy
+
+    from snnpc.policy_files import PolicyEnvError, load_policy
+
+    for method in METHODS:
+        path = run / "models" / "seed0" / f"{method}.pt"
+        policy, env_id, env_kwargs = load_policy(path)
+        assert env_id == "QuadrotorObstacle-v0"
+        env = gym.make(env_id, **env_kwargs)
+        assert load_policy(path, env=env)[0].__class__ is policy.__class__
+        if isinstance(policy, BasePolicy):  # SB3's own evaluation flies it (not the bare MDN)
+            mean, _ = evaluate_policy(policy, env, n_eval_episodes=1)
+            assert np.isfinite(mean)
+        env.close()
+        other = gym.make(env_id, **{**env_kwargs, "action_mode": "velocity"})
+        with pytest.raises(PolicyEnvError, match="action_mode='velocity'"):
+            load_policy(path, env=other)
+        other.close()
+        laser = gym.make(env_id, **{**env_kwargs, "obs_mode": "laser"})
+        with pytest.raises(PolicyEnvError, match="obs_mode='laser'"):
+            load_policy(path, env=laser)
+        laser.close()
+
+
+@pytest.mark.slow
+def test_the_example_evaluates_a_runs_model(run):
+    # The documented line: python examples/evaluate_policy.py --policy <run>/models/...
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "examples" / "evaluate_policy.py"
+    for method in ("SNN(3)", "MDN", "RSNN"):
+        out = subprocess.run([sys.executable, str(script), "--policy",
+                              str(run / "models" / "seed0" / f"{method}.pt"), "--rollouts", "2"],
+                             capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert "crash_rate" in out.stdout
+
+
+@pytest.mark.slow
+def test_a_quick_runs_table_says_its_rates_mean_nothing(run):
+    from snnpc.pipeline import Settings
+
+    assert "smoke run" in (run / "table1.md").read_text()
+    assert Settings.is_quick(json.loads((run / "settings.json").read_text()))
+    assert not Settings.is_quick(Settings().to_dict())
 
 
 @pytest.mark.slow

@@ -119,7 +119,7 @@ class BenchmarkSettings:
         hidden_sizes: hidden layers of the MLP, the SNN, the MDN and the RSNN.
         snn_stochastic_sizes: Bernoulli units per hidden layer of the SNN and the RSNN: 5 in
             the first layer, 32 configurations, chosen by `select_snn` on held-out
-            demonstrations of a draw that is not a benchmark seed (docs/results.md).
+            demonstrations of a draw that is not a benchmark seed (docs/history/results-log.md).
         activation: their deterministic units' activation.
         epochs, lr, batch_size, weight_decay, n_samples: `EMTrainer`'s passes, Adam step,
             minibatch, decoupled weight decay and importance samples M (MLP, SNN, MDN-tuned).
@@ -140,7 +140,7 @@ class BenchmarkSettings:
         methods: the methods run, some of `METHODS`, in the table's order.
         snn_draws: how the SNN draws its configurations (`snnpc.actors.ComponentActor`'s
             ``draws``): ``"step"`` (the paper's) or ``"episode"`` (one uniform per Bernoulli
-            unit for the episode; docs/results.md#d3ils-avoiding-task).
+            unit for the episode; docs/history/results-log.md#d3ils-avoiding-task).
     """
 
     n_per_mode: int = 4

@@ -1,0 +1,196 @@
+"""Write the results tables of the README and docs/ from the committed result files.
+
+No results table in the README or docs/ is typed: each lies between the markers
+
+    <!-- generated: NAME (python tools/render_tables.py) -->
+    ...
+    <!-- end generated -->
+
+or fills a whole file (`WHOLE_FILES`), and is rendered here from docs/results/*.json, the
+summaries of the runs that give it (`collect` writes them from run folders). Run
+
+    python tools/render_tables.py              # rewrite every generated table
+    python tools/render_tables.py --check      # exit 1 if a committed table differs
+    python tools/render_tables.py --collect RUN NAME   # RUN/results.json -> docs/results/NAME.json
+
+tests/test_docs_tables.py runs the check, so a table and its result files cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results"
+BEGIN = "<!-- generated: {name} (python tools/render_tables.py) -->"
+END = "<!-- end generated -->"
+BLOCK = re.compile(r"<!-- generated: (?P<name>[\w-]+) \(python tools/render_tables\.py\) -->\n"
+                   r"(?P<body>.*?)" + re.escape(END), re.DOTALL)
+BASE_SEEDS = (0, 1, 2, 3, 4)
+# The rows of the paper's experiment: (row, result-file prefix, method in it).
+PAPER_ROWS = (("MLP", "paper", "MLP"), ("SNN (5 epochs)", "paper", "SNN(5)"),
+              ("SNN (10 epochs)", "paper", "SNN(10)"), ("SNN (15 epochs)", "paper", "SNN(15)"),
+              ("SNN (15 epochs), `--snn-draws episode`", "paper_episode", "SNN(15)"),
+              ("MDN (mixture density)", "paper", "MDN"), ("recurrent SNN", "paper", "RSNN"))
+# Perturbations of base seed 0's run that should not matter, by result file.
+PERTURBATIONS = (("as run", "paper_seed0"), ("run again", "paper_seed0_again"),
+                 ("torch on 2 threads", "paper_seed0_threads2"),
+                 ("numpy's BLAS on another kernel (OPENBLAS_CORETYPE)", "paper_seed0_blas"))
+
+
+def load(name: str) -> dict[str, Any]:
+    """The committed result file ``docs/results/NAME.json``."""
+    return json.loads((RESULTS / f"{name}.json").read_text())
+
+
+def per_training_seed(result: dict[str, Any], method: str, metric: str) -> list[float]:
+    """``metric`` of ``method`` for each training seed of one result file."""
+    return [float(s[metric]) for s in result["methods"][method]["per_seed"]]
+
+
+def percent(value: float) -> str:
+    return f"{100 * value:.1f}"
+
+
+def paper_table(results: Callable[[str], dict[str, Any]]) -> str:
+    """The README's headline table: the paper's experiment over base seeds 0-4."""
+    paper = results("paper_seed0")["paper_table1"]
+    lines = ["| method | paper's Table 1 | mean | min-max | base seed 0, per training seed "
+             "| side entropy |", "|---|---|---|---|---|---|"]
+    for row, prefix, method in PAPER_ROWS:
+        runs = [results(f"{prefix}_seed{s}") for s in BASE_SEEDS]
+        crashes = [c for run in runs for c in per_training_seed(run, method, "crash_rate")]
+        entropies = [e for run in runs for e in per_training_seed(run, method, "side_entropy")
+                     if math.isfinite(e)]
+        first = " / ".join(percent(c) for c in per_training_seed(runs[0], method, "crash_rate"))
+        reference = paper.get(method, {}).get("crash", "-") if prefix == "paper" else "-"
+        entropy = f"{sum(entropies) / len(entropies):.2f}" if entropies else "-"
+        lines.append(f"| {row} | {reference} | {percent(sum(crashes) / len(crashes))} "
+                     f"| {percent(min(crashes))}-{percent(max(crashes))} | {first} | {entropy} |")
+    return "\n".join(lines) + "\n"
+
+
+def paper_sizes(results: Callable[[str], dict[str, Any]]) -> str:
+    """One line on the runs behind `paper_table`."""
+    first = results("paper_seed0")
+    seeds = first["settings"]["n_seeds"]
+    rollouts = first["settings"]["test_rollouts"]
+    versions = first.get("versions", {})
+    return (f"Base seeds {BASE_SEEDS[0]}-{BASE_SEEDS[-1]}, {seeds} training seeds each, "
+            f"{rollouts} test rollouts per training seed: {len(BASE_SEEDS) * seeds} trained "
+            f"models per row. Measured with torch {versions.get('torch', '?')}, numpy "
+            f"{versions.get('numpy', '?')}, PyBullet {versions.get('pybullet', '?')} on "
+            f"{first.get('machine', 'an x86-64 CPU')}.\n")
+
+
+def perturbation_table(results: Callable[[str], dict[str, Any]]) -> str:
+    """Crash % of base seed 0's run per training seed, under changes that should not matter."""
+    base = results("paper_seed0")
+    methods = [method for _, prefix, method in PAPER_ROWS if prefix == "paper"]
+    lines = ["| run of base seed 0 | " + " | ".join(methods) + " |",
+             "|---|" + "---|" * len(methods)]
+    for label, name in PERTURBATIONS:
+        run = results(name)
+        cells = []
+        for method in methods:
+            values = per_training_seed(run, method, "crash_rate")
+            same = values == per_training_seed(base, method, "crash_rate")
+            text = " / ".join(percent(v) for v in values)
+            cells.append(text if name == "paper_seed0" or not same else f"{text} (same)")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def table1(name: str) -> Callable[[Callable[[str], dict[str, Any]]], str]:
+    """A whole table1.md: what the run of result file ``name`` wrote (`table1_markdown`)."""
+    def render(results: Callable[[str], dict[str, Any]]) -> str:
+        from snnpc.report import table1_markdown
+
+        result = results(name)
+        return table1_markdown(result["methods"], result["settings"])
+    return render
+
+
+BLOCKS: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
+    "readme-table1": paper_table, "readme-table1-sizes": paper_sizes,
+    "perturbations": perturbation_table,
+}
+WHOLE_FILES: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
+    "docs/table1_laser_velocity.md": table1("paper_seed0"),
+    "docs/table1.md": table1("default_seed0"),
+}
+MARKED_FILES = ("README.md", "docs/results.md")
+
+
+def render_all(root: Path = ROOT) -> dict[Path, str]:
+    """Every generated file's text as it should be, by path (unchanged text for none)."""
+    cache: dict[str, dict[str, Any]] = {}
+
+    def results(name: str) -> dict[str, Any]:
+        if name not in cache:
+            cache[name] = json.loads((root / "docs" / "results" / f"{name}.json").read_text())
+        return cache[name]
+
+    texts = {root / path: render(results) for path, render in WHOLE_FILES.items()}
+    for path in MARKED_FILES:
+        text = (root / path).read_text()
+
+        def fill(match: re.Match[str], path: str = path) -> str:
+            name = match["name"]
+            if name not in BLOCKS:
+                raise KeyError(f"{path}: no generator for the table {name!r}")
+            return BEGIN.format(name=name) + "\n" + BLOCKS[name](results) + END
+
+        texts[root / path] = BLOCK.sub(fill, text)
+    return texts
+
+
+def collect(run: Path, name: str, machine: str | None = None) -> Path:
+    """Write the summary of run folder ``run`` as the result file ``docs/results/NAME.json``.
+
+    The run's results.json without its training histories (kept in the run folder), with
+    every test rollout's summary per method and training seed.
+    """
+    results = json.loads((run / "results.json").read_text())
+    results.pop("training", None)
+    if machine:
+        results["machine"] = machine
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / f"{name}.json"
+    path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+    return path
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="exit 1 if a table differs")
+    parser.add_argument("--collect", nargs=2, metavar=("RUN", "NAME"),
+                        help="summarize run folder RUN as docs/results/NAME.json")
+    parser.add_argument("--machine", help="the CPU the collected run ran on")
+    args = parser.parse_args()
+    if args.collect:
+        print(f"wrote {collect(Path(args.collect[0]), args.collect[1], args.machine)}")
+        return 0
+    stale = []
+    for path, text in render_all().items():
+        if path.read_text() != text:
+            stale.append(path.relative_to(ROOT))
+            if not args.check:
+                path.write_text(text)
+    if args.check and stale:
+        print("stale generated tables (run python tools/render_tables.py): "
+              + ", ".join(map(str, stale)), file=sys.stderr)
+        return 1
+    print(("rewrote " + ", ".join(map(str, stale))) if stale else "every table is current")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
