@@ -26,8 +26,8 @@ reward normalization (``VecNormalize``, which the policy's inputs need) as
 Measured on the project's 2-core CPU machine (2026-12-15), one torch thread, seeds 0-2:
 1,015,808 steps in 53-65 s. At the end every episode on the twin reaches the goal, and the
 policy passes the cylinder in all 50 PyBullet flights of each seed, sampled or deterministic
-(docs/history/results-log.md). Keep ``--threads`` at the free cores: two torch threads on the two busy
-cores ran PPO 5-7x slower.
+(docs/history/results-log.md). Keep ``--threads`` at the free cores: two torch threads on
+the two busy cores ran PPO 5-7x slower.
 """
 
 from __future__ import annotations

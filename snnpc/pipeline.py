@@ -170,8 +170,8 @@ class Settings:
             controller of the condition, each sample assigned to the controller of the side
             it passed, so the policy is trained on the states it visits itself; or
             ``"controllers"``: the local controllers, ``gps_samples`` each (the policy enters
-            only through the KL constraint). Chosen by measurement (docs/history/results-log.md, "Guided
-            policy search beyond one iteration").
+            only through the KL constraint). Chosen by measurement
+            (docs/history/results-log.md, "Guided policy search beyond one iteration").
         gps_methods: the kinds the loop guides, some of ``"MLP"``, ``"SNN"`` (the SNN of
             ``epochs`` epochs), ``"MDN"`` (all three by default); those not in ``methods`` are
             skipped (`gps_kinds`).

@@ -82,8 +82,8 @@ def test_the_stochastic_policies_spread_their_rollouts_and_the_mlp_does_not(quic
     """The real check that holds at quick sizes: every multi-modal method's draws reach the env.
 
     The stronger check (the SNN and a peer succeed with more behaviour entropy than the MLP)
-    does not hold reliably here, nor at full size on every seed (docs/history/results-log.md, "D3IL's
-    Avoiding task": the MLP succeeds on 0 or all of its rollouts depending on the seed, the
+    does not hold reliably here, nor at full size on every seed (docs/history/results-log.md,
+    "D3IL's Avoiding task": the MLP succeeds on 0 or all of its rollouts depending on the seed, the
     feed-forward SNN's entropy is 0.00 on one of five seeds).
     """
     out, _, _ = quick_run
