@@ -332,13 +332,18 @@ class Trainer(ABC, Generic[ViewT, DataT]):
                     current[0] = self._with_factor(
                         data, data.factor * math.sqrt(history.precision_scale))
             if scale is None:
-                return self._epoch(view, optimizer, current[0], generator)
-            factor = annealed_factor(data.factor, scale, self._targets(data).shape)
-            return self._epoch(view, optimizer, self._with_factor(data, factor), generator)
+                epoch_data = current[0]
+            else:
+                factor = annealed_factor(data.factor, scale, self._targets(data).shape)
+                epoch_data = self._with_factor(data, factor)
+            # The collapse check holds the epoch to the likelihood it trains on.
+            held[:] = [self._head(epoch_data, COLLAPSE_POINTS)]
+            held.append(self._batch_log_likelihood(view, held[0], seed))
+            return self._epoch(view, optimizer, epoch_data, generator)
 
+        held: list[Any] = []  # the epoch's check batch and its mean log-likelihood before it
         diagnose = partial(self._diagnose, view, model, self._head(data, self.batch_size), seed,
-                           [])
-        diagnose()  # the start's log-likelihood, which epoch 1 is held to (if it is finite)
+                           held)
         run_epochs(
             model,
             epochs,
@@ -405,14 +410,15 @@ class Trainer(ABC, Generic[ViewT, DataT]):
                                generator)
 
     def _diagnose(self, view: ViewT, model: nn.Module, batch: DataT, seed: int,
-                  last: list[float]) -> str | None:
+                  held: list[Any]) -> str | None:
         """What is wrong with the model after an epoch, or None.
 
         Checks that every weight is finite, that the log-likelihood of ``batch`` (a few
-        training points, the same at every call, with the same draws) is finite, and that its
-        mean has not collapsed since the last call (`collapsed`): a too large step can leave
-        finite weights at which the data is impossible, or merely very unlikely. ``last``
-        holds the mean of the last call (empty before the first) and is updated.
+        training points, the same at every call, with the same draws) is finite, and that
+        the epoch did not collapse the fit (`collapsed`): a too large step can leave finite
+        weights at which the data is impossible, or merely very unlikely. ``held`` is the
+        epoch's check batch (its first points, with the likelihood the epoch trained on: an
+        annealed epoch's is broader) and that batch's mean log-likelihood before the epoch.
         """
         for name, parameter in model.named_parameters():
             if not bool(torch.isfinite(parameter).all()):
@@ -422,12 +428,19 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             log_likelihood = self._objective(view, batch, generator).log_likelihood
         if not bool(torch.isfinite(log_likelihood).all()):
             return "the log-likelihood of the training data is no longer finite"
-        mean = float(log_likelihood.mean())
-        before, last[:] = (last[0] if last else None), [mean]
-        if before is not None and collapsed(before, mean):
-            return (f"the log-likelihood of a fixed batch of training points fell from "
-                    f"{before:.4g} to {mean:.4g} nats per point in one epoch")
+        if held:
+            check_batch, before = held
+            after = self._batch_log_likelihood(view, check_batch, seed)
+            if math.isfinite(before) and collapsed(before, after):
+                return (f"the log-likelihood of a fixed batch of training points fell from "
+                        f"{before:.4g} to {after:.4g} nats per point in one epoch")
         return None
+
+    def _batch_log_likelihood(self, view: ViewT, batch: DataT, seed: int) -> float:
+        """Mean log-likelihood of ``batch`` (nats per point), with the same draws every call."""
+        generator = torch.Generator(device=self.device).manual_seed(seed + 2)
+        with torch.no_grad():
+            return float(self._objective(view, batch, generator).log_likelihood.mean())
 
     @abstractmethod
     def _head(self, data: DataT, n: int) -> DataT:
@@ -522,17 +535,20 @@ def check_optimizer_settings(
 LR_SCHEDULES = ("constant", "cosine")
 
 #: An epoch collapses the fit when the mean log-likelihood of a fixed batch of training points
-#: falls by more than this many nats per point, and by more than `COLLAPSE_FRACTION` of its
-#: size before the epoch: a density e^10 times lower at every point, which no sane step of EM
-#: (whose M-step raises its surrogate) gives; the fraction keeps fits of very precise data,
-#: whose log-likelihood is large in size, from tripping on ordinary noise.
+#: (`COLLAPSE_POINTS` of them) falls by more than this many nats per point, a density e^10
+#: times lower at every point, and by more than `COLLAPSE_FACTOR` times its size before the
+#: epoch. The factor keeps fits of very precise data, whose log-likelihood is large in size,
+#: from tripping on the noise of early epochs: an MLP's first epoch on the Avoiding task's
+#: demonstrations (precisions 1000) lowers it from -40 to -115 nats and then trains well,
+#: where a learning rate of 1e8 takes an SNN from -1.4 to -3e7.
 COLLAPSE_NATS = 10.0
-COLLAPSE_FRACTION = 0.5
+COLLAPSE_FACTOR = 10.0
+COLLAPSE_POINTS = 1024
 
 
 def collapsed(before: float, after: float) -> bool:
     """Whether a mean log-likelihood that went from ``before`` to ``after`` (nats) collapsed."""
-    return before - after > max(COLLAPSE_NATS, COLLAPSE_FRACTION * abs(before))
+    return before - after > max(COLLAPSE_NATS, COLLAPSE_FACTOR * abs(before))
 
 
 def check_fan_out_std(std: float | None) -> float | None:

@@ -39,10 +39,15 @@ PAPER_ROWS = (("MLP", "paper", "MLP"), ("SNN (5 epochs)", "paper", "SNN(5)"),
               ("SNN (10 epochs)", "paper", "SNN(10)"), ("SNN (15 epochs)", "paper", "SNN(15)"),
               ("SNN (15 epochs), `--snn-draws episode`", "paper_episode", "SNN(15)"),
               ("MDN (mixture density)", "paper", "MDN"), ("recurrent SNN", "paper", "RSNN"))
-# Perturbations of base seed 0's run that should not matter, by result file.
-PERTURBATIONS = (("as run", "paper_seed0"), ("run again", "paper_seed0_again"),
-                 ("torch on 2 threads", "paper_seed0_threads2"),
-                 ("numpy's BLAS on another kernel (OPENBLAS_CORETYPE)", "paper_seed0_blas"))
+# Base seed 0's run of the paper's experiment (the README's second command) again, under
+# changes that should not matter, by result file; the last two are what other machines gave.
+PERTURBATIONS = (("as run (docs/results/paper_seed0.json)", "paper_seed0"),
+                 ("run again", "paper_seed0_again"),
+                 ("torch on 2 threads in every process", "paper_seed0_threads2"),
+                 ("numpy's BLAS on its Sandy Bridge kernels (no FMA)", "paper_seed0_blas"),
+                 ("another machine: the history log's (2026-12-15)", "paper_seed0_machine_log"),
+                 ("another machine: a fresh clone's (issue #28)", "paper_seed0_machine_issue28"))
+TABLE1_METHODS = ("MLP", "SNN(5)", "SNN(10)", "SNN(15)", "MDN", "RSNN")
 
 
 def load(name: str) -> dict[str, Any]:
@@ -51,8 +56,15 @@ def load(name: str) -> dict[str, Any]:
 
 
 def per_training_seed(result: dict[str, Any], method: str, metric: str) -> list[float]:
-    """``metric`` of ``method`` for each training seed of one result file."""
-    return [float(s[metric]) for s in result["methods"][method]["per_seed"]]
+    """``metric`` of ``method`` for each training seed of one result file ([] if absent)."""
+    row = result["methods"].get(method)
+    return [] if row is None else [float(s[metric]) for s in row["per_seed"]]
+
+
+def crashes_per_training_seed(result: dict[str, Any], method: str) -> str:
+    """Crash % per training seed, ``a / b / c`` (``-`` where the file has none)."""
+    values = per_training_seed(result, method, "crash_rate")
+    return " / ".join(percent(v) for v in values) if values else "-"
 
 
 def percent(value: float) -> str:
@@ -69,7 +81,7 @@ def paper_table(results: Callable[[str], dict[str, Any]]) -> str:
         crashes = [c for run in runs for c in per_training_seed(run, method, "crash_rate")]
         entropies = [e for run in runs for e in per_training_seed(run, method, "side_entropy")
                      if math.isfinite(e)]
-        first = " / ".join(percent(c) for c in per_training_seed(runs[0], method, "crash_rate"))
+        first = crashes_per_training_seed(runs[0], method)
         reference = paper.get(method, {}).get("crash", "-") if prefix == "paper" else "-"
         entropy = f"{sum(entropies) / len(entropies):.2f}" if entropies else "-"
         lines.append(f"| {row} | {reference} | {percent(sum(crashes) / len(crashes))} "
@@ -91,21 +103,60 @@ def paper_sizes(results: Callable[[str], dict[str, Any]]) -> str:
 
 
 def perturbation_table(results: Callable[[str], dict[str, Any]]) -> str:
-    """Crash % of base seed 0's run per training seed, under changes that should not matter."""
+    """Crash % of base seed 0's run per training seed, under changes that should not matter.
+
+    A cell equal to the first row's is marked "(same)".
+    """
     base = results("paper_seed0")
-    methods = [method for _, prefix, method in PAPER_ROWS if prefix == "paper"]
-    lines = ["| run of base seed 0 | " + " | ".join(methods) + " |",
-             "|---|" + "---|" * len(methods)]
+    lines = ["| base seed 0, crash % per training seed | " + " | ".join(TABLE1_METHODS) + " |",
+             "|---|" + "---|" * len(TABLE1_METHODS)]
     for label, name in PERTURBATIONS:
         run = results(name)
         cells = []
-        for method in methods:
-            values = per_training_seed(run, method, "crash_rate")
-            same = values == per_training_seed(base, method, "crash_rate")
-            text = " / ".join(percent(v) for v in values)
-            cells.append(text if name == "paper_seed0" or not same else f"{text} (same)")
+        for method in TABLE1_METHODS:
+            text = crashes_per_training_seed(run, method)
+            same = (name != "paper_seed0" and text != "-"
+                    and text == crashes_per_training_seed(base, method))
+            cells.append(f"{text} (same)" if same else text)
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def per_base_seed_table(prefix: str) -> Callable[[Callable[[str], dict[str, Any]]], str]:
+    """Crash % per base seed (mean over its training seeds) of the runs ``PREFIX_seedS``."""
+    def render(results: Callable[[str], dict[str, Any]]) -> str:
+        runs = {s: results(f"{prefix}_seed{s}") for s in BASE_SEEDS}
+        methods = [m for m in TABLE1_METHODS if m in runs[BASE_SEEDS[0]]["methods"]]
+        lines = ["| method | " + " | ".join(f"base seed {s}" for s in BASE_SEEDS)
+                 + " | side entropy, mean |", "|---|" + "---|" * (len(BASE_SEEDS) + 1)]
+        for method in methods:
+            cells = []
+            for s in BASE_SEEDS:
+                crashes = per_training_seed(runs[s], method, "crash_rate")
+                cells.append(f"{percent(sum(crashes) / len(crashes))} "
+                             f"({percent(min(crashes))}-{percent(max(crashes))})")
+            entropies = [e for s in BASE_SEEDS
+                         for e in per_training_seed(runs[s], method, "side_entropy")
+                         if math.isfinite(e)]
+            entropy = f"{sum(entropies) / len(entropies):.2f}" if entropies else "-"
+            lines.append(f"| {method} | " + " | ".join(cells) + f" | {entropy} |")
+        return "\n".join(lines) + "\n"
+    return render
+
+
+def training_seed_table(name: str) -> Callable[[Callable[[str], dict[str, Any]]], str]:
+    """Crash % and side entropy per training seed of the run of result file ``name``."""
+    def render(results: Callable[[str], dict[str, Any]]) -> str:
+        run = results(name)
+        lines = ["| method | crash %, per training seed | side entropy, per training seed |",
+                 "|---|---|---|"]
+        for method in TABLE1_METHODS:
+            entropies = per_training_seed(run, method, "side_entropy")
+            lines.append(f"| {method} | {crashes_per_training_seed(run, method)} | "
+                         + " / ".join("-" if not math.isfinite(e) else f"{e:.2f}"
+                                      for e in entropies) + " |")
+        return "\n".join(lines) + "\n"
+    return render
 
 
 def table1(name: str) -> Callable[[Callable[[str], dict[str, Any]]], str]:
@@ -121,6 +172,9 @@ def table1(name: str) -> Callable[[Callable[[str], dict[str, Any]]], str]:
 BLOCKS: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "readme-table1": paper_table, "readme-table1-sizes": paper_sizes,
     "perturbations": perturbation_table,
+    "paper-per-base-seed": per_base_seed_table("paper"),
+    "paper-episode-per-base-seed": per_base_seed_table("paper_episode"),
+    "default-per-training-seed": training_seed_table("default_seed0"),
 }
 WHOLE_FILES: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "docs/table1_laser_velocity.md": table1("paper_seed0"),

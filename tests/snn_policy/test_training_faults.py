@@ -117,8 +117,9 @@ def test_ordinary_noisy_training_never_trips_the_collapse_check():
 @pytest.mark.parametrize(("before", "after", "expected"), [
     (1.0, -8.0, False),     # 9 nats: within the absolute margin
     (1.0, -40.0, True),     # the collapse
-    (-100.0, -140.0, False),  # 40 nats, but under half of a large magnitude
-    (-100.0, -160.0, True),
+    (-40.0, -115.0, False),  # an MLP's first epoch on precise data: noise, not a collapse
+    (-100.0, -1200.0, True),  # more than ten times its size
+    (-1.4, -3e7, True),
     (-2.0, 50.0, False),    # a rise is never a collapse
 ])
 def test_the_collapse_rule(before, after, expected):

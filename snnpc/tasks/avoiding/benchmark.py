@@ -71,6 +71,7 @@ from snn_policy import (
     tune_mdn,
 )
 from snn_policy.io import write_atomic
+from snnpc.policy_files import env_record_path, env_record_text
 from snn_policy.model_selection import validation_split
 from snn_policy.training import check_fan_out_std, check_lr_schedule
 from snnpc.actors import check_draws
@@ -503,6 +504,7 @@ class MethodOutcome:
     result: dict[str, Any]
     model: bytes
     rollouts: bytes
+    env_record: str  # the model's env record (`snnpc.policy_files`)
 
 
 def is_done(out: Path, method: str, seed: int) -> bool:
@@ -549,18 +551,22 @@ def compute_method(method: str, seed: int, settings: BenchmarkSettings, out: Pat
               "summary": evaluation.summary(),
               "timings": {"training_seconds": record["seconds"], **timings},
               "training": record}
-    return MethodOutcome(result, model_bytes, evaluation_bytes(evaluation))
+    return MethodOutcome(result, model_bytes, evaluation_bytes(evaluation),
+                         env_record_text(model, {"env_id": ENV_ID, "env_kwargs": {}}))
 
 
 def store_method(out: Path, outcome: MethodOutcome) -> None:
     """Write one computed (method, seed) into the run folder ``out`` as checksummed artifacts.
 
-    The model, the rollouts (``.npz``), then the result (``.json``), each atomically
-    (`snnpc.runfolder.write_artifact`): the result comes last, so it marks the pair complete.
+    The model with its env record (``<model>.env.json``: ``snnpc.policy_files.load_policy``
+    loads it with its env), the rollouts (``.npz``), then the result (``.json``), each
+    atomically (`snnpc.runfolder.write_artifact`): the result comes last, so it marks the pair
+    complete.
     """
     method, seed = outcome.result["method"], outcome.result["seed"]
-    path = result_path(out, method, seed)
-    for target, content in ((model_path(out, method, seed), outcome.model),
+    path, model = result_path(out, method, seed), model_path(out, method, seed)
+    for target, content in ((model, outcome.model),
+                            (env_record_path(model), outcome.env_record.encode()),
                             (path.with_suffix(".npz"), outcome.rollouts)):
         write_artifact(out, target, functools.partial(_write_bytes, content=content))
     write_json_artifact(out, path, outcome.result)

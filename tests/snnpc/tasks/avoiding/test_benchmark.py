@@ -59,6 +59,16 @@ def test_a_quick_run_of_every_method_writes_the_report(quick_run):
         assert result_path(out, method, 0).exists()
         with np.load(result_path(out, method, 0).with_suffix(".npz")) as data:
             assert len(data["successes"]) == len(data["lengths"]) == 48
+        # The saved model loads with its env, and flies Avoiding-v0's spaces.
+        import gymnasium as gym
+
+        from snnpc.policy_files import load_policy
+        from snnpc.tasks.avoiding.benchmark import model_path
+
+        env = gym.make("Avoiding-v0")
+        _, env_id, _ = load_policy(model_path(out, method, 0), env=env)
+        assert env_id == "Avoiding-v0"
+        env.close()
     results = {r["method"]: r for r in report["results"]}
     for method in METHODS:
         summary = results[method]["summary"]
