@@ -71,7 +71,6 @@ from snn_policy import (
     tune_mdn,
 )
 from snn_policy.io import write_atomic
-from snnpc.policy_files import env_record_path, env_record_text
 from snn_policy.model_selection import validation_split
 from snn_policy.training import check_fan_out_std, check_lr_schedule
 from snnpc.actors import check_draws
@@ -81,6 +80,7 @@ from snnpc.evaluation import (
     mean_interval,
     wilson_interval,
 )
+from snnpc.policy_files import env_record_path, env_record_text
 from snnpc.runfolder import (
     has_artifact,
     open_run_folder,
