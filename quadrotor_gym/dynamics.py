@@ -314,9 +314,9 @@ class QuadrotorDynamics:
 
         def effects(thrust: list[float]) -> tuple[float, float, float, float]:
             # Sums from 0.0: the same floats as from sum's int 0, and typed as floats.
-            return (sum(thrust, 0.0) / mass,
-                    *(sum((m * t for m, t in zip(row, thrust, strict=True)), 0.0)
-                      for row in mixer_alpha))
+            ax, ay, az = (sum((m * t for m, t in zip(row, thrust, strict=True)), 0.0)
+                          for row in mixer_alpha)
+            return sum(thrust, 0.0) / mass, ax, ay, az
 
         if controller is None:
             thrust = [(min(1.0, max(-1.0, v)) + 1.0) * self._half_max_thrust for v in u]

@@ -388,7 +388,7 @@ class QuadrotorObstacleEnv(gym.Env):
             PyBullet's GUI cannot connect.
     """
 
-    @property  # type: ignore[override]
+    @property
     def metadata(self) -> dict[str, Any]:
         """The render modes (``"human"`` only where a display is) and ``render_fps``.
 
