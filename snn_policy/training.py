@@ -540,7 +540,7 @@ LR_SCHEDULES = ("constant", "cosine")
 #: epoch. The factor keeps fits of very precise data, whose log-likelihood is large in size,
 #: from tripping on the noise of early epochs: an MLP's first epoch on the Avoiding task's
 #: demonstrations (precisions 1000) lowers it from -40 to -115 nats and then trains well,
-#: where a learning rate of 1e8 takes an SNN from -1.4 to -3e7.
+#: where a learning rate of 1e8 takes an SNN from -1.3 to -3e7.
 COLLAPSE_NATS = 10.0
 COLLAPSE_FACTOR = 10.0
 COLLAPSE_POINTS = 1024

@@ -75,7 +75,7 @@ def test_a_later_divergence_keeps_the_last_good_epoch(monkeypatch):
 
 def test_a_collapse_that_stays_finite_raises_and_keeps_the_last_good_epoch(monkeypatch):
     """The issue's case: after one sane epoch the rate goes to 1e8 for an epoch. The weights
-    stay finite and so does the log-likelihood, but it falls from about -1.4 to about -3e7
+    stay finite and so does the log-likelihood, but it falls from about -1.3 to about -3e7
     nats per point: that is a collapse, not training, and the model keeps epoch 1's
     weights. (Before the check, fit returned the collapsed model.)"""
     optimizers = []
