@@ -539,8 +539,8 @@ LR_SCHEDULES = ("constant", "cosine")
 #: times lower at every point, and by more than `COLLAPSE_FACTOR` times its size before the
 #: epoch. The factor keeps fits of very precise data, whose log-likelihood is large in size,
 #: from tripping on the noise of early epochs: an MLP's first epoch on the Avoiding task's
-#: demonstrations (precisions 1000) lowers it from -40 to -115 nats and then trains well,
-#: where a learning rate of 1e8 takes an SNN from -1.3 to -3e7.
+#: demonstrations (precisions 1000) lowered it on its first 100 points from -40 to -115
+#: nats, and then trained well, where a learning rate of 1e8 takes an SNN from -1.3 to -3e7.
 COLLAPSE_NATS = 10.0
 COLLAPSE_FACTOR = 10.0
 COLLAPSE_POINTS = 1024
