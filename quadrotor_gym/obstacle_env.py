@@ -50,8 +50,8 @@ def _display_available() -> bool:
     return sys.platform in ("darwin", "win32") or bool(os.environ.get("DISPLAY"))
 
 
-# The env's metadata before __init__ sets its render_fps: "human" only where a display is
-# (decided once, at import; see Rendering in QuadrotorObstacleEnv's docstring).
+# An env's metadata but for its render_fps: "human" only where a display is (decided once,
+# at import; see Rendering in QuadrotorObstacleEnv's docstring).
 DEFAULT_METADATA: dict[str, Any] = {
     "render_modes": [mode for mode in RENDER_MODES if mode != "human" or _display_available()],
     "render_fps": 30}
@@ -333,7 +333,8 @@ class QuadrotorObstacleEnv(gym.Env):
     ``"rgb_array"`` renders offscreen with PyBullet's TinyRenderer and works anywhere.
     ``"human"`` opens PyBullet's GUI, which needs a display: ``metadata["render_modes"]`` lists
     it only where one is available, decided once when this module is imported (``DISPLAY`` set
-    on Linux and the other X11 systems, always on macOS and Windows). So
+    on Linux and the other X11 systems, always on macOS and Windows); the class's own lists it
+    always, so that ``gym.make`` hands ``"human"`` to the constructor. So
     `gymnasium.utils.env_checker.check_env`, which makes the env in every listed mode, passes
     headless. Without a display, ``render_mode="human"`` (constructed directly or through
     ``gym.make``) raises ``RuntimeError`` saying so: PyBullet's GUI would end the process, and a
@@ -388,20 +389,12 @@ class QuadrotorObstacleEnv(gym.Env):
             PyBullet's GUI cannot connect.
     """
 
-    @property
-    def metadata(self) -> dict[str, Any]:
-        """The render modes (``"human"`` only where a display is) and ``render_fps``.
-
-        A property, not a class-level dict: ``gym.make`` reads no render modes from a class
-        whose ``metadata`` is a property, so ``render_mode="human"`` without a display reaches
-        this env's own clear error instead of Gymnasium's pygame-based ``HumanRendering``
-        fallback (see Rendering). `check_env` and the wrappers read it from the instance.
-        """
-        return self.__dict__.get("_metadata", DEFAULT_METADATA)
-
-    @metadata.setter
-    def metadata(self, value: dict[str, Any]) -> None:
-        self.__dict__["_metadata"] = value
+    # Not a ClassVar: gymnasium's Env declares ``metadata`` per instance. The class lists every
+    # mode, so that gym.make passes "human" to the constructor, whose error says a display is
+    # missing, rather than wrapping "rgb_array" in the pygame-based HumanRendering; __init__
+    # sets the instance's own, "human" only where a display is (see Rendering), which
+    # check_env and the wrappers read. The class-level dict itself is never mutated.
+    metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 30}  # noqa: RUF012
 
     def __init__(
         self,
@@ -494,7 +487,7 @@ class QuadrotorObstacleEnv(gym.Env):
         self.obstacles: list[tuple[float, float, float]] = sorted(scene, key=lambda o: o[0])
 
         self.render_mode = render_mode
-        self.metadata = {**self.metadata, "render_fps": control_hz}
+        self.metadata = {**DEFAULT_METADATA, "render_fps": control_hz}
         self.obs_mode = obs_mode
         self.action_mode = action_mode
         self.params = params

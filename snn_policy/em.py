@@ -32,7 +32,7 @@ from snn_policy.checks import ArrayLike, as_tensor
 from snn_policy.components import chunked_log_marginal
 from snn_policy.gaussian import precision_factor, whiten
 from snn_policy.network import BERNOULLI_FAN_OUT_STD
-from snn_policy.training import BatchObjective, Trainer, gradient_step
+from snn_policy.training import BatchObjective, Trainer, gradient_step, spread_indices
 
 
 class PointData(NamedTuple):
@@ -103,8 +103,10 @@ class EMTrainer(Trainer[EMModel, PointData]):
     def _view(self, model: nn.Module) -> EMModel:
         return as_em_model(model)
 
-    def _head(self, data: PointData, n: int) -> PointData:
-        return PointData(data.x[:n], data.y[:n], None if data.factor is None else data.factor[:n])
+    def _spread(self, data: PointData, n: int) -> PointData:
+        rows = spread_indices(data.x.shape[0], n, data.x.device)
+        return PointData(data.x[rows], data.y[rows],
+                         None if data.factor is None else data.factor[rows])
 
     def _flat_inputs(self, data: PointData) -> torch.Tensor:
         return data.x.reshape(data.x.shape[0], -1)

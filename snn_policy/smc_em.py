@@ -46,7 +46,7 @@ from snn_policy.smc import (
     particle_filter,
     resample_threshold,
 )
-from snn_policy.training import BatchObjective, Trainer, gradient_step
+from snn_policy.training import BatchObjective, Trainer, gradient_step, spread_indices
 
 
 class RecurrentModel(NamedTuple):
@@ -203,8 +203,12 @@ class SMCEMTrainer(Trainer[RecurrentModel, PaddedSequences]):
     def _view(self, model: nn.Module) -> RecurrentModel:
         return as_recurrent_model(model)
 
-    def _head(self, data: PaddedSequences, n: int) -> PaddedSequences:
-        return data.select(torch.arange(min(n, data.n_sequences), device=data.mask.device))
+    def _spread(self, data: PaddedSequences, n: int) -> PaddedSequences:
+        return data.select(spread_indices(data.n_sequences, n, data.mask.device))
+
+    def _collapse_rows(self) -> int:
+        """A minibatch of sequences: each is a particle filter's pass, dearer than a point."""
+        return self.batch_size
 
     def _flat_inputs(self, data: PaddedSequences) -> torch.Tensor:
         return data.inputs[data.mask].reshape(data.n_steps, -1)

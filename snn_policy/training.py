@@ -337,12 +337,12 @@ class Trainer(ABC, Generic[ViewT, DataT]):
                 factor = annealed_factor(data.factor, scale, self._targets(data).shape)
                 epoch_data = self._with_factor(data, factor)
             # The collapse check holds the epoch to the likelihood it trains on.
-            held[:] = [self._head(epoch_data, COLLAPSE_POINTS)]
+            held[:] = [self._spread(epoch_data, self._collapse_rows())]
             held.append(self._batch_log_likelihood(view, held[0], seed))
             return self._epoch(view, optimizer, epoch_data, generator)
 
         held: list[Any] = []  # the epoch's check batch and its mean log-likelihood before it
-        diagnose = partial(self._diagnose, view, model, self._head(data, self.batch_size), seed,
+        diagnose = partial(self._diagnose, view, model, self._spread(data, self.batch_size), seed,
                            held)
         run_epochs(
             model,
@@ -414,11 +414,13 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         """What is wrong with the model after an epoch, or None.
 
         Checks that every weight is finite, that the log-likelihood of ``batch`` (a few
-        training points, the same at every call, with the same draws) is finite, and that
+        training points spread over the data, the same at every call, with the same draws) is
+        finite, and that
         the epoch did not collapse the fit (`collapsed`): a too large step can leave finite
         weights at which the data is impossible, or merely very unlikely. ``held`` is the
-        epoch's check batch (its first points, with the likelihood the epoch trained on: an
-        annealed epoch's is broader) and that batch's mean log-likelihood before the epoch.
+        epoch's check batch (`_collapse_rows` points spread over the data, with the likelihood
+        the epoch trained on: an annealed epoch's is broader) and that batch's mean
+        log-likelihood before the epoch.
         """
         for name, parameter in model.named_parameters():
             if not bool(torch.isfinite(parameter).all()):
@@ -431,6 +433,8 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         if held:
             check_batch, before = held
             after = self._batch_log_likelihood(view, check_batch, seed)
+            if not math.isfinite(after):
+                return "the log-likelihood of the training data is no longer finite"
             if math.isfinite(before) and collapsed(before, after):
                 return (f"the log-likelihood of a fixed batch of training points fell from "
                         f"{before:.4g} to {after:.4g} nats per point in one epoch")
@@ -443,8 +447,12 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             return float(self._objective(view, batch, generator).log_likelihood.mean())
 
     @abstractmethod
-    def _head(self, data: DataT, n: int) -> DataT:
-        """The first ``n`` data points (or sequences) of ``data``, all if fewer."""
+    def _spread(self, data: DataT, n: int) -> DataT:
+        """``n`` data points (or sequences) of ``data`` spread evenly over it, all if fewer."""
+
+    def _collapse_rows(self) -> int:
+        """How many data points (or sequences) the collapse check evaluates each epoch."""
+        return COLLAPSE_POINTS
 
     @abstractmethod
     def _objective(self, view: ViewT, data: DataT, generator: torch.Generator | None
@@ -535,15 +543,23 @@ def check_optimizer_settings(
 LR_SCHEDULES = ("constant", "cosine")
 
 #: An epoch collapses the fit when the mean log-likelihood of a fixed batch of training points
-#: (`COLLAPSE_POINTS` of them) falls by more than this many nats per point, a density e^10
-#: times lower at every point, and by more than `COLLAPSE_FACTOR` times its size before the
-#: epoch. The factor keeps fits of very precise data, whose log-likelihood is large in size,
-#: from tripping on the noise of early epochs: an MLP's first epoch on the Avoiding task's
-#: demonstrations (precisions 1000) lowered it on its first 100 points from -40 to -115
-#: nats, and then trained well, where a learning rate of 1e8 takes an SNN from -1.3 to -3e7.
+#: (`COLLAPSE_POINTS` of them, spread over the data; SMC-EM: a minibatch of sequences) falls
+#: by more than this many nats per point, a density e^10 times lower at every point, and by
+#: more than `COLLAPSE_FACTOR` times its size before the epoch. The factor keeps fits of very
+#: precise data, whose log-likelihood is large in size, from tripping on the noise of early
+#: epochs: an MLP's first epoch on the Avoiding task's demonstrations (precisions 1000)
+#: lowered it on its first 100 points from -40 to -115 nats, and then trained well, where a
+#: learning rate of 1e8 takes an SNN from -1.3 to -3e7.
 COLLAPSE_NATS = 10.0
 COLLAPSE_FACTOR = 10.0
 COLLAPSE_POINTS = 1024
+
+
+def spread_indices(total: int, n: int, device: torch.device | str) -> torch.Tensor:
+    """``min(n, total)`` distinct indices of ``range(total)`` spread evenly, in order."""
+    if n >= total:
+        return torch.arange(total, device=device)
+    return torch.div(torch.arange(n, device=device) * total, n, rounding_mode="floor")
 
 
 def collapsed(before: float, after: float) -> bool:

@@ -32,7 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--torch-threads", type=int, default=DEFAULT_TORCH_THREADS,
                         metavar="N", help="torch's threads in this process; the networks are "
-                        "small, and one thread is the fastest (%(default)s)")
+                        "small, and one thread is the fastest (%(default)s). The runs of "
+                        "reproduce and benchmark train and fly on one thread whatever it says, "
+                        "so that their results do not depend on it")
     subparsers = parser.add_subparsers(dest="command", required=True)
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         module = importlib.import_module(module_name)

@@ -26,6 +26,9 @@ from torch import nn
 from snn_policy.io import write_atomic
 
 ENV_SUFFIX = ".env.json"
+# Env settings that change how an env is shown, not how it flies: an env asked for with any
+# of them is not refused.
+DISPLAY_KWARGS = ("render_mode", "render_size")
 # Packages whose classes a record may name (a record is data, not code to import at will).
 LOADABLE_PACKAGES = ("snn_policy.", "stable_baselines3.")
 
@@ -138,7 +141,7 @@ def load_policy(path: str | os.PathLike[str], policy_class: type[nn.Module] | No
         path: the policy file (`save_policy`'s, or a model of a run folder).
         policy_class: the class to load with (default: the one the record names).
         env_kwargs: env settings the caller wants; any that differs from the record is
-            refused (None: take the record's).
+            refused, but for `DISPLAY_KWARGS` (None: take the record's).
         env: an env the caller means to fly the policy in; refused unless it is the
             recorded env id, with the recorded settings, and has the policy's spaces.
 
@@ -157,7 +160,7 @@ def load_policy(path: str | os.PathLike[str], policy_class: type[nn.Module] | No
         _check_env_id(path, record["env_id"], env)
         asked.update(env.spec.kwargs if env.spec is not None else {})
     clashes = {key: (recorded.get(key), value) for key, value in asked.items()
-               if recorded.get(key) != value}
+               if recorded.get(key) != value and key not in DISPLAY_KWARGS}
     if clashes:
         described = ", ".join(f"{key}={value!r} (trained with "
                               f"{'the default' if had is None else repr(had)})"

@@ -30,19 +30,24 @@ POLL_INTERVAL = 1.0  # seconds between two checks of the parent
 class WorkerPool(ProcessPoolExecutor):
     """A `ProcessPoolExecutor` that stops its work at once when its ``with`` block fails.
 
-    Leaving the block by an exception (an error, or Ctrl-C's ``KeyboardInterrupt``) cancels the
-    tasks not started and ends the workers, where `ProcessPoolExecutor` would wait for every
-    running task (minutes of iLQG) before the exception could go on. Leaving it normally waits,
-    as `ProcessPoolExecutor` does.
+    Leaving the block cancels the tasks not started. Leaving it by an exception (an error, or
+    Ctrl-C's ``KeyboardInterrupt``) also ends the workers at once, where `ProcessPoolExecutor`
+    would wait for every running task (minutes of iLQG) before the exception could go on;
+    leaving it normally waits for the running tasks, as `ProcessPoolExecutor` does.
     """
 
     def __exit__(self, exc_type: Any, exc_value: Any, traceback: Any) -> bool | None:
+        # Taken first: shutdown forgets the processes. ProcessPoolExecutor has no public call
+        # that ends running tasks before Python 3.14.
+        processes = list((self._processes or {}).values())
         if exc_type is not None:
             self.shutdown(wait=False, cancel_futures=True)
-            # ProcessPoolExecutor has no public call that ends running tasks before 3.14.
-            for process in list((self._processes or {}).values()):
+            for process in processes:
                 process.terminate()
-        return super().__exit__(exc_type, exc_value, traceback)
+            for process in processes:
+                process.join()
+        self.shutdown(wait=True, cancel_futures=True)
+        return None
 
 
 def process_pool(max_workers: int) -> WorkerPool:

@@ -108,6 +108,16 @@ def test_gym_make_human_without_a_display_says_so_instead_of_asking_for_pygame()
     assert "rgb_array" in out.stdout and "pygame" not in out.stdout + out.stderr
 
 
+def test_gym_make_collects_rgb_array_list_frames():
+    # gym.make wraps the rgb_array mode in RenderCollection: the class lists its modes.
+    env = gym.make("QuadrotorObstacle-v0", render_mode="rgb_array_list", render_size=(16, 12))
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    frames = env.render()
+    assert len(frames) == 2 and frames[0].shape == (12, 16, 3)
+    env.close()
+
+
 def test_record_video_writes_an_mp4(tmp_path):
     # gymnasium's RecordVideo writes with moviepy; a 64 x 48, 11-frame clip.
     pytest.importorskip("moviepy", reason='RecordVideo needs moviepy: pip install "snnpc[video]"')

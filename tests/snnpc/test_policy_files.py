@@ -73,3 +73,29 @@ def test_training_data_without_an_env_id_is_refused(tmp_path, saved):
     with pytest.raises(PolicyEnvError, match="'env_id'"):
         save_policy(policy, tmp_path / "other.pt", {"env_kwargs": {}})
     assert not (tmp_path / "other.pt").exists()
+
+
+def test_an_env_that_renders_is_the_same_env(saved):
+    path, _, _ = saved
+    env = gym.make(METADATA["env_id"], **METADATA["env_kwargs"], render_mode="rgb_array",
+                   render_size=(16, 12))
+    assert load_policy(path, env=env)[1] == METADATA["env_id"]
+    env.close()
+
+
+def test_an_env_of_other_spaces_is_refused(tmp_path, saved):
+    # The same id and recorded settings, but a record that lies about the observation:
+    # the spaces tell.
+    _, policy, _ = saved
+    other = tmp_path / "full.pt"
+    save_policy(policy, other, {"env_id": METADATA["env_id"],
+                                "env_kwargs": {**METADATA["env_kwargs"], "obs_mode": "full"}})
+    env = gym.make(METADATA["env_id"], **{**METADATA["env_kwargs"], "obs_mode": "full"})
+    with pytest.raises(PolicyEnvError, match="observation space"):
+        load_policy(other, env=env)
+    env.close()
+
+
+def test_a_missing_policy_file_is_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no policy file"):
+        load_policy(tmp_path / "nothing.pt")

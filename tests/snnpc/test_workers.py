@@ -9,6 +9,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import pytest
 
 from snnpc import pipeline
 from snnpc.stages import evaluation
@@ -93,3 +94,22 @@ def test_evaluation_runs_its_workers_in_the_watched_pool(monkeypatch):
     assert evaluation.evaluate(settings, actor=None, test_states=np.zeros((40, 12)),
                                workers=2) == []
     assert made == [2]
+
+
+def test_a_failing_block_ends_the_pools_running_tasks_at_once():
+    # ProcessPoolExecutor's own exit would wait the 30 s of the running task.
+    start = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        with process_pool(2) as pool:
+            running = pool.submit(time.sleep, 30)
+            while not running.running():
+                time.sleep(0.01)
+            workers = list(pool._processes.values())
+            raise KeyboardInterrupt
+    assert time.perf_counter() - start < 15  # generous: a loaded 2-core machine
+    assert not any(worker.is_alive() for worker in workers)
+
+
+def test_pool_workers_ignore_sigint():
+    with process_pool(1) as pool:
+        assert pool.submit(signal.getsignal, signal.SIGINT).result() == signal.SIG_IGN
