@@ -9,7 +9,7 @@
 
 Both fly the env the policy was trained for (its id and settings, recorded next to the policy:
 `snnpc.policy_files`); `--env-kwargs` that contradict the record are refused. Any policy this
-project saved works: this example's, or any model of a run folder.
+project saved for the quadrotor works: this example's, or any model of a run folder.
 
     python examples/evaluate_policy.py --policy runs/policies/snn_policy.pt
     python examples/evaluate_policy.py --policy "runs/reproduce/models/seed0/SNN(15).pt"
@@ -29,6 +29,7 @@ from stable_baselines3.common.policies import BasePolicy
 
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
 from snnpc.evaluation import run_rollouts, summarize
+from snnpc.pipeline import ENV_ID
 from snnpc.policy_files import PolicyEnvError, check_spaces, load_policy
 from snnpc.stages.evaluation import make_actor
 from snnpc.tasks import quadrotor
@@ -51,6 +52,10 @@ def main() -> None:
         policy, env_id, env_kwargs = load_policy(args.policy, env_kwargs=args.env_kwargs)
     except (FileNotFoundError, PolicyEnvError) as error:
         parser.error(str(error))
+    if env_id != ENV_ID:
+        parser.error(f"{args.policy} was trained for {env_id}; this example flies the "
+                     f"quadrotor's {ENV_ID} (the Avoiding task's benchmark evaluates "
+                     "its own models)")
     print(f"{args.policy}: a {type(policy).__name__} trained for {env_id} with {env_kwargs}")
 
     torch.manual_seed(args.seed)  # the policy's samples

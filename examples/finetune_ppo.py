@@ -47,7 +47,7 @@ def main() -> None:
     parser.add_argument("--overwrite", action="store_true",
                         help="replace a fine-tuned model already saved at --out")
     args = parser.parse_args()
-    set_torch_threads()  # one thread: the fastest for networks this small (4-10x here)
+    set_torch_threads()  # one thread: the fastest for networks this small
     policy_path = args.out.with_name(args.out.name + "_policy.pt")
     existing = [str(p) for p in (args.out.with_name(args.out.name + ".zip"), policy_path)
                 if p.exists()]
@@ -58,6 +58,9 @@ def main() -> None:
         trained, env_id, env_kwargs = load_policy(args.policy)
     except (FileNotFoundError, PolicyEnvError) as error:
         parser.error(str(error))
+    if not isinstance(trained, SNNPolicy):
+        parser.error(f"{args.policy} is a {type(trained).__name__}; this example fine-tunes an "
+                     "SNNPolicy (PPO starts from its weights)")
     kwargs = trained._get_constructor_parameters()
     policy_kwargs = {k: kwargs[k] for k in ("hidden_sizes", "stochastic_sizes", "activation",
                                             "output_std", "output_covariance", "log_std_init",

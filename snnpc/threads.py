@@ -2,8 +2,9 @@
 
 torch starts one intra-op thread per core. The networks of this project are tiny (tens of
 units a layer), so those threads spend their time waking each other: on a 2-core machine that
-is busy with anything else, 4,096 PPO steps of an `SNNPolicy` took 28.9 s with torch's default
-against 7.0 s on one thread (docs/benchmarks.md). The command line and the examples therefore
+is busy with anything else, PPO with an `SNNPolicy` ran several times slower with torch's
+default than on one thread (``benchmarks/torch_threads.py``; docs/benchmarks.md, "Torch
+threads"). The command line and the examples therefore
 run torch on one thread unless told otherwise; call :func:`set_torch_threads` (or
 ``torch.set_num_threads(1)``) in your own SB3 scripts for the same speed.
 """

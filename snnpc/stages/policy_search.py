@@ -26,6 +26,7 @@ import gps
 from snn_policy import EMTrainer
 from snnpc.evaluation import PolicyRollout, summarize
 from snnpc.pipeline import ENV_ID, METHOD_KINDS, Seeds, Settings
+from snnpc.policy_files import env_record_path
 from snnpc.runfolder import (
     ArtifactError,
     has_artifact,
@@ -35,7 +36,7 @@ from snnpc.runfolder import (
     write_text_atomic,
 )
 from snnpc.stages.evaluation import evaluate, make_actor
-from snnpc.stages.training import load_model, save_model, train
+from snnpc.stages.training import load_model, save_env_record, save_model, train
 from snnpc.tasks import quadrotor
 from snnpc.tasks.quadrotor.mdgps import floor_target_covariances
 
@@ -148,6 +149,8 @@ def mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
             history_of_targets.append(targets)
             if has_artifact(run, policy_path) and has_artifact(run, history_path):
                 policy = load_model(kind, policy_path)
+                if not has_artifact(run, env_record_path(policy_path)):  # saved before records
+                    save_env_record(policy, run, policy_path, settings)
             else:
                 trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
                                     weight_decay=settings.weight_decay,

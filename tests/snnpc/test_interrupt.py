@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,6 +15,20 @@ from snnpc.cli import main
 pytestmark = pytest.mark.slow
 
 
+def children(pid: int) -> list[int]:
+    """The pids of the live children of process ``pid`` (from Linux's /proc/*/stat)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()  # after "pid (name)"
+        except (OSError, IndexError):
+            continue  # ended meanwhile
+        if int(fields[1]) == pid:  # the parent's pid
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads Linux's /proc")
 def test_ctrl_c_in_a_pooled_run_says_what_was_kept_and_the_rerun_resumes(tmp_path):
     out = tmp_path / "run"
     command = [sys.executable, "-m", "snnpc.cli", "reproduce", "--quick", "--workers", "2",
@@ -23,10 +38,12 @@ def test_ctrl_c_in_a_pooled_run_says_what_was_kept_and_the_rerun_resumes(tmp_pat
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True, start_new_session=True)
     deadline = time.monotonic() + 120
-    while not (out / "settings.json").exists():  # the run has started its stages
-        assert process.poll() is None and time.monotonic() < deadline
+    # Interrupted once the pool's two workers exist (they ignore SIGINT from their first
+    # moment: the pool's initializer) and a second more, into the demonstrations.
+    while len(children(process.pid)) < 2:
+        assert process.poll() is None and time.monotonic() < deadline, "no pool started"
         time.sleep(0.05)
-    time.sleep(1.0)  # into the demonstrations, on the pool
+    time.sleep(1.0)
     os.killpg(process.pid, signal.SIGINT)
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 130, stderr
