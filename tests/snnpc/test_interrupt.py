@@ -45,7 +45,7 @@ def test_ctrl_c_in_a_pooled_run_says_what_was_kept_and_the_rerun_resumes(tmp_pat
         time.sleep(0.05)
     time.sleep(1.0)
     os.killpg(process.pid, signal.SIGINT)
-    _, stderr = process.communicate(timeout=60)
+    _, stderr = process.communicate(timeout=120)  # the workers end at once; a loaded machine
     assert process.returncode == 130, stderr
     assert "Traceback" not in stderr, stderr
     assert "interrupted" in stderr and "run the same command again to resume" in stderr

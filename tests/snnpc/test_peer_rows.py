@@ -50,7 +50,9 @@ def test_a_quick_run_with_all_peers_writes_their_rows(peers_run):
     assert set(results["methods"]) == {*DEFAULT_ROWS, *PEERS}  # results.json sorts its keys
     assert results["settings"]["methods"] == ALL_KINDS
     table = (peers_run / "table1.md").read_text()
-    rows = [line.split(" | ")[0].removeprefix("| ") for line in table.splitlines()[6:]]
+    lines = table.splitlines()
+    body = lines[lines.index(next(line for line in lines if line.startswith("|---"))) + 1:]
+    rows = [line.split(" | ")[0].removeprefix("| ") for line in body]
     assert rows == [*DEFAULT_ROWS, *PEERS]  # in the order of --methods
     for name in [*DEFAULT_ROWS, *PEERS]:
         assert f"| {name} |" in table

@@ -219,4 +219,4 @@ def test_two_workers_store_what_one_process_computes(quick_run, tmp_path):
     one = {r["method"]: r["summary"] for r in report["results"]}
     assert {r["method"]: r["summary"] for r in parallel["results"]} == {m: one[m] for m in methods}
     manifest = json.loads((tmp_path / "w2" / "checksums.json").read_text())["sha256"]
-    assert len(manifest) == 3 * len(methods)
+    assert len(manifest) == 4 * len(methods)  # model, its env record, rollouts, result
