@@ -3,7 +3,9 @@
 No results table in the README or docs/ is typed: each lies between the markers
 
     <!-- generated: NAME (python tools/render_tables.py) -->
+
     ...
+
     <!-- end generated -->
 
 or fills a whole file (`WHOLE_FILES`), and is rendered here from docs/results/*.json, the
@@ -200,7 +202,8 @@ def render_all(root: Path = ROOT) -> dict[Path, str]:
             name = match["name"]
             if name not in BLOCKS:
                 raise KeyError(f"{path}: no generator for the table {name!r}")
-            return BEGIN.format(name=name) + "\n" + BLOCKS[name](results) + END
+            # Blank lines around the table: markdown renders it apart from the markers.
+            return BEGIN.format(name=name) + "\n\n" + BLOCKS[name](results) + "\n" + END
 
         texts[root / path] = BLOCK.sub(fill, text)
     return texts
