@@ -194,14 +194,15 @@ def training_curves_figure(histories: list[dict[str, dict]]) -> Figure:
     for i, epochs in enumerate(annealed):  # the likelihood's added noise ends: a jump
         annealed_kinds = [k for k, h in kinds.items() if h.get("annealed_epochs") == epochs]
         ax.axvline(epochs + 0.5, color="0.5", linestyle=":",
-                   label=(f"annealing ends ({', '.join(annealed_kinds)}): the curve before is "
-                          "of the broadened likelihood") if i == 0 else None)
+                   label=f"annealing ends ({', '.join(annealed_kinds)})" if i == 0 else None)
     title = "EM training on the demonstrations"
+    if annealed:
+        title += "\n(before a dotted line: the annealed, broader likelihood)"
     if skipped:
         title += f" ({', '.join(skipped)}: no curve)"
     ax.set(xlabel="epoch", ylabel="train log-likelihood per step (nats)", title=title)
     if ax.get_legend_handles_labels()[0]:
-        ax.legend()
+        ax.legend(fontsize="small", loc="best")
     if losses:
         axes[1].set(xlabel="epoch", ylabel="training loss (normalized units)",
                     title="denoising-loss training (no likelihood)")
