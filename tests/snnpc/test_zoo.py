@@ -56,3 +56,21 @@ def test_an_unknown_zoo_script_is_a_usage_error(capsys):
         main(["fly"])
     assert exited.value.code == 2
     assert "usage: python -m snnpc.zoo" in capsys.readouterr().err
+
+
+def test_the_zoos_default_log_folder_is_ignored_by_git():
+    # rl_zoo3.train writes to ./logs unless told otherwise; a user's clone should not see it.
+    if not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    result = subprocess.run(["git", "check-ignore", "-q", "logs/ppo/QuadrotorObstacle-v0_1"],
+                            cwd=ROOT, capture_output=True)
+    assert result.returncode == 0, "logs/ is not in .gitignore"
+
+
+def test_the_zoo_extra_declares_what_enjoy_imports():
+    # rl_zoo3's enjoy script imports requests without declaring it: the extra does.
+    from importlib.metadata import requires
+
+    zoo_requirements = [r for r in requires("snnpc") or [] if 'extra == "zoo"' in r]
+    assert any(r.startswith("requests") for r in zoo_requirements), zoo_requirements
+    subprocess.run([sys.executable, "-c", "import rl_zoo3.enjoy"], check=True, timeout=300)
