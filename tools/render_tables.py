@@ -167,7 +167,10 @@ def table1(name: str) -> Callable[[Callable[[str], dict[str, Any]]], str]:
         from snnpc.report import table1_markdown
 
         result = results(name)
-        return table1_markdown(result["methods"], result["settings"])
+        methods = result["methods"]  # the file's keys are sorted: Table 1's order again
+        order = [m for m in TABLE1_METHODS if m in methods]
+        order += sorted(set(methods) - set(order))
+        return table1_markdown({m: methods[m] for m in order}, result["settings"])
     return render
 
 
@@ -177,10 +180,12 @@ BLOCKS: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "paper-per-base-seed": per_base_seed_table("paper"),
     "paper-episode-per-base-seed": per_base_seed_table("paper_episode"),
     "default-per-training-seed": training_seed_table("default_seed0"),
+    "wide-per-training-seed": training_seed_table("paper_wide_seed0"),
 }
 WHOLE_FILES: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "docs/table1_laser_velocity.md": table1("paper_seed0"),
     "docs/table1.md": table1("default_seed0"),
+    "docs/table1_laser_velocity_wide.md": table1("paper_wide_seed0"),
 }
 MARKED_FILES = ("README.md", "docs/results.md")
 
