@@ -32,8 +32,8 @@ from pathlib import Path
 
 import torch
 
-from snnpc.pipeline import Seeds, Settings
 from snnpc.runfolder import open_run_folder
+from snnpc.settings import Seeds, Settings
 from snnpc.stages.demonstrations import demonstrations
 from snnpc.stages.policy_search import initial_controllers, mdgps_seed
 from snnpc.stages.training import train

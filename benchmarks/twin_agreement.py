@@ -35,8 +35,8 @@ import numpy as np
 import torch
 
 from snnpc.evaluation import PolicyRollout, run_rollouts, summarize
-from snnpc.pipeline import Seeds, Settings
 from snnpc.runfolder import LOCK_FILE, SETTINGS_FILE, has_artifact
+from snnpc.settings import Seeds, Settings
 from snnpc.stages.evaluation import EVALUATION_BATCH, make_actor, test_conditions
 from snnpc.stages.training import load_model
 

@@ -29,8 +29,8 @@ from stable_baselines3.common.policies import BasePolicy
 
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
 from snnpc.evaluation import run_rollouts, summarize
-from snnpc.pipeline import ENV_ID
 from snnpc.policy_files import PolicyEnvError, check_spaces, load_policy
+from snnpc.settings import ENV_ID
 from snnpc.stages.evaluation import make_actor
 from snnpc.tasks import quadrotor
 from snnpc.threads import set_torch_threads

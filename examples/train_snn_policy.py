@@ -21,8 +21,8 @@ from stable_baselines3.common.utils import ConstantSchedule
 import gps
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
 from snn_policy import EMTrainer, SNNPolicy
-from snnpc.pipeline import Settings
 from snnpc.policy_files import env_record_path, save_policy
+from snnpc.settings import Settings
 from snnpc.tasks import quadrotor
 from snnpc.threads import set_torch_threads
 

@@ -14,7 +14,8 @@ through four hooks (`_place`, `_advance`, `_laser`, `_contacts`). Two backends e
   without PyBullet.
 
 Make one with ``gym.make_vec("QuadrotorObstacle-v0", num_envs=N)`` (the registered
-``vector_entry_point``, `make_vector_env`; ``backend="analytic"`` for the twin) or directly,
+``vector_entry_point``, `quadrotor_gym.vector_entry.make_vector_env`; ``backend="analytic"``
+for the twin) or directly,
 ``PyBulletVectorEnv(N, action_mode="velocity")``; the keyword arguments are the single env's.
 
 ## What differs from N single envs
@@ -94,7 +95,6 @@ from quadrotor_gym.obstacle_env import (
     build_course,
 )
 
-BACKENDS = ("pybullet", "analytic")
 # A beam is cast only if it passes within this distance of a cylinder's surface (m). PyBullet's
 # ray test against a cylinder (a convex cast) reports hits up to about 1 mm outside it, never
 # farther, so the beams left out are misses there too.
@@ -845,32 +845,3 @@ class PyBulletVectorEnv(QuadrotorVectorEnvBase):
             if contacts[vehicle] is None:
                 contacts[vehicle] = "ground" if other == ground else "obstacle"
         return contacts
-
-
-def make_vector_env(num_envs: int, backend: str = "pybullet",
-                    **kwargs: Any) -> QuadrotorVectorEnvBase:
-    """The ``vector_entry_point`` of ``QuadrotorObstacle-v0``: N vehicles as one `VectorEnv`.
-
-    ``gym.make_vec("QuadrotorObstacle-v0", num_envs=N, vectorization_mode="vector_entry_point",
-    **kwargs)`` calls it with the registered ``max_episode_steps`` (300) unless ``kwargs`` names
-    one.
-
-    Args:
-        num_envs: the number of vehicles, an integer >= 1.
-        backend: ``"pybullet"`` (`PyBulletVectorEnv`) or ``"analytic"``
-            (`quadrotor_gym.analytic_twin.AnalyticVectorEnv`).
-        **kwargs: ``max_episode_steps`` and the arguments of `QuadrotorObstacleEnv`.
-
-    Returns:
-        The vector env.
-
-    Raises:
-        ValueError: for an unknown backend, and whatever the backend's constructor raises.
-    """
-    if backend == "pybullet":
-        return PyBulletVectorEnv(num_envs, **kwargs)
-    if backend == "analytic":
-        from quadrotor_gym.analytic_twin import AnalyticVectorEnv
-
-        return AnalyticVectorEnv(num_envs, **kwargs)
-    raise ValueError(f"unknown backend {backend!r}: expected one of {BACKENDS}")

@@ -56,7 +56,7 @@ from snnpc.evaluation import (
     side_entropy,
     wilson_interval,
 )
-from snnpc.pipeline import METHOD_KINDS, SETTINGS_BEFORE_THEY_EXISTED, Settings, reproduce
+from snnpc.pipeline import reproduce
 from snnpc.runfolder import (
     ArtifactError,
     has_artifact,
@@ -65,6 +65,7 @@ from snnpc.runfolder import (
     write_json_atomic,
     write_text_atomic,
 )
+from snnpc.settings import METHOD_KINDS, SETTINGS_BEFORE_THEY_EXISTED, Settings
 from snnpc.tasks.avoiding import benchmark as avoiding
 from snnpc.tasks.avoiding.metrics import behaviour_entropy
 

@@ -21,7 +21,8 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from tqdm.auto import tqdm
 
-from quadrotor_gym.vector_env import BACKENDS, QuadrotorVectorEnvBase, make_vector_env
+from quadrotor_gym.vector_entry import BACKENDS, make_vector_env
+from quadrotor_gym.vector_env import QuadrotorVectorEnvBase
 
 # Lateral speed below which the sign of v_y is not counted (m/s): hover noise is not a swerve.
 OSCILLATION_DEADBAND = 0.05

@@ -244,12 +244,14 @@ class RayExecutor(Executor):
     def _forget(self, future: Future) -> None:
         """Drop a finished task; one whose future was cancelled is cancelled in Ray too.
 
-        (``Future.cancel`` alone only marks Ray's future, and the task would run on.)
+        (``Future.cancel`` alone only marks Ray's future, and the task would run on.) With
+        ``force=True``: Ray's plain cancel did not stop a running task here (a ``time.sleep``
+        ran on to its end), so a running task's worker is ended, and Ray starts another.
         """
         with self._lock:
             ref = self._running.pop(future, None)
         if ref is not None and future.cancelled():
-            self._ray.cancel(ref)
+            self._ray.cancel(ref, force=True)
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         """Stop accepting tasks, then disconnect from Ray (``ray.shutdown``).
@@ -258,8 +260,8 @@ class RayExecutor(Executor):
 
         Args:
             wait: first wait for the submitted tasks to finish.
-            cancel_futures: first cancel the tasks not finished (``ray.cancel``: a task not
-                started never starts; a running one gets a ``KeyboardInterrupt``).
+            cancel_futures: first cancel the tasks not finished (``ray.cancel(force=True)``:
+                a task not started never starts; a running one's worker is ended).
         """
         with self._lock:
             if self._shutdown:
@@ -268,7 +270,7 @@ class RayExecutor(Executor):
             running = dict(self._running)
         if cancel_futures:
             for ref in running.values():
-                self._ray.cancel(ref)
+                self._ray.cancel(ref, force=True)
         if wait:
             wait_for(list(running))  # a cancelled task's future ends with Ray's error
         self._ray.shutdown()

@@ -121,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
     `snnpc.runfolder.RunFolderError`, which `snnpc.cli.main` reports the same way.
     """
     # torch and PyBullet only when running
-    from snnpc.pipeline import Settings, reproduce
+    from snnpc.pipeline import reproduce
+    from snnpc.settings import Settings
     from snnpc.stages.demonstrations import DemoCrashRateError
 
     overrides = {"seed": args.seed, "n_seeds": args.seeds, "obs_mode": args.obs_mode}

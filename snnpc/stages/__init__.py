@@ -8,6 +8,6 @@ In the order they run:
   cached.
 - `policy_search`: mirror-descent GPS iterations after the supervised phase.
 
-Each stage takes the run's `snnpc.pipeline.Settings` and `snnpc.pipeline.Seeds`, writes its
+Each stage takes the run's `snnpc.settings.Settings` and `snnpc.settings.Seeds`, writes its
 outputs into the run folder atomically and reads them back instead of recomputing them.
 """

@@ -11,8 +11,8 @@ from concurrent.futures import Executor
 from pathlib import Path
 
 import gps
-from snnpc.pipeline import ENV_ID, Seeds, Settings
 from snnpc.runfolder import has_artifact, write_artifact
+from snnpc.settings import ENV_ID, Seeds, Settings
 from snnpc.tasks import quadrotor
 from snnpc.workers import check_parallelism
 

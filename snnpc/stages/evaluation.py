@@ -35,8 +35,8 @@ from snn_policy import (
 )
 from snnpc.actors import ComponentActor, MeanActor, RecurrentActor, SampleActor
 from snnpc.evaluation import BatchActor, PolicyRollout, run_rollouts, summarize
-from snnpc.pipeline import ENV_ID, Seeds, Settings
 from snnpc.runfolder import has_artifact, write_json_artifact
+from snnpc.settings import ENV_ID, Seeds, Settings
 from snnpc.tasks import quadrotor
 from snnpc.workers import check_parallelism, process_pool
 

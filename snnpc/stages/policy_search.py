@@ -25,7 +25,6 @@ from tqdm.auto import tqdm
 import gps
 from snn_policy import EMTrainer
 from snnpc.evaluation import PolicyRollout, summarize
-from snnpc.pipeline import ENV_ID, METHOD_KINDS, Seeds, Settings
 from snnpc.policy_files import env_record_path
 from snnpc.runfolder import (
     ArtifactError,
@@ -35,6 +34,7 @@ from snnpc.runfolder import (
     write_json_atomic,
     write_text_atomic,
 )
+from snnpc.settings import ENV_ID, METHOD_KINDS, Seeds, Settings
 from snnpc.stages.evaluation import evaluate, make_actor
 from snnpc.stages.training import load_model, save_env_record, save_model, train
 from snnpc.tasks import quadrotor
@@ -78,7 +78,7 @@ def mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
     saved controllers again, and reloads the saved policy. Its draws come from
     ``SeedSequence(seed, spawn_key=(2 + r, 2, k, 0, j))`` (sampling, one child per controller
     or condition) and ``(2 + r, 2, k, 1, j)`` (training), ``j`` the kind's index in
-    `snnpc.pipeline.METHOD_KINDS`: beside seed ``r``'s training and evaluation seeds (`Seeds`),
+    `snnpc.settings.METHOD_KINDS`: beside seed ``r``'s training and evaluation seeds (`Seeds`),
     whatever ``n_seeds`` and whichever kinds are guided.
 
     Args:

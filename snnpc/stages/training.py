@@ -48,9 +48,9 @@ from snn_policy import (
 )
 from snn_policy.annealing import DEFAULT_ANNEALING
 from snn_policy.model_selection import validation_split
-from snnpc.pipeline import ENV_ID, Seeds, Settings
 from snnpc.policy_files import env_record_path, env_record_text
 from snnpc.runfolder import has_artifact, write_artifact, write_json_artifact
+from snnpc.settings import ENV_ID, Seeds, Settings
 
 
 def _spaces(settings: Settings) -> tuple[spaces.Box, spaces.Box]:
@@ -66,7 +66,7 @@ def _spaces(settings: Settings) -> tuple[spaces.Box, spaces.Box]:
 def build_models(settings: Settings, seed: int) -> dict[str, nn.Module]:
     """The untrained model of each kind in ``settings.methods``, initialized from ``seed``.
 
-    In the order of `snnpc.pipeline.METHOD_KINDS` (the order `fit_models` fits them in). MLP, SNN,
+    In the order of `snnpc.settings.METHOD_KINDS` (the order `fit_models` fits them in). MLP, SNN,
     MDN and RSNN are always drawn in that order from torch's global generator seeded with
     ``seed`` (those not asked for are dropped), so each starts the same whichever others run;
     the diffusion and flow policies are drawn after, each from its own generator seeded with

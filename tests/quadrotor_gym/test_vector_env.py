@@ -14,7 +14,8 @@ from gymnasium.vector.utils import batch_space
 import quadrotor_gym  # noqa: F401  # registers the env
 from quadrotor_gym import QuadrotorObstacleEnv
 from quadrotor_gym.obstacle_env import _WORLD_GROUP, ACTION_MODES, MAX_BEAMS
-from quadrotor_gym.vector_env import PyBulletVectorEnv, make_vector_env
+from quadrotor_gym.vector_entry import make_vector_env
+from quadrotor_gym.vector_env import PyBulletVectorEnv
 
 # Tolerances. The vector env does each vehicle's physics and laser with the same floating-point
 # operations as the single env, and its rewards, crash rules, observations and infos from

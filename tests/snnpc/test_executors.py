@@ -235,6 +235,9 @@ def test_the_ray_adapter_is_an_executor():
 
         future = executor.submit(time.sleep, 60)
         ref = executor._running[future]
+        # Running first: Ray's plain cancel left a running task to its end (and the test
+        # passed only when the cancel beat the task's start); the adapter's forced one ends it.
+        time.sleep(2.0)
         assert future.cancel()
         start = time.perf_counter()
         with pytest.raises((ray.exceptions.TaskCancelledError, ray.exceptions.RayTaskError)):

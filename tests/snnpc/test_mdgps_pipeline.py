@@ -12,7 +12,7 @@ import torch
 
 import gps
 from snnpc.cli import main
-from snnpc.pipeline import Settings
+from snnpc.settings import Settings
 from snnpc.stages.training import load_model
 from snnpc.tasks import quadrotor
 

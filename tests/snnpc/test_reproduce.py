@@ -78,7 +78,7 @@ def test_the_example_evaluates_a_runs_model(run):
 
 @pytest.mark.slow
 def test_a_quick_runs_table_says_its_rates_mean_nothing(run):
-    from snnpc.pipeline import Settings
+    from snnpc.settings import Settings
 
     assert "smoke run" in (run / "table1.md").read_text()
     assert Settings.is_quick(json.loads((run / "settings.json").read_text()))
@@ -208,7 +208,7 @@ def test_paper_observation_with_velocity_set_points_runs_end_to_end(tmp_path):
     ({"rsnn_persistence": float("inf")}, "rsnn_persistence must be a finite number >= 0"),
 ])
 def test_bad_settings_are_named(overrides, message):
-    from snnpc.pipeline import Settings
+    from snnpc.settings import Settings
 
     with pytest.raises(ValueError, match=message):
         Settings(**overrides)

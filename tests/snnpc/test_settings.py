@@ -9,8 +9,8 @@ import pytest
 import gps
 from snnpc import pipeline
 from snnpc.cli import main
-from snnpc.pipeline import Settings
 from snnpc.runfolder import open_run_folder
+from snnpc.settings import Settings
 from snnpc.stages import demonstrations
 from snnpc.stages.demonstrations import DemoCrashRateError
 

@@ -16,7 +16,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 import gps
 from snn_policy import MDN, SNN, EMTrainer, SNNPolicy
 from snnpc.cli import main
-from snnpc.pipeline import Settings
+from snnpc.settings import Settings
 from snnpc.tasks import quadrotor
 
 A = np.array([0.6, -0.3])  # the two modes are +A and -A
