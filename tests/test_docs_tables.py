@@ -29,14 +29,20 @@ def test_every_marked_table_has_a_generator_and_the_readme_has_its_tables():
             assert name in render_tables.BLOCKS, (path, name)
 
 
-def test_a_changed_result_changes_the_table(tmp_path):
-    # The check can fail: copy the tree's generated files and results, edit one result.
+def copy_of_the_docs(folder: Path) -> Path:
+    """``folder`` with copies of the generated files and the result files; ``folder``."""
     for path in [*render_tables.MARKED_FILES, *render_tables.WHOLE_FILES]:
-        (tmp_path / path).parent.mkdir(parents=True, exist_ok=True)
-        (tmp_path / path).write_text((ROOT / path).read_text())
-    (tmp_path / "docs" / "results").mkdir(parents=True, exist_ok=True)
+        (folder / path).parent.mkdir(parents=True, exist_ok=True)
+        (folder / path).write_text((ROOT / path).read_text())
+    (folder / "docs" / "results").mkdir(parents=True, exist_ok=True)
     for result in (ROOT / "docs" / "results").glob("*.json"):
-        (tmp_path / "docs" / "results" / result.name).write_text(result.read_text())
+        (folder / "docs" / "results" / result.name).write_text(result.read_text())
+    return folder
+
+
+def test_a_changed_result_changes_the_table(tmp_path):
+    # The check can fail: a copy of the tree's generated files and results, one result edited.
+    copy_of_the_docs(tmp_path)
     assert all(path.read_text() == text
                for path, text in render_tables.render_all(tmp_path).items())
     edited = tmp_path / "docs" / "results" / "paper_seed1.json"
@@ -48,12 +54,7 @@ def test_a_changed_result_changes_the_table(tmp_path):
 
 
 def test_a_marker_without_a_generator_is_an_error(tmp_path):
-    for path in [*render_tables.MARKED_FILES, *render_tables.WHOLE_FILES]:
-        (tmp_path / path).parent.mkdir(parents=True, exist_ok=True)
-        (tmp_path / path).write_text((ROOT / path).read_text())
-    (tmp_path / "docs" / "results").mkdir(parents=True, exist_ok=True)
-    for result in (ROOT / "docs" / "results").glob("*.json"):
-        (tmp_path / "docs" / "results" / result.name).write_text(result.read_text())
+    copy_of_the_docs(tmp_path)
     readme = tmp_path / "README.md"
     readme.write_text(readme.read_text() + "\n" + render_tables.BEGIN.format(name="typo")
                       + "\nx\n" + render_tables.END + "\n")

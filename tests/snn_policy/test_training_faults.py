@@ -25,6 +25,19 @@ def same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+def made_optimizers(monkeypatch) -> list[torch.optim.Optimizer]:
+    """The AdamW optimizers the trainer makes from now on (their rates to raise by hand)."""
+    optimizers = []
+    original = torch.optim.AdamW.__init__
+
+    def remember(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        optimizers.append(self)
+
+    monkeypatch.setattr(torch.optim.AdamW, "__init__", remember)
+    return optimizers
+
+
 # No annealing and no output initialization, so that the weights before the first epoch are
 # the constructor's, which the test can copy.
 PLAIN = {"annealing": None, "init_output": False}
@@ -49,14 +62,7 @@ def test_a_diverging_step_raises_and_restores_the_weights(batch_size):
 def test_a_later_divergence_keeps_the_last_good_epoch(monkeypatch):
     """Epoch 1 trains at a sane rate; the callback then raises the optimizer's rate (as a
     user's schedule might), and epoch 2 diverges: the model keeps epoch 1's weights."""
-    optimizers = []
-    original = torch.optim.AdamW.__init__
-
-    def remember(self, *args, **kwargs):
-        original(self, *args, **kwargs)
-        optimizers.append(self)
-
-    monkeypatch.setattr(torch.optim.AdamW, "__init__", remember)
+    optimizers = made_optimizers(monkeypatch)
     x, y = points()
     torch.manual_seed(0)
     model = SNN(2, 1, (8, 8), (0, 2))
@@ -78,14 +84,7 @@ def test_a_collapse_that_stays_finite_raises_and_keeps_the_last_good_epoch(monke
     stay finite and so does the log-likelihood, but it falls from about -1.3 to about -3e7
     nats per point: that is a collapse, not training, and the model keeps epoch 1's
     weights. (Before the check, fit returned the collapsed model.)"""
-    optimizers = []
-    original = torch.optim.AdamW.__init__
-
-    def remember(self, *args, **kwargs):
-        original(self, *args, **kwargs)
-        optimizers.append(self)
-
-    monkeypatch.setattr(torch.optim.AdamW, "__init__", remember)
+    optimizers = made_optimizers(monkeypatch)
     x, y = points()
     torch.manual_seed(0)
     model = SNN(2, 1, (8, 8), (0, 2), activation="tanh")
