@@ -46,7 +46,13 @@ from snn_policy.smc import (
     particle_filter,
     resample_threshold,
 )
-from snn_policy.training import BatchObjective, Trainer, gradient_step, spread_indices
+from snn_policy.training import (
+    COLLAPSE_SEQUENCES,
+    BatchObjective,
+    Trainer,
+    gradient_step,
+    spread_indices,
+)
 
 
 class RecurrentModel(NamedTuple):
@@ -207,8 +213,8 @@ class SMCEMTrainer(Trainer[RecurrentModel, PaddedSequences]):
         return data.select(spread_indices(data.n_sequences, n, data.mask.device))
 
     def _collapse_rows(self) -> int:
-        """A minibatch of sequences: each is a particle filter's pass, dearer than a point."""
-        return self.batch_size
+        """`COLLAPSE_SEQUENCES` sequences: each is a particle filter's pass over its steps."""
+        return COLLAPSE_SEQUENCES
 
     def _flat_inputs(self, data: PaddedSequences) -> torch.Tensor:
         return data.inputs[data.mask].reshape(data.n_steps, -1)

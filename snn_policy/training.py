@@ -336,14 +336,11 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             else:
                 factor = annealed_factor(data.factor, scale, self._targets(data).shape)
                 epoch_data = self._with_factor(data, factor)
-            # The collapse check holds the epoch to the likelihood it trains on.
-            held[:] = [self._spread(epoch_data, self._collapse_rows())]
-            held.append(self._batch_log_likelihood(view, held[0], seed))
+            self._hold(view, model, held, epoch_data, seed)  # before the epoch, its likelihood
             return self._epoch(view, optimizer, epoch_data, generator)
 
-        held: list[Any] = []  # the epoch's check batch and its mean log-likelihood before it
-        diagnose = partial(self._diagnose, view, model, self._spread(data, self.batch_size), seed,
-                           held)
+        held = HeldFit()
+        diagnose = partial(self._diagnose, view, model, seed, held)
         run_epochs(
             model,
             epochs,
@@ -409,35 +406,46 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         return self._objective(view, self._data(view, inputs, targets, target_precisions),
                                generator)
 
-    def _diagnose(self, view: ViewT, model: nn.Module, batch: DataT, seed: int,
-                  held: list[Any]) -> str | None:
+    def _hold(self, view: ViewT, model: nn.Module, held: HeldFit, data: DataT,
+              seed: int) -> None:
+        """Record in ``held`` the fit before an epoch that trains on ``data``.
+
+        Its check batch is `_collapse_rows` points (or sequences) spread over ``data``, with
+        ``data``'s likelihood (an annealed epoch's is broader). The last check's value is
+        reused when the likelihood and the weights are those it was measured with.
+        """
+        same = (held.data is data and held.after is not None and held.weights is not None
+                and all(torch.equal(p, w) for p, w in zip(model.parameters(), held.weights,
+                                                          strict=True)))
+        if same:
+            assert held.after is not None
+            held.before = held.after
+        else:
+            held.data, held.batch = data, self._spread(data, self._collapse_rows())
+            held.before = self._batch_log_likelihood(view, held.batch, seed)
+        held.after, held.weights = None, None
+
+    def _diagnose(self, view: ViewT, model: nn.Module, seed: int, held: HeldFit) -> str | None:
         """What is wrong with the model after an epoch, or None.
 
-        Checks that every weight is finite, that the log-likelihood of ``batch`` (a few
-        training points spread over the data, the same at every call, with the same draws) is
-        finite, and that
-        the epoch did not collapse the fit (`collapsed`): a too large step can leave finite
-        weights at which the data is impossible, or merely very unlikely. ``held`` is the
-        epoch's check batch (`_collapse_rows` points spread over the data, with the likelihood
-        the epoch trained on: an annealed epoch's is broader) and that batch's mean
-        log-likelihood before the epoch.
+        Checks that every weight is finite, that the log-likelihood of the epoch's check batch
+        (``held``: the same points and draws as before the epoch) is finite, and that the
+        epoch did not collapse the fit (`collapsed`): a too large step can leave finite
+        weights at which the data is impossible, or merely very unlikely.
         """
         for name, parameter in model.named_parameters():
             if not bool(torch.isfinite(parameter).all()):
                 return f"non-finite weights in {name}"
-        generator = torch.Generator(device=self.device).manual_seed(seed + 2)
-        with torch.no_grad():
-            log_likelihood = self._objective(view, batch, generator).log_likelihood
-        if not bool(torch.isfinite(log_likelihood).all()):
+        if held.batch is None:
+            return None
+        after = self._batch_log_likelihood(view, held.batch, seed)
+        if not math.isfinite(after):
             return "the log-likelihood of the training data is no longer finite"
-        if held:
-            check_batch, before = held
-            after = self._batch_log_likelihood(view, check_batch, seed)
-            if not math.isfinite(after):
-                return "the log-likelihood of the training data is no longer finite"
-            if math.isfinite(before) and collapsed(before, after):
-                return (f"the log-likelihood of a fixed batch of training points fell from "
-                        f"{before:.4g} to {after:.4g} nats per point in one epoch")
+        if math.isfinite(held.before) and collapsed(held.before, after):
+            return (f"the log-likelihood of a fixed batch of training points fell from "
+                    f"{held.before:.4g} to {after:.4g} nats per point in one epoch")
+        held.after = after
+        held.weights = [p.detach().clone() for p in model.parameters()]
         return None
 
     def _batch_log_likelihood(self, view: ViewT, batch: DataT, seed: int) -> float:
@@ -543,7 +551,7 @@ def check_optimizer_settings(
 LR_SCHEDULES = ("constant", "cosine")
 
 #: An epoch collapses the fit when the mean log-likelihood of a fixed batch of training points
-#: (`COLLAPSE_POINTS` of them, spread over the data; SMC-EM: a minibatch of sequences) falls
+#: (`COLLAPSE_POINTS` of them, spread over the data; SMC-EM: `COLLAPSE_SEQUENCES`) falls
 #: by more than this many nats per point, a density e^10 times lower at every point, and by
 #: more than `COLLAPSE_FACTOR` times its size before the epoch. The factor keeps fits of very
 #: precise data, whose log-likelihood is large in size, from tripping on the noise of early
@@ -552,7 +560,27 @@ LR_SCHEDULES = ("constant", "cosine")
 #: learning rate of 1e8 takes an SNN from -1.3 to -3e7.
 COLLAPSE_NATS = 10.0
 COLLAPSE_FACTOR = 10.0
-COLLAPSE_POINTS = 1024
+COLLAPSE_POINTS = 256
+COLLAPSE_SEQUENCES = 4  # SMC-EM's check: a few whole sequences (hundreds of steps)
+
+
+@dataclass
+class HeldFit:
+    """The collapse check's record of the fit before an epoch (see `collapsed`).
+
+    Attributes:
+        data: the data the epoch trains on (its likelihood), or None before the first.
+        batch: its check points (or sequences).
+        before: their mean log-likelihood before the epoch (nats per point).
+        after: the same after the epoch, once checked; None until then.
+        weights: the weights ``after`` was measured with.
+    """
+
+    data: Any = None
+    batch: Any = None
+    before: float = math.nan
+    after: float | None = None
+    weights: list[torch.Tensor] | None = None
 
 
 def spread_indices(total: int, n: int, device: torch.device | str) -> torch.Tensor:
