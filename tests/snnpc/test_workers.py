@@ -107,7 +107,11 @@ def test_a_failing_block_ends_the_pools_running_tasks_at_once():
             workers = list(pool._processes.values())
             raise KeyboardInterrupt
     assert time.perf_counter() - start < 15  # generous: a loaded 2-core machine
-    assert not any(worker.is_alive() for worker in workers)
+    # Polled: the pool's own thread may reap a worker while this one asks, and is_alive()
+    # says True until the reaper has recorded the exit code.
+    while any(worker.is_alive() for worker in workers):
+        assert time.perf_counter() - start < 15, "a worker outlived the failed block"
+        time.sleep(0.05)
 
 
 def test_pool_workers_ignore_sigint():
