@@ -103,6 +103,9 @@ class EMTrainer(Trainer[EMModel, PointData]):
     def _view(self, model: nn.Module) -> EMModel:
         return as_em_model(model)
 
+    def _n_points(self, data: PointData) -> int:
+        return int(data.x.shape[0])
+
     def _spread(self, data: PointData, n: int) -> PointData:
         rows = spread_indices(data.x.shape[0], n, data.x.device)
         return PointData(data.x[rows], data.y[rows],

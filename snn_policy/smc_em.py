@@ -209,6 +209,9 @@ class SMCEMTrainer(Trainer[RecurrentModel, PaddedSequences]):
     def _view(self, model: nn.Module) -> RecurrentModel:
         return as_recurrent_model(model)
 
+    def _n_points(self, data: PaddedSequences) -> int:
+        return data.n_steps
+
     def _spread(self, data: PaddedSequences, n: int) -> PaddedSequences:
         return data.select(spread_indices(data.n_sequences, n, data.mask.device))
 

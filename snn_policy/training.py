@@ -415,8 +415,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         reused when the likelihood and the weights are those it was measured with.
         """
         same = (held.data is data and held.after is not None and held.weights is not None
-                and all(torch.equal(p, w) for p, w in zip(model.parameters(), held.weights,
-                                                          strict=True)))
+                and _equal_states(model.state_dict(), held.weights))
         if same:
             assert held.after is not None
             held.before = held.after
@@ -436,8 +435,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         for name, parameter in model.named_parameters():
             if not bool(torch.isfinite(parameter).all()):
                 return f"non-finite weights in {name}"
-        if held.batch is None:
-            return None
+        assert held.batch is not None, "the epoch's check batch is recorded before it (_hold)"
         after = self._batch_log_likelihood(view, held.batch, seed)
         if not math.isfinite(after):
             return "the log-likelihood of the training data is no longer finite"
@@ -445,14 +443,19 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             return (f"the log-likelihood of a fixed batch of training points fell from "
                     f"{held.before:.4g} to {after:.4g} nats per point in one epoch")
         held.after = after
-        held.weights = [p.detach().clone() for p in model.parameters()]
+        held.weights = {k: v.detach().clone() for k, v in model.state_dict().items()}
         return None
 
     def _batch_log_likelihood(self, view: ViewT, batch: DataT, seed: int) -> float:
-        """Mean log-likelihood of ``batch`` (nats per point), with the same draws every call."""
+        """Mean log-likelihood of ``batch`` (nats per data point), the same draws every call."""
         generator = torch.Generator(device=self.device).manual_seed(seed + 2)
         with torch.no_grad():
-            return float(self._objective(view, batch, generator).log_likelihood.mean())
+            total = float(self._objective(view, batch, generator).log_likelihood.sum())
+        return total / self._n_points(batch)
+
+    @abstractmethod
+    def _n_points(self, data: DataT) -> int:
+        """How many data points ``data`` holds (points, or steps of its sequences)."""
 
     @abstractmethod
     def _spread(self, data: DataT, n: int) -> DataT:
@@ -573,14 +576,19 @@ class HeldFit:
         batch: its check points (or sequences).
         before: their mean log-likelihood before the epoch (nats per point).
         after: the same after the epoch, once checked; None until then.
-        weights: the weights ``after`` was measured with.
+        weights: the model's state (weights and buffers) ``after`` was measured with.
     """
 
     data: Any = None
     batch: Any = None
     before: float = math.nan
     after: float | None = None
-    weights: list[torch.Tensor] | None = None
+    weights: dict[str, torch.Tensor] | None = None
+
+
+def _equal_states(state: dict[str, torch.Tensor], other: dict[str, torch.Tensor]) -> bool:
+    """Whether two state dicts hold the same tensors, bit for bit."""
+    return state.keys() == other.keys() and all(torch.equal(state[k], other[k]) for k in state)
 
 
 def spread_indices(total: int, n: int, device: torch.device | str) -> torch.Tensor:

@@ -75,7 +75,9 @@ def import_graph() -> dict[str, set[str]]:
     """Which project modules each module imports, lazy imports included.
 
     ``from a.b import c`` counts as an import of the module ``a.b.c`` where that is a module,
-    else of ``a.b``; relative imports are resolved; a module's own packages do not count.
+    else of ``a.b`` (also when ``a.b`` is the importer's own package: its ``__init__`` then
+    runs first); relative imports are resolved; the packages above a target count too, but
+    for the importer's own (Python has loaded them before the importer).
     """
     modules = project_modules()
 
@@ -88,6 +90,7 @@ def import_graph() -> dict[str, set[str]]:
     for name, path in modules.items():
         package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            own: set[str] = set()  # what the importer takes from its own packages by name
             if isinstance(node, ast.Import):
                 targets = [alias.name for alias in node.names]
             elif isinstance(node, ast.ImportFrom):
@@ -95,13 +98,17 @@ def import_graph() -> dict[str, set[str]]:
                 if node.level:
                     up = package.split(".")[:len(package.split(".")) - node.level + 1]
                     base = ".".join([*up, base] if base else up)
-                targets = [base, *(f"{base}.{alias.name}" for alias in node.names)]
+                targets = [f"{base}.{alias.name}" for alias in node.names]
+                if any(target not in modules for target in targets) and base in modules:
+                    own.add(base)  # a name defined in the package, not a submodule
             else:
                 continue
             for target in targets:
                 module = owner(target)
-                if module and module != name and not name.startswith(f"{module}."):
-                    graph[name].add(module)
+                while module:  # the target and the packages above it
+                    if module != name and (not name.startswith(f"{module}.") or module in own):
+                        graph[name].add(module)
+                    module = module.rpartition(".")[0] if "." in module else None
     return graph
 
 
