@@ -412,17 +412,17 @@ class Trainer(ABC, Generic[ViewT, DataT]):
 
         Its check batch is `_collapse_rows` points (or sequences) spread over ``data``, with
         ``data``'s likelihood (an annealed epoch's is broader). The last check's value is
-        reused when the likelihood and the weights are those it was measured with.
+        reused when the likelihood and the state are those it was measured with.
         """
-        same = (held.data is data and held.after is not None and held.weights is not None
-                and _equal_states(model.state_dict(), held.weights))
+        same = (held.data is data and held.after is not None and held.state is not None
+                and _equal_states(model.state_dict(), held.state))
         if same:
             assert held.after is not None
             held.before = held.after
         else:
             held.data, held.batch = data, self._spread(data, self._collapse_rows())
             held.before = self._batch_log_likelihood(view, held.batch, seed)
-        held.after, held.weights = None, None
+        held.after, held.state = None, None
 
     def _diagnose(self, view: ViewT, model: nn.Module, seed: int, held: HeldFit) -> str | None:
         """What is wrong with the model after an epoch, or None.
@@ -443,7 +443,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             return (f"the log-likelihood of a fixed batch of training points fell from "
                     f"{held.before:.4g} to {after:.4g} nats per point in one epoch")
         held.after = after
-        held.weights = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        held.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         return None
 
     def _batch_log_likelihood(self, view: ViewT, batch: DataT, seed: int) -> float:
@@ -576,14 +576,14 @@ class HeldFit:
         batch: its check points (or sequences).
         before: their mean log-likelihood before the epoch (nats per point).
         after: the same after the epoch, once checked; None until then.
-        weights: the model's state (weights and buffers) ``after`` was measured with.
+        state: the model's state (weights and buffers) ``after`` was measured with.
     """
 
     data: Any = None
     batch: Any = None
     before: float = math.nan
     after: float | None = None
-    weights: dict[str, torch.Tensor] | None = None
+    state: dict[str, torch.Tensor] | None = None
 
 
 def _equal_states(state: dict[str, torch.Tensor], other: dict[str, torch.Tensor]) -> bool:

@@ -52,11 +52,6 @@ PERTURBATIONS = (("as run (docs/results/paper_seed0.json)", "paper_seed0"),
 TABLE1_METHODS = ("MLP", "SNN(5)", "SNN(10)", "SNN(15)", "MDN", "RSNN")
 
 
-def load(name: str) -> dict[str, Any]:
-    """The committed result file ``docs/results/NAME.json``."""
-    return json.loads((RESULTS / f"{name}.json").read_text())
-
-
 def per_training_seed(result: dict[str, Any], method: str, metric: str) -> list[float]:
     """``metric`` of ``method`` for each training seed of one result file ([] if absent)."""
     row = result["methods"].get(method)

@@ -42,7 +42,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from concurrent.futures import Executor, Future, as_completed
 from dataclasses import asdict, dataclass, field
 from typing import Any, cast
@@ -723,42 +723,35 @@ def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
                 flights.append(_fly(flight(group, done)))
                 bar.update()
             return [done[i] for i in range(len(tasks))], flights
-        own_pool = process_pool(min(n_workers, len(tasks))) if executor is None else None
-        pool = cast(Executor, own_pool if own_pool is not None else executor)
         solving: dict[Future[Any], int] = {}
         flying: dict[Future[Any], int] = {}
-        # Our own pool ends its workers at once on an error or Ctrl-C (WorkerPool).
-        with own_pool if own_pool is not None else contextlib.nullcontext(), \
-                _cancelled_on_exit(solving, flying, executor is not None):
-            solving.update({pool.submit(_solve_condition, task): task.condition_id
-                            for task in tasks})
-            unsolved = [set(group) for group in groups]
-            for solve in as_completed(solving):
-                done[solving[solve]] = solve.result()
-                bar.update()
-                for g, group in enumerate(groups):
-                    unsolved[g].discard(solving[solve])
-                    if not unsolved[g] and g not in flying.values():
-                        flying[pool.submit(_fly, flight(group, done))] = g
-            flown: dict[int, tuple[list[list[DemoRollout]], float]] = {}
-            for fly in as_completed(flying):
-                flown[flying[fly]] = fly.result()
-                bar.update()
-            return [done[i] for i in range(len(tasks))], [flown[g] for g in range(len(groups))]
+        with contextlib.ExitStack() as stack:
+            # Our own pool ends its workers at once on an error or Ctrl-C (WorkerPool).
+            pool = (executor if executor is not None
+                    else stack.enter_context(process_pool(min(n_workers, len(tasks)))))
+            try:
+                solving.update({pool.submit(_solve_condition, task): task.condition_id
+                                for task in tasks})
+                unsolved = [set(group) for group in groups]
+                for solve in as_completed(solving):
+                    done[solving[solve]] = solve.result()
+                    bar.update()
+                    for g, group in enumerate(groups):
+                        unsolved[g].discard(solving[solve])
+                        if not unsolved[g] and g not in flying.values():
+                            flying[pool.submit(_fly, flight(group, done))] = g
+                flown: dict[int, tuple[list[list[DemoRollout]], float]] = {}
+                for fly in as_completed(flying):
+                    flown[flying[fly]] = fly.result()
+                    bar.update()
+                return ([done[i] for i in range(len(tasks))],
+                        [flown[g] for g in range(len(groups))])
+            finally:
+                if executor is not None:  # after a failure, nothing stays queued on it
+                    for future in (*solving, *flying):
+                        future.cancel()
     finally:
         bar.close()
-
-
-@contextlib.contextmanager
-def _cancelled_on_exit(solving: dict[Future[Any], int], flying: dict[Future[Any], int],
-                       on_users_executor: bool) -> Iterator[None]:
-    """Cancel the futures left on a user's executor when the block ends (its own pool ends them)."""
-    try:
-        yield
-    finally:
-        if on_users_executor:  # after a failure, nothing of this collection stays queued there
-            for future in (*solving, *flying):
-                future.cancel()
 
 
 class DemonstrationPhase:
