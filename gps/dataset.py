@@ -3,20 +3,27 @@
 A trajectory ``i`` of ``T_i`` steps holds, per step ``t < T_i``: the observation the policy sees,
 the executed (noisy) action, the demonstrating controller's mean action and covariance (the
 supervised targets), and the full state ``x_t``; plus the state after the last action, so
-``states[i]`` has ``T_i + 1`` rows. Per trajectory it holds a condition id, the side on which it
-passed the obstacle (``"left"``, ``"right"`` or ``None``), a success flag and a crash reason.
+``states[i]`` has ``T_i + 1`` rows. Per trajectory it holds a condition id, a mode, a success
+flag and a crash reason.
+
+A *mode* labels the way a trajectory solved its task, in the terms of the system that made it
+(the side on which a vehicle passed an obstacle, the gaps a path took): the dataset's
+``mode_names`` name modes ``0 .. K - 1``, and each trajectory's mode is one of these indices, or
+``-1`` where no mode was recorded. The dataset knows no system: the names are the caller's.
 
 It may also hold the env's *outcomes* of each rollout, all four or none: the reward of every
 step, whether the last step terminated and whether it truncated the episode, and the final
 observation (the one after the last action). With them the dataset is a complete record of
 the episodes (e.g. for offline RL, `snnpc export minari`); nothing trained on it reads them.
 
-File format ``snnpc.DemoDataset`` version 2: a compressed NumPy ``.npz`` archive (loaded with
+File format ``snnpc.DemoDataset`` version 3: a compressed NumPy ``.npz`` archive (loaded with
 ``allow_pickle=False``) with these members, ``N`` trajectories, ``S = sum_i T_i`` steps:
 
 - ``header``: 0-d unicode array, a JSON object with ``format`` (``"snnpc.DemoDataset"``),
-  ``version`` (2), ``num_trajectories`` (N), ``sides`` and ``crash_reasons`` (lists of N strings
-  or nulls) and ``metadata`` (any JSON object: env id and kwargs, seeds, cost weights, ...).
+  ``version`` (3), ``num_trajectories`` (N), ``modes`` (a list of N integers in ``[-1, K)``),
+  ``mode_names`` (a list of K distinct non-empty strings, K >= 0), ``crash_reasons`` (a list of
+  N strings or nulls) and ``metadata`` (any JSON object: env id and kwargs, seeds, cost weights,
+  ...).
 - ``lengths`` ``(N,)`` int64, ``condition_ids`` ``(N,)`` int64, ``success`` ``(N,)`` bool.
 - ``observations`` ``(S, obs_dim)``, ``actions`` ``(S, m)``, ``action_means`` ``(S, m)``,
   ``action_covariances`` ``(S, m, m)``: float64, trajectory ``i`` in rows
@@ -26,9 +33,12 @@ File format ``snnpc.DemoDataset`` version 2: a compressed NumPy ``.npz`` archive
   observations'), ``final_observations`` ``(N, obs_dim)`` float64, ``terminated`` ``(N,)`` bool
   and ``truncated`` ``(N,)`` bool.
 
-Version 1, the format before the outcomes, is version 2 without them, and still loads: its
-datasets have no outcomes (``has_outcomes`` is False, ``rewards``, ``final_observations``,
-``terminated`` and ``truncated`` are ``None``); a save writes it as version 2.
+Versions 1 and 2 still load; a save writes version 3. Their header holds ``sides`` (a list of N
+``"left"``, ``"right"`` or null) in place of ``modes`` and ``mode_names``: they load as modes 0,
+1 and -1 with ``mode_names`` ``("left", "right")`` (`LEGACY_MODE_NAMES`). Version 2 has the
+members of version 3; version 1, the format before the outcomes, has none of the four outcome
+members, and its datasets have no outcomes (``has_outcomes`` is False, ``rewards``,
+``final_observations``, ``terminated`` and ``truncated`` are ``None``).
 
 Files are written atomically (a temporary file ``.NAME.RANDOM.tmp`` in the same folder, then
 ``os.replace``), so an interrupted save leaves either the old file or none, never a partial one
@@ -42,6 +52,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import json
+import numbers
 import os
 import re
 import zipfile
@@ -54,15 +65,19 @@ import numpy as np
 from gps.checks import finite_array
 
 FORMAT_NAME = "snnpc.DemoDataset"
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
-SIDES = ("left", "right", None)
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
+NO_MODE = -1
+#: The mode names of a version 1 or 2 file, whose ``sides`` load as the modes 0, 1 (and -1).
+LEGACY_MODE_NAMES = ("left", "right")
 _STEP_ARRAYS = ("observations", "actions", "action_means", "action_covariances")
 _MEMBERS = frozenset({"header", "lengths", "condition_ids", "success", "states", *_STEP_ARRAYS})
 OUTCOMES = ("rewards", "final_observations", "terminated", "truncated")
 _OUTCOME_MEMBERS = frozenset(OUTCOMES)
-_HEADER_KEYS = frozenset({"format", "version", "num_trajectories", "sides", "crash_reasons",
-                          "metadata"})
+_COMMON_HEADER_KEYS = frozenset({"format", "version", "num_trajectories", "crash_reasons",
+                                 "metadata"})
+_HEADER_KEYS = _COMMON_HEADER_KEYS | {"modes", "mode_names"}
+_LEGACY_HEADER_KEYS = _COMMON_HEADER_KEYS | {"sides"}  # versions 1 and 2
 
 
 class DatasetFormatError(ValueError):
@@ -115,7 +130,10 @@ class DemoDataset:
         states: full states, per trajectory ``(T_i + 1, n)`` (including the final state).
         condition_ids: initial-condition index of each trajectory, ``N`` integers.
         success: whether each trajectory succeeded, ``N`` booleans.
-        sides: ``"left"``, ``"right"`` or ``None`` per trajectory; default all ``None``.
+        modes: each trajectory's mode, ``N`` integers: an index into ``mode_names``, or ``-1``
+            (`NO_MODE`) where none was recorded; default all ``-1``.
+        mode_names: the names of modes ``0 .. K - 1``, ``K`` distinct non-empty strings;
+            default none (``K = 0``).
         crash_reasons: a string or ``None`` per trajectory; default all ``None``.
         metadata: JSON-serializable dict (env id and kwargs, seeds, cost weights, ...); numpy
             scalars and arrays are stored as JSON numbers and lists.
@@ -130,13 +148,16 @@ class DemoDataset:
 
     Raises:
         ValueError: an argument of the wrong length, shape or type, a non-finite value, a
-            covariance that is not symmetric positive definite, or only some outcomes.
+            covariance that is not symmetric positive definite, only some outcomes, a mode that
+            is not an integer in ``[-1, K)``, or mode names that are empty or repeated.
     """
 
     def __init__(self, observations: Sequence[np.ndarray], actions: Sequence[np.ndarray],
                  action_means: Sequence[np.ndarray], action_covariances: Sequence[np.ndarray],
                  states: Sequence[np.ndarray], condition_ids: Sequence[int] | np.ndarray,
-                 success: Sequence[bool] | np.ndarray, sides: Sequence[str | None] | None = None,
+                 success: Sequence[bool] | np.ndarray,
+                 modes: Sequence[int] | np.ndarray | None = None,
+                 mode_names: Sequence[str] = (),
                  crash_reasons: Sequence[str | None] | None = None,
                  metadata: dict[str, Any] | None = None,
                  rewards: Sequence[np.ndarray] | None = None,
@@ -157,8 +178,8 @@ class DemoDataset:
             "actions": actions, "action_means": action_means,
             "action_covariances": action_covariances, "states": states,
             "condition_ids": condition_ids, "success": success}
-        if sides is not None:
-            per_trajectory["sides"] = sides
+        if modes is not None:
+            per_trajectory["modes"] = modes
         if crash_reasons is not None:
             per_trajectory["crash_reasons"] = crash_reasons
         per_trajectory.update({name: values for name, values in outcomes.items()
@@ -213,10 +234,8 @@ class DemoDataset:
             (self._final_observations,) = self._frozen([np.stack(finals)])
             self._terminated = self._booleans(terminated, "terminated")
             self._truncated = self._booleans(truncated, "truncated")
-        self._sides = tuple([None] * count if sides is None else sides)
-        for i, side in enumerate(self._sides):
-            if side not in SIDES:
-                raise ValueError(f"sides[{i}] must be 'left', 'right' or None, got {side!r}")
+        self._mode_names = self._names(mode_names)
+        self._modes = self._mode_indices(modes, count, self._mode_names)
         self._crash_reasons = tuple([None] * count if crash_reasons is None else crash_reasons)
         for i, crash in enumerate(self._crash_reasons):
             if crash is not None and not isinstance(crash, str):
@@ -250,6 +269,37 @@ class DemoDataset:
             raise ValueError(f"condition_ids must be a sequence of integers, got dtype "
                              f"{array.dtype} and shape {array.shape}")
         array = array.astype(np.int64)
+        array.setflags(write=False)
+        return array
+
+    @staticmethod
+    def _names(names: Sequence[str]) -> tuple[str, ...]:
+        """``names`` as a tuple, checked: distinct non-empty strings."""
+        if isinstance(names, str) or not isinstance(names, Sequence):
+            raise ValueError(f"mode_names must be a sequence of strings, got {names!r}")
+        for i, name in enumerate(names):
+            if not isinstance(name, str) or not name:
+                raise ValueError(f"mode_names[{i}] must be a non-empty string, got {name!r}")
+        repeated = sorted({name for name in names if names.count(name) > 1})
+        if repeated:
+            raise ValueError(f"mode_names must be distinct, got {repeated} more than once in "
+                             f"{tuple(names)!r}")
+        return tuple(names)
+
+    @staticmethod
+    def _mode_indices(values: Sequence[int] | np.ndarray | None, count: int,
+                      names: tuple[str, ...]) -> np.ndarray:
+        """``values`` (default all `NO_MODE`) as a read-only ``(N,)`` int64 array, checked."""
+        if values is None:
+            array = np.full(count, NO_MODE, dtype=np.int64)
+        else:
+            for i, mode in enumerate(values):
+                # bool is an int: True must not pass for mode 1.
+                integral = isinstance(mode, numbers.Integral) and not isinstance(mode, bool)
+                if not integral or not NO_MODE <= int(mode) < len(names):
+                    raise ValueError(f"modes[{i}] must be an integer from {NO_MODE} (no mode) to "
+                                     f"{len(names) - 1} (len(mode_names) - 1), got {mode!r}")
+            array = np.array([int(mode) for mode in values], dtype=np.int64)
         array.setflags(write=False)
         return array
 
@@ -304,9 +354,20 @@ class DemoDataset:
         return self._success
 
     @property
-    def sides(self) -> tuple[str | None, ...]:
-        """``"left"``, ``"right"`` or ``None`` per trajectory."""
-        return self._sides
+    def modes(self) -> np.ndarray:
+        """Each trajectory's mode, ``(N,)`` int64 (read-only): an index into `mode_names`, or -1."""
+        return self._modes
+
+    @property
+    def mode_names(self) -> tuple[str, ...]:
+        """The names of modes ``0 .. K - 1``, ``(K,)``."""
+        return self._mode_names
+
+    @property
+    def mode_labels(self) -> tuple[str | None, ...]:
+        """Each trajectory's mode by name, ``(N,)``: ``mode_names[mode]``, or ``None`` for -1."""
+        return tuple(None if mode == NO_MODE else self._mode_names[mode]
+                     for mode in self._modes.tolist())
 
     @property
     def crash_reasons(self) -> tuple[str | None, ...]:
@@ -407,7 +468,7 @@ class DemoDataset:
             action_covariances=[self._action_covariances[i] for i in pick],
             states=[self._states[i] for i in pick],
             condition_ids=self._condition_ids[pick], success=self._success[pick],
-            sides=[self._sides[i] for i in pick],
+            modes=self._modes[pick], mode_names=self._mode_names,
             crash_reasons=[self._crash_reasons[i] for i in pick], metadata=self._metadata,
             **self._outcomes(pick))
 
@@ -443,6 +504,10 @@ class DemoDataset:
         ``metadata`` defaults to the parts' metadata when they all agree, otherwise to
         ``{"parts": [metadata of each part]}``. The outcomes are kept when every part has them;
         if one part has none, neither has the result.
+
+        Raises:
+            ValueError: ``datasets`` is empty or holds something else than datasets, or the
+                parts disagree on their dimensions or their ``mode_names``.
         """
         if len(datasets) == 0 or not all(isinstance(d, DemoDataset) for d in datasets):
             raise ValueError("concatenate needs a non-empty sequence of DemoDataset")
@@ -450,6 +515,11 @@ class DemoDataset:
         if len(dims) > 1:
             raise ValueError(f"datasets disagree on (obs_dim, action_dim, state_dim): "
                              f"{sorted(dims)}")
+        for i, d in enumerate(datasets):
+            if d._mode_names != datasets[0]._mode_names:
+                raise ValueError(f"datasets disagree on mode_names: datasets[0] has "
+                                 f"{datasets[0]._mode_names!r}, datasets[{i}] has "
+                                 f"{d._mode_names!r}")
         if metadata is None:
             parts = [d._metadata for d in datasets]
             metadata = parts[0] if all(p == parts[0] for p in parts) else {"parts": parts}
@@ -467,7 +537,8 @@ class DemoDataset:
             states=[x for d in datasets for x in d._states],
             condition_ids=np.concatenate([d._condition_ids for d in datasets]),
             success=np.concatenate([d._success for d in datasets]),
-            sides=[s for d in datasets for s in d._sides],
+            modes=np.concatenate([d._modes for d in datasets]),
+            mode_names=datasets[0]._mode_names,
             crash_reasons=[c for d in datasets for c in d._crash_reasons], metadata=metadata,
             **outcomes)
 
@@ -483,7 +554,8 @@ class DemoDataset:
         """
         path = os.fspath(path)
         header = {"format": FORMAT_NAME, "version": FORMAT_VERSION,
-                  "num_trajectories": len(self), "sides": list(self._sides),
+                  "num_trajectories": len(self), "modes": self._modes.tolist(),
+                  "mode_names": list(self._mode_names),
                   "crash_reasons": list(self._crash_reasons), "metadata": self._metadata}
         members = {
             "header": np.array(json.dumps(header)),
@@ -531,7 +603,8 @@ class DemoDataset:
             DatasetFormatError: the file is truncated or corrupt, not a ``snnpc.DemoDataset``,
                 of an unsupported version, or breaks the schema.
 
-        A version 1 file loads without outcomes (see the module docstring).
+        A version 1 file loads without outcomes, and a version 1 or 2 file's sides load as
+        modes (see the module docstring).
         """
         path = os.fspath(path)
         try:
@@ -582,11 +655,12 @@ class DemoDataset:
                                      f"{', '.join(map(str, READABLE_VERSIONS))}")
         allowed = ([_MEMBERS] if version == 1
                    else [_MEMBERS, _MEMBERS | _OUTCOME_MEMBERS])
-        if set(header) != _HEADER_KEYS or set(archive.files) not in allowed:
+        keys = _HEADER_KEYS if version == 3 else _LEGACY_HEADER_KEYS
+        if set(header) != keys or set(archive.files) not in allowed:
             expected = " or ".join(str(sorted(members)) for members in allowed)
             raise DatasetFormatError(
                 f"{path!r} breaks the {FORMAT_NAME} v{version} schema: header keys "
-                f"{sorted(header)} (expected {sorted(_HEADER_KEYS)}), members "
+                f"{sorted(header)} (expected {sorted(keys)}), members "
                 f"{sorted(archive.files)} (expected {expected})")
         return header
 
@@ -599,9 +673,18 @@ class DemoDataset:
                 or lengths.shape[0] != count or np.any(lengths < 1)):
             raise ValueError(f"lengths must be {count} positive integers, got dtype "
                              f"{lengths.dtype}, shape {lengths.shape}")
-        for name in ("sides", "crash_reasons"):
+        per_trajectory_keys = ("modes", "crash_reasons") if "modes" in header else (
+            "sides", "crash_reasons")
+        for name in per_trajectory_keys:
             if not isinstance(header[name], list) or len(header[name]) != count:
                 raise ValueError(f"header {name} must be a list of {count} entries")
+        if "modes" in header:
+            if not isinstance(header["mode_names"], list):
+                raise ValueError(f"header mode_names must be a list of strings, got "
+                                 f"{header['mode_names']!r}")
+            modes, mode_names = header["modes"], tuple(header["mode_names"])
+        else:
+            modes, mode_names = cls._legacy_modes(header["sides"]), LEGACY_MODE_NAMES
         total = int(lengths.sum())
         for name in _STEP_ARRAYS:
             if members[name].shape[:1] != (total,) or members[name].dtype != np.float64:
@@ -625,8 +708,18 @@ class DemoDataset:
                            for name in ("final_observations", "terminated", "truncated")}}
         return cls(**per_trajectory, states=np.split(members["states"], state_bounds),
                    condition_ids=members["condition_ids"], success=members["success"],
-                   sides=header["sides"], crash_reasons=header["crash_reasons"],
+                   modes=modes, mode_names=mode_names, crash_reasons=header["crash_reasons"],
                    metadata=header["metadata"], **outcomes)
+
+    @staticmethod
+    def _legacy_modes(sides: list[Any]) -> list[int]:
+        """A version 1 or 2 header's ``sides`` as modes of `LEGACY_MODE_NAMES`, ``(N,)``."""
+        modes = []
+        for i, side in enumerate(sides):
+            if side is not None and side not in LEGACY_MODE_NAMES:
+                raise ValueError(f"sides[{i}] must be 'left', 'right' or null, got {side!r}")
+            modes.append(NO_MODE if side is None else LEGACY_MODE_NAMES.index(side))
+        return modes
 
     def __repr__(self) -> str:
         return (f"DemoDataset({len(self)} trajectories, {self.num_transitions} steps, "

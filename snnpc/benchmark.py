@@ -1,32 +1,29 @@
 """A task x method x seed grid: every method on every task, from several base seeds.
 
-The tasks (`TASKS`), each run by its own machinery into ``OUT/<task>/seed<S>/``, one run
-folder per base seed ``S``:
+The tasks are those of `snnpc.tasks.registry.TASKS`, and the grid knows them only through
+`snnpc.tasks.base.Task`: each runs a base seed ``S`` by its own machinery into
+``OUT/<task>/seed<S>/`` and returns one `SeedRecord` per method (every test rollout's success
+and mode). Today: ``"quadrotor"`` (one `snnpc.pipeline.reproduce` run per base seed),
+``"avoiding"`` (D3IL's Avoiding) and ``"pointmaze"`` (Gymnasium-Robotics' PointMaze with six
+equally short routes), the last two runs of the imitation benchmark (`snnpc.imitation`).
 
-- ``"quadrotor"``: one `snnpc.pipeline.reproduce` run of `Settings` (``seed=S``,
-  ``n_seeds=1``): its own iLQG demonstrations, one training and evaluation seed. Its SNN row
-  is the SNN after its last epoch (``checkpoints = (epochs,)``).
-- ``"avoiding"``: D3IL's Avoiding task, one `snnpc.tasks.avoiding.benchmark.run_benchmark`
-  run of benchmark seed ``S``: its own draw of the scripted demonstrations, training and
-  evaluation seeds.
-
-The methods are the names both tasks know (`SHARED_METHODS`: MLP, SNN, RSNN, MDN-tuned,
-Diffusion, Flow) and the quadrotor's MDN. A method that a task of the grid lacks (MDN on the
-Avoiding task) is refused before anything runs, with a message naming it (`GridError`):
-a grid is a full task x method table, never one with silent holes.
+The methods are the names every task of the grid knows (`SHARED_METHODS`: MLP, SNN, RSNN,
+MDN-tuned, Diffusion, Flow) and the quadrotor's MDN. A method that a task of the grid lacks
+(MDN on the imitation tasks) is refused before anything runs, with a message naming it
+(`GridError`): a grid is a full task x method table, never one with silent holes.
 
 `run_grid` aggregates the per-seed runs' own results across seeds into ``OUT/results.json``,
 ``OUT/benchmark.md`` and ``OUT/benchmark.png``. Per task and method:
 
-- success rate and entropy (the quadrotor's side entropy, 2 sides; the Avoiding task's
-  behaviour entropy, 24 modes; each over successful rollouts, by its task's own definition):
-  the mean over seeds with a 95% Student-t interval **across seeds** (seeds as the unit;
-  undefined for one seed), and a 95% interval over the **pooled rollouts** of all seeds
-  (success: Wilson's score interval of the pooled rate; entropy: a basic bootstrap of the
-  mean over seeds, each seed's rollouts resampled apart, seeded);
-- the quadrotor's crash rate, as the success rate;
-- the Avoiding task's inference time (the median wall time of one batch-1 action, per seed;
-  the quadrotor's runs do not record one).
+- success rate and entropy (each task's own: the quadrotor's side entropy over 2 sides, the
+  Avoiding task's behaviour entropy over 24 modes, PointMaze's route entropy over 6 routes;
+  each over successful rollouts): the mean over seeds with a 95% Student-t interval **across
+  seeds** (seeds as the unit; undefined for one seed), and a 95% interval over the **pooled
+  rollouts** of all seeds (success: Wilson's score interval of the pooled rate; entropy: a
+  basic bootstrap of the mean over seeds, each seed's rollouts resampled apart, seeded);
+- the crash rate where a task counts crashes (the quadrotor), as the success rate;
+- the inference time where a task records it (the median wall time of one batch-1 action,
+  per seed; the quadrotor's runs do not record one).
 
 ``OUT`` itself is a run folder (`snnpc.runfolder`): locked while the grid runs, its
 ``settings.json`` records the grid and every task's full settings, and a grid of other settings
@@ -38,11 +35,10 @@ nothing that is there.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -50,35 +46,22 @@ import numpy as np
 from scipy import stats
 from tqdm.auto import tqdm
 
-from snnpc.evaluation import (
-    PolicyRollout,
-    entropy_bootstrap_interval,
-    side_entropy,
-    wilson_interval,
-)
-from snnpc.pipeline import reproduce
+from snnpc.evaluation import entropy_bootstrap_interval, wilson_interval
 from snnpc.runfolder import (
-    ArtifactError,
-    has_artifact,
     open_run_folder,
     write_atomic,
     write_json_atomic,
     write_text_atomic,
 )
-from snnpc.settings import METHOD_KINDS, SETTINGS_BEFORE_THEY_EXISTED, Settings
-from snnpc.tasks.avoiding import benchmark as avoiding
-from snnpc.tasks.avoiding.metrics import behaviour_entropy
+from snnpc.tasks.base import SeedRecord, Task, TaskSettings
+from snnpc.tasks.registry import TASKS
 
-TASKS = ("quadrotor", "avoiding")
-QUADROTOR_ENV_ID = "QuadrotorObstacle-v0"  # the env of `Settings`' runs
-TASK_METHODS: dict[str, tuple[str, ...]] = {"quadrotor": METHOD_KINDS,
-                                            "avoiding": avoiding.METHODS}
-# The methods every task knows, in the quadrotor's Table-1 order: the default grid.
-SHARED_METHODS = tuple(m for m in METHOD_KINDS if m in avoiding.METHODS)
+# Every method some task knows, in the order tasks list them (the quadrotor's Table 1 first).
+ALL_METHODS = tuple(dict.fromkeys(m for task in TASKS.values() for m in task.methods))
+# The methods every task knows: the default grid's.
+SHARED_METHODS = tuple(m for m in ALL_METHODS if all(m in t.methods for t in TASKS.values()))
 DEFAULT_SEEDS = (0, 1, 2, 3, 4)
 BOOTSTRAP = 1000  # resamples of each pooled entropy interval
-ENTROPY_NAMES = {"quadrotor": "side entropy", "avoiding": "behaviour entropy"}
-SIDES = ("left", "right")  # the quadrotor's outcome labels 0 and 1
 # One marker per method in benchmark.png, the same on every task.
 MARKERS = {"MLP": "s", "SNN": "o", "MDN": "v", "RSNN": "D", "MDN-tuned": "^",
            "Diffusion": "P", "Flow": "X"}
@@ -93,37 +76,34 @@ class GridSettings:
     """Everything that defines a grid (with every task's resolved settings, its ``settings.json``).
 
     Args:
-        tasks: some of `TASKS`, in the report's order.
+        tasks: names of `TASKS`, in the report's order (default: all of them).
         methods: the methods run on every task, in the tables' order (default
             `SHARED_METHODS`).
         seeds: base seeds, integers >= 0; one run per task and base seed.
-        quick: each task's quick settings (`Settings.quick`, `BenchmarkSettings.quick`): a
-            smoke run, not a result.
+        quick: each task's quick settings: a smoke run, not a result.
         test_rollouts: test rollouts per method and seed on every task (None: each task's
-            default: 150 on the quadrotor, D3IL's 480 on the Avoiding task; quick 4 and 48).
-        obs_mode, action_mode, start_offset: the quadrotor's env (`Settings`; None: its
-            default).
-        snn_draws: how the SNN draws its configurations on every task (`Settings.snn_draws`,
-            `BenchmarkSettings.snn_draws`; None: their default, the paper's per-step draws).
+            default: 150 on the quadrotor, D3IL's 480 on the imitation tasks).
+        snn_draws: how the SNN draws its configurations on every task (``"step"``, the
+            paper's, or ``"episode"``; None: each task's default, the paper's).
+        options: per task name, settings of that task alone by their names in its settings
+            (e.g. ``{"quadrotor": {"obs_mode": "laser"}}``).
 
     Raises:
         GridError: an unknown, repeated or missing task, method or seed; a method that a task
-            of the grid lacks; a setting that a task's own settings refuse (its message, after
-            the task's name).
+            of the grid lacks; options for a task the grid does not run; a setting that a
+            task's own settings refuse (its message, after the task's name).
     """
 
-    tasks: tuple[str, ...] = TASKS
+    tasks: tuple[str, ...] = tuple(TASKS)
     methods: tuple[str, ...] = SHARED_METHODS
     seeds: tuple[int, ...] = DEFAULT_SEEDS
     quick: bool = False
     test_rollouts: int | None = None
-    obs_mode: str | None = None
-    action_mode: str | None = None
-    start_offset: float | None = None
     snn_draws: str | None = None
+    options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name, known in (("tasks", TASKS), ("methods", METHOD_KINDS)):
+        for name, known in (("tasks", tuple(TASKS)), ("methods", ALL_METHODS)):
             values = getattr(self, name)
             if isinstance(values, str):
                 raise GridError(f"{name} must be a sequence of names, got the string {values!r}")
@@ -139,12 +119,18 @@ class GridSettings:
             repeated = sorted({v for v in values if values.count(v) > 1})
             if repeated:
                 raise GridError(f"{name} names {repeated[0]} more than once")
-        for task in self.tasks:
-            lacking = [m for m in self.methods if m not in TASK_METHODS[task]]
+        for name in self.tasks:
+            task = TASKS[name]
+            lacking = [m for m in self.methods if m not in task.methods]
             if lacking:
-                raise GridError(f"the {task} task has no method {lacking[0]} (its methods: "
-                                f"{' '.join(TASK_METHODS[task])}): drop {lacking[0]} from "
-                                f"--methods or {task} from --tasks")
+                raise GridError(f"the {name} task has no method {lacking[0]} (its methods: "
+                                f"{' '.join(task.methods)}): drop {lacking[0]} from "
+                                f"--methods or {name} from --tasks")
+        stray = [name for name in self.options if name not in self.tasks]
+        if stray:
+            raise GridError(f"options for the {stray[0]} task, which the grid does not run "
+                            f"(its tasks: {' '.join(self.tasks)})")
+        object.__setattr__(self, "options", {k: dict(v) for k, v in self.options.items()})
         object.__setattr__(self, "seeds", tuple(self.seeds))
         if not self.seeds:
             raise GridError("seeds must name at least one base seed")
@@ -154,153 +140,33 @@ class GridSettings:
         if len(set(self.seeds)) != len(self.seeds):
             raise GridError(f"seeds name a seed more than once: {list(self.seeds)}")
         # Build each task's settings once, so that an invalid one fails here, not mid-grid.
-        for task in self.tasks:
+        for name in self.tasks:
             try:
-                self.task_settings(task)
-            except ValueError as error:
-                raise GridError(f"{task}: {error}") from error
+                self.task_settings(name, self.seeds[0])
+            except (TypeError, ValueError) as error:
+                raise GridError(f"{name}: {error}") from error
 
-    def task_settings(self, task: str) -> Settings | avoiding.BenchmarkSettings:
-        """The settings of ``task``'s runs (the quadrotor's of the first base seed)."""
-        return (self.quadrotor_settings(self.seeds[0]) if task == "quadrotor"
-                else self.avoiding_settings())
-
-    def quadrotor_settings(self, seed: int) -> Settings:
-        """The `reproduce` settings of base seed ``seed``: one seed, SNN at its last epoch."""
-        overrides: dict[str, Any] = {"seed": seed, "n_seeds": 1, "methods": self.methods}
-        for name in ("test_rollouts", "obs_mode", "action_mode", "start_offset", "snn_draws"):
-            if getattr(self, name) is not None:
-                overrides[name] = getattr(self, name)
-        settings = Settings.quick(**overrides) if self.quick else Settings(**overrides)
-        return dataclasses.replace(settings, checkpoints=(settings.epochs,))
-
-    def avoiding_settings(self) -> avoiding.BenchmarkSettings:
-        """The Avoiding benchmark's settings (the same for every benchmark seed)."""
+    def task_settings(self, name: str, seed: int) -> TaskSettings:
+        """The settings of task ``name``'s run of base seed ``seed``."""
         overrides: dict[str, Any] = {"methods": self.methods}
-        for name in ("test_rollouts", "snn_draws"):
-            if getattr(self, name) is not None:
-                overrides[name] = getattr(self, name)
-        factory = avoiding.BenchmarkSettings
-        return factory.quick(**overrides) if self.quick else factory(**overrides)
+        for setting in ("test_rollouts", "snn_draws"):
+            if getattr(self, setting) is not None:
+                overrides[setting] = getattr(self, setting)
+        overrides.update(self.options.get(name, {}))
+        return TASKS[name].settings(seed, self.quick, overrides)
 
     def to_dict(self) -> dict[str, Any]:
         """The grid and every task's resolved settings, JSON-ready (``OUT/settings.json``)."""
         data = dataclasses.asdict(self)
-        for task in self.tasks:  # the quadrotor's but its base seed, which ``seeds`` gives
-            data[task] = {k: v for k, v in self.task_settings(task).to_dict().items()
-                          if k != "seed"}
+        for name in self.tasks:  # a task's settings but its base seed, which ``seeds`` gives
+            data[name] = {k: v for k, v in self.task_settings(name, self.seeds[0]).to_dict()
+                          .items() if k != "seed"}
         return data
-
-
-# -- one task, one base seed -------------------------------------------------------------------
 
 
 def seed_folder(out: Path, task: str, seed: int) -> Path:
     """The run folder of one task and base seed: ``OUT/<task>/seed<S>``."""
     return Path(out) / task / f"seed{seed}"
-
-
-def quadrotor_row(settings: Settings, method: str) -> str:
-    """The quadrotor's Table-1 row of ``method``: ``SNN(e)`` for the SNN, else its name."""
-    return f"SNN({settings.epochs})" if method == "SNN" else method
-
-
-def run_quadrotor_seed(grid: GridSettings, seed: int, folder: Path, workers: int = 1,
-                       progress: bool = True) -> dict[str, dict[str, Any]]:
-    """Run (or resume) the quadrotor's `reproduce` run of base seed ``seed`` in ``folder``.
-
-    Returns:
-        Per method its seed record (see `seed_record`): counts from the run's summaries, the
-        outcome of every test rollout from its saved rollouts.
-
-    Raises:
-        snnpc.runfolder.RunFolderError: as `reproduce`; `ArtifactError` if a rollouts file is
-            missing or corrupt.
-    """
-    settings = grid.quadrotor_settings(seed)
-    results = reproduce(settings, folder, workers=workers, progress=progress)
-    records = {}
-    for method in grid.methods:
-        row = quadrotor_row(settings, method)
-        summary = results["methods"][row]["per_seed"][0]
-        path = folder / "evaluation" / "seed0" / f"{row}.json"
-        if not has_artifact(folder, path):
-            raise ArtifactError(f"{path} is missing; rerun with --force to start the grid "
-                                "afresh")
-        rollouts = [PolicyRollout.from_dict(r) for r in json.loads(path.read_text())["rollouts"]]
-        successes = np.array([r.success for r in rollouts])
-        labels = np.array([SIDES.index(r.side) if r.success and r.side in SIDES else -1
-                           for r in rollouts])
-        records[method] = seed_record(
-            row=row, n_rollouts=summary["n_rollouts"], success_rate=summary["success_rate"],
-            entropy=summary["side_entropy"], successes=successes, labels=labels,
-            crash_rate=summary["crash_rate"])
-    return records
-
-
-def run_avoiding_seed(grid: GridSettings, seed: int, folder: Path, workers: int = 1,
-                      progress: bool = True) -> dict[str, dict[str, Any]]:
-    """Run (or resume) the Avoiding benchmark of benchmark seed ``seed`` in ``folder``.
-
-    Returns:
-        Per method its seed record (see `seed_record`), from the run's results and its saved
-        rollouts.
-
-    Raises:
-        snnpc.runfolder.RunFolderError: as `snnpc.tasks.avoiding.benchmark.run_benchmark`.
-    """
-    report = avoiding.run_benchmark(grid.avoiding_settings(), [seed], folder, workers=workers,
-                                    progress=progress)
-    by_method = {r["method"]: r for r in report["results"]}
-    records = {}
-    for method in grid.methods:
-        result = by_method[method]
-        summary = result["summary"]
-        with np.load(avoiding.result_path(folder, method, seed).with_suffix(".npz")) as data:
-            successes, modes = data["successes"].astype(bool), data["modes"]
-        records[method] = seed_record(
-            row=method, n_rollouts=summary["n_rollouts"], success_rate=summary["success_rate"],
-            entropy=summary["entropy"], successes=successes,
-            labels=np.where(successes, modes, -1),
-            inference_seconds=result["timings"]["inference_seconds"])
-    return records
-
-
-def seed_record(row: str, n_rollouts: int, success_rate: float, entropy: float,
-                successes: np.ndarray, labels: np.ndarray, crash_rate: float | None = None,
-                inference_seconds: float | None = None) -> dict[str, Any]:
-    """One method's outcome on one task and base seed, as `aggregate_method` reads it.
-
-    Args:
-        row: the method's name in its task's own run (the quadrotor's SNN: ``SNN(e)``).
-        n_rollouts: its test rollouts.
-        success_rate: the run's own success rate.
-        entropy: the run's own entropy (NaN on the quadrotor when no rollout succeeded; 0 on
-            the Avoiding task, D3IL's convention).
-        successes: ``(n_rollouts,)`` bool, each rollout's success.
-        labels: ``(n_rollouts,)`` int, each successful rollout's outcome (the quadrotor's side
-            0 = left, 1 = right; the Avoiding mode 0..23), -1 for the others.
-        crash_rate: the quadrotor's crash rate (None on the Avoiding task).
-        inference_seconds: one batch-1 action's median wall time, s (None where not recorded).
-
-    Returns:
-        The record, JSON-ready.
-
-    Raises:
-        ValueError: the rollouts disagree with the run's success rate.
-    """
-    successes = np.asarray(successes, dtype=bool)
-    if len(successes) != n_rollouts or not math.isclose(successes.mean(), success_rate):
-        raise ValueError(f"{row}: {len(successes)} saved rollouts, success rate "
-                         f"{successes.mean():.4f}, disagree with the run's {n_rollouts} "
-                         f"rollouts at {success_rate:.4f}")
-    return {"row": row, "n_rollouts": int(n_rollouts), "success_rate": float(success_rate),
-            "successes": int(successes.sum()), "entropy": float(entropy),
-            "crash_rate": None if crash_rate is None else float(crash_rate),
-            "inference_seconds": (None if inference_seconds is None
-                                  else float(inference_seconds)),
-            "outcomes": {"successes": successes.tolist(),
-                         "labels": np.asarray(labels, dtype=int).tolist()}}
 
 
 # -- across seeds ------------------------------------------------------------------------------
@@ -323,24 +189,6 @@ def seeds_interval(values: Sequence[float]) -> tuple[float, float, float]:
     return (mean, mean - half, mean + half)
 
 
-def quadrotor_entropy(labels: np.ndarray) -> float:
-    """The quadrotor's side entropy of successful rollouts' sides (0 = left, 1 = right)."""
-    return side_entropy([SIDES[int(label)] for label in labels])
-
-
-def avoiding_entropy(labels: np.ndarray) -> float:
-    """D3IL's behaviour entropy of successful rollouts' modes."""
-    return behaviour_entropy(labels)
-
-
-TASK_ENTROPY: dict[str, Callable[[np.ndarray], float]] = {"quadrotor": quadrotor_entropy,
-                                                           "avoiding": avoiding_entropy}
-# Each task's run of one base seed, and its env.
-TASK_RUNNERS: dict[str, Callable[..., dict[str, dict[str, Any]]]] = {
-    "quadrotor": run_quadrotor_seed, "avoiding": run_avoiding_seed}
-TASK_ENV_IDS = {"quadrotor": QUADROTOR_ENV_ID, "avoiding": avoiding.ENV_ID}
-
-
 def _rate(records: Sequence[dict[str, Any]], key: str, count: Callable[[dict[str, Any]], int]
           ) -> dict[str, Any]:
     """A rate's mean over seeds with its interval across seeds, and its pooled Wilson interval."""
@@ -352,17 +200,17 @@ def _rate(records: Sequence[dict[str, Any]], key: str, count: Callable[[dict[str
                        "interval": list(wilson_interval(events, total))}}
 
 
-def aggregate_method(task: str, seeds: Sequence[int],
+def aggregate_method(task: Task, seeds: Sequence[int],
                      records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """One task and method across seeds: success, entropy, crash rate, inference time.
 
     Args:
-        task: one of `TASKS` (its entropy's definition).
+        task: the task (its entropy's definition; whether it counts crashes).
         seeds: the base seeds, in the order of ``records``.
-        records: the method's seed record per seed (`seed_record`).
+        records: the method's seed record per seed (`SeedRecord.to_dict`).
 
     Returns:
-        ``success_rate`` (and the quadrotor's ``crash_rate``): ``mean`` over seeds,
+        ``success_rate`` (and, where the task counts crashes, ``crash_rate``): ``mean`` over seeds,
         ``interval_across_seeds`` (95% Student t), ``per_seed``, and ``pooled`` (the pooled
         rollouts' rate, counts and 95% Wilson interval); ``entropy``: ``mean`` over the seeds
         where it is defined, ``interval_across_seeds``, ``per_seed``, ``seeds_defined`` and
@@ -381,9 +229,10 @@ def aggregate_method(task: str, seeds: Sequence[int],
         "entropy": {"mean": mean, "interval_across_seeds": [low, high], "per_seed": entropies,
                     "seeds_defined": len(defined),
                     "interval_pooled_rollouts": list(entropy_bootstrap_interval(
-                        outcomes, TASK_ENTROPY[task], BOOTSTRAP))},
+                        outcomes, lambda labels: task.entropy(labels[labels >= 0]),
+                        BOOTSTRAP))},
         "crash_rate": None, "inference_seconds": None}
-    if task == "quadrotor":
+    if task.counts_crashes:
         entry["crash_rate"] = _rate(records, "crash_rate",
                                     lambda r: round(r["crash_rate"] * r["n_rollouts"]))
     times = [r["inference_seconds"] for r in records]
@@ -432,7 +281,7 @@ def markdown_report(results: dict[str, Any]) -> str:
         "rollouts resampled apart]. Entropy over successful rollouts, normalized to [0, 1].",
     ]
     for task, table in results["tasks"].items():
-        entropy = ENTROPY_NAMES[task]
+        entropy = table["entropy_name"]
         lines += ["", f"## {task} ({table['env_id']}, {table['test_rollouts']} test rollouts "
                   "per method and seed)", "",
                   f"| method | success, across seeds | success, pooled rollouts | {entropy}, "
@@ -489,7 +338,7 @@ def plot_grid(results: dict[str, Any], path: Path) -> None:
             ax.errorbar([x], [y], xerr=errors[0],
                         yerr=errors[1], marker=MARKERS[method], linestyle="none", capsize=3,
                         label=method)
-        ax.set(xlim=(-0.05, 1.05), ylim=(-0.05, 1.05), xlabel=ENTROPY_NAMES[task],
+        ax.set(xlim=(-0.05, 1.05), ylim=(-0.05, 1.05), xlabel=table["entropy_name"],
                ylabel="success rate", title=f"{task} (seeds {list(results['settings']['seeds'])})")
         ax.grid(alpha=0.3)
         if undefined:
@@ -532,28 +381,31 @@ def run_grid(grid: GridSettings, out: Path, force: bool = False, workers: int = 
             crash too often.
     """
     start = time.perf_counter()
-    cells = [(task, seed) for task in grid.tasks for seed in grid.seeds]
+    cells = [(name, seed) for name in grid.tasks for seed in grid.seeds]
     # the tasks' settings, nested, as runs from before some of them existed had them
-    before = {"quadrotor": SETTINGS_BEFORE_THEY_EXISTED,
-              "avoiding": avoiding.SETTINGS_BEFORE_THEY_EXISTED}
+    before = {name: dict(TASKS[name].settings_before_they_existed) for name in grid.tasks}
     with open_run_folder(Path(out), grid.to_dict(), force=force, missing_as=before) as run:
-        records: dict[str, list[dict[str, dict[str, Any]]]] = {task: [] for task in grid.tasks}
+        records: dict[str, list[dict[str, SeedRecord]]] = {name: [] for name in grid.tasks}
         with tqdm(total=len(cells), desc="benchmark grid", disable=not progress) as bar:
-            for task, seed in cells:
-                bar.set_postfix_str(f"{task} seed {seed}")
-                records[task].append(TASK_RUNNERS[task](
-                    grid, seed, seed_folder(run, task, seed), workers, progress))
+            for name, seed in cells:
+                bar.set_postfix_str(f"{name} seed {seed}")
+                records[name].append(TASKS[name].run_seed(
+                    grid.task_settings(name, seed), seed, seed_folder(run, name, seed),
+                    workers, progress))
                 bar.update()
         tasks: dict[str, Any] = {}
-        for task in grid.tasks:
+        for name in grid.tasks:
+            task = TASKS[name]
             methods = {}
             for method in grid.methods:
-                per_seed = [by_method[method] for by_method in records[task]]
+                per_seed = [by_method[method].to_dict() for by_method in records[name]]
                 methods[method] = {**aggregate_method(task, grid.seeds, per_seed),
                                    "per_seed": per_seed}
-            tasks[task] = {"env_id": TASK_ENV_IDS[task],
-                           "test_rollouts": grid.task_settings(task).test_rollouts,
-                           "folders": {str(s): seed_folder(Path(), task, s).as_posix()
+            tasks[name] = {"env_id": task.env_id, "entropy_name": task.entropy_name,
+                           "mode_names": list(task.mode_names),
+                           "test_rollouts": grid.task_settings(name, grid.seeds[0])
+                           .test_rollouts,
+                           "folders": {str(s): seed_folder(Path(), name, s).as_posix()
                                        for s in grid.seeds},
                            "methods": methods}
         results = {"settings": grid.to_dict(), "tasks": tasks,
@@ -565,20 +417,15 @@ def run_grid(grid: GridSettings, out: Path, force: bool = False, workers: int = 
 
 
 __all__ = [
+    "ALL_METHODS",
     "SHARED_METHODS",
     "TASKS",
-    "TASK_ENTROPY",
-    "TASK_METHODS",
-    "TASK_RUNNERS",
     "GridError",
     "GridSettings",
     "aggregate_method",
     "markdown_report",
     "plot_grid",
-    "run_avoiding_seed",
     "run_grid",
-    "run_quadrotor_seed",
     "seed_folder",
-    "seed_record",
     "seeds_interval",
 ]

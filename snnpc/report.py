@@ -222,7 +222,7 @@ def write_report(run: Path, env_id: str, settings, seeds, dataset, per_seed: lis
     """
     names = settings.method_names
     methods = aggregate(per_seed, names)
-    sides = list(dataset.sides)
+    sides = list(dataset.mode_labels)
     demo_summary = {
         "n_trajectories": len(dataset),
         "n_transitions": int(sum(dataset.lengths)),

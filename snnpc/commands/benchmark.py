@@ -1,11 +1,11 @@
 """Run a task x method x seed grid in one run folder (resumed; overwritten only with --force).
 
-Per task (the quadrotor's Table-1 pipeline; D3IL's Avoiding task) and base seed, the task's own
-run into OUT/<task>/seed<S>/, with its own demonstrations; then, across seeds, OUT/results.json,
-OUT/benchmark.md (success and entropy with 95% intervals across seeds and over the pooled
-rollouts, the quadrotor's crash rate, the Avoiding task's inference time) and OUT/benchmark.png
-(per task, success vs entropy, one marker per method). A method a task of the grid lacks (MDN on
-the Avoiding task) is refused.
+Per task (the quadrotor's Table-1 pipeline; D3IL's Avoiding task; PointMaze's six routes) and
+base seed, the task's own run into OUT/<task>/seed<S>/, with its own demonstrations; then,
+across seeds, OUT/results.json, OUT/benchmark.md (success and entropy with 95% intervals across
+seeds and over the pooled rollouts, the quadrotor's crash rate, the imitation tasks' inference
+time) and OUT/benchmark.png (per task, success vs entropy, one marker per method). A method a
+task of the grid lacks (MDN on the imitation tasks) is refused.
 """
 
 from __future__ import annotations
@@ -17,16 +17,18 @@ from pathlib import Path
 
 from quadrotor_gym.obstacle_env import ACTION_MODES
 
+QUADROTOR_OPTIONS = ("obs_mode", "action_mode", "start_offset")  # the quadrotor's own options
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``snnpc benchmark``: the grid, the run folder and run sizes."""
     parser.add_argument("--out", type=Path, default=Path("runs/benchmark"),
                         help="the grid's run folder (runs/benchmark)")
     parser.add_argument("--tasks", nargs="+", metavar="TASK",
-                        help="some of quadrotor avoiding (both)")
+                        help="some of quadrotor avoiding pointmaze (all)")
     parser.add_argument("--methods", nargs="+", metavar="METHOD",
                         help="the methods run on every task: some of MLP SNN RSNN MDN-tuned "
-                             "Diffusion Flow (the default: all of them, which both tasks know), "
+                             "Diffusion Flow (the default: all of them, which every task knows), "
                              "and MDN on the quadrotor alone")
     parser.add_argument("--seeds", nargs="+", type=int, metavar="S",
                         help="base seeds, one run per task and seed with its own "
@@ -37,10 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="empty a run folder of another grid and start afresh")
     parser.add_argument("--workers", type=int, default=1,
                         help="processes of each run: the quadrotor's demonstrations and "
-                             "rollouts, the Avoiding task's (method, seed) pairs (1)")
+                             "rollouts, the imitation tasks' (method, seed) pairs (1)")
     parser.add_argument("--test-rollouts", type=int,
                         help="test rollouts per method and seed on every task (quadrotor 150, "
-                             "avoiding 480; quick 4 and 48)")
+                             "avoiding and pointmaze 480; quick 4, 48 and 24)")
     parser.add_argument("--obs-mode", choices=["full", "laser"],
                         help="the quadrotor's observation (full)")
     parser.add_argument("--action-mode", choices=ACTION_MODES,
@@ -78,13 +80,19 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         print(f"snnpc benchmark: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return 2
+    tasks = tuple(args.tasks or TASKS)
+    quadrotor = {name: getattr(args, name) for name in QUADROTOR_OPTIONS
+                 if getattr(args, name) is not None}
+    if quadrotor and "quadrotor" not in tasks:
+        flags = " ".join("--" + name.replace("_", "-") for name in quadrotor)
+        print(f"snnpc benchmark: {flags} set the quadrotor's env, and --tasks leaves the "
+              "quadrotor out", file=sys.stderr)
+        return 2
     try:
-        grid = GridSettings(tasks=tuple(args.tasks or TASKS),
-                            methods=tuple(args.methods or SHARED_METHODS),
+        grid = GridSettings(tasks=tasks, methods=tuple(args.methods or SHARED_METHODS),
                             seeds=tuple(args.seeds or DEFAULT_SEEDS), quick=args.quick,
-                            test_rollouts=args.test_rollouts, obs_mode=args.obs_mode,
-                            action_mode=args.action_mode, start_offset=args.start_offset,
-                            snn_draws=args.snn_draws)
+                            test_rollouts=args.test_rollouts, snn_draws=args.snn_draws,
+                            options={"quadrotor": quadrotor} if quadrotor else {})
     except GridError as error:
         print(f"snnpc benchmark: {error}", file=sys.stderr)
         return 2

@@ -1,9 +1,11 @@
-"""DemoDataset: contents, outcomes, flat transitions, splitting, and the versioned file format
-(version 2, and version 1 files, which load without outcomes)."""
+"""DemoDataset: contents, modes, outcomes, flat transitions, splitting, and the versioned file
+format (version 3; version 1 and 2 files, whose sides load as modes, version 1's without
+outcomes)."""
 
 import json
 import os
 import pathlib
+import re
 import struct
 import subprocess
 import sys
@@ -13,7 +15,9 @@ import numpy as np
 import pytest
 
 import gps
-from gps.dataset import FORMAT_VERSION
+from gps.dataset import FORMAT_NAME, FORMAT_VERSION
+
+MODE_NAMES = ("over", "under", "around")  # the dataset knows no system: any names
 
 
 def make_dataset(lengths=(5, 3, 7), seed=0, obs_dim=4, m=2, n=3,
@@ -23,7 +27,7 @@ def make_dataset(lengths=(5, 3, 7), seed=0, obs_dim=4, m=2, n=3,
     for T in lengths:
         L = np.tril(rng.standard_normal((T, m, m))) + 2 * np.eye(m)
         covariances.append(L @ np.swapaxes(L, 1, 2))
-    sides = ["left", "right", None, "left"]
+    modes = [0, 1, -1, 2]
     return gps.DemoDataset(
         observations=[rng.standard_normal((T, obs_dim)) for T in lengths],
         actions=[rng.standard_normal((T, m)) for T in lengths],
@@ -32,7 +36,7 @@ def make_dataset(lengths=(5, 3, 7), seed=0, obs_dim=4, m=2, n=3,
         states=[rng.standard_normal((T + 1, n)) for T in lengths],
         condition_ids=list(range(len(lengths))),
         success=[i % 2 == 0 for i in range(len(lengths))],
-        sides=[sides[i % 4] for i in range(len(lengths))],
+        modes=[modes[i % 4] for i in range(len(lengths))], mode_names=MODE_NAMES,
         crash_reasons=[None if i % 2 == 0 else "collision" for i in range(len(lengths))],
         metadata={"env_id": "QuadrotorObstacle-v0", "env_kwargs": {"laser_beams": 40},
                   "seed": np.int64(3), "cost_weights": np.array([1.0, 0.5])},
@@ -51,8 +55,8 @@ def without_outcomes(data: gps.DemoDataset) -> gps.DemoDataset:
     return gps.DemoDataset(
         observations=data.observations, actions=data.actions, action_means=data.action_means,
         action_covariances=data.action_covariances, states=data.states,
-        condition_ids=data.condition_ids, success=data.success, sides=data.sides,
-        crash_reasons=data.crash_reasons, metadata=data.metadata)
+        condition_ids=data.condition_ids, success=data.success, modes=data.modes,
+        mode_names=data.mode_names, crash_reasons=data.crash_reasons, metadata=data.metadata)
 
 
 def assert_same(a: gps.DemoDataset, b: gps.DemoDataset) -> None:
@@ -62,7 +66,10 @@ def assert_same(a: gps.DemoDataset, b: gps.DemoDataset) -> None:
             np.testing.assert_array_equal(x, y)
     np.testing.assert_array_equal(a.condition_ids, b.condition_ids)
     np.testing.assert_array_equal(a.success, b.success)
-    assert a.sides == b.sides and a.crash_reasons == b.crash_reasons
+    np.testing.assert_array_equal(a.modes, b.modes)
+    assert a.modes.dtype == b.modes.dtype == np.int64
+    assert a.mode_names == b.mode_names and a.mode_labels == b.mode_labels
+    assert a.crash_reasons == b.crash_reasons
     assert a.metadata == b.metadata
     assert a.has_outcomes == b.has_outcomes
     if a.has_outcomes:
@@ -78,10 +85,58 @@ def test_contents_and_shapes():
     assert (data.obs_dim, data.action_dim, data.state_dim) == (4, 2, 3)
     np.testing.assert_array_equal(data.lengths, [5, 3, 7])
     assert data.states[1].shape == (4, 3)
-    assert data.sides == ("left", "right", None)
     assert data.metadata["seed"] == 3 and data.metadata["cost_weights"] == [1.0, 0.5]
     with pytest.raises(ValueError, match="read-only"):
         data.actions[0][0, 0] = 1.0
+
+
+def test_modes_and_their_names():
+    data = make_dataset(lengths=(2, 3, 4, 5))
+    np.testing.assert_array_equal(data.modes, [0, 1, -1, 2])
+    assert data.modes.dtype == np.int64 and data.modes.shape == (4,)
+    assert data.mode_names == MODE_NAMES
+    assert data.mode_labels == ("over", "under", None, "around")
+    with pytest.raises(ValueError, match="read-only"):
+        data.modes[0] = 1
+    bare = gps.DemoDataset(observations=data.observations, actions=data.actions,
+                           action_means=data.action_means,
+                           action_covariances=data.action_covariances, states=data.states,
+                           condition_ids=data.condition_ids, success=data.success)
+    np.testing.assert_array_equal(bare.modes, [-1] * 4)
+    assert bare.mode_names == () and bare.mode_labels == (None,) * 4
+    as_array = gps.DemoDataset(**{**fields_of(data), "modes": np.array([2, 2, 0, -1]),
+                                  "mode_names": list(MODE_NAMES)})
+    assert as_array.mode_labels == ("around", "around", "over", None)
+    assert as_array.mode_names == MODE_NAMES  # a tuple, whatever sequence was given
+
+
+def fields_of(data: gps.DemoDataset) -> dict:
+    """The constructor arguments of ``data``, without its modes, outcomes and metadata."""
+    return {"observations": list(data.observations), "actions": list(data.actions),
+            "action_means": list(data.action_means),
+            "action_covariances": list(data.action_covariances), "states": list(data.states),
+            "condition_ids": data.condition_ids, "success": data.success}
+
+
+@pytest.mark.parametrize(("modes", "mode_names", "match"), [
+    ([0, 3, -1], MODE_NAMES, r"modes\[1\] must be an integer from -1 \(no mode\) to 2 "
+                              r"\(len\(mode_names\) - 1\), got 3"),
+    ([0, 1, -2], MODE_NAMES, r"modes\[2\] .* got -2"),
+    ([0, 0.5, 1], MODE_NAMES, r"modes\[1\] .* got 0.5"),
+    ([0, 1, 1.0], MODE_NAMES, r"modes\[2\] .* got 1.0"),
+    ([True, 0, 0], MODE_NAMES, r"modes\[0\] .* got True"),
+    (["over", 0, 0], MODE_NAMES, r"modes\[0\] .* got 'over'"),
+    ([None, 0, 0], MODE_NAMES, r"modes\[0\] .* got None"),
+    ([-1, 0, -1], (), r"modes\[1\] must be an integer from -1 \(no mode\) to -1"),
+    ([0, 1], MODE_NAMES, "modes has 2 entries but observations has 3"),
+    ([0, 0, 0], "over", "mode_names must be a sequence of strings, got 'over'"),
+    ([0, 0, 0], ("over", ""), r"mode_names\[1\] must be a non-empty string"),
+    ([0, 0, 0], ("over", 2), r"mode_names\[1\] must be a non-empty string, got 2"),
+    ([0, 0, 0], ("over", "under", "over"), r"mode_names must be distinct, got \['over'\]"),
+])
+def test_invalid_modes_and_mode_names_are_refused(modes, mode_names, match):
+    with pytest.raises(ValueError, match=match):
+        gps.DemoDataset(**fields_of(make_dataset()), modes=modes, mode_names=mode_names)
 
 
 def test_outcomes():
@@ -127,7 +182,10 @@ def test_save_load_round_trip_is_exact(tmp_path, outcomes):
     assert_same(gps.DemoDataset.load(path), data)
     assert os.listdir(tmp_path) == ["demos.npz"]  # no temporary file left behind
     with np.load(path) as archive:
-        assert json.loads(str(archive["header"][()]))["version"] == FORMAT_VERSION == 2
+        header = json.loads(str(archive["header"][()]))
+        assert header["version"] == FORMAT_VERSION == 3
+        assert header["modes"] == [0, 1, -1] and header["mode_names"] == list(MODE_NAMES)
+        assert "sides" not in header
         assert ("rewards" in archive.files) == outcomes
 
 
@@ -139,17 +197,85 @@ def test_save_creates_missing_folders(tmp_path):
     assert_same(gps.DemoDataset.load(path), data)
 
 
-def test_a_version_1_file_loads_without_outcomes_and_is_saved_as_version_2(tmp_path):
+def write_old_format(path, data: gps.DemoDataset, version: int, sides) -> None:
+    """Write ``data`` by hand as format version 1 or 2 wrote it.
+
+    The header holds ``sides`` (N ``"left"``, ``"right"`` or None) in place of ``modes`` and
+    ``mode_names``; version 1 has no outcome members, version 2 has them when ``data`` does.
+    """
+    header = {"format": FORMAT_NAME, "version": version, "num_trajectories": len(data),
+              "sides": list(sides), "crash_reasons": list(data.crash_reasons),
+              "metadata": data.metadata}
+    members = {"header": np.array(json.dumps(header)), "lengths": data.lengths,
+               "condition_ids": data.condition_ids, "success": data.success,
+               **{name: np.concatenate(getattr(data, name)) for name in (
+                   "observations", "actions", "action_means", "action_covariances", "states")}}
+    if version == 2 and data.has_outcomes:
+        members.update(rewards=np.concatenate(data.rewards),
+                       final_observations=data.final_observations, terminated=data.terminated,
+                       truncated=data.truncated)
+    np.savez_compressed(path, **members)
+
+
+def with_modes(data: gps.DemoDataset, modes, mode_names) -> gps.DemoDataset:
+    """``data`` with other modes and mode names."""
+    outcomes = ({name: getattr(data, name) for name in gps.dataset.OUTCOMES}
+                if data.has_outcomes else {})
+    return gps.DemoDataset(**fields_of(data), modes=modes, mode_names=mode_names,
+                           crash_reasons=data.crash_reasons, metadata=data.metadata, **outcomes)
+
+
+def test_a_version_2_file_loads_its_sides_as_modes_and_is_saved_as_version_3(tmp_path):
+    data = make_dataset(lengths=(5, 3, 7, 2))
+    path = tmp_path / "demos.npz"
+    write_old_format(path, data, 2, ["left", None, "right", "left"])
+    loaded = gps.DemoDataset.load(path)
+    np.testing.assert_array_equal(loaded.modes, [0, -1, 1, 0])
+    assert loaded.mode_names == gps.dataset.LEGACY_MODE_NAMES == ("left", "right")
+    assert loaded.mode_labels == ("left", None, "right", "left") and loaded.has_outcomes
+    assert_same(loaded, with_modes(data, [0, -1, 1, 0], ("left", "right")))
+    loaded.save(path)
+    with np.load(path) as archive:
+        header = json.loads(str(archive["header"][()]))
+    assert header["version"] == 3 and header["modes"] == [0, -1, 1, 0]
+    assert header["mode_names"] == ["left", "right"] and "sides" not in header
+    assert_same(gps.DemoDataset.load(path), loaded)
+
+
+def test_the_header_keys_are_checked_per_version(tmp_path):
+    data = make_dataset()
+    path = tmp_path / "demos.npz"
+    write_old_format(path, data, 2, ["left", "up", None])
+    with pytest.raises(gps.DatasetFormatError,
+                       match=r"v2 schema: sides\[1\] must be 'left', 'right' or null, got 'up'"):
+        gps.DemoDataset.load(path)
+    write_old_format(path, data, 2, ["left"])
+    with pytest.raises(gps.DatasetFormatError, match="header sides must be a list of 3"):
+        gps.DemoDataset.load(path)
+    write_old_format(path, data, 2, ["left", "right", None])
+    rewrite(path, {"modes": [0, 1, -1], "mode_names": ["left", "right"]})  # v3's keys in v2
+    with pytest.raises(gps.DatasetFormatError, match=r"v2 schema: header keys"):
+        gps.DemoDataset.load(path)
+    data.save(path)
+    rewrite(path, {"sides": ["left", "right", None]})  # v2's key in v3
+    with pytest.raises(gps.DatasetFormatError, match=r"v3 schema: header keys"):
+        gps.DemoDataset.load(path)
+    data.save(path)
+    rewrite(path, {"version": 2})  # modes and mode_names are not version 2's
+    with pytest.raises(gps.DatasetFormatError, match=r"v2 schema: header keys"):
+        gps.DemoDataset.load(path)
+
+
+def test_a_version_1_file_loads_without_outcomes_and_is_saved_as_version_3(tmp_path):
     # A version-1 file is a version-2 file without the outcome members, with version 1.
     path = tmp_path / "demos.npz"
-    make_dataset().save(path)
-    rewrite(path, {"version": 1}, drop=("rewards", "final_observations", "terminated",
-                                        "truncated"))
+    data = make_dataset()
+    write_old_format(path, data, 1, ["left", "right", None])
     loaded = gps.DemoDataset.load(path)
-    assert_same(loaded, without_outcomes(make_dataset()))
+    assert_same(loaded, without_outcomes(with_modes(data, [0, 1, -1], ("left", "right"))))
     loaded.save(path)
     assert_same(gps.DemoDataset.load(path), loaded)
-    make_dataset().save(path)
+    write_old_format(path, data, 2, ["left", "right", None])
     rewrite(path, {"version": 1})  # outcome members are not version 1's
     with pytest.raises(gps.DatasetFormatError, match=r"v1 schema.*members"):
         gps.DemoDataset.load(path)
@@ -332,7 +458,8 @@ def test_wrong_version(tmp_path):
     path = tmp_path / "demos.npz"
     make_dataset().save(path)
     rewrite(path, {"version": FORMAT_VERSION + 1})
-    with pytest.raises(gps.DatasetFormatError, match="version 3; this code reads versions 1, 2"):
+    with pytest.raises(gps.DatasetFormatError,
+                       match="version 4; this code reads versions 1, 2, 3"):
         gps.DemoDataset.load(path)
     rewrite(path, {"version": True})
     with pytest.raises(gps.DatasetFormatError, match="version True"):
@@ -358,13 +485,19 @@ def test_other_npz_files_are_not_datasets(tmp_path):
     (None, ("states",), None, "members"),
     ({"extra": 1}, (), None, "header keys"),
     ({"num_trajectories": 4}, (), None, "lengths must be 4"),
-    ({"sides": ["left"]}, (), None, "sides must be a list of 3"),
+    ({"modes": [0]}, (), None, "modes must be a list of 3"),
+    ({"modes": "0 1 -1"}, (), None, "modes must be a list of 3"),
+    ({"mode_names": "over under around"}, (), None, "mode_names must be a list of strings"),
+    ({"mode_names": ["over"]}, (), None, r"modes\[1\] must be an integer from -1 \(no mode\) "
+                                         r"to 0"),
+    ({"mode_names": ["over", "over", "around"]}, (), None, "mode_names must be distinct"),
     (None, (), {"lengths": np.array([5, 3, 6])}, "observations must be float64 with 14 rows"),
     (None, (), {"states": np.zeros((17, 3))}, "states must have 18 rows"),
     (None, (), {"success": np.array([1, 0, 1])}, "success must be a sequence of booleans"),
     (None, (), {"action_covariances": np.zeros((15, 2, 2))}, "positive definite"),
-    ({"sides": ["up", None, None]}, (), None, "sides\\[0\\]"),
-    (None, ("truncated",), None, r"v2 schema.*members"),
+    ({"modes": [0, 1, 1.5]}, (), None, r"modes\[2\] .* got 1.5"),
+    ({"modes": [0, True, -1]}, (), None, r"modes\[1\] .* got True"),
+    (None, ("truncated",), None, r"v3 schema.*members"),
     (None, (), {"rewards": np.zeros(14)}, "rewards must be float64 with 15 rows"),
     (None, (), {"final_observations": np.zeros((2, 4))},
      "final_observations must be float64 with 3 rows"),
@@ -403,6 +536,27 @@ def test_split_subset_and_concatenate():
         data.subset([5])
     with pytest.raises(ValueError, match="disagree"):
         gps.DemoDataset.concatenate([data, make_dataset(obs_dim=5)])
+
+
+def test_subset_and_concatenate_keep_the_modes():
+    data = make_dataset(lengths=(2, 3, 4, 5, 6))  # modes 0, 1, -1, 2, 0
+    picked = data.subset([3, 2, 0])
+    np.testing.assert_array_equal(picked.modes, [2, -1, 0])
+    assert picked.mode_names == MODE_NAMES and picked.mode_labels == ("around", None, "over")
+    train, test = data.split(0.6, seed=1)
+    assert sorted([*train.modes, *test.modes]) == sorted(data.modes)
+    merged = gps.DemoDataset.concatenate([data.subset([4, 1]), data.subset([3])])
+    np.testing.assert_array_equal(merged.modes, [0, 1, 2])
+    assert merged.mode_names == MODE_NAMES
+    unnamed = with_modes(data, None, ())
+    other = with_modes(data, [1, 0, 0, 1, -1], ("left", "right"))
+    for parts, first, second in (([data, other], MODE_NAMES, ("left", "right")),
+                                 ([data, data, unnamed], MODE_NAMES, ())):
+        message = (rf"datasets disagree on mode_names: datasets\[0\] has "
+                   rf"{re.escape(repr(first))}, datasets\[{len(parts) - 1}\] has "
+                   rf"{re.escape(repr(second))}")
+        with pytest.raises(ValueError, match=message):
+            gps.DemoDataset.concatenate(parts)
 
 
 def test_subset_and_concatenate_carry_the_outcomes():

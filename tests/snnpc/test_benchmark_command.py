@@ -181,6 +181,7 @@ def test_changed_settings_are_refused_without_force(grid, tmp_path, capsys):
     (["--tasks", "cartpole"], "unknown task 'cartpole'"),
     (["--methods", "PPO"], "unknown method 'PPO'"),
     (["--methods", "MLP", "MDN"], "the avoiding task has no method MDN"),
+    (["--tasks", "avoiding", "--obs-mode", "laser"], "--tasks leaves the quadrotor out"),
     (["--seeds", "-1"], "seeds must be integers >= 0"),
     (["--methods", "RSNN"], "quadrotor: the RSNN's warm start"),
 ])
@@ -223,8 +224,10 @@ def test_the_pooled_entropy_interval_matches_the_delta_method():
     standard error |log((1 - p) / p)| sqrt(p (1 - p) / n) / log 24; the mean of two seeds has
     that over sqrt(2). The bootstrap's 95% interval spans about 2 x 1.96 of it.
     """
-    from snnpc.benchmark import avoiding_entropy
     from snnpc.evaluation import entropy_bootstrap_interval
+    from snnpc.tasks.avoiding.task import AVOIDING
+
+    avoiding_entropy = AVOIDING.entropy
 
     n, p = 2000, 0.3
     labels = np.array([0] * int(p * n) + [5] * (n - int(p * n)))
@@ -240,11 +243,28 @@ def test_the_pooled_entropy_interval_matches_the_delta_method():
     assert entropy_bootstrap_interval(one_mode, avoiding_entropy, bootstrap=50) == (0.0, 0.0)
 
 
-def test_the_snn_draws_reach_both_tasks_settings():
-    from snnpc.benchmark import GridSettings
+def test_the_snn_draws_reach_every_tasks_settings():
+    from snnpc.benchmark import TASKS, GridSettings
 
     grid = GridSettings(methods=("MLP", "SNN"), seeds=(0,), quick=True, snn_draws="episode")
-    assert grid.quadrotor_settings(0).snn_draws == "episode"
-    assert grid.avoiding_settings().snn_draws == "episode"
     plain = GridSettings(methods=("MLP", "SNN"), seeds=(0,), quick=True)
-    assert plain.quadrotor_settings(0).snn_draws == plain.avoiding_settings().snn_draws == "step"
+    for task in TASKS:
+        assert grid.task_settings(task, 0).snn_draws == "episode"
+        assert plain.task_settings(task, 0).snn_draws == "step"
+
+
+def test_a_tasks_own_options_reach_it_alone():
+    from snnpc.benchmark import GridError, GridSettings
+
+    grid = GridSettings(tasks=("quadrotor", "avoiding"), methods=("MLP",), seeds=(0,),
+                        quick=True, options={"quadrotor": {"obs_mode": "laser"}})
+    assert grid.task_settings("quadrotor", 0).obs_mode == "laser"
+    assert "obs_mode" not in grid.task_settings("avoiding", 0).to_dict()
+    assert grid.to_dict()["options"] == {"quadrotor": {"obs_mode": "laser"}}
+    with pytest.raises(GridError, match="options for the quadrotor task, which the grid does "
+                                        "not run"):
+        GridSettings(tasks=("avoiding",), methods=("MLP",), seeds=(0,),
+                     options={"quadrotor": {"obs_mode": "laser"}})
+    with pytest.raises(GridError, match=r"avoiding: .*hidden"):
+        GridSettings(tasks=("avoiding",), methods=("MLP",), seeds=(0,),
+                     options={"avoiding": {"hidden_size": (8,)}})

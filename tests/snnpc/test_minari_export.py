@@ -19,7 +19,7 @@ from snnpc.cli import main
 from snnpc.minari_export import MinariExportError, export_minari, minari_dataset_path
 from snnpc.runfolder import write_artifact
 from snnpc.tasks import quadrotor
-from tests.gps.test_dataset import rewrite
+from tests.gps.test_dataset import write_old_format
 
 # Minari's nagging about the optional author, author_email and code_permalink left out here.
 pytestmark = pytest.mark.filterwarnings("ignore:`(author|author_email|code_permalink)` is set "
@@ -94,8 +94,8 @@ def with_metadata(data: gps.DemoDataset, **changes) -> gps.DemoDataset:
     return gps.DemoDataset(
         observations=data.observations, actions=data.actions, action_means=data.action_means,
         action_covariances=data.action_covariances, states=data.states,
-        condition_ids=data.condition_ids, success=data.success, sides=data.sides,
-        crash_reasons=data.crash_reasons, rewards=data.rewards,
+        condition_ids=data.condition_ids, success=data.success, modes=data.modes,
+        mode_names=data.mode_names, crash_reasons=data.crash_reasons, rewards=data.rewards,
         final_observations=data.final_observations, terminated=data.terminated,
         truncated=data.truncated,
         metadata={key: value for key, value in metadata.items() if value is not None})
@@ -171,9 +171,8 @@ def test_a_failed_forced_export_keeps_the_old_dataset(demos):
 
 
 def test_an_old_format_file_is_refused_with_what_to_do(demos, demos_file, capsys):
-    # A version-1 file: no outcome members, header version 1.
-    rewrite(demos_file, {"version": 1},
-            drop=("rewards", "final_observations", "terminated", "truncated"))
+    # A version-1 file: no outcome members, header version 1 with sides.
+    write_old_format(demos_file, demos, 1, demos.mode_labels)
     old = gps.DemoDataset.load(demos_file)
     assert not old.has_outcomes
     assert main(["export", "minari", DATASET_ID, "--demos", str(demos_file)]) == 2

@@ -3,10 +3,12 @@
 Its demonstrations (:mod:`.demonstrations`: a path through the gaps of each of the 24 modes,
 followed by a proportional controller) go into a `gps.DemoDataset`; its metrics
 (:mod:`.metrics`: success rate and behaviour entropy, with intervals, test rollouts of an SB3
-policy and a figure of their paths) are D3IL's.
+policy and a figure of their paths) are D3IL's. :mod:`.task` is the task as
+`snnpc benchmark` runs it (`snnpc.imitation`).
 """
 
 from snnpc.tasks.avoiding.demonstrations import (
+    MODE_NAMES,
     DemoSettings,
     ScriptedDemonstrator,
     ScriptedPolicy,
@@ -16,24 +18,19 @@ from snnpc.tasks.avoiding.demonstrations import (
 )
 from snnpc.tasks.avoiding.metrics import (
     D3IL_ROLLOUTS,
-    AvoidingEvaluation,
-    Predictor,
     behaviour_entropy,
-    entropy_interval,
     evaluate_policy,
     plot_paths,
 )
 
 __all__ = [
     "D3IL_ROLLOUTS",
-    "AvoidingEvaluation",
+    "MODE_NAMES",
     "DemoSettings",
-    "Predictor",
     "ScriptedDemonstrator",
     "ScriptedPolicy",
     "behaviour_entropy",
     "collect_demonstrations",
-    "entropy_interval",
     "evaluate_policy",
     "gap_centres",
     "plot_paths",

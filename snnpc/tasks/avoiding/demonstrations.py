@@ -42,10 +42,16 @@ from avoiding_gym import (
     mode_gaps,
 )
 from gps import DemoDataset
+from gps.dataset import NO_MODE
+from snnpc.imitation.evaluation import EpisodeOutcome
+from snnpc.imitation.recording import ActionRule, Start, record_demonstrations
 
 GAP_OFFSET = 0.075  # m: D3IL's obstacle_offset; an outer gap's centre is this far outside
 _SAMPLE_SPACING = 5e-4  # m: the reference polyline's points are at most this far apart
 _SEARCH_AHEAD = 0.03  # m of arc searched ahead of the last nearest point
+#: The datasets' name of each mode ``0 .. 23``: its gaps in rows 1, 2 and 3, each counted from
+#: low x (`avoiding_gym.mode_gaps`), e.g. ``"gaps 1-0-3"`` for mode 15.
+MODE_NAMES = tuple("gaps " + "-".join(map(str, mode_gaps(mode))) for mode in range(N_MODES))
 
 Point = Sequence[float] | np.ndarray  # (x, y), m
 
@@ -271,13 +277,12 @@ def collect_demonstrations(n_per_mode: int = 4, seed: int | None = 0,
         the executed ``actions`` and the controller's ``action_means`` (2,) (m per step),
         ``action_covariances`` ``action_std^2 I``, ``states`` = the same four positions in
         float64 (with the final one). Per trajectory: ``condition_ids`` = its index (each has
-        its own start draw), ``success``, ``crash_reasons``, ``sides`` = the first row's gap
-        ("left": x below 0.5 m, on the left of the +y direction of travel; None if the row was
-        not passed; the DemoDataset field holds only left/right), and the outcomes (rewards,
-        final observations, terminated, truncated). ``metadata`` holds ``env_id``,
-        ``env_kwargs``, ``settings``, ``seed`` (the SeedSequence's entropy), ``n_per_mode``,
-        ``planned_modes`` (the mode scripted) and ``modes`` (the mode the env recorded, None
-        where it recorded none) per trajectory, and the field conventions.
+        its own start draw), ``success``, ``crash_reasons``, ``modes`` = the mode the env
+        recorded (``12 g_1 + 4 g_2 + g_3``, -1 where it recorded none), with the 24
+        ``mode_names`` `MODE_NAMES` (``"gaps g_1-g_2-g_3"``), and the outcomes (rewards, final
+        observations, terminated, truncated). ``metadata`` holds ``env_id``, ``env_kwargs``,
+        ``settings``, ``seed`` (the SeedSequence's entropy), ``n_per_mode``, ``planned_modes``
+        (the mode scripted, per trajectory) and the field conventions.
 
     Raises:
         ValueError: if ``n_per_mode`` is not a positive integer.
@@ -290,62 +295,41 @@ def collect_demonstrations(n_per_mode: int = 4, seed: int | None = 0,
     order_seed, *episode_seeds = sequence.spawn(1 + N_MODES * n_per_mode)
     planned = np.random.default_rng(order_seed).permutation(
         np.repeat(np.arange(N_MODES), n_per_mode)).tolist()
-    env = gym.make(ENV_ID, **env_kwargs)
-    max_step = float(env.unwrapped.max_step)  # type: ignore[attr-defined]
-    record: dict[str, list[Any]] = {name: [] for name in (
-        "observations", "actions", "action_means", "action_covariances", "states", "rewards",
-        "final_observations", "terminated", "truncated", "success", "crash_reasons", "sides",
-        "modes")}
-    try:
-        for mode, episode_seed in zip(planned, episode_seeds, strict=True):
-            reset_seed, plan_seed = episode_seed.spawn(2)
-            obs, info = env.reset(seed=int(reset_seed.generate_state(1)[0]))
-            demonstrator = ScriptedDemonstrator(info["position"], mode,
-                                                np.random.default_rng(plan_seed), settings,
-                                                max_step)
-            steps: dict[str, list[np.ndarray]] = {
-                "observations": [], "actions": [], "action_means": [], "rewards": [],
-                "states": [np.concatenate([info["desired_position"], info["position"]])]}
-            terminated = truncated = False
-            while not (terminated or truncated):
-                action, mean = demonstrator.act(info["desired_position"])
-                steps["observations"].append(obs)
-                steps["actions"].append(action)
-                steps["action_means"].append(mean)
-                obs, reward, terminated, truncated, info = env.step(action.astype(np.float32))
-                steps["rewards"].append(np.float64(reward))
-                steps["states"].append(
-                    np.concatenate([info["desired_position"], info["position"]]))
-            for name, values in steps.items():
-                record[name].append(np.array(values, dtype=float))
-            record["action_covariances"].append(
-                np.broadcast_to(demonstrator.covariance, (len(steps["actions"]), 2, 2)))
-            record["final_observations"].append(np.asarray(obs, dtype=float))
-            record["terminated"].append(terminated)
-            record["truncated"].append(truncated)
-            record["success"].append(bool(info["success"]))
-            record["crash_reasons"].append(info["crash_reason"])
-            first_gap = info["gaps"][0]
-            record["sides"].append(None if first_gap < 0 else ("left", "right")[first_gap])
-            record["modes"].append(info["mode"])
-    finally:
-        env.close()
     metadata = {
         "env_id": ENV_ID, "env_kwargs": env_kwargs, "settings": asdict(settings),
         "seed": sequence.entropy, "n_per_mode": n_per_mode, "planned_modes": planned,
-        "modes": record.pop("modes"),
         "seeding": "np.random.SeedSequence(seed).spawn(1 + 24 n_per_mode): child 0 shuffles "
                    "the planned modes; child 1 + i is demonstration i's: its children seed "
                    "env.reset and the demonstrator",
         "observation": "desired x, desired y, rod x, rod y (m), as D3IL's obs_dim = 4",
         "state": "the observation's four positions in float64",
-        "sides": "the first row's gap: left is x < 0.5 m",
         "condition_ids": "the trajectory's index: each has its own start draw",
-        "mode": "12 g1 + 4 g2 + g3, g_k the gap passed in row k from low x",
+        "mode": "12 g1 + 4 g2 + g3, g_k the gap passed in row k from low x; -1: not all "
+                "rows passed",
     }
-    return DemoDataset(**{name: record[name] for name in (
-        "observations", "actions", "action_means", "action_covariances", "states", "rewards",
-        "final_observations", "sides", "crash_reasons")},
-        condition_ids=np.arange(len(planned)), success=np.array(record["success"]),
-        terminated=np.array(record["terminated"]), truncated=np.array(record["truncated"]),
-        metadata=metadata)
+    env = gym.make(ENV_ID, **env_kwargs)
+    try:
+        max_step = float(env.unwrapped.max_step)  # type: ignore[attr-defined]
+
+        def starter(mode: int, plan_seed: np.random.SeedSequence) -> Start:
+            def start(obs: np.ndarray, info: dict[str, Any]) -> tuple[ActionRule, np.ndarray]:
+                demonstrator = ScriptedDemonstrator(info["position"], mode,
+                                                    np.random.default_rng(plan_seed), settings,
+                                                    max_step)
+                return (lambda obs, info: demonstrator.act(info["desired_position"]),
+                        demonstrator.covariance)
+            return start
+
+        episodes = []
+        for mode, episode_seed in zip(planned, episode_seeds, strict=True):
+            reset_seed, plan_seed = episode_seed.spawn(2)
+            episodes.append((int(reset_seed.generate_state(1)[0]), starter(mode, plan_seed)))
+        return record_demonstrations(
+            env, episodes,
+            state=lambda obs, info: np.concatenate([info["desired_position"], info["position"]]),
+            outcome=lambda info, states: EpisodeOutcome(
+                bool(info["success"]), NO_MODE if info["mode"] is None else info["mode"],
+                info["crash_reason"]),
+            mode_names=MODE_NAMES, metadata=metadata)
+    finally:
+        env.close()

@@ -54,13 +54,14 @@ from gymnasium.vector import AutoresetMode
 from tqdm.auto import tqdm
 
 from gps import DemoDataset, Dynamics, ILQGResult, LinearGaussianController, ilqg
+from gps.dataset import NO_MODE
 from quadrotor_gym import QuadrotorObstacleEnv  # importing it registers QuadrotorObstacle-v0
 from quadrotor_gym.dynamics import STATE_DIM
 from quadrotor_gym.vector_env import QuadrotorVectorEnvBase
 from snnpc.tasks.quadrotor.cost import LateralGuidance, ObstacleAvoidanceCost, ObstacleCostWeights
 from snnpc.workers import process_pool
 
-SIDES = ("left", "right")
+SIDES = ("left", "right")  # also the datasets' mode names: mode i passed on side SIDES[i]
 # At most this many conditions' rollouts fly in one vector env, as many as the evaluation's
 # lockstep groups hold (`snnpc.stages.evaluation.EVALUATION_BATCH`). Per vehicle, worlds of 4
 # to 64 vehicles stepped about equally fast (rotor and velocity modes), 128 about 15% slower.
@@ -583,6 +584,18 @@ def _jsonable(value: Any) -> Any:
     return repr(value)
 
 
+def side_modes(sides: Sequence[str | None]) -> list[int]:
+    """The dataset modes of the sides passed, of the mode names `SIDES`.
+
+    Args:
+        sides: ``"left"``, ``"right"`` or ``None`` (passed on neither) per trajectory, ``(N,)``.
+
+    Returns:
+        ``(N,)`` modes: ``SIDES.index(side)``, or -1 (`gps.dataset.NO_MODE`) for ``None``.
+    """
+    return [NO_MODE if side is None else SIDES.index(side) for side in sides]
+
+
 def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: int = 15,
                            n_rollouts: int = 5, seed: int = 0, n_workers: int = 1,
                            executor: Executor | None = None, progress: bool = True,
@@ -616,11 +629,12 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
     Returns:
         A :class:`gps.DemoDataset`, trajectories ordered by condition, then rollout, with the
         env's outcomes (rewards, ``terminated`` / ``truncated``, final observations). Per
-        trajectory: ``condition_ids``, ``sides`` (where it actually passed, from the env),
-        ``success`` and crash reason. ``metadata`` holds the env id and kwargs, the scene,
-        seeds, initial states, settings and cost, per-condition solve results (cost, iterations,
-        convergence, nominal side, timings), the planned side of each trajectory and
-        wall-clock timings (the only entries that differ between runs).
+        trajectory: ``condition_ids``, ``modes`` (the side where it actually passed, from the
+        env, with ``mode_names`` `SIDES`: 0 left, 1 right, -1 neither; ``mode_labels`` gives
+        the sides), ``success`` and crash reason. ``metadata`` holds the env id and kwargs, the
+        scene, seeds, initial states, settings and cost, per-condition solve results (cost,
+        iterations, convergence, nominal side, timings), the planned side of each trajectory
+        and wall-clock timings (the only entries that differ between runs).
     """
     for name, value in (("n_conditions", n_conditions), ("n_rollouts", n_rollouts),
                         ("n_workers", n_workers)):
@@ -689,8 +703,9 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
                     "n_workers": n_workers if executor is None else type(executor).__name__},
     }
     return DemoDataset(**trajectories, condition_ids=condition_ids, success=success,
-                       sides=passed, crash_reasons=crashes, metadata=metadata,
-                       final_observations=finals, terminated=terminated, truncated=truncated)
+                       modes=side_modes(passed), mode_names=SIDES, crash_reasons=crashes,
+                       metadata=metadata, final_observations=finals, terminated=terminated,
+                       truncated=truncated)
 
 
 def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,
@@ -791,7 +806,7 @@ def demonstration_summary(dataset: DemoDataset) -> dict[str, Any]:
         side) and ``total_time`` (s).
     """
     count = len(dataset)
-    sides = list(dataset.sides)
+    sides = list(dataset.mode_labels)
     crashes = [reason for reason in dataset.crash_reasons if reason is not None]
     successful: dict[int, set[str]] = {}
     for condition, side, ok in zip(dataset.condition_ids.tolist(), sides, dataset.success,

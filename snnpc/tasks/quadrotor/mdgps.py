@@ -63,6 +63,7 @@ from snnpc.tasks.quadrotor.demonstrations import (
     DemoSettings,
     obstacle_cost,
     rollout_controller,
+    side_modes,
     solve_condition,
 )
 
@@ -376,9 +377,9 @@ class QuadrotorSampler:
         rows = [i for i, c in enumerate(replay.metadata["controllers"]) if c == index]
         if not rows:
             raise ValueError(f"the replayed samples hold none of controller {index}")
-        lengths = replay.metadata["episode_lengths"]
+        lengths, passed = replay.metadata["episode_lengths"], replay.mode_labels
         outcomes = [SampleOutcome(length=int(lengths[i]), success=bool(replay.success[i]),
-                                  side=replay.sides[i], crash_reason=replay.crash_reasons[i])
+                                  side=passed[i], crash_reason=replay.crash_reasons[i])
                     for i in rows]
         samples = TrajectorySamples(np.stack([replay.states[i] for i in rows]),
                                     np.stack([replay.actions[i] for i in rows]),
@@ -414,9 +415,10 @@ class QuadrotorSampler:
 
         Returns:
             The same trajectories with their episodes' outcomes: ``condition_ids`` the
-            conditions, ``sides``, ``crash_reasons`` and ``success`` from the env, and in
-            ``metadata`` the env id and kwargs, ``controllers`` (each trajectory's controller
-            index) and ``episode_lengths`` (:class:`SampleOutcome`).
+            conditions, ``modes`` (the sides passed, of the mode names `SIDES`),
+            ``crash_reasons`` and ``success`` from the env, and in ``metadata`` the env id and
+            kwargs, ``controllers`` (each trajectory's controller index) and
+            ``episode_lengths`` (:class:`SampleOutcome`).
         """
         indices = [index for index in sorted(self.outcomes) for _ in self.outcomes[index]]
         outcomes = [o for index in sorted(self.outcomes) for o in self.outcomes[index]]
@@ -427,7 +429,8 @@ class QuadrotorSampler:
             observations=targets.observations, actions=targets.actions,
             action_means=targets.action_means, action_covariances=targets.action_covariances,
             states=targets.states, condition_ids=self.local.condition_ids[indices],
-            success=[o.success for o in outcomes], sides=[o.side for o in outcomes],
+            success=[o.success for o in outcomes],
+            modes=side_modes([o.side for o in outcomes]), mode_names=SIDES,
             crash_reasons=[o.crash_reason for o in outcomes],
             metadata={**(metadata or {}), "generator": "snnpc.tasks.quadrotor.mdgps",
                       "env_id": self.env_id, "env_kwargs": self.env_kwargs,
@@ -711,9 +714,9 @@ class QuadrotorPolicySampler:
                    if entry["condition"] == condition]
         if not rows:
             raise ValueError(f"the replayed samples hold none of condition {condition}")
-        lengths = metadata["episode_lengths"]
+        lengths, passed = metadata["episode_lengths"], replay.mode_labels
         drawn = {s: SampleOutcome(length=int(lengths[i]), success=bool(replay.success[i]),
-                                  side=replay.sides[i], crash_reason=replay.crash_reasons[i])
+                                  side=passed[i], crash_reason=replay.crash_reasons[i])
                  for s, i in rows}
         drawn.update({s: SampleOutcome(length=e["length"], success=e["success"],
                                        side=e["side"], crash_reason=e["crash_reason"])
@@ -764,11 +767,12 @@ class QuadrotorPolicySampler:
             metadata: more metadata to keep (e.g. the iteration).
 
         Returns:
-            The same trajectories with their episodes' outcomes: ``condition_ids``, ``sides``,
-            ``crash_reasons`` and ``success`` from the env, and in ``metadata`` the env id and
-            kwargs, ``sampling`` (``"policy"``), ``controllers``, ``samples``,
-            ``assigned_sides``, ``episode_lengths`` and ``unassigned`` (the outcome of every
-            sample assigned to no controller, which is not saved).
+            The same trajectories with their episodes' outcomes: ``condition_ids``, ``modes``
+            (the sides passed, of the mode names `SIDES`), ``crash_reasons`` and ``success``
+            from the env, and in ``metadata`` the env id and kwargs, ``sampling``
+            (``"policy"``), ``controllers``, ``samples``, ``assigned_sides``,
+            ``episode_lengths`` and ``unassigned`` (the outcome of every sample assigned to no
+            controller, which is not saved).
         """
         indices, order = targets.metadata["controllers"], targets.metadata["samples"]
         pairs = [(int(self.local.condition_ids[c]), s) for c, s in zip(indices, order,
@@ -787,7 +791,8 @@ class QuadrotorPolicySampler:
             observations=targets.observations, actions=targets.actions,
             action_means=targets.action_means, action_covariances=targets.action_covariances,
             states=targets.states, condition_ids=[c for c, _ in pairs],
-            success=[o.success for o in outcomes], sides=[o.side for o in outcomes],
+            success=[o.success for o in outcomes],
+            modes=side_modes([o.side for o in outcomes]), mode_names=SIDES,
             crash_reasons=[o.crash_reason for o in outcomes],
             metadata={**(metadata or {}), "generator": "snnpc.tasks.quadrotor.mdgps",
                       "env_id": self.env_id, "env_kwargs": self.env_kwargs,
@@ -824,8 +829,9 @@ def episode_targets(samples: DemoDataset) -> DemoDataset:
         action_covariances=[c[:n] for c, n in zip(samples.action_covariances, lengths,
                                                   strict=True)],
         states=[x[:n + 1] for x, n in zip(samples.states, lengths, strict=True)],
-        condition_ids=samples.condition_ids, success=samples.success, sides=samples.sides,
-        crash_reasons=samples.crash_reasons, metadata=samples.metadata)
+        condition_ids=samples.condition_ids, success=samples.success, modes=samples.modes,
+        mode_names=samples.mode_names, crash_reasons=samples.crash_reasons,
+        metadata=samples.metadata)
 
 
 
@@ -880,7 +886,8 @@ def floor_target_covariances(samples: DemoDataset, floors: LocalControllers) -> 
         observations=samples.observations, actions=samples.actions,
         action_means=samples.action_means, action_covariances=covariances,
         states=samples.states, condition_ids=samples.condition_ids, success=samples.success,
-        sides=samples.sides, crash_reasons=samples.crash_reasons, metadata=samples.metadata)
+        modes=samples.modes, mode_names=samples.mode_names,
+        crash_reasons=samples.crash_reasons, metadata=samples.metadata)
 
 # -- the global policy as MDGPS sees it ------------------------------------------------------------
 

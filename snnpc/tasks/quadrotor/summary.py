@@ -37,7 +37,7 @@ def plot_demonstrations(dataset: DemoDataset, path: Path, title: str | None = No
         ax.add_patch(Circle((ox, oy), radius, color="0.35", zorder=3))
         ax.add_patch(Circle((ox, oy), radius + scene.get("vehicle_radius", 0.0), fill=False,
                                 linestyle="--", color="0.35", linewidth=0.8, zorder=3))
-    for states, side, reason in zip(dataset.states, dataset.sides, dataset.crash_reasons,
+    for states, side, reason in zip(dataset.states, dataset.mode_labels, dataset.crash_reasons,
                                     strict=True):
         ax.plot(states[:, 0], states[:, 1], color=SIDE_COLORS[side], linewidth=0.9, alpha=0.6)
         if reason is not None:

@@ -6,6 +6,7 @@ import pytest
 from avoiding_gym import GOAL_Y, N_MODES, ROW_Y, START_POSITION, mode_gaps
 from gps import DemoDataset
 from snnpc.tasks.avoiding import (
+    MODE_NAMES,
     DemoSettings,
     ScriptedPolicy,
     collect_demonstrations,
@@ -27,13 +28,15 @@ def test_gap_centres_by_hand():
 def test_the_demonstrations_cover_all_24_modes_equally_and_all_succeed(dataset):
     metadata = dataset.metadata
     assert len(dataset) == 48
-    assert metadata["modes"] == metadata["planned_modes"]
-    np.testing.assert_array_equal(np.bincount(metadata["modes"], minlength=N_MODES),
+    assert dataset.modes.tolist() == metadata["planned_modes"]
+    np.testing.assert_array_equal(np.bincount(dataset.modes, minlength=N_MODES),
                                   np.full(N_MODES, 2))
     assert dataset.success.all() and set(dataset.crash_reasons) == {None}
     assert dataset.terminated.all() and not dataset.truncated.any()
-    assert dataset.sides == tuple("left" if mode_gaps(m)[0] == 0 else "right"
-                                  for m in metadata["modes"])
+    assert dataset.mode_names == MODE_NAMES and len(MODE_NAMES) == N_MODES
+    assert MODE_NAMES[15] == "gaps 1-0-3"  # 12 g_1 + 4 g_2 + g_3
+    assert dataset.mode_labels == tuple("gaps {}-{}-{}".format(*mode_gaps(m))
+                                        for m in metadata["planned_modes"])
     assert metadata["env_id"] == "Avoiding-v0" and metadata["env_kwargs"] == {}
     assert metadata["settings"]["action_std"] == DemoSettings().action_std
     np.testing.assert_array_equal(dataset.condition_ids, np.arange(48))
@@ -69,7 +72,7 @@ def test_seeded(dataset, tmp_path):
     assert dataset.metadata["planned_modes"] != other.metadata["planned_modes"]
     dataset.save(tmp_path / "avoiding.npz")
     loaded = DemoDataset.load(tmp_path / "avoiding.npz")
-    assert loaded.metadata == dataset.metadata and loaded.sides == dataset.sides
+    assert loaded.metadata == dataset.metadata and loaded.mode_labels == dataset.mode_labels
     np.testing.assert_array_equal(np.concatenate(loaded.states), np.concatenate(dataset.states))
 
 

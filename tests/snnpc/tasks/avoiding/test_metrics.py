@@ -10,7 +10,6 @@ from snnpc.evaluation import wilson_interval
 from snnpc.tasks.avoiding import (
     ScriptedPolicy,
     behaviour_entropy,
-    entropy_interval,
     evaluate_policy,
     plot_paths,
 )
@@ -43,21 +42,6 @@ def test_entropy_is_d3ils():
     for _ in range(5):
         modes = rng.integers(0, rng.integers(1, 25), 100).tolist()
         assert behaviour_entropy(modes) == pytest.approx(d3il_entropy(modes))
-
-
-def test_entropy_interval_is_the_basic_bootstrap():
-    modes = np.random.default_rng(1).integers(0, 24, 200)
-    successes = np.arange(200) % 5 != 0
-    low, high = entropy_interval(modes, successes, bootstrap=500, seed=3)
-    assert entropy_interval(modes, successes, bootstrap=500, seed=3) == (low, high)
-    draws = np.random.default_rng(3).integers(0, 200, (500, 200))
-    resampled = [behaviour_entropy(modes[row][successes[row]]) for row in draws]
-    estimate = behaviour_entropy(modes[successes])
-    q_low, q_high = np.percentile(resampled, [2.5, 97.5])
-    assert (low, high) == pytest.approx((2 * estimate - q_high, min(1.0, 2 * estimate - q_low)))
-    assert entropy_interval([5] * 20, [True] * 20) == (0.0, 0.0)
-    assert entropy_interval([5] * 20, [False] * 20) == (0.0, 0.0)
-    assert all(math.isnan(v) for v in entropy_interval([], []))
 
 
 @pytest.fixture(scope="module")

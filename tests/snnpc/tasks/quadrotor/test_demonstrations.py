@@ -60,7 +60,8 @@ def assert_same_datasets(a, b):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     np.testing.assert_array_equal(a.condition_ids, b.condition_ids)
     np.testing.assert_array_equal(a.success, b.success)
-    assert a.sides == b.sides and a.crash_reasons == b.crash_reasons
+    np.testing.assert_array_equal(a.modes, b.modes)
+    assert a.mode_names == b.mode_names and a.crash_reasons == b.crash_reasons
     assert without_timings(a.metadata) == without_timings(b.metadata)
 
 
@@ -139,7 +140,10 @@ def test_rollout_holds_the_last_gains_past_the_horizon(env, axis_solutions):
 def test_dataset_shapes_sides_and_metadata(dataset):
     assert len(dataset) == 4
     np.testing.assert_array_equal(dataset.condition_ids, [0, 0, 1, 1])
-    assert dataset.sides == ("left", "right", "right", "left")  # alternating, from each state
+    # Alternating, from each state; modes of the mode names ("left", "right").
+    assert dataset.mode_labels == ("left", "right", "right", "left")
+    np.testing.assert_array_equal(dataset.modes, [0, 1, 1, 0])
+    assert dataset.mode_names == ("left", "right")
     assert dataset.success.all() and dataset.crash_reasons == (None,) * 4
     for i in range(4):
         steps = dataset.lengths[i]
@@ -155,7 +159,7 @@ def test_dataset_shapes_sides_and_metadata(dataset):
     assert dataset.terminated.all() and not dataset.truncated.any()  # every one reached the goal
     metadata = dataset.metadata
     assert metadata["env_id"] == ENV_ID and metadata["env_kwargs"] == {}
-    assert metadata["seed"] == 7 and metadata["planned_sides"] == list(dataset.sides)
+    assert metadata["seed"] == 7 and metadata["planned_sides"] == list(dataset.mode_labels)
     assert metadata["settings"]["temperature"] == quadrotor.DemoSettings().temperature
     assert metadata["cost"]["weights"]["obstacle"] == quadrotor.ObstacleCostWeights().obstacle
     assert [sorted(s) for s in metadata["solutions"]] == [["left", "right"]] * 2
@@ -181,7 +185,7 @@ def test_recorded_rollouts_replay_exactly_in_pybullet(dataset):
                     np.testing.assert_array_equal(observation, dataset.observations[i][t + 1])
             np.testing.assert_array_equal(observation, dataset.final_observations[i])
             assert (terminated, truncated) == (dataset.terminated[i], dataset.truncated[i])
-            assert terminated and info["success"] and info["side"] == dataset.sides[i]
+            assert terminated and info["success"] and info["side"] == dataset.mode_labels[i]
     finally:
         environment.close()
 
@@ -310,6 +314,11 @@ def test_lockstep_flights_need_a_waiting_vector_env_of_the_right_width(axis_solu
         vector.close()
 
 
+def test_the_sides_passed_are_the_datasets_modes():
+    assert demonstrations.SIDES == ("left", "right")
+    assert demonstrations.side_modes(["right", None, "left"]) == [1, -1, 0]
+
+
 @pytest.mark.slow
 def test_explicit_and_natural_side_plans():
     data = quadrotor.collect_demonstrations(n_conditions=2, n_rollouts=1, seed=7, progress=False,
@@ -318,7 +327,7 @@ def test_explicit_and_natural_side_plans():
     assert sorted(solutions[0]) == ["right"] and sorted(solutions[1]) == ["left", "right"]
     cheaper = min(solutions[1], key=lambda side: solutions[1][side]["cost"])
     assert data.metadata["planned_sides"] == ["right", cheaper]
-    assert data.sides == ("right", cheaper) and data.success.all()
+    assert data.mode_labels == ("right", cheaper) and data.success.all()
 
 
 @pytest.mark.slow
@@ -326,7 +335,7 @@ def test_explicit_and_natural_side_plans():
 def test_onboard_loop_demonstrations_pass_on_both_sides_and_replay(action_mode):
     data = quadrotor.collect_demonstrations(n_conditions=1, n_rollouts=2, seed=7, progress=False,
                                       action_mode=action_mode)
-    assert data.success.all() and sorted(data.sides) == ["left", "right"]
+    assert data.success.all() and sorted(data.mode_labels) == ["left", "right"]
     environment = gym.make(ENV_ID, action_mode=action_mode)
     try:
         environment.reset(options={"initial_state": data.states[0][0]})
@@ -462,7 +471,7 @@ def test_cli_saves_dataset_and_plot_and_refuses_to_overwrite(tmp_path, capsys):
     plot = out.with_suffix(".png")
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     loaded = gps.DemoDataset.load(out)
-    assert len(loaded) == 2 and set(loaded.sides) == {"left", "right"} and loaded.has_outcomes
+    assert len(loaded) == 2 and set(loaded.mode_labels) == {"left", "right"} and loaded.has_outcomes
     assert loaded.metadata["seed"] == 5 and loaded.metadata["env_kwargs"] == {
         "obs_mode": "full", "action_mode": "rotor", "start_offset": 0.3}
 

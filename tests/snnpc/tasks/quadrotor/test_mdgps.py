@@ -175,7 +175,8 @@ def test_samples_are_the_env_episodes_continued_to_the_horizon_and_replay_exactl
         saved = sampler.dataset(output.dataset, {"iteration": 1})
         assert len(saved) == 8 and saved.metadata["controllers"] == [0, 0, 1, 1, 2, 2, 3, 3]
         np.testing.assert_array_equal(saved.condition_ids, [0, 0, 0, 0, 1, 1, 1, 1])
-        assert saved.sides == ("left",) * 2 + ("right",) * 2 + ("left",) * 2 + ("right",) * 2
+        assert saved.mode_labels == ("left",) * 2 + ("right",) * 2 + ("left",) * 2 + (
+            "right",) * 2
         cut = quadrotor.episode_targets(saved)
         np.testing.assert_array_equal(cut.lengths, saved.metadata["episode_lengths"])
         sampler.begin(seed, replay=saved)

@@ -1,4 +1,8 @@
-"""The Avoiding benchmark: a quick run of every method, its files, resuming, and the CLI."""
+"""The imitation benchmark on D3IL's Avoiding: a quick run of every method, its files, resuming.
+
+The benchmark's code knows no task; Avoiding (`snnpc.tasks.avoiding.task.AVOIDING`) is the task
+these tests run it on (PointMaze's own run is in tests/snnpc/tasks/pointmaze).
+"""
 
 import importlib.util
 import json
@@ -9,19 +13,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from snnpc.imitation import METHODS, BenchmarkSettings, SeedValues
+from snnpc.imitation import run_benchmark as run_task
+from snnpc.imitation.files import model_path, result_path
+from snnpc.imitation.methods import ActorPredictor
 from snnpc.runfolder import ArtifactError, RunFolderError, RunFolderLockedError
-from snnpc.tasks.avoiding.benchmark import (
-    METHODS,
-    ActorPredictor,
-    BenchmarkSettings,
-    SeedValues,
-    result_path,
-    run_benchmark,
-)
+from snnpc.tasks.avoiding.task import AVOIDING
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-ROOT = Path(__file__).resolve().parents[4]
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def run_benchmark(settings, seeds, out, **kwargs):
+    """`snnpc.imitation.run_benchmark` on the Avoiding task."""
+    return run_task(AVOIDING, settings, seeds, out, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +69,6 @@ def test_a_quick_run_of_every_method_writes_the_report(quick_run):
         import gymnasium as gym
 
         from snnpc.policy_files import load_policy
-        from snnpc.tasks.avoiding.benchmark import model_path
 
         env = gym.make("Avoiding-v0")
         _, env_id, _ = load_policy(model_path(out, method, 0), env=env)
@@ -121,8 +126,8 @@ def test_a_second_run_resumes_without_training(quick_run):
 def test_the_cli_reports_from_a_finished_folder(quick_run, capsys, tmp_path):
     out, report, _ = quick_run
     out = Path(shutil.copytree(out, tmp_path / "copy"))
-    spec = importlib.util.spec_from_file_location("avoiding_cli", ROOT / "benchmarks" /
-                                                  "avoiding.py")
+    spec = importlib.util.spec_from_file_location("imitation_cli", ROOT / "benchmarks" /
+                                                  "imitation.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     loaded = module.main(["--quick", "--seeds", "1", "--methods", "MLP", "SNN", "--out",
