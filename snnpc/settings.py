@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -21,10 +21,12 @@ from quadrotor_gym.obstacle_env import (  # importing it registers the env
     QuadrotorObstacleEnv,
 )
 from snn_policy import DiffusionModel
-from snn_policy.training import check_fan_out_std, check_lr_schedule
-from snnpc.actors import check_draws
+from snn_policy.training import LR_SCHEDULES, check_fan_out_std, check_lr_schedule
+from snnpc.actors import DRAWS, check_draws
+from snnpc.setting_options import NONE, option
 
 ENV_ID = "QuadrotorObstacle-v0"
+OBS_MODES = ("full", "laser")
 # The kinds of Table 1's rows (`Settings.methods`): the paper's, then the multi-modal peers.
 METHOD_KINDS = ("MLP", "SNN", "MDN", "RSNN", "MDN-tuned", "Diffusion", "Flow")
 # The kinds mirror-descent GPS can guide (`Settings.gps_methods`): the EM-trained Gaussians.
@@ -38,6 +40,20 @@ DIFFUSION_TIMESTEPS: int = (
 #: settings.json lacks one resumes when the run asks for this value
 #: (`snnpc.runfolder.open_run_folder`).
 SETTINGS_BEFORE_THEY_EXISTED: dict[str, Any] = {"lr_schedule": "constant", "fan_out_std": None}
+
+
+def parse_fan_out_std(text: str) -> float | object:
+    """``--fan-out-std``'s value: a finite std > 0, or ``none`` (`NONE`: PyTorch's init)."""
+    import argparse
+
+    if text.lower() == "none":
+        return NONE
+    try:
+        value = check_fan_out_std(float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number > 0 or none, got {text!r}") from None
+    assert value is not None
+    return value
 
 
 # The sizes of `Settings.quick`, the smoke run: every stage runs; nothing is trained enough.
@@ -101,15 +117,14 @@ class Settings:
         rsnn: also train the recurrent SNN (same layers and Bernoulli units, recurrent
             connections) by SMC-EM (`snn_policy.SMCEMTrainer`, M = ``n_samples``, SIR when
             the effective sample size falls below M / 2) on the demonstration trajectories.
-        rsnn_warm_start: start the RSNN from the trained SNN instead of from scratch. From
-            scratch, 15 SMC-EM epochs fit the demonstrations worse (6.5 vs 7.4 nats per step)
-            and crash 23-50%.
+        rsnn_warm_start: start the RSNN from the trained SNN instead of from scratch (from
+            scratch it fits the demonstrations worse and crashes more:
+            docs/history/results-log.md).
         rsnn_persistence: with the warm start, the log-odds shift towards its previous value
             that each Bernoulli unit starts out with (`snn_policy.RecurrentSNN.from_snn`; 0:
             recurrent weights at zero, exactly the SNN); ignored without ``rsnn_warm_start``.
-            Measured with the laser-only observation, velocity set points and starts within
-            +-0.3 m, 3 seeds: 0 crashes 28%, 3 crashes 13%, 5 crashes 4% (chosen on those test
-            conditions; confirmed on four fresh base seeds).
+            Chosen by its crash rate on the paper's test conditions, then confirmed on fresh
+            base seeds (docs/history/results-log.md).
         rsnn_epochs, rsnn_lr: SMC-EM epochs and Adam step.
         rsnn_batch_size: trajectories per SMC-EM minibatch.
         rsnn_unroll: SMC-EM window length in steps (state carried between windows; None:
@@ -164,7 +179,7 @@ class Settings:
             the new controllers' floored at the demonstrations' controllers' covariances
             (`quadrotor.mdgps.floor_target_covariances`), or ``"controllers"``, their own:
             each C-step's covariance is bounded by the policy's, which the S-step sets from
-            them times the fitted precision scale, so the policy's std shrinks 3-10x per
+            them times the fitted precision scale, so the policy's std shrinks with every
             iteration (docs/history/results-log.md).
         gps_train_on: the S-step's data: ``"all"`` (the default), the demonstrations and
             every iteration's samples so far, or ``"newest"``, the iteration's own samples.
@@ -174,26 +189,41 @@ class Settings:
             ``precision_scale``.
     """
 
-    seed: int = 0
-    n_seeds: int = 1
-    n_conditions: int = 15
-    n_rollouts: int = 5
+    seed: int = field(default=0, metadata=option(
+        "base seed of every random draw"))
+    n_seeds: int = field(default=1, metadata=option(
+        "training/evaluation repetitions", "--seeds"))
+    n_conditions: int = field(default=15, metadata=option(
+        "demonstration conditions", "--conditions"))
+    n_rollouts: int = field(default=5, metadata=option(
+        "rollouts per condition", "--rollouts"))
     demo_temperature: float = 5e-2
     demo_lateral_weight: float = 0.0
     precision_scale: float = 1.0
-    obs_mode: str = "full"
-    action_mode: str = "rotor"
-    start_offset: float = 0.3
+    obs_mode: str = field(default="full", metadata=option(
+        "env observation the policies see", choices=OBS_MODES))
+    action_mode: str = field(default="rotor", metadata=option(
+        "env actions: rotor thrusts, or attitude or velocity set points for an onboard loop",
+        choices=ACTION_MODES))
+    start_offset: float = field(default=0.3, metadata=option(
+        "half-width of the lateral start offset of all conditions, m"))
     hidden_sizes: tuple[int, ...] = (20, 15)
     snn_stochastic_sizes: tuple[int, ...] = (2, 0)
     mdn_components: int = 4
     n_samples: int = 30
     epochs: int = 15
     checkpoints: tuple[int, ...] = (5, 10, 15)
-    snn_draws: str = "step"
+    snn_draws: str = field(default="step", metadata=option(
+        "how the feed-forward SNN rows draw their configurations: afresh at every step (step,"
+        " the paper's) or one uniform per Bernoulli unit for the episode (episode), in the "
+        "test rollouts and in GPS's samples of the SNN", choices=DRAWS))
     lr: float = 1e-2
-    lr_schedule: str = "cosine"
-    fan_out_std: float | None = 1.0
+    lr_schedule: str = field(default="cosine", metadata=option(
+        "learning-rate schedule of the EM trainers of the MLP, SNN and MDN: cosine (the rate "
+        "decays towards 0 after the annealing) or constant", choices=LR_SCHEDULES))
+    fan_out_std: float | None = field(default=1.0, metadata=option(
+        "std of the weights from the SNN's Bernoulli units into its next layer, drawn before "
+        "EM: a number, or none (PyTorch's initialization)", parse=parse_fan_out_std))
     weight_decay: float = 5e-3
     batch_size: int = 100
     rsnn: bool = True
@@ -203,7 +233,9 @@ class Settings:
     rsnn_lr: float = 3e-3
     rsnn_batch_size: int = 8
     rsnn_unroll: int | None = 30
-    methods: tuple[str, ...] = ("MLP", "SNN", "MDN", "RSNN")
+    methods: tuple[str, ...] = field(default=("MLP", "SNN", "MDN", "RSNN"), metadata=option(
+        "Table 1's rows, in order: some of MLP SNN MDN RSNN and the multi-modal peers MDN-"
+        "tuned Diffusion Flow", many=True, metavar="KIND"))
     peer_hidden_sizes: tuple[int, ...] = (256, 256, 256)
     peer_epochs: int = 100
     peer_lr: float = 1e-3
@@ -212,18 +244,35 @@ class Settings:
     flow_steps: int = 16
     mdn_components_grid: tuple[int, ...] = (2, 4, 8, 16)
     mdn_lr_grid: tuple[float, ...] = (1e-3, 3e-3, 1e-2)
-    test_rollouts: int = 150
+    test_rollouts: int = field(default=150, metadata=option(
+        "test rollouts per method"))
     max_steps: int = 300
-    max_demo_crash_rate: float = 0.2
-    gps_iterations: int = 1
-    gps_kl_step: float = 0.2
-    gps_samples: int = 5
-    gps_sampling: str = "policy"
-    gps_methods: tuple[str, ...] = ("MLP", "SNN", "MDN")
-    gps_target_covariances: str = "floor"
-    gps_train_on: str = "all"
-    gps_epochs: int | None = None
-    gps_fitted_scale: bool = True
+    max_demo_crash_rate: float = field(default=0.2, metadata=option(
+        "refuse to train when more demonstrations crash"))
+    gps_iterations: int = field(default=1, metadata=option(
+        "guided policy search iterations: 1 (the paper) is the supervised phase alone; 2..K "
+        "run mirror-descent GPS on the --gps-methods, one Table 1 row each", metavar="K"))
+    gps_kl_step: float = field(default=0.2, metadata=option(
+        "MDGPS's KL step, nats per time step"))
+    gps_samples: int = field(default=5, metadata=option(
+        "samples per local controller and MDGPS iteration"))
+    gps_sampling: str = field(default="policy", metadata=option(
+        "what each MDGPS iteration samples: the current policy from each condition "
+        "(on-policy) or the local controllers", choices=("policy", "controllers")))
+    gps_methods: tuple[str, ...] = field(default=("MLP", "SNN", "MDN"), metadata=option(
+        "the policies MDGPS guides, some of MLP SNN MDN (those not in --methods are skipped)",
+        many=True, metavar="KIND"))
+    gps_target_covariances: str = field(default="floor", metadata=option(
+        "the S-step's target covariances: the new controllers' own, or floored at the "
+        "demonstrations'", choices=("controllers", "floor")))
+    gps_train_on: str = field(default="all", metadata=option(
+        "the S-step's data: the newest samples, or the demonstrations and every iteration's "
+        "samples so far", choices=("newest", "all")))
+    gps_epochs: int | None = field(default=None, metadata=option(
+        "S-step epochs (none: the SNN's epochs)"))
+    gps_fitted_scale: bool = field(default=True, metadata=option(
+        "whether the S-step's precisions carry the precision scale the first iteration's EM "
+        "fitted"))
 
     @classmethod
     def quick(cls, **overrides: Any) -> Settings:
@@ -239,7 +288,7 @@ class Settings:
         return all(plain(settings.get(key)) == plain(value) for key, value in QUICK_SIZES.items())
 
     def __post_init__(self) -> None:
-        if self.obs_mode not in ("full", "laser"):
+        if self.obs_mode not in OBS_MODES:
             raise ValueError(f"unknown obs_mode {self.obs_mode!r}: expected 'full' or 'laser'")
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"unknown action_mode {self.action_mode!r}: expected one of "

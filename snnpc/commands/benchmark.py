@@ -15,7 +15,8 @@ import sys
 import time
 from pathlib import Path
 
-from quadrotor_gym.obstacle_env import ACTION_MODES
+from snnpc.setting_options import add_setting_arguments, setting_overrides
+from snnpc.settings import Settings
 
 QUADROTOR_OPTIONS = ("obs_mode", "action_mode", "start_offset")  # the quadrotor's own options
 
@@ -43,12 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-rollouts", type=int,
                         help="test rollouts per method and seed on every task (quadrotor 150, "
                              "avoiding and pointmaze 480; quick 4, 48 and 24)")
-    parser.add_argument("--obs-mode", choices=["full", "laser"],
-                        help="the quadrotor's observation (full)")
-    parser.add_argument("--action-mode", choices=ACTION_MODES,
-                        help="the quadrotor's actions (rotor)")
-    parser.add_argument("--start-offset", type=float,
-                        help="half-width of the quadrotor's lateral start offset, m (0.3)")
+    # the quadrotor's own options, generated from its Settings (snnpc.setting_options)
+    add_setting_arguments(parser.add_argument_group("the quadrotor's env"), Settings,
+                          QUADROTOR_OPTIONS)
     # The names of snnpc.actors.DRAWS (not imported: torch only when running; the settings
     # check them again).
     parser.add_argument("--snn-draws", choices=("step", "episode"),
@@ -81,8 +79,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"snnpc benchmark: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return 2
     tasks = tuple(args.tasks or TASKS)
-    quadrotor = {name: getattr(args, name) for name in QUADROTOR_OPTIONS
-                 if getattr(args, name) is not None}
+    quadrotor = setting_overrides(args, Settings, QUADROTOR_OPTIONS)
     if quadrotor and "quadrotor" not in tasks:
         flags = " ".join("--" + name.replace("_", "-") for name in quadrotor)
         print(f"snnpc benchmark: {flags} set the quadrotor's env, and --tasks leaves the "
