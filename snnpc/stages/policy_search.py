@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import time
 from concurrent.futures import Executor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -98,82 +99,194 @@ def mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
     policy = trained["models"][first_method_name(settings, kind)]
     fitted = trained["histories"][kind].get("precision_scale", 1.0)
     scale = settings.precision_scale * (fitted if settings.gps_fitted_scale else 1.0)
-    epochs = settings.epochs if settings.gps_epochs is None else settings.gps_epochs
     history_of_targets: list[gps.DemoDataset] = [dataset]  # the S-step's data so far
-    kind_index = METHOD_KINDS.index(kind)
-
-    def seed_of(iteration: int, stage: int) -> np.random.SeedSequence:
-        return np.random.SeedSequence(settings.seed, spawn_key=(2 + seed_index, 2, iteration,
-                                                                stage, kind_index))
-
-    settings_of_demos = quadrotor.demo_settings(dataset)
-    sampler: quadrotor.QuadrotorSampler | quadrotor.QuadrotorPolicySampler
-    if settings.gps_sampling == "policy":
-        sampler = quadrotor.QuadrotorPolicySampler(controllers, settings.gps_samples, ENV_ID,
-                                                   executor=executor, draws=settings.snn_draws,
-                                                   **settings.env_kwargs)
-        phase = quadrotor.mdgps_phase(controllers, None, settings_of_demos,
-                                      settings.gps_kl_step, policy_sampler=sampler)
-    else:
-        sampler = quadrotor.QuadrotorSampler(controllers, settings.gps_samples, ENV_ID,
-                                             **settings.env_kwargs)
-        phase = quadrotor.mdgps_phase(controllers, sampler, settings_of_demos,
-                                      settings.gps_kl_step)
+    sampler, phase = _sampler_and_phase(settings, dataset, controllers, executor)
     policies: dict[int, nn.Module] = {}
     records = []
     try:
         for k in tqdm(range(2, settings.gps_iterations + 1),
                       desc=f"MDGPS {kind} seed {seed_index}", disable=not progress):
-            folder = run / "gps" / f"seed{seed_index}" / f"it{k}" / kind
-            samples_path, controllers_path = folder / "samples.npz", folder / "controllers.npz"
-            policy_path, history_path = folder / "policy.pt", folder / "history.json"
-            replay = (gps.DemoDataset.load(samples_path) if has_artifact(run, samples_path)
-                      else None)
-            sampler.begin(seed_of(k, 0), replay)
+            cache = _IterationCache.of(run, seed_index, k, kind)
+            replay = cache.samples()
+            sampler.begin(_iteration_seed(settings, seed_index, kind, k, 0), replay)
             follower = quadrotor.ComponentFollowingPolicy.of(policy, sampler.actions_for)
             output = phase(k - 1, follower)
-            samples = replay if replay is not None else sampler.dataset(
-                output.dataset, {"iteration": k, "seed_index": seed_index, "method": kind})
-            if replay is None:
-                write_artifact(run, samples_path, samples.save)
-            updated = controllers.replace(phase.controllers)
-            if not has_artifact(run, controllers_path):
-                write_artifact(run, controllers_path, updated.save)
-            elif not quadrotor.LocalControllers.load(controllers_path).matches(updated):
-                raise ArtifactError(f"{controllers_path} differs from the controllers that its "
-                                    f"saved samples give again; delete {folder} to recompute "
-                                    f"it, or rerun with --force to start the run afresh")
+            samples = replay
+            if samples is None:
+                samples = sampler.dataset(output.dataset, {"iteration": k,
+                                                           "seed_index": seed_index,
+                                                           "method": kind})
+                cache.save_samples(samples)
+            cache.check_controllers(controllers.replace(phase.controllers))
             targets = quadrotor.episode_targets(
                 samples if settings.gps_target_covariances == "controllers"
                 else floor_target_covariances(samples, controllers))
             history_of_targets.append(targets)
-            if has_artifact(run, policy_path) and has_artifact(run, history_path):
-                policy = load_model(kind, policy_path)
-                if not has_artifact(run, env_record_path(policy_path)):  # saved before records
-                    save_env_record(policy, run, policy_path, settings)
+            saved = cache.policy(kind, settings)
+            if saved is None:
+                policy, history = _s_step(
+                    settings, policy,
+                    history_of_targets if settings.gps_train_on == "all" else targets,
+                    _iteration_seed(settings, seed_index, kind, k, 1), scale, progress)
+                cache.save_policy(policy, history, settings)
             else:
-                trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
-                                    weight_decay=settings.weight_decay,
-                                    batch_size=settings.batch_size,
-                                    seed=int(seed_of(k, 1).generate_state(1)[0]),
-                                    annealing=None, init_output=False,
-                                    lr_schedule="constant")  # fine-tuning (Settings)
-                start = time.perf_counter()
-                policy, history = quadrotor.s_step(
-                    policy, history_of_targets if settings.gps_train_on == "all" else targets,
-                    trainer, epochs, scale, progress)
-                write_json_artifact(run, history_path, {**history.to_dict(),
-                                                        "seconds": time.perf_counter() - start})
-                save_model(policy, run, policy_path, settings)
+                policy = saved
             record = quadrotor.iteration_record(output.record, sampler.outcomes,
                                                 follower.chosen, k)
-            if not has_artifact(run, folder / "record.json"):
-                write_json_artifact(run, folder / "record.json", record)
+            cache.save_record(record)
             policies[k] = policy
             records.append(record)
     finally:
         sampler.close()
     return policies, records
+
+
+def _iteration_seed(settings: Settings, seed_index: int, kind: str, iteration: int,
+                   stage: int) -> np.random.SeedSequence:
+    """The seed of a stage of MDGPS iteration ``iteration`` of a seed and guided kind.
+
+    ``SeedSequence(settings.seed, spawn_key=(2 + seed_index, 2, iteration, stage, j))``, ``j``
+    the kind's index in `snnpc.settings.METHOD_KINDS`: stage 0 draws the samples, stage 1 the
+    S-step's training.
+    """
+    return np.random.SeedSequence(settings.seed, spawn_key=(
+        2 + seed_index, 2, iteration, stage, METHOD_KINDS.index(kind)))
+
+
+def _sampler_and_phase(settings: Settings, dataset: gps.DemoDataset,
+                       controllers: quadrotor.LocalControllers, executor: Executor | None
+                       ) -> tuple[quadrotor.QuadrotorSampler | quadrotor.QuadrotorPolicySampler,
+                                  gps.MDGPSPhase]:
+    """The sampler ``settings.gps_sampling`` asks for and the MDGPS phase that draws from it.
+
+    Args:
+        settings: the run's settings (the sampling, the samples, the KL step, the env).
+        dataset: the demonstrations (their settings give the cost).
+        controllers: the initial local controllers.
+        executor: where the policy's samples are flown; None: here.
+    """
+    settings_of_demos = quadrotor.demo_settings(dataset)
+    if settings.gps_sampling == "policy":
+        policy_sampler = quadrotor.QuadrotorPolicySampler(
+            controllers, settings.gps_samples, ENV_ID, executor=executor,
+            draws=settings.snn_draws, **settings.env_kwargs)
+        return policy_sampler, quadrotor.mdgps_phase(controllers, None, settings_of_demos,
+                                                     settings.gps_kl_step,
+                                                     policy_sampler=policy_sampler)
+    sampler = quadrotor.QuadrotorSampler(controllers, settings.gps_samples, ENV_ID,
+                                         **settings.env_kwargs)
+    return sampler, quadrotor.mdgps_phase(controllers, sampler, settings_of_demos,
+                                          settings.gps_kl_step)
+
+
+def _s_step(settings: Settings, policy: nn.Module,
+            targets: gps.DemoDataset | list[gps.DemoDataset], seed: np.random.SeedSequence,
+            precision_scale: float, progress: bool) -> tuple[nn.Module, dict[str, Any]]:
+    """One iteration's S-step: ``policy`` fine-tuned by EM on ``targets``.
+
+    Args:
+        settings: the run's settings (the EM settings and ``gps_epochs``).
+        policy: the current policy (left unchanged).
+        targets: the S-step's data (`quadrotor.s_step`).
+        seed: the training's seed (its first generated word).
+        precision_scale: the factor on the targets' precisions.
+        progress: show a progress bar.
+
+    Returns:
+        The fine-tuned copy and its training history, with its ``seconds``.
+    """
+    trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
+                        weight_decay=settings.weight_decay, batch_size=settings.batch_size,
+                        seed=int(seed.generate_state(1)[0]), annealing=None,
+                        init_output=False, lr_schedule="constant")  # fine-tuning (Settings)
+    epochs = settings.epochs if settings.gps_epochs is None else settings.gps_epochs
+    start = time.perf_counter()
+    tuned, history = quadrotor.s_step(policy, targets, trainer, epochs, precision_scale,
+                                      progress)
+    return tuned, {**history.to_dict(), "seconds": time.perf_counter() - start}
+
+
+@dataclass(frozen=True)
+class _IterationCache:
+    """What one MDGPS iteration of a seed and kind keeps in the run folder.
+
+    Every file is a checksummed artifact of ``run`` in ``gps/seed{r}/it{k}/{kind}/``; a reader
+    returns None while the run holds no such file (a fresh iteration), so the loop computes
+    it and a writer saves it.
+
+    Attributes:
+        run: the run folder.
+        folder: the iteration's folder in it.
+    """
+
+    run: Path
+    folder: Path
+
+    @classmethod
+    def of(cls, run: Path, seed_index: int, iteration: int, kind: str) -> _IterationCache:
+        """The cache of iteration ``iteration`` of seed ``seed_index`` and guided ``kind``."""
+        return cls(run, run / "gps" / f"seed{seed_index}" / f"it{iteration}" / kind)
+
+    def samples(self) -> gps.DemoDataset | None:
+        """The iteration's saved samples (``samples.npz``), to replay."""
+        path = self.folder / "samples.npz"
+        return gps.DemoDataset.load(path) if has_artifact(self.run, path) else None
+
+    def save_samples(self, samples: gps.DemoDataset) -> None:
+        """Save the samples drawn, with the new controllers' targets."""
+        write_artifact(self.run, self.folder / "samples.npz", samples.save)
+
+    def check_controllers(self, controllers: quadrotor.LocalControllers) -> None:
+        """Save the controllers after the C-step, or check them against those saved.
+
+        Raises:
+            ArtifactError: the saved controllers differ from ``controllers`` (which the saved
+                samples gave again).
+        """
+        path = self.folder / "controllers.npz"
+        if not has_artifact(self.run, path):
+            write_artifact(self.run, path, controllers.save)
+        elif not quadrotor.LocalControllers.load(path).matches(controllers):
+            raise ArtifactError(f"{path} differs from the controllers that its saved samples "
+                                f"give again; delete {self.folder} to recompute it, or rerun "
+                                f"with --force to start the run afresh")
+
+    def policy(self, kind: str, settings: Settings) -> nn.Module | None:
+        """The policy the S-step saved (``policy.pt``, with its ``history.json``).
+
+        A policy saved before policy files had env records gets its record now.
+        """
+        policy_path, history_path = self.folder / "policy.pt", self.folder / "history.json"
+        if not (has_artifact(self.run, policy_path) and has_artifact(self.run, history_path)):
+            return None
+        policy = load_model(kind, policy_path)
+        if not has_artifact(self.run, env_record_path(policy_path)):
+            save_env_record(policy, self.run, policy_path, settings)
+        return policy
+
+    def save_policy(self, policy: nn.Module, history: dict[str, Any],
+                    settings: Settings) -> None:
+        """Save the S-step's history and policy (with its env record)."""
+        write_json_artifact(self.run, self.folder / "history.json", history)
+        save_model(policy, self.run, self.folder / "policy.pt", settings)
+
+    def save_record(self, record: dict[str, Any]) -> None:
+        """Save the iteration's record, unless the run holds it already."""
+        path = self.folder / "record.json"
+        if not has_artifact(self.run, path):
+            write_json_artifact(self.run, path, record)
+
+    def rollouts(self) -> list[PolicyRollout] | None:
+        """The test rollouts of the iteration's policy (``evaluation.json``)."""
+        path = self.folder / "evaluation.json"
+        if not has_artifact(self.run, path):
+            return None
+        return [PolicyRollout.from_dict(item) for item in json.loads(path.read_text())["rollouts"]]
+
+    def save_rollouts(self, rollouts: list[PolicyRollout]) -> None:
+        """Save the test rollouts of the iteration's policy."""
+        write_json_artifact(self.run, self.folder / "evaluation.json",
+                            {"rollouts": [x.to_dict() for x in rollouts]})
 
 
 def _mean_rows(per_seed_rows: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
@@ -240,47 +353,99 @@ def gps_policy_search(settings: Settings, run: Path, dataset: gps.DemoDataset,
     Returns:
         The amended results.
     """
-    from snnpc.report import aggregate, table1_markdown  # matplotlib only when reporting
-
     start = time.perf_counter()
     controllers = initial_controllers(settings, run, dataset, executor, progress)
-    kinds = settings.gps_kinds
     per_seed_rows, per_seed_evaluations = [], []
     for r in range(settings.n_seeds):
         trained = train(settings, run, dataset, r, seeds, progress)
         rows: list[dict[str, Any]] = []
         evaluations: dict[str, dict[str, Any]] = {}
-        for kind in kinds:
-            first = first_method_name(settings, kind)
+        for kind in settings.gps_kinds:
             policies, records = mdgps_seed(settings, run, dataset, controllers, trained, r,
                                             kind, progress, executor)
-            summary = results["methods"][first]["per_seed"][r]
-            rows.append({"iteration": 1, "policy": first, "method": first, "sampling": None,
-                         "cost": None, "crash_rate": results["demonstrations"]["crash_rate"],
-                         "kl": None, "kl_bound": None, "eta": None, "step_multiplier": None,
-                         "policy_crash_rate": summary["crash_rate"],
-                         "policy_side_entropy": summary["side_entropy"]})
+            rows.append(_first_row(settings, results, kind, r))
             for record, (k, policy) in zip(records, policies.items(), strict=True):
                 name = gps_method_name(settings, k, kind)
-                path = run / "gps" / f"seed{r}" / f"it{k}" / kind / "evaluation.json"
-                if has_artifact(run, path):
-                    rollouts = [PolicyRollout.from_dict(item)
-                                for item in json.loads(path.read_text())["rollouts"]]
-                else:
-                    actor = make_actor(policy, seeds.evaluation[r], settings.snn_draws)
-                    rollouts = evaluate(settings, actor, test_states, progress=progress,
-                                        desc=name, executor=executor)
-                    write_json_artifact(run, path,
-                                        {"rollouts": [x.to_dict() for x in rollouts]})
-                evaluations[name] = {"summary": summarize(rollouts),
-                                     "rollouts": [x.to_dict() for x in rollouts]}
-                rows.append({**record, "policy": first, "method": name,
-                             "policy_crash_rate": evaluations[name]["summary"]["crash_rate"],
-                             "policy_side_entropy":
-                                 evaluations[name]["summary"]["side_entropy"]})
+                evaluations[name] = _evaluation(settings, run, policy, test_states, seeds, r,
+                                                k, kind, progress, executor)
+                summary = evaluations[name]["summary"]
+                rows.append({**record, "policy": first_method_name(settings, kind),
+                             "method": name, "policy_crash_rate": summary["crash_rate"],
+                             "policy_side_entropy": summary["side_entropy"]})
         per_seed_rows.append(rows)
         per_seed_evaluations.append(evaluations)
+    return _write_gps_report(settings, run, results, per_seed_rows, per_seed_evaluations,
+                             controllers, time.perf_counter() - start)
 
+
+def _first_row(settings: Settings, results: dict[str, Any], kind: str, seed_index: int
+               ) -> dict[str, Any]:
+    """The per-iteration row of iteration 1 (the supervised phase) of a seed and guided kind.
+
+    Its samples' crash rate is the demonstrations', it has no C-step, and its policy's test
+    crash rate and side entropy are those that `write_report`'s results hold for the seed.
+    """
+    first = first_method_name(settings, kind)
+    summary = results["methods"][first]["per_seed"][seed_index]
+    return {"iteration": 1, "policy": first, "method": first, "sampling": None,
+            "cost": None, "crash_rate": results["demonstrations"]["crash_rate"],
+            "kl": None, "kl_bound": None, "eta": None, "step_multiplier": None,
+            "policy_crash_rate": summary["crash_rate"],
+            "policy_side_entropy": summary["side_entropy"]}
+
+
+def _evaluation(settings: Settings, run: Path, policy: nn.Module, test_states: np.ndarray,
+                seeds: Seeds, seed_index: int, iteration: int, kind: str, progress: bool,
+                executor: Executor | None) -> dict[str, Any]:
+    """An iteration's policy flown from the test states, or its rollouts read from the run.
+
+    Args:
+        settings: the run's settings.
+        run: the run folder (the rollouts' file: ``gps/seed{r}/it{k}/{kind}/evaluation.json``).
+        policy: the policy after the iteration.
+        test_states: the test conditions' initial states, ``(n, 12)``.
+        seeds: the run's seeds (the seed's evaluation seed).
+        seed_index: ``r``.
+        iteration: ``k``.
+        kind: the guided kind.
+        progress: show a progress bar.
+        executor: where the rollouts are flown; None: here.
+
+    Returns:
+        ``summary`` (`snnpc.evaluation.summarize`) and ``rollouts`` (as dicts).
+    """
+    cache = _IterationCache.of(run, seed_index, iteration, kind)
+    rollouts = cache.rollouts()
+    if rollouts is None:
+        actor = make_actor(policy, seeds.evaluation[seed_index], settings.snn_draws)
+        rollouts = evaluate(settings, actor, test_states, progress=progress,
+                            desc=gps_method_name(settings, iteration, kind), executor=executor)
+        cache.save_rollouts(rollouts)
+    return {"summary": summarize(rollouts), "rollouts": [x.to_dict() for x in rollouts]}
+
+
+def _write_gps_report(settings: Settings, run: Path, results: dict[str, Any],
+                      per_seed_rows: list[list[dict[str, Any]]],
+                      per_seed_evaluations: list[dict[str, dict[str, Any]]],
+                      controllers: quadrotor.LocalControllers, seconds: float
+                      ) -> dict[str, Any]:
+    """Amend the report with the iterations' rows and table (see `gps_policy_search`).
+
+    Args:
+        settings: the run's settings.
+        run: the run folder (``results.json``, ``table1.md``, ``gps_iterations.png``).
+        results: what `write_report` returned.
+        per_seed_rows: per seed, the per-iteration rows of every guided kind.
+        per_seed_evaluations: per seed, the evaluation of each iteration's row.
+        controllers: the initial local controllers.
+        seconds: how long the iterations took, s.
+
+    Returns:
+        The amended results.
+    """
+    from snnpc.report import aggregate, table1_markdown  # matplotlib only when reporting
+
+    kinds = settings.gps_kinds
     iterated = {kind: aggregate(per_seed_evaluations,
                                 [gps_method_name(settings, k, kind)
                                  for k in range(2, settings.gps_iterations + 1)])
@@ -299,7 +464,7 @@ def gps_policy_search(settings: Settings, run: Path, dataset: gps.DemoDataset,
                        "controllers": {"conditions": controllers.condition_ids.tolist(),
                                        "sides": list(controllers.sides)},
                        "dynamics": "analytic (QuadrotorDynamics linearized along the samples)",
-                       "seconds": time.perf_counter() - start}}
+                       "seconds": seconds}}
     write_json_atomic(run / "results.json", results)
     write_text_atomic(run / "table1.md", table1_markdown(
         methods, settings.to_dict(), quick=settings.is_quick(settings.to_dict())) + "\n"

@@ -17,7 +17,7 @@ import json
 import pickle
 import time
 import warnings
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from concurrent.futures import Executor, Future
 from pathlib import Path
 from typing import Any
@@ -309,6 +309,41 @@ def fit_models(settings: Settings, dataset: gps.DemoDataset, seed_index: int, se
     inputs, targets = data["observations"], data["action_means"]
     precisions = data["action_precisions"] * settings.precision_scale
     seed = seeds.training[seed_index]
+    trainer, smc_trainer = _em_trainers(settings, seed)
+    models: dict[str, nn.Module] = {}
+    histories: dict[str, dict[str, Any]] = {}
+    for kind, model in build_models(settings, seed).items():
+        snapshots: dict[int, nn.Module] = {}
+        start = time.perf_counter()
+        history: TrainingHistory | GenerativeHistory
+        if isinstance(model, RecurrentSNNPolicy):
+            history = _fit_rsnn(settings, model, dataset, smc_trainer, models, histories,
+                                progress)
+        elif isinstance(model, GenerativePolicy):
+            history = GenerativeTrainer(
+                lr=settings.peer_lr, batch_size=settings.peer_batch_size, seed=seed,
+            ).fit(model, inputs, targets, epochs=settings.peer_epochs, normalize_inputs=True,
+                  progress=progress)
+        else:
+            history = trainer.fit(model, inputs, targets, target_precisions=precisions,
+                                  epochs=settings.epochs, normalize_inputs=True,
+                                  progress=progress,
+                                  callback=_snn_checkpoints(settings, kind, model, snapshots))
+        record = history.to_dict()
+        record["seconds"] = time.perf_counter() - start
+        histories[kind] = record
+        models.update(_trained_rows(kind, model, snapshots))
+    if "MDN-tuned" in settings.methods:
+        start = time.perf_counter()
+        models["MDN-tuned"], histories["MDN-tuned"] = _tune_mdn(
+            settings, inputs, targets, precisions,
+            dataset.condition_ids[data["trajectory_index"]], seed, progress)
+        histories["MDN-tuned"]["seconds"] = time.perf_counter() - start
+    return {"models": models, "histories": histories}
+
+
+def _em_trainers(settings: Settings, seed: int) -> tuple[EMTrainer, SMCEMTrainer]:
+    """The EM trainer of the MLP, SNN and MDN and the SMC-EM trainer of the RSNN, of ``seed``."""
     trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
                         weight_decay=settings.weight_decay, batch_size=settings.batch_size,
                         seed=seed, lr_schedule=settings.lr_schedule,
@@ -323,62 +358,72 @@ def fit_models(settings: Settings, dataset: gps.DemoDataset, seed_index: int, se
                                annealing=None if warm else DEFAULT_ANNEALING,
                                init_output=not warm, lr_schedule="constant",
                                fan_out_std=settings.fan_out_std)
+    return trainer, smc_trainer
+
+
+def _fit_rsnn(settings: Settings, model: RecurrentSNNPolicy, dataset: gps.DemoDataset,
+              trainer: SMCEMTrainer, models: dict[str, nn.Module],
+              histories: dict[str, dict[str, Any]], progress: bool) -> TrainingHistory:
+    """Train the RSNN by SMC-EM on the demonstration trajectories, after the SNN.
+
+    Args:
+        settings: the run's settings (the RSNN's epochs, warm start, persistence).
+        model: the untrained RSNN, trained in place.
+        dataset: the demonstrations: per trajectory, observations ``(T_i, obs_dim)``, mean
+            actions ``(T_i, m)`` and covariances ``(T_i, m, m)`` (their inverses times
+            ``settings.precision_scale`` are the precisions).
+        trainer: the SMC-EM trainer.
+        models: the rows trained so far (with a warm start, ``SNN(epochs)`` among them).
+        histories: the histories so far (the SNN's fitted ``precision_scale``, 1 without it).
+        progress: show a progress bar.
+
+    Returns:
+        The RSNN's training history.
+
+    Raises:
+        TypeError: the warm start's SNN row is not an `SNNPolicy`.
+    """
+    if settings.rsnn_warm_start:
+        feed_forward = models[f"SNN({settings.epochs})"]
+        if not isinstance(feed_forward, SNNPolicy):
+            raise TypeError(f"the RSNN warm start needs an SNNPolicy, got "
+                            f"{type(feed_forward).__name__}")
+        warm_start(model, feed_forward, settings.rsnn_persistence)
     sequence_precisions = [np.linalg.inv(c) * settings.precision_scale
                            for c in dataset.action_covariances]
-    models: dict[str, nn.Module] = {}
-    histories: dict[str, dict[str, Any]] = {}
-    for kind, model in build_models(settings, seed).items():
-        snapshots: dict[int, nn.Module] = {}
+    # The precision scale the SNN's EM fitted (1 without annealing).
+    fitted = histories.get("SNN", {}).get("precision_scale", 1.0)
+    return trainer.fit(model, list(dataset.observations), list(dataset.action_means),
+                       [fitted * p for p in sequence_precisions], epochs=settings.rsnn_epochs,
+                       normalize_inputs=True, progress=progress)
 
-        def keep(epoch: int, history, kind=kind, model=model, snapshots=snapshots) -> None:
-            if kind == "SNN" and epoch in settings.checkpoints:
-                snapshots[epoch] = copy.deepcopy(model)
 
-        start = time.perf_counter()
-        history: TrainingHistory | GenerativeHistory
-        if isinstance(model, RecurrentSNNPolicy):
-            if settings.rsnn_warm_start:
-                feed_forward = models[f"SNN({settings.epochs})"]
-                if not isinstance(feed_forward, SNNPolicy):
-                    raise TypeError(f"the RSNN warm start needs an SNNPolicy, got "
-                                    f"{type(feed_forward).__name__}")
-                warm_start(model, feed_forward, settings.rsnn_persistence)
-            # The precision scale the SNN's EM fitted (1 without annealing).
-            fitted = histories.get("SNN", {}).get("precision_scale", 1.0)
-            history = smc_trainer.fit(model, list(dataset.observations),
-                                      list(dataset.action_means),
-                                      [fitted * p for p in sequence_precisions],
-                                      epochs=settings.rsnn_epochs, normalize_inputs=True,
-                                      progress=progress)
-        elif isinstance(model, GenerativePolicy):
-            history = GenerativeTrainer(
-                lr=settings.peer_lr, batch_size=settings.peer_batch_size, seed=seed,
-            ).fit(model, inputs, targets, epochs=settings.peer_epochs, normalize_inputs=True,
-                  progress=progress)
-        else:
-            history = trainer.fit(model, inputs, targets, target_precisions=precisions,
-                                  epochs=settings.epochs, normalize_inputs=True,
-                                  progress=progress, callback=keep)
-        record = history.to_dict()
-        record["seconds"] = time.perf_counter() - start
-        histories[kind] = record
-        if kind == "SNN":
-            assert isinstance(model, SNNPolicy)
-            for snapshot in snapshots.values():
-                # Copied before the trainer set the noise from the precisions, after the last
-                # epoch: every checkpoint samples with that noise, as the trained SNN does.
-                assert isinstance(snapshot, SNNPolicy)
-                snapshot.snn.copy_output_noise(model.snn)
-            models.update({f"SNN({e})": m.eval() for e, m in snapshots.items()})
-        else:
-            models[kind] = model.eval()
-    if "MDN-tuned" in settings.methods:
-        start = time.perf_counter()
-        models["MDN-tuned"], histories["MDN-tuned"] = _tune_mdn(
-            settings, inputs, targets, precisions,
-            dataset.condition_ids[data["trajectory_index"]], seed, progress)
-        histories["MDN-tuned"]["seconds"] = time.perf_counter() - start
-    return {"models": models, "histories": histories}
+def _snn_checkpoints(settings: Settings, kind: str, model: nn.Module,
+                     snapshots: dict[int, nn.Module]
+                     ) -> Callable[[int, TrainingHistory], None]:
+    """The EM callback that copies the SNN into ``snapshots`` at each of Table 1's epochs.
+
+    It keeps nothing for another kind.
+    """
+    def keep(epoch: int, history: TrainingHistory) -> None:
+        if kind == "SNN" and epoch in settings.checkpoints:
+            snapshots[epoch] = copy.deepcopy(model)
+
+    return keep
+
+
+def _trained_rows(kind: str, model: nn.Module, snapshots: dict[int, nn.Module]
+                  ) -> dict[str, nn.Module]:
+    """Table 1's rows of a trained model, in eval mode: the SNN's checkpoints, else the model."""
+    if kind != "SNN":
+        return {kind: model.eval()}
+    assert isinstance(model, SNNPolicy)
+    for snapshot in snapshots.values():
+        # Copied before the trainer set the noise from the precisions, after the last
+        # epoch: every checkpoint samples with that noise, as the trained SNN does.
+        assert isinstance(snapshot, SNNPolicy)
+        snapshot.snn.copy_output_noise(model.snn)
+    return {f"SNN({e})": m.eval() for e, m in snapshots.items()}
 
 
 def _tune_mdn(settings: Settings, inputs: np.ndarray, targets: np.ndarray,

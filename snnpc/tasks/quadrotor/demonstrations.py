@@ -1,40 +1,19 @@
 """iLQG demonstrations on ``QuadrotorObstacle-v0``.
 
-Initial conditions, two-mode solves and rollouts in PyBullet: the trajectory-optimization phase
-of guided policy search.
-
-For each initial state, iLQG on the analytic model (``env.unwrapped.dynamics``) with the
-:class:`~snnpc.tasks.quadrotor.cost.ObstacleAvoidanceCost` gives a time-varying
-linear-Gaussian controller; each controller is then rolled out in the PyBullet env itself,
-never in the model.
-
-**Both modes.** A local solver finds the optimum of whichever homotopy class its initial guess
-lies in, and from straight in front of the cylinder both classes are about equally good. A
-solve for one side (:func:`solve_condition`) therefore runs twice. The guided solve, from hover,
-has the cylinders replaced by a :class:`~snnpc.tasks.quadrotor.cost.LateralGuidance` waypoint
-beside the first one (``y = y_obstacle +/- offset``, weighted in a Gaussian window around the
-time the vehicle should pass it): a smooth problem whose solution swerves to the chosen side.
-The final solve starts from that solution with the true cost (cylinders, no waypoint); the
-cylinder's barrier keeps it in the class the guided solve chose. (Keeping the barrier in the
-guided solve does not work: a start aimed at the cylinder is pushed to its nearer side whatever
-the waypoint says.)
-By default every condition is solved on both sides and its rollouts alternate between them, so
-the demonstrations contain opposite actions from the same initial state: the data is
-one-to-many (the paper's Figure 4) and balanced.
-
-**Rollouts.** Rollout noise is the controller's own: ``u_t = K_t x_t + k_t + e_t``, ``e_t ~
-N(0, Sigma_t)``, ``Sigma_t = temperature * inv(Quu_t)`` (:class:`DemoSettings`), clipped to the
-action space ``[-1, 1]``; ``x_t`` is the simulator's state. The controller covers ``horizon``
-steps, chosen so that the goal line is crossed well before (about 130 of 150 steps at the default
-cruise speed); an episode that outlives it keeps the last step's gains, offsets and covariance.
-Episodes end as the env ends them (goal, crash, or the registered time limit). Each rollout
-keeps the env's rewards, its last ``terminated`` / ``truncated`` and the final observation.
+The trajectory-optimization phase of guided policy search: initial conditions from the env's
+own reset distribution (:func:`sample_conditions`), each solved on one or both sides of the
+cylinder (`snnpc.tasks.quadrotor.solver`: :func:`~snnpc.tasks.quadrotor.solve_condition` runs
+iLQG on the analytic model), and each solution's controller rolled out in the PyBullet env
+itself, never in the model (`snnpc.tasks.quadrotor.rollouts`, whose docstring says how the
+rollouts are drawn). By default every condition is solved on both sides and its rollouts
+alternate between them, so the demonstrations contain opposite actions from the same initial
+state: the data is one-to-many (the paper's Figure 4) and balanced.
 
 **Where they fly.** `collect_demonstrations` solves each condition as a task of its own, then
 flies the rollouts of up to `FLIGHT_GROUP` conditions in one PyBullet vector env
-(`rollout_controllers`): each vehicle flies its condition's rollouts one after the other, with
-the condition's own noise generator, so each rollout is the one `rollout_controller` gives in a
-single env, bit for bit.
+(`~snnpc.tasks.quadrotor.rollout_controllers`): each vehicle flies its condition's rollouts one
+after the other, with the condition's own noise generator, so each rollout is the one
+`~snnpc.tasks.quadrotor.rollout_controller` gives in a single env, bit for bit.
 """
 
 from __future__ import annotations
@@ -44,162 +23,34 @@ import itertools
 import time
 from collections.abc import Sequence
 from concurrent.futures import Executor, Future, as_completed
-from dataclasses import asdict, dataclass, field
-from typing import Any, cast
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from tqdm.auto import tqdm
 
-from gps import DemoDataset, Dynamics, ILQGResult, LinearGaussianController, ilqg
-from gps.dataset import NO_MODE
-from quadrotor_gym import QuadrotorObstacleEnv  # importing it registers QuadrotorObstacle-v0
-from quadrotor_gym.dynamics import STATE_DIM
+from gps import DemoDataset, LinearGaussianController
 from quadrotor_gym.vector_env import QuadrotorVectorEnvBase
-from snnpc.tasks.quadrotor.cost import LateralGuidance, ObstacleAvoidanceCost, ObstacleCostWeights
+from snnpc.tasks.quadrotor.cost import ObstacleAvoidanceCost
+from snnpc.tasks.quadrotor.rollouts import DemoRollout, rollout_controllers
+from snnpc.tasks.quadrotor.solver import (
+    SIDES,
+    DemoSettings,
+    DemoSolution,
+    obstacle_cost,
+    scene_of,
+    side_modes,
+    solve_condition,
+)
 from snnpc.workers import process_pool
 
-SIDES = ("left", "right")  # also the datasets' mode names: mode i passed on side SIDES[i]
 # At most this many conditions' rollouts fly in one vector env, as many as the evaluation's
 # lockstep groups hold (`snnpc.stages.evaluation.EVALUATION_BATCH`). Per vehicle, worlds of 4
 # to 64 vehicles stepped about equally fast (rotor and velocity modes), 128 about 15% slower.
 FLIGHT_GROUP = 32
 PLANS = ("left", "right", "both", "natural")
-
-
-@dataclass(frozen=True)
-class DemoSettings:
-    """How a condition is solved and its controller rolled out (saved in dataset metadata).
-
-    Attributes:
-        horizon: ``T``, controller steps (at 30 Hz, 150 steps = 5 s; the goal 7 m ahead is
-            reached after about 130).
-        cruise_speed: forward speed the cost asks for after the ramp, m/s.
-        speed_ramp: the speed reference rises from 0 to ``cruise_speed`` along a smoothstep
-            over this many seconds (0: constant), so the vehicle accelerates gently instead
-            of kicking at the first step.
-        margin: clearance beyond cylinder plus vehicle radius that the cost asks for, m.
-        weights: cost term weights.
-        temperature: ``Sigma_t = temperature * inv(Quu_t)``: the rollout noise and the
-            covariance recorded as supervised target. At 5e-2 the noise standard deviation is
-            about 0.18 per rotor action (the action range is [-1, 1], hover is 0.04): visibly
-            different rollouts, none near the cylinder. Lower it for sharper supervised
-            precisions, raise it for more spread.
-        guidance_offset: lateral distance of the guidance waypoint from the first cylinder's
-            axis, m; ``None``: the cost's clearance (cylinder + vehicle radius + margin).
-        guidance_delay: the waypoint's window is centred this many seconds after the speed
-            reference would reach the first cylinder's x (the vehicle lags the reference).
-        guidance_width: standard deviation of the waypoint's time window, s.
-        guided_tol_fun: ``tol_fun`` of the guided solve (it only has to pick the side).
-        max_iter: iteration limit of each solve.
-        tol_fun: ``tol_fun`` of the final solve.
-        tol_grad: ``tol_grad`` of both solves.
-    """
-
-    horizon: int = 150
-    cruise_speed: float = 2.0
-    speed_ramp: float = 1.5
-    margin: float = 0.3
-    weights: ObstacleCostWeights = field(default_factory=ObstacleCostWeights)
-    temperature: float = 5e-2
-    guidance_offset: float | None = None
-    guidance_delay: float = 0.35
-    guidance_width: float = 0.6
-    guided_tol_fun: float = 1e-3
-    max_iter: int = 100
-    tol_fun: float = 1e-7
-    tol_grad: float = 1e-4
-
-    def __post_init__(self) -> None:
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or (
-                self.horizon < 1):
-            raise ValueError(f"horizon must be a positive integer, got {self.horizon!r}")
-        if not isinstance(self.weights, ObstacleCostWeights):
-            raise ValueError(f"weights must be ObstacleCostWeights, got {self.weights!r}")
-        for name in ("cruise_speed", "temperature", "guidance_width"):
-            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ValueError(f"{name} must be a positive finite number, got "
-                                 f"{getattr(self, name)!r}")
-        if not (np.isfinite(self.speed_ramp) and self.speed_ramp >= 0):
-            raise ValueError(f"speed_ramp must be a finite number >= 0, got {self.speed_ramp!r}")
-        if self.guidance_offset is not None and not (
-                np.isfinite(self.guidance_offset) and self.guidance_offset > 0):
-            raise ValueError(f"guidance_offset must be positive or None, got "
-                             f"{self.guidance_offset!r}")
-
-
-@dataclass(frozen=True, eq=False)
-class DemoSolution:
-    """One condition solved for one side.
-
-    Attributes:
-        x0: initial state, shape ``(12,)``.
-        side: the side asked for (``"left"``: +y, ``"right"``, or ``None``: unguided).
-        nominal_side: the side on which the nominal trajectory passes the first cylinder in
-            the model (``None`` if it never reaches it).
-        result: the final (unguided) iLQG solve; its controller is the demonstrator.
-        guided: the guided first solve, without cylinders (``None`` when ``side`` is ``None``).
-        solve_time: seconds for both solves.
-    """
-
-    x0: np.ndarray
-    side: str | None
-    nominal_side: str | None
-    result: ILQGResult
-    guided: ILQGResult | None
-    solve_time: float
-
-    def controller(self) -> LinearGaussianController:
-        """The demonstrating linear-Gaussian controller."""
-        return self.result.controller()
-
-    def summary(self) -> dict[str, Any]:
-        """JSON-friendly figures of the solve (for dataset metadata)."""
-        return {"side": self.side, "nominal_side": self.nominal_side,
-                "cost": self.result.cost, "converged": self.result.converged,
-                "reason": self.result.reason, "iterations": self.result.iterations,
-                "guided_iterations": None if self.guided is None else self.guided.iterations,
-                "solve_time": self.solve_time,
-                "timings": _add_timings(self.result.timings,
-                                        None if self.guided is None else self.guided.timings)}
-
-
-def _add_timings(a: dict[str, float], b: dict[str, float] | None) -> dict[str, float]:
-    return dict(a) if b is None else {key: a[key] + b[key] for key in a}
-
-
-def _scene(env: gym.Env) -> QuadrotorObstacleEnv:
-    """The `QuadrotorObstacleEnv` under ``env``'s wrappers (its scene, vehicle and model)."""
-    scene = env.unwrapped
-    if not isinstance(scene, QuadrotorObstacleEnv):
-        raise ValueError(f"need a QuadrotorObstacleEnv, got {type(scene).__name__}")
-    return scene
-
-
-def speed_reference(settings: DemoSettings, dt: float) -> np.ndarray:
-    """Forward-speed reference ``v_t`` for ``t = 0 .. T``, shape ``(T + 1,)``, m/s.
-
-    ``v_t = cruise_speed * smoothstep(t dt / speed_ramp)``.
-    """
-    if settings.speed_ramp == 0:
-        return np.full(settings.horizon + 1, settings.cruise_speed)
-    z = np.clip(np.arange(settings.horizon + 1) * dt / settings.speed_ramp, 0.0, 1.0)
-    return settings.cruise_speed * z * z * (3.0 - 2.0 * z)
-
-
-def obstacle_cost(env: gym.Env, settings: DemoSettings | None = None) -> ObstacleAvoidanceCost:
-    """The (unguided) demonstration cost for ``env``'s scene, vehicle and cruise altitude.
-
-    It uses the speed reference of :func:`speed_reference`.
-    """
-    settings = DemoSettings() if settings is None else settings
-    scene = _scene(env)
-    return ObstacleAvoidanceCost(
-        scene.obstacles, scene.params.collision_radius, scene.dynamics.hover_action,
-        cruise_speed=speed_reference(settings, scene.dynamics.dt),
-        altitude=scene.cruise_altitude, weights=settings.weights, margin=settings.margin)
 
 
 def sample_conditions(env: gym.Env, n: int, seed: int | None) -> np.ndarray:
@@ -216,240 +67,6 @@ def sample_conditions(env: gym.Env, n: int, seed: int | None) -> np.ndarray:
         _, info = env.reset(seed=seed if i == 0 else None)
         states.append(np.asarray(info["state"], dtype=float))
     return np.stack(states)
-
-
-def _passing_side(X: np.ndarray, obstacle: tuple[float, float, float]) -> str | None:
-    """Side of the first state at or past the cylinder's x, as the env defines it."""
-    crossed = np.flatnonzero(X[:, 0] >= obstacle[0])
-    if crossed.size == 0:
-        return None
-    return "left" if X[crossed[0], 1] >= obstacle[1] else "right"
-
-
-def solve_condition(env: gym.Env, x0: np.ndarray, side: str | None,
-                    settings: DemoSettings | None = None, dynamics: Dynamics | None = None
-                    ) -> DemoSolution:
-    """Run iLQG from ``x0`` for passing the first cylinder on ``side`` (see the module docstring).
-
-    Args:
-        env: a ``QuadrotorObstacle-v0`` env (its model, scene and vehicle are used, it is not
-            stepped).
-        x0: initial state, shape ``(12,)``.
-        side: ``"left"`` (+y), ``"right"`` (-y), or ``None`` for one unguided solve from hover
-            (the initial guess then picks the side; from a start exactly on the cylinder's
-            axis it may not avoid it).
-        settings: solver settings.
-        dynamics: the model iLQG optimizes with; default ``env.unwrapped.dynamics`` (e.g. a
-            :class:`gps.FiniteDifferenceDynamics` around it as a baseline).
-
-    Returns:
-        A :class:`DemoSolution`; check ``nominal_side`` against ``side``.
-    """
-    settings = DemoSettings() if settings is None else settings
-    if side not in (*SIDES, None):
-        raise ValueError(f"side must be 'left', 'right' or None, got {side!r}")
-    scene = _scene(env)
-    if side is not None and not scene.obstacles:
-        raise ValueError("a side needs an obstacle to pass: this env has none")
-    dynamics = scene.dynamics if dynamics is None else dynamics
-    x0 = np.asarray(x0, dtype=float)
-    if x0.shape != (dynamics.state_dim,) or not np.all(np.isfinite(x0)):
-        raise ValueError(f"x0 must be a finite state of shape ({dynamics.state_dim},), got "
-                         f"{x0.shape}")
-    cost = obstacle_cost(env, settings)
-    start = time.perf_counter()
-    U = np.tile(scene.dynamics.hover_action, (settings.horizon, 1))
-    guided = None
-    if side is not None:
-        ox, oy, _ = scene.obstacles[0]
-        offset = (float(cost.clearance[0]) if settings.guidance_offset is None
-                  else settings.guidance_offset)
-        # The cost's speed reference is per step here (from speed_reference).
-        travelled = np.concatenate([[0.0],
-                                    np.cumsum(np.asarray(cost.cruise_speed)[:-1]) * dynamics.dt])
-        arrival = int(min(np.searchsorted(travelled, ox - x0[0]), settings.horizon))
-        guidance = LateralGuidance.around(
-            y=oy + (offset if side == "left" else -offset), horizon=settings.horizon,
-            dt=dynamics.dt, time=arrival * dynamics.dt + settings.guidance_delay,
-            width=settings.guidance_width)
-        guided = ilqg(dynamics, cost.replace(obstacles=[], guidance=guidance), x0, U,
-                      max_iter=settings.max_iter, tol_fun=settings.guided_tol_fun,
-                      tol_grad=settings.tol_grad, temperature=settings.temperature)
-        U = guided.U
-    result = ilqg(dynamics, cost, x0, U, max_iter=settings.max_iter, tol_fun=settings.tol_fun,
-                  tol_grad=settings.tol_grad, temperature=settings.temperature)
-    nominal = _passing_side(result.X, scene.obstacles[0]) if scene.obstacles else None
-    return DemoSolution(x0=x0, side=side, nominal_side=nominal, result=result, guided=guided,
-                        solve_time=time.perf_counter() - start)
-
-
-@dataclass(frozen=True, eq=False)
-class DemoRollout:
-    """One episode of a controller in the env; ``T_i`` steps.
-
-    Attributes:
-        observations: ``(T_i, obs_dim)`` the env's observation at each step.
-        actions: ``(T_i, 4)`` executed (noisy, clipped) actions.
-        action_means: ``(T_i, 4)`` the controller's mean ``K_t x_t + k_t`` (not clipped).
-        action_covariances: ``(T_i, 4, 4)`` the controller's ``Sigma_t``.
-        states: ``(T_i + 1, 12)`` simulator states, including the one after the last step.
-        rewards: ``(T_i,)`` the env's reward of each step.
-        final_observation: ``(obs_dim,)`` the env's observation after the last step.
-        terminated: the env's ``terminated`` of the last step (goal or crash).
-        truncated: the env's ``truncated`` of the last step (its time limit).
-        success: whether the goal line was crossed.
-        side: the env's ``info["side"]`` at the end.
-        crash_reason: the env's ``info["crash_reason"]`` (``None``: no crash).
-    """
-
-    observations: np.ndarray
-    actions: np.ndarray
-    action_means: np.ndarray
-    action_covariances: np.ndarray
-    states: np.ndarray
-    rewards: np.ndarray
-    final_observation: np.ndarray
-    terminated: bool
-    truncated: bool
-    success: bool
-    side: str | None
-    crash_reason: str | None
-
-
-class _Episode:
-    """A controller's episode as it is flown: each action drawn, each step recorded."""
-
-    def __init__(self, controller: LinearGaussianController, observation: np.ndarray,
-                 state: np.ndarray) -> None:
-        self.controller = controller
-        self.observation = np.asarray(observation, dtype=float)  # the one to act on
-        self.observations: list[np.ndarray] = []
-        self.actions: list[np.ndarray] = []
-        self.means: list[np.ndarray] = []
-        self.covariances: list[np.ndarray] = []
-        self.rewards: list[float] = []
-        self.states = [state]
-
-    def act(self, rng: np.random.Generator, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-        """The next action, ``clip(K_s x_t + k_s + e_t, low, high)``, ``e_t`` from ``rng``."""
-        controller = self.controller
-        step = min(len(self.actions), controller.horizon - 1)
-        mean = controller.mean(step, self.states[-1])
-        action = np.clip(mean + controller.chol[step] @ rng.standard_normal(mean.shape[0]),
-                         low, high)
-        self.observations.append(self.observation)
-        self.actions.append(action)
-        self.means.append(mean)
-        self.covariances.append(controller.covariance[step])
-        return action
-
-    def record(self, observation: np.ndarray, reward: float, state: np.ndarray) -> None:
-        """What the env returned for the last action."""
-        self.observation = np.asarray(observation, dtype=float)
-        self.rewards.append(float(reward))
-        self.states.append(state)
-
-    def finish(self, terminated: bool, truncated: bool, success: bool, side: str | None,
-               crash_reason: str | None) -> DemoRollout:
-        """The episode, ended with the env's last ``terminated`` / ``truncated`` and outcome."""
-        return DemoRollout(observations=np.array(self.observations),
-                           actions=np.array(self.actions), action_means=np.array(self.means),
-                           action_covariances=np.array(self.covariances),
-                           states=np.array(self.states), rewards=np.array(self.rewards),
-                           final_observation=self.observation, terminated=bool(terminated),
-                           truncated=bool(truncated), success=bool(success), side=side,
-                           crash_reason=crash_reason)
-
-
-def _action_bounds(action_space: spaces.Space) -> tuple[np.ndarray, np.ndarray]:
-    if not isinstance(action_space, spaces.Box):
-        raise ValueError(f"need a Box action space, got {action_space}")
-    return action_space.low.astype(float), action_space.high.astype(float)
-
-
-def rollout_controller(env: gym.Env, controller: LinearGaussianController, x0: np.ndarray,
-                       rng: np.random.Generator) -> DemoRollout:
-    """Run ``controller`` in ``env`` from state ``x0`` until the episode ends.
-
-    The action at step ``t`` is ``clip(K_s x_t + k_s + e_t, -1, 1)`` with ``s = min(t, T - 1)``
-    and ``e_t ~ N(0, Sigma_s)`` drawn from ``rng``; ``x_t`` is ``info["state"]``. The env's
-    rewards, its last ``terminated`` / ``truncated`` and the final observation are recorded
-    too, so the episode is complete without a replay. `rollout_controllers` flies many in
-    lockstep, with the same results.
-    """
-    low, high = _action_bounds(env.action_space)
-    observation, info = env.reset(options={"initial_state": np.asarray(x0, dtype=float)})
-    episode = _Episode(controller, observation, info["state"])
-    while True:
-        observation, reward, terminated, truncated, info = env.step(episode.act(rng, low, high))
-        episode.record(observation, float(reward), info["state"])
-        if terminated or truncated:
-            return episode.finish(terminated, truncated, info["success"], info["side"],
-                                  info["crash_reason"])
-
-
-def rollout_controllers(env: QuadrotorVectorEnvBase, initial_states: np.ndarray,
-                        controllers: Sequence[Sequence[LinearGaussianController]],
-                        rngs: Sequence[np.random.Generator]) -> list[list[DemoRollout]]:
-    """Fly the controllers of N vehicles in lockstep, in one vector env.
-
-    Vehicle ``i`` flies ``controllers[i]`` one after the other, each from
-    ``initial_states[i]``, with noise drawn from ``rngs[i]``. In `PyBulletVectorEnv`, which
-    flies each vehicle as the single env does, its rollouts are those that `rollout_controller`
-    gives for the same controllers, start and generator in the single env, one after the other,
-    bit for bit. A vehicle whose rollouts are done waits for the others.
-
-    Args:
-        env: a vector env of ``QuadrotorObstacle-v0`` (`quadrotor_gym.vector_env`) with N
-            vehicles and ``autoreset_mode="Disabled"``.
-        initial_states: ``(N, 12)`` each vehicle's start.
-        controllers: N sequences of controllers (a sequence may be empty).
-        rngs: N generators, vehicle ``i``'s noise.
-
-    Returns:
-        N lists: vehicle ``i``'s rollouts, in the order of ``controllers[i]``.
-
-    Raises:
-        ValueError: if ``env`` does not have N vehicles or does not leave finished vehicles
-            waiting, or the lengths disagree.
-    """
-    n = env.num_envs
-    initial_states = np.asarray(initial_states, dtype=float)
-    if initial_states.shape != (n, STATE_DIM) or len(controllers) != n or len(rngs) != n:
-        raise ValueError(f"need ({n}, {STATE_DIM}) initial states and {n} controller sequences "
-                         f"and generators for {n} vehicles, got {initial_states.shape}, "
-                         f"{len(controllers)} and {len(rngs)}")
-    if env.autoreset_mode != AutoresetMode.DISABLED:
-        raise ValueError(f"need a vector env with autoreset_mode='Disabled', got "
-                         f"{env.autoreset_mode}")
-    low, high = _action_bounds(env.single_action_space)
-    queues = [list(sequence) for sequence in controllers]
-    rollouts: list[list[DemoRollout]] = [[] for _ in range(n)]
-    episodes: list[_Episode | None] = [None] * n
-    actions = np.zeros((n, low.shape[0]))
-    observations, info = env.reset(options={"initial_state": initial_states})  # all of them
-    starting = [i for i in range(n) if queues[i]]
-    while starting or any(episode is not None for episode in episodes):
-        for i in starting:
-            episodes[i] = _Episode(queues[i].pop(0), observations[i], info["state"][i])
-        flying = [i for i in range(n) if episodes[i] is not None]
-        for i in flying:
-            actions[i] = cast(_Episode, episodes[i]).act(rngs[i], low, high)
-        observations, rewards, terminated, truncated, info = env.step(actions)
-        for i in flying:
-            episode = cast(_Episode, episodes[i])
-            episode.record(observations[i], rewards[i], info["state"][i])
-            if terminated[i] or truncated[i]:
-                rollouts[i].append(episode.finish(terminated[i], truncated[i], info["success"][i],
-                                                  info["side"][i], info["crash_reason"][i]))
-                episodes[i] = None
-        starting = [i for i in flying if episodes[i] is None and queues[i]]
-        if starting:  # their next rollouts start where their first did
-            mask = np.zeros(n, dtype=bool)
-            mask[starting] = True
-            observations, info = env.reset(options={"initial_state": initial_states,
-                                                    "reset_mask": mask})
-    return rollouts
 
 
 @dataclass(frozen=True, eq=False)
@@ -584,18 +201,6 @@ def _jsonable(value: Any) -> Any:
     return repr(value)
 
 
-def side_modes(sides: Sequence[str | None]) -> list[int]:
-    """The dataset modes of the sides passed, of the mode names `SIDES`.
-
-    Args:
-        sides: ``"left"``, ``"right"`` or ``None`` (passed on neither) per trajectory, ``(N,)``.
-
-    Returns:
-        ``(N,)`` modes: ``SIDES.index(side)``, or -1 (`gps.dataset.NO_MODE`) for ``None``.
-    """
-    return [NO_MODE if side is None else SIDES.index(side) for side in sides]
-
-
 def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: int = 15,
                            n_rollouts: int = 5, seed: int = 0, n_workers: int = 1,
                            executor: Executor | None = None, progress: bool = True,
@@ -636,57 +241,20 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
         iterations, convergence, nominal side, timings), the planned side of each trajectory
         and wall-clock timings (the only entries that differ between runs).
     """
-    for name, value in (("n_conditions", n_conditions), ("n_rollouts", n_rollouts),
-                        ("n_workers", n_workers)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    if executor is not None and n_workers != 1:
-        raise ValueError("pass either n_workers > 1 or an executor, not both")
-    if executor is not None and not isinstance(executor, Executor):
-        raise ValueError(f"executor must be a concurrent.futures.Executor, got {executor!r}")
+    _check_collection(n_conditions, n_rollouts, seed, n_workers, executor)
     settings = DemoSettings() if settings is None else settings
     plans = _condition_plans(sides, n_conditions)
     start = time.perf_counter()
     condition_seed, *rollout_seeds = np.random.SeedSequence(seed).spawn(n_conditions + 1)
-    env = gym.make(env_id, **env_kwargs)
-    try:
-        quadrotor = _scene(env)
-        _flight_env(env_id, 1, env_kwargs).close()  # its errors before any solve
-        if not quadrotor.obstacles and any(plan != "natural" for plan in plans):
-            raise ValueError(f"{env_id} with {env_kwargs} has no obstacle to pass on a side")
-        conditions = sample_conditions(env, n_conditions, int(condition_seed.generate_state(1)[0]))
-        cost = obstacle_cost(env, settings)
-        scene = {"obstacles": [list(o) for o in quadrotor.obstacles],
-                 "goal_x": quadrotor.goal_x,
-                 "vehicle_radius": quadrotor.params.collision_radius}
-    finally:
-        env.close()
+    conditions, scene, cost = _draw_conditions(env_id, env_kwargs, plans, condition_seed,
+                                               settings)
     tasks = [_ConditionTask(condition_id=i, x0=conditions[i], plan=plans[i],
                             first_side=SIDES[i % 2], n_rollouts=n_rollouts,
                             seed=rollout_seeds[i], env_id=env_id, env_kwargs=dict(env_kwargs),
                             settings=settings) for i in range(n_conditions)]
     groups = _flight_groups(n_conditions, n_workers if executor is None else 1)
     solved, flights = _run_tasks(tasks, groups, n_workers, executor, progress)
-
-    trajectories: dict[str, list[Any]] = {key: [] for key in (
-        "observations", "actions", "action_means", "action_covariances", "states", "rewards")}
-    condition_ids, success, passed, crashes, planned = [], [], [], [], []
-    finals, terminated, truncated = [], [], []
-    rollouts_of = [rollouts for flown, _ in flights for rollouts in flown]
-    for outcome, rollouts in zip(solved, rollouts_of, strict=True):
-        for side, rollout in zip(outcome.planned_sides, rollouts, strict=True):
-            for key, values in trajectories.items():
-                values.append(getattr(rollout, key))
-            finals.append(rollout.final_observation)
-            terminated.append(rollout.terminated)
-            truncated.append(rollout.truncated)
-            condition_ids.append(outcome.condition_id)
-            success.append(rollout.success)
-            passed.append(rollout.side)
-            crashes.append(rollout.crash_reason)
-            planned.append(side)
+    columns, planned = _trajectory_columns(solved, flights)
     metadata = {
         "generator": "snnpc.tasks.quadrotor.collect_demonstrations",
         "env_id": env_id, "env_kwargs": _jsonable(env_kwargs), "scene": scene,
@@ -702,10 +270,99 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
                     "rollout_groups": [[group.start, group.stop] for group in groups],
                     "n_workers": n_workers if executor is None else type(executor).__name__},
     }
-    return DemoDataset(**trajectories, condition_ids=condition_ids, success=success,
-                       modes=side_modes(passed), mode_names=SIDES, crash_reasons=crashes,
-                       metadata=metadata, final_observations=finals, terminated=terminated,
-                       truncated=truncated)
+    return DemoDataset(**columns, mode_names=SIDES, metadata=metadata)
+
+
+def _check_collection(n_conditions: int, n_rollouts: int, seed: int, n_workers: int,
+                      executor: Executor | None) -> None:
+    """Refuse the arguments of `collect_demonstrations` that it cannot run with.
+
+    Raises:
+        ValueError: a count is not a positive integer, the seed a non-negative one, or both a
+            pool of workers and an executor (or an executor that is none) are asked for.
+    """
+    for name, value in (("n_conditions", n_conditions), ("n_rollouts", n_rollouts),
+                        ("n_workers", n_workers)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if executor is not None and n_workers != 1:
+        raise ValueError("pass either n_workers > 1 or an executor, not both")
+    if executor is not None and not isinstance(executor, Executor):
+        raise ValueError(f"executor must be a concurrent.futures.Executor, got {executor!r}")
+
+
+def _draw_conditions(env_id: str, env_kwargs: dict[str, Any], plans: list[str],
+                     condition_seed: np.random.SeedSequence, settings: DemoSettings
+                     ) -> tuple[np.ndarray, dict[str, Any], ObstacleAvoidanceCost]:
+    """The initial states of the conditions, the scene they fly in and its cost.
+
+    The env and its vector env are made first, so that their errors come before any solve.
+
+    Args:
+        env_id: the env's registered id.
+        env_kwargs: its keyword arguments.
+        plans: each condition's plan (`PLANS`).
+        condition_seed: the seed of the initial states (its first generated word).
+        settings: the solver's settings (the cost's).
+
+    Returns:
+        The initial states ``(len(plans), 12)`` (:func:`sample_conditions`), the scene
+        (``obstacles``, ``goal_x``, ``vehicle_radius``, m) and the unguided cost.
+
+    Raises:
+        ValueError: a condition planned for a side in an env without an obstacle.
+    """
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        quadrotor = scene_of(env)
+        _flight_env(env_id, 1, env_kwargs).close()  # its errors before any solve
+        if not quadrotor.obstacles and any(plan != "natural" for plan in plans):
+            raise ValueError(f"{env_id} with {env_kwargs} has no obstacle to pass on a side")
+        conditions = sample_conditions(env, len(plans),
+                                       int(condition_seed.generate_state(1)[0]))
+        cost = obstacle_cost(env, settings)
+        scene = {"obstacles": [list(o) for o in quadrotor.obstacles],
+                 "goal_x": quadrotor.goal_x,
+                 "vehicle_radius": quadrotor.params.collision_radius}
+    finally:
+        env.close()
+    return conditions, scene, cost
+
+
+def _trajectory_columns(solved: list[_SolvedCondition],
+                        flights: list[tuple[list[list[DemoRollout]], float]]
+                        ) -> tuple[dict[str, list[Any]], list[str]]:
+    """The rollouts as a `gps.DemoDataset`'s columns, ordered by condition, then rollout.
+
+    Args:
+        solved: the solved conditions, in order.
+        flights: each group's rollouts (per condition of the group) and its seconds, in order.
+
+    Returns:
+        The dataset's keyword arguments but its ``mode_names`` and ``metadata`` (the
+        trajectories, ``final_observations``, ``terminated``, ``truncated``,
+        ``condition_ids``, ``success``, ``modes``, ``crash_reasons``), and each trajectory's
+        planned side.
+    """
+    columns: dict[str, list[Any]] = {key: [] for key in (
+        "observations", "actions", "action_means", "action_covariances", "states", "rewards",
+        "final_observations", "terminated", "truncated", "condition_ids", "success",
+        "crash_reasons")}
+    passed, planned = [], []
+    rollouts_of = [rollouts for flown, _ in flights for rollouts in flown]
+    for outcome, rollouts in zip(solved, rollouts_of, strict=True):
+        for side, rollout in zip(outcome.planned_sides, rollouts, strict=True):
+            for key in ("observations", "actions", "action_means", "action_covariances",
+                        "states", "rewards", "terminated", "truncated", "success"):
+                columns[key].append(getattr(rollout, key))
+            columns["final_observations"].append(rollout.final_observation)
+            columns["condition_ids"].append(outcome.condition_id)
+            columns["crash_reasons"].append(rollout.crash_reason)
+            passed.append(rollout.side)
+            planned.append(side)
+    return {**columns, "modes": side_modes(passed)}, planned
 
 
 def _run_tasks(tasks: list[_ConditionTask], groups: list[range], n_workers: int,

@@ -14,7 +14,7 @@ import gps
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
 from snnpc.cli import main
 from snnpc.tasks import quadrotor
-from snnpc.tasks.quadrotor import demonstrations
+from snnpc.tasks.quadrotor import demonstrations, solver
 
 ENV_ID = "QuadrotorObstacle-v0"
 STEP_ARRAYS = ("observations", "actions", "action_means", "action_covariances", "states",
@@ -315,8 +315,8 @@ def test_lockstep_flights_need_a_waiting_vector_env_of_the_right_width(axis_solu
 
 
 def test_the_sides_passed_are_the_datasets_modes():
-    assert demonstrations.SIDES == ("left", "right")
-    assert demonstrations.side_modes(["right", None, "left"]) == [1, -1, 0]
+    assert solver.SIDES == ("left", "right")
+    assert solver.side_modes(["right", None, "left"]) == [1, -1, 0]
 
 
 @pytest.mark.slow

@@ -18,6 +18,7 @@ from snn_policy import MDN, SNN, EMTrainer, SNNPolicy
 from snnpc.cli import main
 from snnpc.settings import Settings
 from snnpc.tasks import quadrotor
+from snnpc.tasks.quadrotor import mdgps_adapters
 
 A = np.array([0.6, -0.3])  # the two modes are +A and -A
 STD = 0.2
@@ -94,7 +95,7 @@ def test_an_snn_policy_is_read_through_its_features_extractor():
     with pytest.raises(ValueError, match="output_covariance='full'"):
         quadrotor.policy_mixture(full)
     with pytest.raises(ValueError, match="output_covariance='full'"):
-        quadrotor.mdgps.HeldConfiguration.of(full)
+        mdgps_adapters.HeldConfiguration.of(full)
 
 
 # -- controllers and samples in the env --------------------------------------------------------
