@@ -7,10 +7,10 @@ and mode). Today: ``"quadrotor"`` (one `snnpc.pipeline.reproduce` run per base s
 ``"avoiding"`` (D3IL's Avoiding) and ``"pointmaze"`` (Gymnasium-Robotics' PointMaze with six
 equally short routes), the last two runs of the imitation benchmark (`snnpc.imitation`).
 
-The methods are the names every task of the grid knows (`SHARED_METHODS`: MLP, SNN, RSNN,
-MDN-tuned, Diffusion, Flow) and the quadrotor's MDN. A method that a task of the grid lacks
-(MDN on the imitation tasks) is refused before anything runs, with a message naming it
-(`GridError`): a grid is a full task x method table, never one with silent holes.
+The methods are the names the tasks know (`ALL_METHODS`: MLP, SNN, MDN, RSNN, MDN-tuned,
+Diffusion, Flow; today every task knows all of them, `SHARED_METHODS`). A method that a task of
+the grid lacks is refused before anything runs, with a message naming it (`GridError`): a grid
+is a full task x method table, never one with silent holes.
 
 `run_grid` aggregates the per-seed runs' own results across seeds into ``OUT/results.json``,
 ``OUT/benchmark.md`` and ``OUT/benchmark.png``. Per task and method:

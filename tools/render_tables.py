@@ -169,6 +169,24 @@ def table1(name: str) -> Callable[[Callable[[str], dict[str, Any]]], str]:
     return render
 
 
+def imitation_table(name: str, task_name: str) -> Callable[[Callable[[str], dict[str, Any]]], str]:
+    """An imitation benchmark's table (`snnpc.imitation.report.markdown_table`) of result ``name``.
+
+    The same table as the run's own results.md, from the committed summary.
+    """
+    def render(results: Callable[[str], dict[str, Any]]) -> str:
+        from snnpc.imitation import BenchmarkSettings
+        from snnpc.imitation.report import markdown_table
+        from snnpc.tasks.registry import TASKS
+
+        result = results(name)
+        settings = BenchmarkSettings(**result["settings"])
+        methods = result["methods"]  # the file's keys are sorted: the settings' order again
+        table = {m: methods[m] for m in settings.methods if m in methods}
+        return markdown_table(TASKS[task_name], table, settings)
+    return render
+
+
 BLOCKS: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "readme-table1": paper_table, "readme-table1-sizes": paper_sizes,
     "perturbations": perturbation_table,
@@ -176,6 +194,7 @@ BLOCKS: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "paper-episode-per-base-seed": per_base_seed_table("paper_episode"),
     "default-per-training-seed": training_seed_table("default_seed0"),
     "wide-per-training-seed": training_seed_table("paper_wide_seed0"),
+    "pointmaze-benchmark": imitation_table("pointmaze", "pointmaze"),
 }
 WHOLE_FILES: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "docs/table1_laser_velocity.md": table1("paper_seed0"),
@@ -213,10 +232,13 @@ def collect(run: Path, name: str, machine: str | None = None) -> Path:
     """Write the summary of run folder ``run`` as the result file ``docs/results/NAME.json``.
 
     The run's results.json without its training histories (kept in the run folder), with
-    every test rollout's summary per method and training seed.
+    every test rollout's summary per method and training seed (an imitation benchmark's: its
+    aggregates and every (method, seed)'s summary and timings).
     """
     results = json.loads((run / "results.json").read_text())
     results.pop("training", None)
+    for result in results.get("results", []):  # an imitation benchmark's (method, seed)s
+        result.pop("training", None)
     if machine:
         results["machine"] = machine
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -5,7 +5,7 @@ base seed, the task's own run into OUT/<task>/seed<S>/, with its own demonstrati
 across seeds, OUT/results.json, OUT/benchmark.md (success and entropy with 95% intervals across
 seeds and over the pooled rollouts, the quadrotor's crash rate, the imitation tasks' inference
 time) and OUT/benchmark.png (per task, success vs entropy, one marker per method). A method a
-task of the grid lacks (MDN on the imitation tasks) is refused.
+task of the grid lacks is refused.
 """
 
 from __future__ import annotations
@@ -28,9 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tasks", nargs="+", metavar="TASK",
                         help="some of quadrotor avoiding pointmaze (all)")
     parser.add_argument("--methods", nargs="+", metavar="METHOD",
-                        help="the methods run on every task: some of MLP SNN RSNN MDN-tuned "
-                             "Diffusion Flow (the default: all of them, which every task knows), "
-                             "and MDN on the quadrotor alone")
+                        help="the methods run on every task: some of MLP SNN MDN RSNN "
+                             "MDN-tuned Diffusion Flow (all of them)")
     parser.add_argument("--seeds", nargs="+", type=int, metavar="S",
                         help="base seeds, one run per task and seed with its own "
                              "demonstrations (0 1 2 3 4)")

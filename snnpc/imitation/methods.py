@@ -9,6 +9,8 @@ demonstrators' mean actions:
 - ``"SNN"``: `SNNPolicy` fitted by `EMTrainer` with the precisions; draws a configuration of
   its Bernoulli units at every step (or, with ``snn_draws="episode"``, holds one uniform per
   unit for the episode) and acts with its mean (`snnpc.actors.ComponentActor`).
+- ``"MDN"``: a mixture density network with as many components as the SNN has
+  configurations, fitted by `EMTrainer` as the SNN is; acting as the SNN.
 - ``"MDN-tuned"``: `tune_mdn` (components x learning rates scored by the log-likelihood of
   whole held-out demonstrations), acting as the SNN.
 - ``"RSNN"``: `RecurrentSNNPolicy` started from the seed's trained SNN
@@ -36,6 +38,7 @@ from torch import nn
 
 import gps
 from snn_policy import (
+    MDN,
     EMTrainer,
     GenerativePolicy,
     GenerativeTrainer,
@@ -159,6 +162,8 @@ def train_method(task_spaces: Spaces, method: str, settings: BenchmarkSettings,
         model, record = _train_mlp(task_spaces, settings, dataset, training, progress)
     elif method == "SNN":
         model, record = train_snn(task_spaces, settings, dataset, seed, progress)
+    elif method == "MDN":
+        model, record = _train_mdn(task_spaces, settings, dataset, training, progress)
     elif method == "MDN-tuned":
         model, record = _train_tuned_mdn(settings, dataset, training, progress)
     elif method == "RSNN":
@@ -187,6 +192,23 @@ def _train_mlp(task_spaces: Spaces, settings: BenchmarkSettings, dataset: gps.De
             observation_space, action_space, ConstantSchedule(0.0),
             net_arch=dict(pi=list(settings.hidden_sizes), vf=[64, 64]),
             activation_fn=nn.Sigmoid, features_extractor_class=NormalizedFlattenExtractor)
+    record = em_trainer(settings, training).fit(
+        model, data["observations"], data["action_means"],
+        target_precisions=data["action_precisions"], epochs=settings.epochs,
+        normalize_inputs=True, progress=progress).to_dict()
+    return model, record
+
+
+def _train_mdn(task_spaces: Spaces, settings: BenchmarkSettings, dataset: gps.DemoDataset,
+               training: int, progress: bool) -> tuple[nn.Module, dict[str, Any]]:
+    """An `MDN` of ``mdn_components`` fitted by `EMTrainer` with the precisions."""
+    observation_space, action_space = task_spaces
+    data = dataset.transitions()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(training)
+        model = MDN(int(np.prod(observation_space.shape)), int(np.prod(action_space.shape)),
+                    settings.hidden_sizes, settings.mdn_components,
+                    activation=settings.activation)
     record = em_trainer(settings, training).fit(
         model, data["observations"], data["action_means"],
         target_precisions=data["action_precisions"], epochs=settings.epochs,

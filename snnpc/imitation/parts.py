@@ -34,6 +34,10 @@ class TaskParts(Protocol):
         """Its modes' names."""
 
     @property
+    def entropy_name(self) -> str:
+        """What its entropy over modes is called in its tables."""
+
+    @property
     def crash_reason(self) -> str:
         """The crash reason its rollouts record (its saved rollouts keep a flag)."""
 

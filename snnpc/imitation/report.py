@@ -72,7 +72,7 @@ def markdown_table(task: TaskParts, table: dict[str, Any], settings: BenchmarkSe
         "Success and entropy: mean over seeds [normal 95% interval of that mean] (min, max "
         "over seeds). Times: mean +- std over seeds.",
         "",
-        f"| method | success | behaviour entropy | D3IL score | modes reached (of "
+        f"| method | success | {task.entropy_name} | D3IL score | modes reached (of "
         f"{len(task.mode_names)}) | "
         "training (s) | evaluation (s) | one action, batch 1 (us) |",
         "|---|---|---|---|---|---|---|---|",

@@ -13,12 +13,13 @@ from snn_policy.training import check_fan_out_std, check_lr_schedule
 from snnpc.actors import check_draws
 
 # The benchmark's methods, in the table's order.
-METHODS = ("MLP", "SNN", "MDN-tuned", "RSNN", "Diffusion", "Flow")
+METHODS = ("MLP", "SNN", "MDN", "MDN-tuned", "RSNN", "Diffusion", "Flow")
 
 #: What the benchmark did before each of these settings existed: a run folder whose
 #: settings.json lacks one resumes when the run asks for this value
 #: (`snnpc.runfolder.open_run_folder`).
-SETTINGS_BEFORE_THEY_EXISTED: dict[str, Any] = {"lr_schedule": "constant", "fan_out_std": None}
+SETTINGS_BEFORE_THEY_EXISTED: dict[str, Any] = {"lr_schedule": "constant", "fan_out_std": None,
+                                                "mdn_components": 32}
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,9 @@ class BenchmarkSettings:
             the SNN's Bernoulli fan-out (`snn_policy.EMTrainer`'s): ``"constant"`` and None
             (PyTorch's initialization), as the benchmark was measured; the trainers' own
             defaults are ``"cosine"`` and 1.0. The RSNN's fine-tuning keeps a constant rate.
+        mdn_components: the MDN's mixture components: 32, as many as the SNN has
+            configurations of its Bernoulli units (``2 ** sum(snn_stochastic_sizes)``), so the
+            two have the same number of modes to offer.
         mdn_components_grid, mdn_lr_grid: the tuned MDN's grid; 20% of the demonstrations
             (whole trajectories) held out to score it.
         rsnn_epochs, rsnn_lr, rsnn_batch_size, rsnn_unroll, rsnn_persistence: the RSNN's
@@ -68,6 +72,7 @@ class BenchmarkSettings:
     n_samples: int = 30
     lr_schedule: str = "constant"
     fan_out_std: float | None = None
+    mdn_components: int = 32
     mdn_components_grid: tuple[int, ...] = (4, 8, 16, 32)
     mdn_lr_grid: tuple[float, ...] = (3e-3, 1e-2)
     rsnn_epochs: int = 5
@@ -106,7 +111,8 @@ class BenchmarkSettings:
         check_draws(self.snn_draws, "snn_draws")
         check_lr_schedule(self.lr_schedule)
         check_fan_out_std(self.fan_out_std)
-        for name in ("n_per_mode", "epochs", "batch_size", "n_samples", "rsnn_epochs",
+        for name in ("n_per_mode", "epochs", "batch_size", "n_samples", "mdn_components",
+                     "rsnn_epochs",
                      "rsnn_batch_size", "peer_epochs", "peer_batch_size", "diffusion_steps",
                      "flow_steps", "test_rollouts", "bootstrap"):
             value = getattr(self, name)
@@ -123,7 +129,8 @@ class BenchmarkSettings:
 
 #: The quick settings' sizes (`BenchmarkSettings.quick`): a smoke run, not a result.
 QUICK_SIZES: dict[str, Any] = dict(
-    n_per_mode=1, hidden_sizes=(16, 16), epochs=4, n_samples=10, mdn_components_grid=(2, 4),
+    n_per_mode=1, hidden_sizes=(16, 16), epochs=4, n_samples=10, mdn_components=4,
+    mdn_components_grid=(2, 4),
     mdn_lr_grid=(3e-3,), rsnn_epochs=1, peer_hidden_sizes=(32, 32), peer_epochs=4,
     diffusion_steps=4, flow_steps=4, test_rollouts=48, bootstrap=200)
 

@@ -180,7 +180,6 @@ def test_changed_settings_are_refused_without_force(grid, tmp_path, capsys):
 @pytest.mark.parametrize("args, named", [
     (["--tasks", "cartpole"], "unknown task 'cartpole'"),
     (["--methods", "PPO"], "unknown method 'PPO'"),
-    (["--methods", "MLP", "MDN"], "the avoiding task has no method MDN"),
     (["--tasks", "avoiding", "--obs-mode", "laser"], "--tasks leaves the quadrotor out"),
     (["--seeds", "-1"], "seeds must be integers >= 0"),
     (["--methods", "RSNN"], "quadrotor: the RSNN's warm start"),
@@ -251,6 +250,20 @@ def test_the_snn_draws_reach_every_tasks_settings():
     for task in TASKS:
         assert grid.task_settings(task, 0).snn_draws == "episode"
         assert plain.task_settings(task, 0).snn_draws == "step"
+
+
+def test_a_method_a_task_lacks_is_refused(monkeypatch):
+    """No task lacks a method today; a task of fewer methods makes the grid refuse the rest."""
+    import dataclasses
+
+    import snnpc.benchmark as grid_module
+    from snnpc.tasks.avoiding.task import AVOIDING
+
+    fewer = dataclasses.replace(AVOIDING, methods=("MLP", "SNN"))
+    monkeypatch.setattr(grid_module, "TASKS", {**grid_module.TASKS, "avoiding": fewer})
+    with pytest.raises(grid_module.GridError, match=r"the avoiding task has no method MDN "
+                                                    r"\(its methods: MLP SNN\)"):
+        grid_module.GridSettings(tasks=("avoiding",), methods=("MLP", "MDN"), seeds=(0,))
 
 
 def test_a_tasks_own_options_reach_it_alone():
