@@ -153,19 +153,8 @@ def c_step(dynamics: LinearGaussianDynamics, cost: CostDerivatives,
                         f"{type(dynamics).__name__}")
     _check_cost(cost, dynamics)
     dynamics.check_controller(reference, "reference")
-    eta_min, eta_max = (float(value) for value in eta_range)
-    checks = (("kl_bound", kl_bound, np.isfinite(kl_bound) and kl_bound > 0, "> 0, finite"),
-              ("eta", eta, np.isfinite(eta) and eta > 0, "> 0, finite"),
-              ("tolerance", tolerance, 0 < tolerance < 1, "in (0, 1)"),
-              ("eta_range", eta_range, np.isfinite(eta_max) and 0 < eta_min < eta_max,
-               "0 < eta_min < eta_max < inf"),
-              ("bracket_factor", bracket_factor, np.isfinite(bracket_factor)
-               and bracket_factor > 1, "> 1, finite"),
-              ("max_evaluations", max_evaluations, isinstance(max_evaluations, int)
-               and max_evaluations >= 1, "an integer >= 1"))
-    for name, value, ok, requirement in checks:
-        if not ok:
-            raise ValueError(f"c_step: {name} must be {requirement}, got {value!r}")
+    eta_min, eta_max = _check_search_settings(kl_bound, eta, tolerance, eta_range,
+                                              bracket_factor, max_evaluations)
 
     eta = min(max(float(eta), eta_min), eta_max)
     too_small: float | None = None  # the largest eta known to give KL > kl_bound
@@ -202,3 +191,27 @@ def c_step(dynamics: LinearGaussianDynamics, cost: CostDerivatives,
         u_nominal=np.einsum("tmn,tn->tm", controller.K, means[:-1]) + controller.k)
     return CStepResult(controller=controller, eta=eta, kl=kl, kl_bound=float(kl_bound),
                        evaluations=evaluations)
+
+
+def _check_search_settings(kl_bound: float, eta: float, tolerance: float,
+                           eta_range: tuple[float, float], bracket_factor: float,
+                           max_evaluations: int) -> tuple[float, float]:
+    """Check :func:`c_step`'s dual-search settings; return ``(eta_min, eta_max)`` as floats.
+
+    Raises:
+        ValueError: a setting out of its range, named with its requirement.
+    """
+    eta_min, eta_max = (float(value) for value in eta_range)
+    checks = (("kl_bound", kl_bound, np.isfinite(kl_bound) and kl_bound > 0, "> 0, finite"),
+              ("eta", eta, np.isfinite(eta) and eta > 0, "> 0, finite"),
+              ("tolerance", tolerance, 0 < tolerance < 1, "in (0, 1)"),
+              ("eta_range", eta_range, np.isfinite(eta_max) and 0 < eta_min < eta_max,
+               "0 < eta_min < eta_max < inf"),
+              ("bracket_factor", bracket_factor, np.isfinite(bracket_factor)
+               and bracket_factor > 1, "> 1, finite"),
+              ("max_evaluations", max_evaluations, isinstance(max_evaluations, int)
+               and max_evaluations >= 1, "an integer >= 1"))
+    for name, value, ok, requirement in checks:
+        if not ok:
+            raise ValueError(f"c_step: {name} must be {requirement}, got {value!r}")
+    return eta_min, eta_max

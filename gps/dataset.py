@@ -16,72 +16,33 @@ step, whether the last step terminated and whether it truncated the episode, and
 observation (the one after the last action). With them the dataset is a complete record of
 the episodes (e.g. for offline RL, `snnpc export minari`); nothing trained on it reads them.
 
-File format ``snnpc.DemoDataset`` version 3: a compressed NumPy ``.npz`` archive (loaded with
-``allow_pickle=False``) with these members, ``N`` trajectories, ``S = sum_i T_i`` steps:
-
-- ``header``: 0-d unicode array, a JSON object with ``format`` (``"snnpc.DemoDataset"``),
-  ``version`` (3), ``num_trajectories`` (N), ``modes`` (a list of N integers in ``[-1, K)``),
-  ``mode_names`` (a list of K distinct non-empty strings, K >= 0), ``crash_reasons`` (a list of
-  N strings or nulls) and ``metadata`` (any JSON object: env id and kwargs, seeds, cost weights,
-  ...).
-- ``lengths`` ``(N,)`` int64, ``condition_ids`` ``(N,)`` int64, ``success`` ``(N,)`` bool.
-- ``observations`` ``(S, obs_dim)``, ``actions`` ``(S, m)``, ``action_means`` ``(S, m)``,
-  ``action_covariances`` ``(S, m, m)``: float64, trajectory ``i`` in rows
-  ``o_i : o_i + T_i`` with ``o_i = sum_{j<i} T_j``.
-- ``states`` ``(S + N, n)`` float64, trajectory ``i`` in rows ``o_i + i : o_i + i + T_i + 1``.
-- the outcomes, either all four members or none: ``rewards`` ``(S,)`` float64 (rows as the
-  observations'), ``final_observations`` ``(N, obs_dim)`` float64, ``terminated`` ``(N,)`` bool
-  and ``truncated`` ``(N,)`` bool.
-
-Versions 1 and 2 still load; a save writes version 3. Their header holds ``sides`` (a list of N
-``"left"``, ``"right"`` or null) in place of ``modes`` and ``mode_names``: they load as modes 0,
-1 and -1 with ``mode_names`` ``("left", "right")`` (`LEGACY_MODE_NAMES`). Version 2 has the
-members of version 3; version 1, the format before the outcomes, has none of the four outcome
-members, and its datasets have no outcomes (``has_outcomes`` is False, ``rewards``,
-``final_observations``, ``terminated`` and ``truncated`` are ``None``).
-
-Files are written atomically (a temporary file ``.NAME.RANDOM.tmp`` in the same folder, then
-``os.replace``), so an interrupted save leaves either the old file or none, never a partial one
-under the final name. They get the permissions a plain ``open`` gives (``0o666`` less the
-umask). A save that fails removes its temporary file; a killed one cannot, and the next
-successful save of the same path removes every leftover ``.NAME.*.tmp`` of it.
+The file format (version 3; versions 1 and 2 still load) is described in :mod:`gps.dataset_file`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import json
 import numbers
 import os
-import re
-import zipfile
-import zlib
 from collections.abc import Sequence, Sized
 from typing import Any
 
 import numpy as np
 
 from gps.checks import finite_array
-
-FORMAT_NAME = "snnpc.DemoDataset"
-FORMAT_VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)
-NO_MODE = -1
-#: The mode names of a version 1 or 2 file, whose ``sides`` load as the modes 0, 1 (and -1).
-LEGACY_MODE_NAMES = ("left", "right")
-_STEP_ARRAYS = ("observations", "actions", "action_means", "action_covariances")
-_MEMBERS = frozenset({"header", "lengths", "condition_ids", "success", "states", *_STEP_ARRAYS})
-OUTCOMES = ("rewards", "final_observations", "terminated", "truncated")
-_OUTCOME_MEMBERS = frozenset(OUTCOMES)
-_COMMON_HEADER_KEYS = frozenset({"format", "version", "num_trajectories", "crash_reasons",
-                                 "metadata"})
-_HEADER_KEYS = _COMMON_HEADER_KEYS | {"modes", "mode_names"}
-_LEGACY_HEADER_KEYS = _COMMON_HEADER_KEYS | {"sides"}  # versions 1 and 2
-
-
-class DatasetFormatError(ValueError):
-    """A dataset file is corrupt, truncated, of another format or version, or breaks the schema."""
+from gps.dataset_file import (
+    FORMAT_NAME,
+    NO_MODE,
+    OUTCOMES,
+    STEP_ARRAYS,
+    DatasetFormatError,
+    dataset_arguments,
+    read_archive,
+    write_archive,
+)
+from gps.dataset_file import FORMAT_VERSION as FORMAT_VERSION
+from gps.dataset_file import LEGACY_MODE_NAMES as LEGACY_MODE_NAMES
 
 
 def _json_default(value: object) -> object:
@@ -103,19 +64,20 @@ def _normalized_metadata(metadata: dict[str, Any] | None) -> dict[str, Any]:
         raise ValueError(f"metadata must be JSON-serializable: {error}") from None
 
 
-def _remove_leftover_temporaries(directory: str, name: str) -> None:
-    """Remove the temporary files ``.NAME.*.tmp`` that killed saves of ``NAME`` left behind.
+def _check_counts(count: int, per_trajectory: dict[str, Sized | None],
+                  outcomes: dict[str, Sized | None]) -> None:
+    """Raise ``ValueError`` unless the outcomes come all or none and every argument has N entries.
 
-    Best effort: the save itself has succeeded, so a leftover that cannot be removed (another
-    process removed it first, no permission) is left as it is.
+    The arguments given (not None) are checked in order, ``per_trajectory``'s first.
     """
-    # The random part has no dot (hex here, [a-z0-9_] from the tempfile names used before), so
-    # the temporaries of another file "NAME.x" are not matched.
-    pattern = re.compile(rf"\.{re.escape(name)}\.[a-z0-9_]+\.tmp")
-    for entry in os.listdir(directory):
-        if pattern.fullmatch(entry):
-            with contextlib.suppress(OSError):
-                os.unlink(os.path.join(directory, entry))
+    given = [name for name, values in outcomes.items() if values is not None]
+    if given and len(given) != len(outcomes):
+        raise ValueError(f"the outcomes {', '.join(OUTCOMES)} come together: give all or "
+                         f"none, got only {', '.join(given)}")
+    for name, values in {**per_trajectory, **outcomes}.items():
+        if values is not None and len(values) != count:
+            raise ValueError(f"{name} has {len(values)} entries but observations has "
+                             f"{count} trajectories")
 
 
 class DemoDataset:
@@ -170,54 +132,15 @@ class DemoDataset:
         outcomes: dict[str, Sized | None] = {
             "rewards": rewards, "final_observations": final_observations,
             "terminated": terminated, "truncated": truncated}
-        given = [name for name, values in outcomes.items() if values is not None]
-        if given and len(given) != len(outcomes):
-            raise ValueError(f"the outcomes {', '.join(OUTCOMES)} come together: give all or "
-                             f"none, got only {', '.join(given)}")
-        per_trajectory: dict[str, Sized] = {
+        per_trajectory: dict[str, Sized | None] = {
             "actions": actions, "action_means": action_means,
             "action_covariances": action_covariances, "states": states,
-            "condition_ids": condition_ids, "success": success}
-        if modes is not None:
-            per_trajectory["modes"] = modes
-        if crash_reasons is not None:
-            per_trajectory["crash_reasons"] = crash_reasons
-        per_trajectory.update({name: values for name, values in outcomes.items()
-                               if values is not None})
-        for name, values in per_trajectory.items():
-            if len(values) != count:
-                raise ValueError(f"{name} has {len(values)} entries but observations has "
-                                 f"{count} trajectories")
-        obs: list[np.ndarray] = []
-        acts: list[np.ndarray] = []
-        means: list[np.ndarray] = []
-        covs: list[np.ndarray] = []
-        xs: list[np.ndarray] = []
-        step_rewards: list[np.ndarray] = []
-        finals: list[np.ndarray] = []
-        for i in range(count):
-            o = finite_array(observations[i], f"observations[{i}]", (None, None))
-            steps = o.shape[0]
-            if steps == 0 or o.shape[1] == 0:
-                raise ValueError(f"observations[{i}] must have shape (T_i, obs_dim) with T_i, "
-                                 f"obs_dim >= 1, got {o.shape}")
-            dims = (o.shape[1], None, None) if i == 0 else (obs[0].shape[1], acts[0].shape[1],
-                                                             xs[0].shape[1])
-            if o.shape[1] != dims[0]:
-                raise ValueError(f"observations[{i}] has obs_dim {o.shape[1]}, trajectory 0 has "
-                                 f"{dims[0]}")
-            a = finite_array(actions[i], f"actions[{i}]", (steps, dims[1]))
-            acts.append(a)
-            means.append(finite_array(action_means[i], f"action_means[{i}]",
-                                      (steps, a.shape[1])))
-            covs.append(self._covariances(action_covariances[i], i, steps, a.shape[1]))
-            xs.append(finite_array(states[i], f"states[{i}] (T_i + 1 rows)",
-                                   (steps + 1, dims[2])))
-            obs.append(o)
-            if rewards is not None and final_observations is not None:
-                step_rewards.append(finite_array(rewards[i], f"rewards[{i}]", (steps,)))
-                finals.append(finite_array(final_observations[i], f"final_observations[{i}]",
-                                           (o.shape[1],)))
+            "condition_ids": condition_ids, "success": success, "modes": modes,
+            "crash_reasons": crash_reasons}
+        _check_counts(count, per_trajectory, outcomes)
+        obs, acts, means, covs, xs, step_rewards, finals = self._checked_trajectories(
+            observations, actions, action_means, action_covariances, states, rewards,
+            final_observations)
         self._observations = self._frozen(obs)
         self._actions = self._frozen(acts)
         self._action_means = self._frozen(means)
@@ -241,6 +164,53 @@ class DemoDataset:
             if crash is not None and not isinstance(crash, str):
                 raise ValueError(f"crash_reasons[{i}] must be a string or None, got {crash!r}")
         self._metadata = _normalized_metadata(metadata)
+
+    @classmethod
+    def _checked_trajectories(
+            cls, observations: Sequence[np.ndarray], actions: Sequence[np.ndarray],
+            action_means: Sequence[np.ndarray], action_covariances: Sequence[np.ndarray],
+            states: Sequence[np.ndarray], rewards: Sequence[np.ndarray] | None,
+            final_observations: Sequence[np.ndarray] | np.ndarray | None,
+    ) -> tuple[list[np.ndarray], ...]:
+        """Every trajectory's arrays, checked one trajectory at a time.
+
+        Returns:
+            Lists of the float arrays of each trajectory: observations ``(T_i, obs_dim)``,
+            actions and mean actions ``(T_i, m)``, symmetrized covariances ``(T_i, m, m)``,
+            states ``(T_i + 1, n)``, and (empty without outcomes) rewards ``(T_i,)`` and
+            final observations ``(obs_dim,)``.
+        """
+        obs: list[np.ndarray] = []
+        acts: list[np.ndarray] = []
+        means: list[np.ndarray] = []
+        covs: list[np.ndarray] = []
+        xs: list[np.ndarray] = []
+        step_rewards: list[np.ndarray] = []
+        finals: list[np.ndarray] = []
+        for i in range(len(observations)):
+            o = finite_array(observations[i], f"observations[{i}]", (None, None))
+            steps = o.shape[0]
+            if steps == 0 or o.shape[1] == 0:
+                raise ValueError(f"observations[{i}] must have shape (T_i, obs_dim) with T_i, "
+                                 f"obs_dim >= 1, got {o.shape}")
+            dims = (o.shape[1], None, None) if i == 0 else (obs[0].shape[1], acts[0].shape[1],
+                                                             xs[0].shape[1])
+            if o.shape[1] != dims[0]:
+                raise ValueError(f"observations[{i}] has obs_dim {o.shape[1]}, trajectory 0 has "
+                                 f"{dims[0]}")
+            a = finite_array(actions[i], f"actions[{i}]", (steps, dims[1]))
+            acts.append(a)
+            means.append(finite_array(action_means[i], f"action_means[{i}]",
+                                      (steps, a.shape[1])))
+            covs.append(cls._covariances(action_covariances[i], i, steps, a.shape[1]))
+            xs.append(finite_array(states[i], f"states[{i}] (T_i + 1 rows)",
+                                   (steps + 1, dims[2])))
+            obs.append(o)
+            if rewards is not None and final_observations is not None:
+                step_rewards.append(finite_array(rewards[i], f"rewards[{i}]", (steps,)))
+                finals.append(finite_array(final_observations[i], f"final_observations[{i}]",
+                                           (o.shape[1],)))
+        return obs, acts, means, covs, xs, step_rewards, finals
 
     @staticmethod
     def _covariances(value: np.ndarray, i: int, steps: int, m: int) -> np.ndarray:
@@ -562,7 +532,7 @@ class DemoDataset:
             "lengths": self.lengths,
             "condition_ids": self._condition_ids,
             "success": self._success,
-            **{name: np.concatenate(getattr(self, name)) for name in _STEP_ARRAYS},
+            **{name: np.concatenate(getattr(self, name)) for name in STEP_ARRAYS},
             "states": np.concatenate(self._states),
         }
         outcomes = self._outcomes(list(range(len(self))))
@@ -570,27 +540,7 @@ class DemoDataset:
             members.update(rewards=np.concatenate(outcomes["rewards"]),
                            final_observations=outcomes["final_observations"],
                            terminated=outcomes["terminated"], truncated=outcomes["truncated"])
-        directory = os.path.dirname(os.path.abspath(path))
-        os.makedirs(directory, exist_ok=True)
-        name = os.path.basename(path)
-        temporary = os.path.join(directory, f".{name}.{os.urandom(8).hex()}.tmp")
-        # os.open with mode 0o666 lets the kernel apply the umask, as a plain open does
-        # (tempfile's files are private, 0o600), without changing the process's umask.
-        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-        handle = os.fdopen(os.open(temporary, flags, 0o666), "wb")
-        try:
-            with handle:
-                # allow_pickle spelled out (its default) so that mypy does not match the
-                # ``**members`` arrays against that bool parameter.
-                np.savez_compressed(handle, allow_pickle=True, **members)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(temporary, path)
-        except BaseException:
-            if os.path.exists(temporary):
-                os.unlink(temporary)
-            raise
-        _remove_leftover_temporaries(directory, name)
+        write_archive(path, members)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> DemoDataset:
@@ -606,120 +556,12 @@ class DemoDataset:
         A version 1 file loads without outcomes, and a version 1 or 2 file's sides load as
         modes (see the module docstring).
         """
-        path = os.fspath(path)
+        header, members = read_archive(os.fspath(path))
         try:
-            handle = open(path, "rb")
-        except FileNotFoundError:
-            raise FileNotFoundError(f"no dataset file at {path!r}") from None
-        with handle:
-            try:
-                archive = np.load(handle, allow_pickle=False)
-                if not isinstance(archive, np.lib.npyio.NpzFile):
-                    raise DatasetFormatError(f"{path!r} is a single .npy array, not a "
-                                             f"{FORMAT_NAME} archive")
-                with archive:
-                    header = cls._read_header(archive, path)
-                    members = {name: archive[name] for name in archive.files
-                               if name != "header"}
-            except DatasetFormatError:
-                raise
-            # The file is open, so an OSError here comes from its content (zipfile seeking to
-            # a corrupt offset); RuntimeError covers zipfile's "is encrypted" and its subclass
-            # NotImplementedError "compression method is not supported" of a flipped flag bit.
-            except (OSError, EOFError, ValueError, KeyError, RuntimeError, zipfile.BadZipFile,
-                    zlib.error) as error:
-                raise DatasetFormatError(f"{path!r} is truncated, corrupt or not a "
-                                         f"{FORMAT_NAME} file: {error}") from error
-        try:
-            return cls._from_members(header, members)
+            return cls(**dataset_arguments(header, members))
         except ValueError as error:
-            raise DatasetFormatError(f"{path!r} breaks the {FORMAT_NAME} v{header['version']} "
-                                     f"schema: {error}") from error
-
-    @staticmethod
-    def _read_header(archive: np.lib.npyio.NpzFile, path: str) -> dict[str, Any]:
-        if "header" not in archive.files:
-            raise DatasetFormatError(f"{path!r} has no header: not a {FORMAT_NAME} file")
-        raw = archive["header"]
-        try:
-            header = json.loads(str(raw[()])) if raw.ndim == 0 else None
-        except json.JSONDecodeError:
-            header = None
-        if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
-            raise DatasetFormatError(f"{path!r} is not a {FORMAT_NAME} file")
-        version = header.get("version")
-        # bool is an int: True must not pass for version 1.
-        if type(version) is not int or version not in READABLE_VERSIONS:
-            raise DatasetFormatError(f"{path!r} has {FORMAT_NAME} format version {version!r}; "
-                                     f"this code reads versions "
-                                     f"{', '.join(map(str, READABLE_VERSIONS))}")
-        allowed = ([_MEMBERS] if version == 1
-                   else [_MEMBERS, _MEMBERS | _OUTCOME_MEMBERS])
-        keys = _HEADER_KEYS if version == 3 else _LEGACY_HEADER_KEYS
-        if set(header) != keys or set(archive.files) not in allowed:
-            expected = " or ".join(str(sorted(members)) for members in allowed)
-            raise DatasetFormatError(
-                f"{path!r} breaks the {FORMAT_NAME} v{version} schema: header keys "
-                f"{sorted(header)} (expected {sorted(keys)}), members "
-                f"{sorted(archive.files)} (expected {expected})")
-        return header
-
-    @classmethod
-    def _from_members(cls, header: dict[str, Any], members: dict[str, np.ndarray]
-                      ) -> DemoDataset:
-        lengths = members["lengths"]
-        count = header["num_trajectories"]
-        if (lengths.ndim != 1 or not np.issubdtype(lengths.dtype, np.integer)
-                or lengths.shape[0] != count or np.any(lengths < 1)):
-            raise ValueError(f"lengths must be {count} positive integers, got dtype "
-                             f"{lengths.dtype}, shape {lengths.shape}")
-        per_trajectory_keys = ("modes", "crash_reasons") if "modes" in header else (
-            "sides", "crash_reasons")
-        for name in per_trajectory_keys:
-            if not isinstance(header[name], list) or len(header[name]) != count:
-                raise ValueError(f"header {name} must be a list of {count} entries")
-        if "modes" in header:
-            if not isinstance(header["mode_names"], list):
-                raise ValueError(f"header mode_names must be a list of strings, got "
-                                 f"{header['mode_names']!r}")
-            modes, mode_names = header["modes"], tuple(header["mode_names"])
-        else:
-            modes, mode_names = cls._legacy_modes(header["sides"]), LEGACY_MODE_NAMES
-        total = int(lengths.sum())
-        for name in _STEP_ARRAYS:
-            if members[name].shape[:1] != (total,) or members[name].dtype != np.float64:
-                raise ValueError(f"{name} must be float64 with {total} rows, got "
-                                 f"{members[name].dtype} {members[name].shape}")
-        if members["states"].shape[:1] != (total + count,):
-            raise ValueError(f"states must have {total + count} rows, got "
-                             f"{members['states'].shape}")
-        step_bounds = np.cumsum(lengths)[:-1]
-        state_bounds = step_bounds + np.arange(1, count)
-        per_trajectory: dict[str, Any] = {name: np.split(members[name], step_bounds)
-                                          for name in _STEP_ARRAYS}
-        outcomes: dict[str, Any] = {}
-        if "rewards" in members:
-            for name, rows in (("rewards", total), ("final_observations", count)):
-                if members[name].shape[:1] != (rows,) or members[name].dtype != np.float64:
-                    raise ValueError(f"{name} must be float64 with {rows} rows, got "
-                                     f"{members[name].dtype} {members[name].shape}")
-            outcomes = {"rewards": np.split(members["rewards"], step_bounds),
-                        **{name: members[name]
-                           for name in ("final_observations", "terminated", "truncated")}}
-        return cls(**per_trajectory, states=np.split(members["states"], state_bounds),
-                   condition_ids=members["condition_ids"], success=members["success"],
-                   modes=modes, mode_names=mode_names, crash_reasons=header["crash_reasons"],
-                   metadata=header["metadata"], **outcomes)
-
-    @staticmethod
-    def _legacy_modes(sides: list[Any]) -> list[int]:
-        """A version 1 or 2 header's ``sides`` as modes of `LEGACY_MODE_NAMES`, ``(N,)``."""
-        modes = []
-        for i, side in enumerate(sides):
-            if side is not None and side not in LEGACY_MODE_NAMES:
-                raise ValueError(f"sides[{i}] must be 'left', 'right' or null, got {side!r}")
-            modes.append(NO_MODE if side is None else LEGACY_MODE_NAMES.index(side))
-        return modes
+            raise DatasetFormatError(f"{os.fspath(path)!r} breaks the {FORMAT_NAME} "
+                                     f"v{header['version']} schema: {error}") from error
 
     def __repr__(self) -> str:
         return (f"DemoDataset({len(self)} trajectories, {self.num_transitions} steps, "

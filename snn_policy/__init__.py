@@ -16,6 +16,7 @@ from snn_policy.callbacks import HeldDrawsPerEpisode
 from snn_policy.diffusion import DiffusionModel
 from snn_policy.distribution import SNNDistribution
 from snn_policy.em import EMTrainer
+from snn_policy.epochs import TrainingHistory
 from snn_policy.flow import FlowModel
 from snn_policy.generative_policy import GenerativePolicy
 from snn_policy.generative_training import GenerativeHistory, GenerativeTrainer
@@ -28,7 +29,6 @@ from snn_policy.recurrent import RecurrentSNN
 from snn_policy.recurrent_policy import RecurrentSNNPolicy
 from snn_policy.smc_em import SMCEMTrainer
 from snn_policy.snn import SNN
-from snn_policy.training import TrainingHistory
 
 __all__ = [
     "MDN",

@@ -29,10 +29,12 @@ from torch import nn
 from snn_policy.adapters import EMModel, as_em_model
 from snn_policy.annealing import DEFAULT_ANNEALING, OutputAnnealing, annealed_factor
 from snn_policy.checks import ArrayLike, as_tensor
+from snn_policy.collapse import spread_indices
 from snn_policy.components import chunked_log_marginal
 from snn_policy.gaussian import precision_factor, whiten
 from snn_policy.network import BERNOULLI_FAN_OUT_STD
-from snn_policy.training import BatchObjective, Trainer, gradient_step, spread_indices
+from snn_policy.optimization import gradient_step
+from snn_policy.training import BatchObjective, Trainer
 
 
 class PointData(NamedTuple):

@@ -20,7 +20,7 @@ from tqdm.auto import tqdm
 from snn_policy.checks import ArrayLike, as_tensor, check_positive_int
 from snn_policy.generative import GenerativeModel
 from snn_policy.generative_policy import GenerativePolicy
-from snn_policy.training import check_optimizer_settings, decoupled_adamw, gradient_step
+from snn_policy.optimization import check_optimizer_settings, decoupled_adamw, gradient_step
 
 
 @dataclass
@@ -138,16 +138,7 @@ class GenerativeTrainer:
         for epoch in bar:
             net.train()
             start = time.perf_counter()
-            order = torch.randperm(x.shape[0], generator=generator, device=self.device)
-            total = 0.0
-            for first in range(0, x.shape[0], self.batch_size):
-                rows = order[first : first + self.batch_size]
-                loss = net.loss(x[rows], y[rows], generator).mean()
-                if not torch.isfinite(loss):
-                    raise FloatingPointError(f"non-finite loss in epoch {epoch}; lower the "
-                                             "learning rate or check the data")
-                gradient_step(optimizer, loss, self.max_grad_norm)
-                total += float(loss.detach()) * len(rows)
+            total = self._train_epoch(net, optimizer, x, y, generator, epoch)
             history.epoch_seconds.append(time.perf_counter() - start)
             history.loss.append(total / x.shape[0])
             postfix = {"loss": f"{history.loss[-1]:.4f}"}
@@ -166,6 +157,29 @@ class GenerativeTrainer:
         """Mean loss of held-out data, with noise and times from ``seed`` (0 if None)."""
         net = model.model if isinstance(model, GenerativePolicy) else model
         return self._mean_loss(net, *self._data(net, inputs, targets), self.seed or 0)
+
+    def _train_epoch(self, net: GenerativeModel, optimizer: torch.optim.Optimizer,
+                     x: torch.Tensor, y: torch.Tensor, generator: torch.Generator,
+                     epoch: int) -> float:
+        """One shuffled pass of minibatch updates over ``x`` ``(N, input_dim)``, ``y`` ``(N, d)``.
+
+        Returns:
+            The sum over the rows of their minibatch's loss, each before its update.
+
+        Raises:
+            FloatingPointError: a minibatch's loss is not finite (nothing is updated by it).
+        """
+        order = torch.randperm(x.shape[0], generator=generator, device=self.device)
+        total = 0.0
+        for first in range(0, x.shape[0], self.batch_size):
+            rows = order[first : first + self.batch_size]
+            loss = net.loss(x[rows], y[rows], generator).mean()
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"non-finite loss in epoch {epoch}; lower the "
+                                         "learning rate or check the data")
+            gradient_step(optimizer, loss, self.max_grad_norm)
+            total += float(loss.detach()) * len(rows)
+        return total
 
     def _mean_loss(self, net: GenerativeModel, x: torch.Tensor, y: torch.Tensor,
                    seed: int) -> float:

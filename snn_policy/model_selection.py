@@ -19,8 +19,8 @@ import torch
 
 from snn_policy.checks import ArrayLike, check_positive_int
 from snn_policy.em import EMTrainer
+from snn_policy.epochs import TrainingHistory
 from snn_policy.mdn import MDN
-from snn_policy.training import TrainingHistory
 
 
 @dataclass(frozen=True)
@@ -153,16 +153,8 @@ def tune_mdn(
     Raises:
         ValueError: bad data, an empty grid, or a grid on which every training diverged.
     """
-    x = torch.as_tensor(np.asarray(inputs), dtype=torch.float32)
-    y = torch.as_tensor(np.asarray(targets), dtype=torch.float32)
-    if x.ndim != 2 or y.ndim != 2:
-        raise ValueError(f"inputs and targets must be (N, input_dim) and (N, d), got "
-                         f"{tuple(x.shape)} and {tuple(y.shape)}")
-    p = None if target_precisions is None else torch.as_tensor(np.asarray(target_precisions))
-    grid = [(check_positive_int(k, "n_components"), float(lr))
-            for k in components for lr in learning_rates]
-    if not grid:
-        raise ValueError("the grid is empty: give at least one component count and lr")
+    x, y, p = _grid_data(inputs, targets, target_precisions)
+    grid = _grid(components, learning_rates)
     fit_rows, val_rows = validation_split(x.shape[0], validation_fraction, seed, groups)
 
     def train(k: int, lr: float, rows: np.ndarray | None) -> tuple[MDN, TrainingHistory]:
@@ -192,3 +184,37 @@ def tune_mdn(
         raise ValueError(f"training diverged at every grid point: {scores}")
     model, history = train(best.n_components, best.lr, None)
     return MDNSelection(model, best.n_components, best.lr, history, scores, len(val_rows), seed)
+
+
+def _grid_data(inputs: ArrayLike, targets: ArrayLike, target_precisions: ArrayLike | None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """:func:`tune_mdn`'s data as tensors.
+
+    Returns:
+        The inputs ``(N, input_dim)`` and targets ``(N, d)`` (float32), and the precisions as
+        given, or None.
+
+    Raises:
+        ValueError: the inputs or targets are not two-dimensional.
+    """
+    x = torch.as_tensor(np.asarray(inputs), dtype=torch.float32)
+    y = torch.as_tensor(np.asarray(targets), dtype=torch.float32)
+    if x.ndim != 2 or y.ndim != 2:
+        raise ValueError(f"inputs and targets must be (N, input_dim) and (N, d), got "
+                         f"{tuple(x.shape)} and {tuple(y.shape)}")
+    p = None if target_precisions is None else torch.as_tensor(np.asarray(target_precisions))
+    return x, y, p
+
+
+def _grid(components: Sequence[int], learning_rates: Sequence[float]
+          ) -> list[tuple[int, float]]:
+    """Every ``(K, lr)`` of the grid, K-major.
+
+    Raises:
+        ValueError: a K that is not a positive int, or an empty grid.
+    """
+    grid = [(check_positive_int(k, "n_components"), float(lr))
+            for k in components for lr in learning_rates]
+    if not grid:
+        raise ValueError("the grid is empty: give at least one component count and lr")
+    return grid

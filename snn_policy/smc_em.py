@@ -34,8 +34,10 @@ from torch import nn
 
 from snn_policy.annealing import DEFAULT_ANNEALING, OutputAnnealing, annealed_factor
 from snn_policy.checks import ArrayLike, check_positive_int, space_shape
+from snn_policy.collapse import COLLAPSE_SEQUENCES, spread_indices
 from snn_policy.gaussian import whiten
 from snn_policy.network import BERNOULLI_FAN_OUT_STD
+from snn_policy.optimization import gradient_step
 from snn_policy.recurrent import RecurrentSNN
 from snn_policy.recurrent_policy import RecurrentSNNPolicy
 from snn_policy.sequences import PaddedSequences, SequenceData, pad_sequences
@@ -46,13 +48,7 @@ from snn_policy.smc import (
     particle_filter,
     resample_threshold,
 )
-from snn_policy.training import (
-    COLLAPSE_SEQUENCES,
-    BatchObjective,
-    Trainer,
-    gradient_step,
-    spread_indices,
-)
+from snn_policy.training import BatchObjective, Trainer
 
 
 class RecurrentModel(NamedTuple):

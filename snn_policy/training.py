@@ -1,28 +1,38 @@
-"""Pieces shared by the EM trainers: optimizer, M-step update, epoch loop and its history.
+"""The EM trainers' shared base: :class:`Trainer` (settings, ``fit``, ``evaluate``).
 
 :class:`~snn_policy.EMTrainer` (feed-forward, one data point at a time) and
 :class:`~snn_policy.SMCEMTrainer` (recurrent, whole sequences) differ in how they build the EM
-surrogate of a batch; both then take the same gradient step and run the same epoch loop
-(progress bar, validation, early stopping, callback), recorded in a :class:`TrainingHistory`.
+surrogate of a batch; both then take the same gradient step (:mod:`snn_policy.optimization`)
+and run the same epoch loop (:mod:`snn_policy.epochs`: progress bar, validation, early
+stopping, callback, recorded in a :class:`TrainingHistory`), checked after every epoch for a
+collapse of the fit (:mod:`snn_policy.collapse`). The names of those modules stay importable
+from here.
 """
 
 from __future__ import annotations
 
-import copy
 import math
-import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
 from functools import partial
 from typing import Any, Generic, NamedTuple, Protocol, TypeVar
 
 import torch
 from torch import nn
-from tqdm.auto import tqdm
 
 from snn_policy.annealing import OutputAnnealing, annealed_factor, factor_variances
 from snn_policy.checks import ArrayLike, check_positive_int
+from snn_policy.collapse import COLLAPSE_POINTS, HeldFit, equal_states
+from snn_policy.collapse import collapsed as collapsed
+from snn_policy.epochs import TrainingHistory, run_epochs
+from snn_policy.optimization import LR_SCHEDULES as LR_SCHEDULES
+from snn_policy.optimization import (
+    check_fan_out_std,
+    check_lr_schedule,
+    check_optimizer_settings,
+    decoupled_adamw,
+    learning_rate_scheduler,
+)
 
 
 class TrainedModel(Protocol):
@@ -98,47 +108,6 @@ def mean_covariance(factor: torch.Tensor) -> torch.Tensor:
     covariance = torch.cholesky_inverse(factor).mean(dim=0)
     covariance.diagonal().copy_(variances)
     return covariance
-
-
-@dataclass
-class TrainingHistory:
-    """Per-epoch record of a trainer's ``fit`` (all values in nats per data point).
-
-    A data point is one (input, target) pair for :class:`~snn_policy.EMTrainer` and one time
-    step of a sequence for :class:`~snn_policy.SMCEMTrainer`.
-
-    Attributes:
-        objective: mean EM surrogate over the epoch's batches.
-        train_log_likelihood: mean log p(y|x) over the epoch's batches, each evaluated just
-            before its update (estimated unless the configurations are enumerated).
-        validation_log_likelihood: mean held-out log p(y|x) after each epoch (empty without
-            validation data).
-        epoch_seconds: wall-clock time of each epoch's updates.
-        seed: the seed of the run's random draws (shuffles, hidden-unit samples).
-        best_epoch: with early stopping: the 1-based epoch whose weights the model ends with.
-        stopped_early: whether early stopping ended the run.
-        precision_scale: the factor on the targets' precisions fitted when the annealing ended
-            (maximum likelihood; 1 without precisions or annealing), used from then on.
-        learning_rate: the learning rate of each epoch's updates (see ``lr_schedule``).
-        annealed_epochs: how many of the first epochs trained on the annealed likelihood
-            (0 without annealing). Their ``train_log_likelihood`` is of that broader
-            likelihood, so it jumps when the annealing ends.
-    """
-
-    objective: list[float] = field(default_factory=list)
-    train_log_likelihood: list[float] = field(default_factory=list)
-    validation_log_likelihood: list[float] = field(default_factory=list)
-    epoch_seconds: list[float] = field(default_factory=list)
-    seed: int = 0
-    best_epoch: int | None = None
-    stopped_early: bool = False
-    precision_scale: float = 1.0
-    learning_rate: list[float] = field(default_factory=list)
-    annealed_epochs: int = 0
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-serializable dict of the history."""
-        return asdict(self)
 
 
 class Trainer(ABC, Generic[ViewT, DataT]):
@@ -272,28 +241,96 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         """
         view = self._view(model)
         epochs = check_positive_int(epochs, "epochs")
-        if early_stopping is not None:
-            check_positive_int(early_stopping, "early_stopping")
-            if validation is None:
-                raise ValueError("early_stopping needs validation data")
+        check_early_stopping(early_stopping, validation)
         model.to(self.device)
         data = self._data(view, inputs, targets, target_precisions)
-        val = None
-        if validation is not None:
-            if not isinstance(validation, (tuple, list)) or len(validation) not in (2, 3):
-                raise ValueError(
-                    "validation must be (inputs, targets) or (inputs, targets, precisions)"
-                )
-            val = self._data(view, validation[0], validation[1],
-                             validation[2] if len(validation) == 3 else None, "validation ")
+        val = self._validation_data(view, validation)
         if normalize_inputs:
-            flat = self._flat_inputs(data)
-            view.set_input_normalization(flat.mean(dim=0), flat.std(dim=0, unbiased=False))
-
-        seed = self.seed
-        if seed is None:
-            seed = int(torch.randint(0, 2**62, ()).item())
+            self._normalize_inputs(view, data)
+        seed = self._run_seed()
         generator = torch.Generator(device=self.device).manual_seed(seed)
+        target_std = self._initialize_output(view, data, seed)
+        optimizer = decoupled_adamw(self._parameters(view, model), self.lr, self.weight_decay)
+        validate = self._validator(view, model, val, seed)
+        scales = self._annealing_scales(view, epochs, target_std)
+        annealed = sum(scale is not None for scale in scales)
+        scheduler = learning_rate_scheduler(optimizer, self.lr_schedule, epochs, annealed)
+        history = TrainingHistory(seed=seed, annealed_epochs=annealed)
+        released, held = [data], HeldFit()  # the data with the fitted precision scale
+
+        def train_epoch(epoch: int) -> tuple[float, float]:
+            history.learning_rate.append(optimizer.param_groups[0]["lr"])
+            epoch_data = self._epoch_data(view, data, released, scales, epoch, history,
+                                          generator)
+            self._hold(view, model, held, epoch_data, seed)  # before the epoch, its likelihood
+            result = self._epoch(view, optimizer, epoch_data, generator)
+            scheduler.step()
+            return result
+
+        run_epochs(model, epochs, train_epoch, validate, history, progress,
+                   f"{self.label} {type(model).__name__}", early_stopping, callback,
+                   partial(self._diagnose, view, model, seed, held))
+        self._set_output_covariance(view, data, released[0])
+        return history
+
+    def _normalize_inputs(self, view: ViewT, data: DataT) -> None:
+        """Set the model's input normalization to the mean and std of the data's inputs."""
+        flat = self._flat_inputs(data)
+        view.set_input_normalization(flat.mean(dim=0), flat.std(dim=0, unbiased=False))
+
+    def _validator(self, view: ViewT, model: nn.Module, val: DataT | None, seed: int
+                   ) -> Callable[[], float] | None:
+        """The held-out mean log-likelihood as a function of nothing, or None without ``val``.
+
+        It is evaluated once here, so that a validation set that cannot be evaluated fails
+        before any work.
+        """
+        if val is None:
+            return None
+        validate = partial(self._mean_log_likelihood, view, model, val, seed)
+        validate()
+        return validate
+
+    def _set_output_covariance(self, view: ViewT, data: DataT, released: DataT) -> None:
+        """With target precisions, set the model's output covariance to their mean (``(d, d)``).
+
+        ``released`` is the data as the last epoch trained on it (with the fitted scale).
+        """
+        if data.factor is not None:
+            with torch.no_grad():
+                view.set_output_covariance(mean_covariance(self._flat_factor(released)))
+
+    def _validation_data(self, view: ViewT, validation: tuple[Any, ...] | None
+                         ) -> DataT | None:
+        """``fit``'s validation tuple as validated data, or None without one.
+
+        Raises:
+            ValueError: ``validation`` is not ``(inputs, targets)`` or
+                ``(inputs, targets, precisions)``.
+        """
+        if validation is None:
+            return None
+        if not isinstance(validation, (tuple, list)) or len(validation) not in (2, 3):
+            raise ValueError(
+                "validation must be (inputs, targets) or (inputs, targets, precisions)"
+            )
+        return self._data(view, validation[0], validation[1],
+                          validation[2] if len(validation) == 3 else None, "validation ")
+
+    def _run_seed(self) -> int:
+        """The run's seed: the trainer's, or one drawn from torch's global generator."""
+        if self.seed is None:
+            return int(torch.randint(0, 2**62, ()).item())
+        return self.seed
+
+    def _initialize_output(self, view: ViewT, data: DataT, seed: int) -> torch.Tensor:
+        """With ``init_output``, start the output layer (and fan-out) from the targets.
+
+        The draws come from a generator of their own, seeded ``seed + 1``.
+
+        Returns:
+            The targets' std per dimension ``(d,)``, clamped to at least 1e-12 (target units).
+        """
         targets_seen = self._flat_targets(data)
         target_std = targets_seen.std(dim=0, unbiased=False).clamp_min(1e-12)
         if self.init_output:
@@ -301,62 +338,40 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             view.initialize_output(targets_seen.mean(dim=0), target_std, init_generator)
             if self.fan_out_std is not None:
                 view.initialize_bernoulli_fan_out(init_generator, self.fan_out_std)
-        optimizer = decoupled_adamw(self._parameters(view, model), self.lr, self.weight_decay)
-        validate = None
-        if val is not None:
-            validate = partial(self._mean_log_likelihood, view, model, val, seed)
-            validate()  # a validation set that cannot be evaluated fails before any work
+        return target_std
+
+    def _annealing_scales(self, view: ViewT, epochs: int, target_std: torch.Tensor
+                          ) -> list[torch.Tensor | None]:
+        """The annealed likelihood scale ``(d,)`` of each epoch, None once it has ended.
+
+        All None without annealing or for a model with one hidden configuration.
+        """
         annealing = self.annealing if view.stochastic else None
-        scales: list[torch.Tensor | None] = [None] * epochs
-        if annealing is not None:
-            scales = [annealing.scale(e, epochs, target_std) for e in range(1, epochs + 1)]
+        if annealing is None:
+            return [None] * epochs
+        return [annealing.scale(e, epochs, target_std) for e in range(1, epochs + 1)]
 
-        scheduler = learning_rate_scheduler(optimizer, self.lr_schedule, epochs,
-                                            sum(scale is not None for scale in scales))
-        history = TrainingHistory(seed=seed,
-                                  annealed_epochs=sum(scale is not None for scale in scales))
-        current = [data]  # the data with the fitted precision scale, once the annealing ends
+    def _epoch_data(self, view: ViewT, data: DataT, released: list[DataT],
+                    scales: list[torch.Tensor | None], epoch: int, history: TrainingHistory,
+                    generator: torch.Generator) -> DataT:
+        """The data epoch ``epoch`` (1-based) trains on.
 
-        def train_epoch(epoch: int) -> tuple[float, float]:
-            history.learning_rate.append(optimizer.param_groups[0]["lr"])
-            result = annealed_epoch(epoch)
-            scheduler.step()
-            return result
-
-        def annealed_epoch(epoch: int) -> tuple[float, float]:
-            scale = scales[epoch - 1]
-            previous = scales[epoch - 2] if epoch > 1 else None
-            if scale is None and previous is not None:
-                history.precision_scale = self._release(view, data, previous, generator)
-                if data.factor is not None:
-                    current[0] = self._with_factor(
-                        data, data.factor * math.sqrt(history.precision_scale))
-            if scale is None:
-                epoch_data = current[0]
-            else:
-                factor = annealed_factor(data.factor, scale, self._targets(data).shape)
-                epoch_data = self._with_factor(data, factor)
-            self._hold(view, model, held, epoch_data, seed)  # before the epoch, its likelihood
-            return self._epoch(view, optimizer, epoch_data, generator)
-
-        held = HeldFit()
-        diagnose = partial(self._diagnose, view, model, seed, held)
-        run_epochs(
-            model,
-            epochs,
-            train_epoch,
-            validate,
-            history,
-            progress,
-            f"{self.label} {type(model).__name__}",
-            early_stopping,
-            callback,
-            diagnose,
-        )
-        if data.factor is not None:
-            with torch.no_grad():
-                view.set_output_covariance(mean_covariance(self._flat_factor(current[0])))
-        return history
+        An annealed epoch's data has its precision factors broadened by the epoch's scale.
+        The first epoch after the annealing ends it (:meth:`_release`), records the fitted
+        precision scale in ``history`` and stores in ``released[0]`` the data with that scale,
+        which it and every later epoch train on.
+        """
+        scale = scales[epoch - 1]
+        previous = scales[epoch - 2] if epoch > 1 else None
+        if scale is None and previous is not None:
+            history.precision_scale = self._release(view, data, previous, generator)
+            if data.factor is not None:
+                released[0] = self._with_factor(
+                    data, data.factor * math.sqrt(history.precision_scale))
+        if scale is None:
+            return released[0]
+        factor = annealed_factor(data.factor, scale, self._targets(data).shape)
+        return self._with_factor(data, factor)
 
     def evaluate(
         self,
@@ -415,7 +430,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         reused when the likelihood and the state are those it was measured with.
         """
         same = (held.data is data and held.after is not None and held.state is not None
-                and _equal_states(model.state_dict(), held.state))
+                and equal_states(model.state_dict(), held.state))
         if same:
             assert held.after is not None
             held.before = held.after
@@ -537,222 +552,10 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         """Held-out mean log-likelihood, with the same random numbers at every call."""
 
 
-def check_optimizer_settings(
-    lr: float, weight_decay: float, max_grad_norm: float | None
-) -> None:
-    """Raise ``ValueError`` unless lr > 0, weight_decay >= 0, max_grad_norm None or > 0, finite."""
-    if not (lr > 0 and math.isfinite(lr)):
-        raise ValueError(f"lr must be a finite number > 0, got {lr!r}")
-    if not (weight_decay >= 0 and math.isfinite(weight_decay)):
-        raise ValueError(f"weight_decay must be a finite number >= 0, got {weight_decay!r}")
-    if max_grad_norm is not None and not (max_grad_norm > 0 and math.isfinite(max_grad_norm)):
-        raise ValueError(f"max_grad_norm must be a finite number > 0 or None, got "
-                         f"{max_grad_norm!r}")
-
-
-#: the learning-rate schedules of ``lr_schedule``
-LR_SCHEDULES = ("constant", "cosine")
-
-#: An epoch collapses the fit when the mean log-likelihood of a fixed batch of training points
-#: (`COLLAPSE_POINTS` of them, spread over the data; SMC-EM: `COLLAPSE_SEQUENCES`) falls
-#: by more than this many nats per point, a density e^10 times lower at every point, and by
-#: more than `COLLAPSE_FACTOR` times its size before the epoch. The factor keeps fits of very
-#: precise data, whose log-likelihood is large in size, from tripping on the noise of early
-#: epochs: an MLP's first epoch on the Avoiding task's demonstrations (precisions 1000)
-#: lowered it on its first 100 points from -40 to -115 nats, and then trained well, where a
-#: learning rate of 1e8 takes an SNN from -1.3 to -3e7.
-COLLAPSE_NATS = 10.0
-COLLAPSE_FACTOR = 10.0
-COLLAPSE_POINTS = 256
-COLLAPSE_SEQUENCES = 4  # SMC-EM's check: a few whole sequences (hundreds of steps)
-
-
-@dataclass
-class HeldFit:
-    """The collapse check's record of the fit before an epoch (see `collapsed`).
-
-    Attributes:
-        data: the data the epoch trains on (its likelihood), or None before the first.
-        batch: its check points (or sequences).
-        before: their mean log-likelihood before the epoch (nats per point).
-        after: the same after the epoch, once checked; None until then.
-        state: the model's state (weights and buffers) ``after`` was measured with.
-    """
-
-    data: Any = None
-    batch: Any = None
-    before: float = math.nan
-    after: float | None = None
-    state: dict[str, torch.Tensor] | None = None
-
-
-def _equal_states(state: dict[str, torch.Tensor], other: dict[str, torch.Tensor]) -> bool:
-    """Whether two state dicts hold the same tensors, bit for bit."""
-    return state.keys() == other.keys() and all(torch.equal(state[k], other[k]) for k in state)
-
-
-def spread_indices(total: int, n: int, device: torch.device | str) -> torch.Tensor:
-    """``min(n, total)`` distinct indices of ``range(total)`` spread evenly, in order."""
-    if n >= total:
-        return torch.arange(total, device=device)
-    return torch.div(torch.arange(n, device=device) * total, n, rounding_mode="floor")
-
-
-def collapsed(before: float, after: float) -> bool:
-    """Whether a mean log-likelihood that went from ``before`` to ``after`` (nats) collapsed."""
-    return before - after > max(COLLAPSE_NATS, COLLAPSE_FACTOR * abs(before))
-
-
-def check_fan_out_std(std: float | None) -> float | None:
-    """Return ``std`` as a float (or None), else ``ValueError`` naming it."""
-    if std is None:
-        return None
-    if isinstance(std, bool) or not isinstance(std, (int, float)) or not (
-            math.isfinite(std) and std > 0):
-        raise ValueError(f"fan_out_std must be a finite number > 0 or None, got {std!r}")
-    return float(std)
-
-
-def check_lr_schedule(schedule: str) -> str:
-    """``schedule`` if it names one of `LR_SCHEDULES`; ``ValueError`` naming them if not."""
-    if schedule not in LR_SCHEDULES:
-        raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {schedule!r}")
-    return schedule
-
-
-def learning_rate_scheduler(optimizer: torch.optim.Optimizer, schedule: str, epochs: int,
-                            annealed: int) -> torch.optim.lr_scheduler.LambdaLR:
-    """The learning rate of each epoch, stepped once after every epoch.
-
-    ``"constant"``: ``lr`` throughout. ``"cosine"``: ``lr`` through the ``annealed`` epochs and
-    the first epoch after them, then a cosine decay towards 0 (Loshchilov & Hutter 2017, one
-    cycle): epoch ``e`` (1-based) after the annealing runs at
-    ``lr * (1 + cos(pi * (e - 1 - annealed) / (epochs - annealed))) / 2``, so the last epoch
-    still takes a small step. The annealing's epochs find the modes at a constant rate; the
-    decay then settles the configurations' means and stds into the optimum they found.
-    """
-    if schedule == "constant":
-        return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda done: 1.0)
-
-    def cosine(done: int) -> float:  # done: epochs finished, so epoch done + 1 runs next
-        if done <= annealed:
-            return 1.0
-        return 0.5 * (1.0 + math.cos(math.pi * (done - annealed) / (epochs - annealed)))
-
-    return torch.optim.lr_scheduler.LambdaLR(optimizer, cosine)
-
-
-def decoupled_adamw(
-    params: Iterable[nn.Parameter], lr: float, weight_decay: float
-) -> torch.optim.AdamW:
-    """AdamW whose decoupled weight decay applies to weight matrices only.
-
-    Every step multiplies each parameter with two or more dimensions by (1 - lr * weight_decay);
-    biases and log standard deviations are not decayed.
-    """
-    params = list(params)
-    decay = [p for p in params if p.ndim >= 2]
-    no_decay = [p for p in params if p.ndim < 2]
-    groups = [
-        {"params": decay, "weight_decay": weight_decay},
-        {"params": no_decay, "weight_decay": 0.0},
-    ]
-    return torch.optim.AdamW([g for g in groups if g["params"]], lr=lr)
-
-
-def gradient_step(
-    optimizer: torch.optim.Optimizer, loss: torch.Tensor, max_grad_norm: float | None
-) -> None:
-    """One M-step: backpropagate ``loss``, clip the gradient norm, update.
-
-    Raises:
-        FloatingPointError: if the loss is not finite (nothing is updated).
-    """
-    if not torch.isfinite(loss):
-        raise FloatingPointError(f"non-finite M-step loss {float(loss.detach())}")
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    if max_grad_norm is not None:
-        params = [p for group in optimizer.param_groups for p in group["params"]]
-        nn.utils.clip_grad_norm_(params, max_grad_norm)
-    optimizer.step()
-
-
-def run_epochs(
-    model: nn.Module,
-    epochs: int,
-    train_epoch: Callable[[int], tuple[float, float]],
-    validate: Callable[[], float] | None,
-    history: TrainingHistory,
-    progress: bool,
-    desc: str,
-    early_stopping: int | None = None,
-    callback: Callable[[int, TrainingHistory], None] | None = None,
-    diagnose: Callable[[], str | None] | None = None,
-) -> TrainingHistory:
-    """The epoch loop of ``fit``: train, time, validate, report, stop early, call back.
-
-    Every epoch starts from a copy of the model's weights. If the epoch fails (a non-finite
-    objective, or ``diagnose`` finding a fault after it), the model gets those weights back
-    and ``FloatingPointError`` is raised, so a diverged run never leaves a broken model.
-
-    Args:
-        model: the module being trained (train/eval mode, best-weights snapshot).
-        epochs: number of epochs.
-        train_epoch: runs epoch ``e`` (1-based) of updates; returns (mean surrogate, mean
-            train LL).
-        validate: returns the held-out mean log-likelihood, or None without validation.
-        history: filled in place and returned.
-        progress: show a tqdm progress bar over epochs.
-        desc: the bar's label.
-        early_stopping: patience in epochs (needs ``validate``); the model ends with its
-            best-validation weights.
-        callback: called as ``callback(epoch, history)`` after each epoch (1-based).
-        diagnose: called after each epoch; returns what is wrong with the model (e.g.
-            non-finite weights), or None if nothing is.
-
-    Raises:
-        FloatingPointError: an epoch diverged (the model keeps its weights from before it).
-    """
-    best_value, best_state = -float("inf"), None
-    bar = tqdm(range(1, epochs + 1), desc=desc, disable=not progress)
-    for epoch in bar:
-        model.train()
-        start = time.perf_counter()
-        good_state = copy.deepcopy(model.state_dict())
-        try:
-            objective, log_likelihood = train_epoch(epoch)
-            fault = None if diagnose is None else diagnose()
-        except FloatingPointError as error:
-            fault = str(error)
-        if fault is None and not (math.isfinite(objective) and math.isfinite(log_likelihood)):
-            fault = f"non-finite epoch objective {objective} / log-likelihood {log_likelihood}"
-        if fault is not None:
-            model.load_state_dict(good_state)
-            bar.close()
-            raise FloatingPointError(
-                f"EM diverged in epoch {epoch} ({fault}); the model keeps its weights from "
-                "before that epoch; lower the learning rate or check the data"
-            )
-        history.epoch_seconds.append(time.perf_counter() - start)
-        history.objective.append(objective)
-        history.train_log_likelihood.append(log_likelihood)
-        postfix = {"train_ll": f"{log_likelihood:.3f}"}
-        if validate is not None:
-            value = validate()
-            history.validation_log_likelihood.append(value)
-            postfix["val_ll"] = f"{value:.3f}"
-            if early_stopping is not None and value > best_value:
-                best_value, best_state = value, copy.deepcopy(model.state_dict())
-                history.best_epoch = epoch
-        bar.set_postfix(postfix)
-        if callback is not None:
-            callback(epoch, history)
-        if early_stopping is not None and epoch - (history.best_epoch or 0) >= early_stopping:
-            history.stopped_early = True
-            break
-    bar.close()
-    if best_state is not None:
-        model.load_state_dict(best_state)
-    model.eval()
-    return history
+def check_early_stopping(early_stopping: int | None, validation: tuple[Any, ...] | None
+                         ) -> None:
+    """Raise ``ValueError`` unless ``early_stopping`` is None or a positive int with validation."""
+    if early_stopping is not None:
+        check_positive_int(early_stopping, "early_stopping")
+        if validation is None:
+            raise ValueError("early_stopping needs validation data")
