@@ -2,23 +2,27 @@
 
 `AnalyticVectorEnv` flies N vehicles on the course of `QuadrotorObstacleEnv` without PyBullet:
 the dynamics are `QuadrotorDynamics` (the env's own analytic model, onboard loop included) over
-the whole batch, the laser is an exact ray-circle intersection, and the crash rules are the
-geometric ones of the single env (`quadrotor_gym.vector_env.QuadrotorVectorEnvBase` holds
-them, with the reward, observation, seeding and autoreset). It is for reinforcement learning
-and large sweeps; Table 1's headline numbers stay on PyBullet. Make it with::
+the whole batch, the laser is an exact ray-circle intersection (`quadrotor_gym.laser`), and
+the rules are the single env's (`quadrotor_gym.rules`: its geometric crash rules, success,
+sides, reward, observation), applied by `quadrotor_gym.vector_base.QuadrotorVectorEnvBase`
+with the seeding and autoreset. It is for reinforcement learning and large sweeps; Table 1's
+headline numbers stay on PyBullet. Make it with::
 
     gym.make_vec("QuadrotorObstacle-v0", num_envs=1024, vectorization_mode="vector_entry_point",
                  backend="analytic")
 
 The module's kernels are pure functions over whole batches (no state of their own):
 
-- `laser_scan`: N x n_beams horizontal beams against the vertical cylinders, exactly
-  (`BeamFan` holds what depends on the beams alone).
 - `step_states`: `QuadrotorDynamics.step` for a batch, equal to it to round-off, on the state
   stored quantity by quantity (`advance_rows`, in place) and written for few numpy calls: at
   N = 1024 a numpy call's overhead outweighs its arithmetic on this project's machines.
 - `onboard_loop`: the attitude or velocity loop's rotor thrusts under actions held over a
   control step, as a function of the state (``controller.rotor_thrusts``, batched).
+- `laser_scan` (`quadrotor_gym.laser`'s, importable from here too): N x n_beams horizontal
+  beams against the vertical cylinders, exactly.
+
+The rules see the attitude of the Euler angles (`_rotation_entries`, `_quaternions`: the twin
+has no other), take numpy's squares and arc cosines, and no contact but the geometric rules'.
 
 How the twin differs from PyBullet (measured in ``docs/analytic_twin.md``):
 
@@ -44,143 +48,14 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from quadrotor_gym.dynamics import ACTION_DIM, STATE_DIM, QuadrotorDynamics
-from quadrotor_gym.obstacle_env import OBSTACLE_HEIGHT
+from quadrotor_gym.laser import BeamFan, laser_scan
 from quadrotor_gym.onboard_control import AttitudeController, VelocityController
-from quadrotor_gym.vector_env import QuadrotorVectorEnvBase
+from quadrotor_gym.rules import NUMPY_ARRAYS, body_velocity
+from quadrotor_gym.vector_base import QuadrotorVectorEnvBase
 
-
-def laser_scan(states: np.ndarray, beam_angles: np.ndarray, obstacles: np.ndarray,
-               laser_range: float, obstacle_height: float = OBSTACLE_HEIGHT) -> np.ndarray:
-    """Distances along horizontal beams from each vehicle's centre to the nearest cylinder.
-
-    Beam ``j`` of vehicle ``i`` starts at the vehicle's centre and points at ``beam_angles[j]``
-    from its yaw in the horizontal plane, as the single env's ``_cast_laser`` casts it. A beam
-    meets cylinder ``(cx, cy, r)`` at the smaller root ``t >= 0`` of ``|p + t d - c|^2 = r^2``
-    (``d`` a unit vector, so ``t`` is in metres). A beam that starts inside a cylinder does
-    not see that cylinder, as PyBullet's ray test does not (beyond its 1 mm tolerance, see the
-    module docstring); a vehicle there has crashed anyway. A beam sees a cylinder only at
-    heights ``0 <= z < obstacle_height`` (PyBullet's cylinders stand on the ground), and the
-    ground is never hit (the beams are horizontal).
-
-    The beams are evenly spaced (as the env's ``laser_angles``, a ``linspace``), so the beams
-    that can meet a cylinder are those in an angular window about its bearing, found by
-    arithmetic: the exact test and root run on those few (vehicle, beam) pairs only.
-    (`BeamFan` holds what depends on the angles alone; ``BeamFan(angles).scan(...)`` is this
-    function.)
-
-    Args:
-        states: (N, 12) vehicle states (`quadrotor_gym.dynamics` convention); x, y, z and yaw
-            are used.
-        beam_angles: (B,) evenly spaced beam angles from the heading, rad, counter-clockwise
-            positive (any first angle and spacing).
-        obstacles: (M, 3) cylinders as (x, y, radius) in m; M may be 0.
-        laser_range: the beams' length, m (> 0).
-        obstacle_height: the cylinders' height above the ground, m.
-
-    Returns:
-        (N, B) distances in m, ``laser_range`` where a beam hits nothing within its range.
-
-    Raises:
-        ValueError: if the beam angles are not evenly spaced.
-    """
-    return BeamFan(beam_angles).scan(states, obstacles, laser_range, obstacle_height)
-
-
-class BeamFan:
-    """Evenly spaced horizontal beams, and what `laser_scan` computes from their angles alone.
-
-    Args:
-        beam_angles: (B,) evenly spaced beam angles from the heading, rad (any first angle and
-            spacing).
-
-    Raises:
-        ValueError: if the beam angles are not evenly spaced.
-    """
-
-    def __init__(self, beam_angles: np.ndarray) -> None:
-        angles = np.asarray(beam_angles, dtype=float)
-        n_beams = angles.shape[0]
-        first = angles[0]
-        spacing = (angles[-1] - first) / (n_beams - 1) if n_beams > 1 else 1.0
-        if np.abs(angles - (first + spacing * np.arange(n_beams))).max() > 1e-12:
-            raise ValueError(f"beam_angles must be evenly spaced, got {angles.tolist()}")
-        self.n_beams, self.first, self.spacing = n_beams, float(first), float(spacing)
-        self.cos, self.sin = np.cos(angles), np.sin(angles)
-        # A bearing is in [-pi, pi] and a window's half-angle at most pi / 2: the windows,
-        # whole turns apart, that can hold beams (usually a turn earlier, none, a turn later),
-        # as offsets in beams.
-        reach = 1.5 * np.pi
-        shifts = np.arange(np.ceil((angles.min() - reach) / (2.0 * np.pi)),
-                           np.floor((angles.max() + reach) / (2.0 * np.pi)) + 1.0)
-        self.turns = shifts[:, None] * (2.0 * np.pi / spacing)
-
-    def scan(self, states: np.ndarray, obstacles: np.ndarray, laser_range: float,
-             obstacle_height: float = OBSTACLE_HEIGHT) -> np.ndarray:
-        """`laser_scan` of these beams.
-
-        Args:
-            states: (N, 12) vehicle states; x, y, z and yaw are used.
-            obstacles: (M, 3) cylinders as (x, y, radius) in m; M may be 0.
-            laser_range: the beams' length, m (> 0).
-            obstacle_height: the cylinders' height above the ground, m.
-
-        Returns:
-            (N, B) distances in m, ``laser_range`` where a beam hits nothing within range.
-        """
-        states = np.asarray(states, dtype=float)
-        n, n_beams, spacing = states.shape[0], self.n_beams, self.spacing
-        scan = np.full((n, n_beams), float(laser_range))
-        flat = scan.reshape(-1)  # a view: (vehicle, beam) is entry vehicle * B + beam
-        cylinders = np.asarray(obstacles, dtype=float).reshape(-1, 3)
-        if not len(cylinders):
-            return scan
-        x, y, z, yaw = states[:, 0], states[:, 1], states[:, 2], states[:, 5]
-        in_height = (z >= 0.0) & (z < obstacle_height)
-        cos_yaw, sin_yaw = np.cos(yaw), np.sin(yaw)
-        for cx, cy, radius in cylinders:
-            fx, fy = x - cx, y - cy
-            distance2 = fx * fx + fy * fy
-            c = distance2 - radius * radius  # >= 0 outside the cylinder
-            # Outside it, at its heights, and near enough: a hit is at least d - r away.
-            near = in_height & (c >= 0.0) & (c < laser_range * (laser_range + 2.0 * radius))
-            rows = np.flatnonzero(near)
-            if not len(rows):
-                continue
-            cos_k, sin_k = cos_yaw, sin_yaw
-            if len(rows) < n:  # gather the vehicles near it (all of them: no copies)
-                fx, fy, c, distance2 = fx[rows], fy[rows], c[rows], distance2[rows]
-                cos_k, sin_k = cos_yaw[rows], sin_yaw[rows]
-            # (p - c) in the heading's frame; the beam at angle a has (p - c) . d = half_b =
-            # forward cos a + left sin a = -|p - c| cos(a - bearing), and meets the circle iff
-            # half_b <= 0 and half_b^2 >= c, i.e. |a - bearing| <= asin(r / |p - c|).
-            forward, left = fx * cos_k + fy * sin_k, fy * cos_k - fx * sin_k
-            centre = (np.arctan2(-left, -forward) - self.first) / spacing  # in beams
-            # Widened by 1e-9 rad, far above the round-off of the bearing and the half-angle,
-            # so that the windows hold every beam the exact test below keeps.
-            half = ((np.arcsin(np.minimum(radius / np.sqrt(distance2), 1.0)) + 1e-9)
-                    / abs(spacing))
-            low = np.maximum(np.ceil((centre - half) + self.turns), 0.0)  # (turns, k)
-            count = np.minimum(np.floor((centre + half) + self.turns), n_beams - 1.0) - low + 1.0
-            windows = np.flatnonzero(count > 0.0)  # the windows that hold a beam
-            if not len(windows):
-                continue
-            count = count.ravel()[windows].astype(np.intp)
-            first_beam = low.ravel()[windows].astype(np.intp)
-            # The (vehicle, beam) pairs of those windows: count[w] consecutive beams from
-            # first_beam[w]; a window's vehicle is its index modulo k.
-            ends = np.cumsum(count)
-            beam = np.repeat(first_beam - ends + count, count) + np.arange(ends[-1])
-            row = np.repeat(windows % len(rows), count)
-            half_b = forward[row] * self.cos[beam] + left[row] * self.sin[beam]
-            # The exact test, half_b <= 0 and half_b^2 >= c (so the root's argument >= 0).
-            discriminant = half_b * half_b - c[row]
-            hit = (half_b <= 0.0) & (discriminant >= 0.0)
-            # A (vehicle, beam) pair is in one window at most (a window spans under a turn).
-            index = (row if len(rows) == n else rows[row]) * n_beams + beam
-            index, half_b, discriminant = index[hit], half_b[hit], discriminant[hit]
-            t = -half_b - np.sqrt(discriminant)  # the nearer root
-            flat[index] = np.minimum(flat[index], t)
-        return scan
+# `laser_scan` by the name the twin's users import it from here, where it was defined before.
+__all__ = ["AnalyticVectorEnv", "BeamFan", "ControlStep", "advance_rows", "laser_scan",
+           "onboard_loop", "step_states"]
 
 
 def step_states(dynamics: QuadrotorDynamics, states: np.ndarray,
@@ -308,27 +183,20 @@ def _physics_step(s: np.ndarray, h: float, gyro: tuple[float, float, float], gra
     p, q, r = rates
     # Constants broadcast to (3, N) beforehand: numpy broadcasts a (3, 1) array slowly.
     h_gyro = np.repeat(h * np.array(gyro)[:, None], n, axis=1)
-    half_tan, change = np.empty((3, n)), np.empty((3, n))
+    change = np.empty((3, n))
     # sin and cos of roll, pitch, yaw, interleaved: (sr, cr, sp, cp, sy, cy).
     trig = np.empty((6, n))
-    sines, cosines = trig[0::2], trig[1::2]
+    update_trig = _euler_trig(angles, trig)
     sr, cr, sp, cp = trig[0], trig[1], trig[2], trig[3]
     sr_cr, cr_sr, sy_cy, cy_sy = trig[0:2], trig[1::-1], trig[4:6], trig[5:3:-1]
     sp_cr, pair, other = np.empty(n), np.empty((2, n)), np.empty((2, n))
     # The rates p, q, r, p, q: rows 1-3 are (q, r, p), rows 2-4 (r, p, q).
     cycle = np.empty((5, n))
-    half, one, two, g, step = (np.array(v) for v in (0.5, 1.0, 2.0, gravity, h))
+    g, step = np.array(gravity), np.array(h)
 
     def substep() -> None:
         # Outputs passed positionally and scalars as 0-d arrays: both spare numpy work per call.
-        # t = tan(a / 2): cos a = 2 / (1 + t^2) - 1, sin a = 2 t / (1 + t^2).
-        np.multiply(angles, half, half_tan)
-        np.tan(half_tan, half_tan)
-        np.multiply(half_tan, half_tan, cosines)
-        np.add(cosines, one, cosines)
-        np.divide(two, cosines, cosines)
-        np.multiply(half_tan, cosines, sines)
-        np.subtract(cosines, one, cosines)
+        update_trig()
         # v += h (a (cy sp cr + sy sr, sy sp cr - cy sr, cp cr) - g e3)
         np.multiply(sp, cr, sp_cr)
         np.multiply(cy_sy, sp_cr, change[0:2])
@@ -364,6 +232,35 @@ def _physics_step(s: np.ndarray, h: float, gyro: tuple[float, float, float], gra
         np.add(angles, change, angles)
 
     return substep
+
+
+def _euler_trig(angles: np.ndarray, trig: np.ndarray) -> Callable[[], None]:
+    """The sines and cosines of Euler angles from the tangent of the half angle, in place.
+
+    ``t = tan(a / 2)``: ``cos a = 2 / (1 + t^2) - 1``, ``sin a = 2 t / (1 + t^2)`` (numpy
+    vectorizes float64 ``tan``, not ``sin`` and ``cos``: see `step_states`).
+
+    Args:
+        angles: (3, N) roll, pitch, yaw, rad, read at each call.
+        trig: (6, N) written at each call: (sin, cos) of roll, pitch and yaw, interleaved.
+
+    Returns:
+        The update of ``trig`` from ``angles``.
+    """
+    half_tan = np.empty(angles.shape)
+    sines, cosines = trig[0::2], trig[1::2]
+    half, one, two = np.array(0.5), np.array(1.0), np.array(2.0)
+
+    def update() -> None:
+        np.multiply(angles, half, half_tan)
+        np.tan(half_tan, half_tan)
+        np.multiply(half_tan, half_tan, cosines)
+        np.add(cosines, one, cosines)
+        np.divide(two, cosines, cosines)
+        np.multiply(half_tan, cosines, sines)
+        np.subtract(cosines, one, cosines)
+
+    return update
 
 
 def onboard_loop(controller: AttitudeController | VelocityController,
@@ -510,10 +407,10 @@ class AnalyticVectorEnv(QuadrotorVectorEnvBase):
     """N vehicles of ``QuadrotorObstacle-v0`` on the analytic model, without PyBullet.
 
     The backend of ``backend="analytic"`` (see the module docstring): `step_states` advances
-    all vehicles at once, `laser_scan` casts all their beams, and contact is left to the base
-    class's geometric crash rules. Everything else (spaces, seeding, start draws, rewards, crash
-    rules, sides, success, time limit, observations, infos, autoreset) is
-    `quadrotor_gym.vector_env.QuadrotorVectorEnvBase`'s, as for the PyBullet backend.
+    all vehicles at once, `laser_scan` casts all their beams, and contact is left to the
+    geometric crash rules. Everything else (spaces, seeding, start draws, time limit, infos,
+    autoreset, and the rules: rewards, crashes, sides, success, observations) is
+    `quadrotor_gym.vector_base.QuadrotorVectorEnvBase`'s, as for the PyBullet backend.
 
     Args:
         num_envs: the number of vehicles N, an integer >= 1.
@@ -525,6 +422,8 @@ class AnalyticVectorEnv(QuadrotorVectorEnvBase):
     Raises:
         ValueError: as `QuadrotorVectorEnvBase`.
     """
+
+    _elementwise = NUMPY_ARRAYS  # numpy's squares and arc cosines (see `quadrotor_gym.rules`)
 
     def __init__(self, num_envs: int, max_episode_steps: int | None = 300,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
@@ -554,5 +453,47 @@ class AnalyticVectorEnv(QuadrotorVectorEnvBase):
     def _laser(self, states: np.ndarray) -> np.ndarray:
         return self._fan.scan(states, self._cylinders, self.laser_range)
 
-    def _contacts(self) -> list[str | None]:
-        return [None] * self.num_envs
+    def _contacts(self) -> np.ndarray:
+        return np.zeros(self.num_envs, dtype=np.int8)
+
+    def _tilt_cosines(self, states: np.ndarray) -> np.ndarray:
+        # cos(pitch) cos(roll), the rotation's (2, 2) entry (`_rotation_entries`).
+        return np.cos(states[:, 4]) * np.cos(states[:, 3])
+
+    def _body_velocities(self, indices: np.ndarray | None,
+                         states: np.ndarray) -> list[np.ndarray]:
+        return body_velocity(_rotation_entries(states[:, 3:6]),
+                             [states[:, 6], states[:, 7], states[:, 8]])
+
+    def _info_quaternions(self, indices: np.ndarray | None, states: np.ndarray) -> np.ndarray:
+        return _quaternions(states[:, 3:6])
+
+
+def _rotation_entries(euler: np.ndarray) -> list[np.ndarray]:
+    """`quadrotor_gym.dynamics.rotation_matrix` of (k, 3) angles: its 9 entries, row-major.
+
+    Its expressions, operation for operation: the same numbers, each entry a (k,) array.
+    """
+    cr, cp, cy = np.cos(euler[:, 0]), np.cos(euler[:, 1]), np.cos(euler[:, 2])
+    sr, sp, sy = np.sin(euler[:, 0]), np.sin(euler[:, 1]), np.sin(euler[:, 2])
+    cy_sp, sy_sp = cy * sp, sy * sp
+    return [cy * cp, cy_sp * sr - sy * cr, cy_sp * cr + sy * sr,
+            sy * cp, sy_sp * sr + cy * cr, sy_sp * cr - cy * sr,
+            -sp, cp * sr, cp * cr]
+
+
+def _quaternions(euler: np.ndarray) -> np.ndarray:
+    """`quadrotor_gym.dynamics.quaternion_from_euler` of (k, 3) angles: the same (k, 4) numbers.
+
+    Its expressions, operation for operation, written into one array instead of stacked.
+    """
+    half = 0.5 * euler
+    cr, cp, cy = np.cos(half[:, 0]), np.cos(half[:, 1]), np.cos(half[:, 2])
+    sr, sp, sy = np.sin(half[:, 0]), np.sin(half[:, 1]), np.sin(half[:, 2])
+    cr_cp, sr_cp, cr_sp, sr_sp = cr * cp, sr * cp, cr * sp, sr * sp
+    quaternion = np.empty((len(euler), 4))
+    quaternion[:, 0] = sr_cp * cy - cr_sp * sy
+    quaternion[:, 1] = cr_sp * cy + sr_cp * sy
+    quaternion[:, 2] = cr_cp * sy - sr_sp * cy
+    quaternion[:, 3] = cr_cp * cy + sr_sp * sy
+    return quaternion

@@ -1,15 +1,22 @@
-"""Quadrotor obstacle avoidance on PyBullet: fly past a tall cylinder seen by a planar laser."""
+"""Quadrotor obstacle avoidance on PyBullet: fly past a tall cylinder seen by a planar laser.
+
+`QuadrotorObstacleEnv` is one vehicle in a PyBullet world of its own. It flies, reads and
+senses the vehicle with `quadrotor_gym.pybullet_world` (and `quadrotor_gym.laser`'s beams), as
+the PyBullet vector env flies N, and judges each step with `quadrotor_gym.rules` (crashes,
+success, side, reward on its Python floats; the observation as a batch of one), as the vector
+envs (`quadrotor_gym.vector_env`, `quadrotor_gym.analytic_twin`) judge N vehicles on arrays.
+Its arguments are checked by `quadrotor_gym.checks`.
+"""
 
 from __future__ import annotations
 
 import copy
 import math
-import numbers
 import os
 import sys
 import tempfile
 import weakref
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,25 +26,54 @@ import pybullet as pb
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
+from quadrotor_gym.checks import (
+    ACTION_MODES,
+    RENDER_MODES,
+    check_modes,
+    check_numbers,
+    check_obstacles,
+    real_array,
+)
 from quadrotor_gym.dynamics import STATE_DIM, QuadrotorDynamics
+from quadrotor_gym.laser import BeamFan
 from quadrotor_gym.onboard_control import AttitudeController, VelocityController
 from quadrotor_gym.params import IRIS, QuadrotorParams
+from quadrotor_gym.pybullet_world import (
+    MAX_BEAMS,
+    PHYSICS_HZ,
+    WORLD_GROUP,
+    Rotors,
+    add_vehicle,
+    body_state,
+    build_course,
+    cast_rays,
+    contact_codes,
+    place_vehicles,
+)
+from quadrotor_gym.rules import (
+    CRASH_REASONS,
+    OBSTACLE_HEIGHT,
+    ON_FLOATS,
+    SIDES,
+    Rules,
+    body_velocity,
+    observation_space,
+)
 
-PHYSICS_HZ = 240
-# Collision filter groups (explicit: PyBullet puts static bodies in group 2 by default). The
-# vehicle collides with the world; laser rays test the world group only, never the vehicle.
-_WORLD_GROUP, _VEHICLE_GROUP = 0b0100, 0b1000
-ACTION_MODES = ("rotor", "attitude", "velocity")
-OBSTACLE_HEIGHT = 8.0  # m: above max_altitude, so the cylinder cannot be overflown
-# The most laser beams: PyBullet's rayTestBatch refuses more rays than
-# MAX_RAY_INTERSECTION_BATCH_SIZE (16384) in one call and, at exactly that many, returns one hit
-# fewer (PyBullet 3.2.7); so 16383.
-MAX_BEAMS: int = pb.MAX_RAY_INTERSECTION_BATCH_SIZE - 1
-RENDER_MODES = ("human", "rgb_array")
+# Names other modules have taken from here, where they were defined before.
+__all__ = ["ACTION_MODES", "DEFAULT_METADATA", "MAX_BEAMS", "OBSTACLE_HEIGHT", "PHYSICS_HZ",
+           "RENDER_MODES", "_WORLD_GROUP", "QuadrotorObstacleEnv", "add_vehicle", "body_state",
+           "build_course"]
+
+_WORLD_GROUP = WORLD_GROUP  # the laser's collision group, by the name the tests import
 # What is set after construction (by reset, step and gym.make's spec), beside PyBullet's world: a
 # copy of the env carries these (see QuadrotorObstacleEnv.__getstate__).
 _EPISODE_ATTRIBUTES = ("spec", "_np_random", "_np_random_seed", "_state_list", "_state",
                        "_quaternion", "_body_velocity", "_cos_tilt", "_side")
+# The checked numbers the env keeps as attributes of the same names (`check_numbers`).
+_KEPT_NUMBERS = ("control_hz", "laser_range", "cruise_altitude", "start_offset",
+                 "start_velocity", "max_altitude", "lateral_bound", "max_tilt", "control_cost",
+                 "tilt_cost", "crash_penalty")
 
 
 def _display_available() -> bool:
@@ -55,203 +91,6 @@ def _display_available() -> bool:
 DEFAULT_METADATA: dict[str, Any] = {
     "render_modes": [mode for mode in RENDER_MODES if mode != "human" or _display_available()],
     "render_fps": 30}
-
-
-def _real(name: str, value: Any, ok: Callable[[float], bool] = lambda _: True,
-          expected: str = "") -> float:
-    """A constructor argument, checked to be a finite real number in range.
-
-    Args:
-        name: the argument's name, for the error message.
-        value: the argument.
-        ok: whether the value is in range.
-        expected: the range in words, for the error message.
-
-    Returns:
-        The value as a float.
-
-    Raises:
-        ValueError: naming the argument and the value, if it is not a finite real number (a bool
-            is not) or is out of range.
-    """
-    real = isinstance(value, numbers.Real) and not isinstance(value, bool)
-    number = float(value) if real else math.nan
-    if not (math.isfinite(number) and ok(number)):
-        raise ValueError(f"{name} must be a finite number{' ' + expected if expected else ''}, "
-                         f"got {value!r}")
-    return number
-
-
-def _integer(name: str, value: Any, ok: Callable[[int], bool], expected: str) -> int:
-    """A constructor argument, checked to be an integer in range.
-
-    Args:
-        name: the argument's name, for the error message.
-        value: the argument.
-        ok: whether the value is in range.
-        expected: the range in words, for the error message.
-
-    Returns:
-        The value as an int.
-
-    Raises:
-        ValueError: naming the argument and the value, if it is not an integer (a bool or a
-            float with an integral value is not) or is out of range.
-    """
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not ok(int(value)):
-        raise ValueError(f"{name} must be an integer {expected}, got {value!r}")
-    return int(value)
-
-
-def _real_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """An action or a state (or a batch of them), checked to be a finite real array.
-
-    Args:
-        name: what the value is, for the error message.
-        value: an array-like.
-        shape: the required shape, e.g. ``(4,)`` for one action, ``(N, 12)`` for N states.
-
-    Returns:
-        The value as a float64 array (a copy).
-
-    Raises:
-        ValueError: if it is ragged, not real (complex, strings, objects), not of ``shape``
-            or not finite.
-    """
-    try:
-        array = np.asarray(value)
-    except ValueError as error:  # ragged nested sequences
-        raise ValueError(f"{name} must be an array of shape {shape}, got {value!r}") from error
-    if array.dtype.kind not in "biuf":
-        raise ValueError(f"{name} must hold real numbers, got dtype {array.dtype}: {value!r}")
-    if array.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got shape {array.shape}")
-    array = array.astype(float)
-    if not np.isfinite(array).all():
-        raise ValueError(f"{name} must be finite, got {array.tolist()}")
-    return array
-
-
-def _to_body(rotation: Sequence[float], vector: Sequence[float]) -> list[float]:
-    """A world-frame 3-vector in the body frame; Python floats for speed.
-
-    Args:
-        rotation: the row-major body-to-world rotation (9 floats, as
-            `pybullet.getMatrixFromQuaternion` returns it).
-        vector: the world-frame 3-vector.
-    """
-    r, (vx, vy, vz) = rotation, vector
-    return [r[0] * vx + r[3] * vy + r[6] * vz, r[1] * vx + r[4] * vy + r[7] * vz,
-            r[2] * vx + r[5] * vy + r[8] * vz]
-
-
-def body_state(client: int, body: int) -> tuple[list[float], Sequence[float], Sequence[float]]:
-    """A vehicle's 12-dim state as PyBullet holds it, as Python floats.
-
-    The single env and `quadrotor_gym.vector_env.PyBulletVectorEnv` read every state with it
-    (at every physics step in the attitude and velocity modes), so both get the same floats.
-
-    Args:
-        client: the PyBullet client.
-        body: the vehicle's body id.
-
-    Returns:
-        The state (12 floats, `quadrotor_gym.dynamics` convention: position, ZYX Euler angles,
-        world velocity, body rates), Bullet's quaternion (x, y, z, w) and the row-major
-        body-to-world rotation matrix (9 floats). The body rates are `_to_body`'s, inlined.
-    """
-    # Positional arguments: PyBullet parses them faster than keywords.
-    position, quaternion = pb.getBasePositionAndOrientation(body, client)
-    velocity, (wx, wy, wz) = pb.getBaseVelocity(body, client)
-    r = pb.getMatrixFromQuaternion(quaternion)
-    state = [*position, *pb.getEulerFromQuaternion(quaternion), *velocity,
-             r[0] * wx + r[3] * wy + r[6] * wz, r[1] * wx + r[4] * wy + r[7] * wz,
-             r[2] * wx + r[5] * wy + r[8] * wz]
-    return state, quaternion, r
-
-
-def build_course(client: int, obstacles: Sequence[tuple[float, float, float]],
-                 gravity: float) -> tuple[int, list[int]]:
-    """Set up a PyBullet world for the course: physics settings, the ground and the cylinders.
-
-    The single env and `quadrotor_gym.vector_env.PyBulletVectorEnv` build their worlds with it
-    (and `add_vehicle`), so both simulate the same scene.
-
-    Args:
-        client: the PyBullet client, freshly connected.
-        obstacles: ``(x, y, radius)`` per cylinder, m.
-        gravity: gravitational acceleration, m/s^2.
-
-    Returns:
-        The ground's body id and the cylinders' body ids, all in the world collision group.
-    """
-    pb.setGravity(0, 0, -gravity, physicsClientId=client)
-    pb.setPhysicsEngineParameter(
-        fixedTimeStep=1.0 / PHYSICS_HZ,
-        numSubSteps=0,
-        deterministicOverlappingPairs=1,
-        physicsClientId=client,
-    )
-    ground_shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=client)
-    ground_visual = pb.createVisualShape(
-        pb.GEOM_BOX, halfExtents=[30, 30, 0.01], rgbaColor=[0.85, 0.85, 0.8, 1],
-        physicsClientId=client,
-    )
-    ground = pb.createMultiBody(
-        0, ground_shape, ground_visual, basePosition=[0, 0, 0], physicsClientId=client
-    )
-    pb.setCollisionFilterGroupMask(ground, -1, _WORLD_GROUP, -1, physicsClientId=client)
-    obstacle_ids = []
-    for x, y, radius in obstacles:
-        shape = pb.createCollisionShape(
-            pb.GEOM_CYLINDER, radius=radius, height=OBSTACLE_HEIGHT, physicsClientId=client
-        )
-        visual = pb.createVisualShape(
-            pb.GEOM_CYLINDER, radius=radius, length=OBSTACLE_HEIGHT,
-            rgbaColor=[0.8, 0.3, 0.2, 1], physicsClientId=client,
-        )
-        body = pb.createMultiBody(
-            0, shape, visual, basePosition=[x, y, OBSTACLE_HEIGHT / 2], physicsClientId=client
-        )
-        pb.setCollisionFilterGroupMask(body, -1, _WORLD_GROUP, -1, physicsClientId=client)
-        obstacle_ids.append(body)
-    return ground, obstacle_ids
-
-
-def add_vehicle(client: int, params: QuadrotorParams, altitude: float) -> int:
-    """Add one vehicle to a world `build_course` set up.
-
-    The vehicle is a flat cylinder (``collision_radius``, ``collision_height``) with the
-    vehicle's mass and inertia, no damping, never asleep, in the vehicle collision group: it
-    collides with the world group only, so vehicles in one world never touch each other, and
-    laser rays that test the world group never see a vehicle.
-
-    Args:
-        client: the PyBullet client.
-        params: the vehicle's parameters.
-        altitude: the height it is created at, m (reset moves it).
-
-    Returns:
-        Its body id.
-    """
-    p = params
-    body_shape = pb.createCollisionShape(
-        pb.GEOM_CYLINDER, radius=p.collision_radius, height=p.collision_height,
-        physicsClientId=client,
-    )
-    body_visual = pb.createVisualShape(
-        pb.GEOM_CYLINDER, radius=p.collision_radius, length=p.collision_height,
-        rgbaColor=[0.2, 0.3, 0.8, 1], physicsClientId=client,
-    )
-    body = pb.createMultiBody(
-        p.mass, body_shape, body_visual, basePosition=[0, 0, altitude], physicsClientId=client,
-    )
-    pb.setCollisionFilterGroupMask(body, -1, _VEHICLE_GROUP, _WORLD_GROUP, physicsClientId=client)
-    pb.changeDynamics(
-        body, -1, localInertiaDiagonal=list(p.inertia), linearDamping=0.0, angularDamping=0.0,
-        activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=client,
-    )
-    return body
 
 
 class QuadrotorObstacleEnv(gym.Env):
@@ -395,6 +234,27 @@ class QuadrotorObstacleEnv(gym.Env):
     # sets the instance's own, "human" only where a display is (see Rendering), which
     # check_env and the wrappers read. The class-level dict itself is never mutated.
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 30}  # noqa: RUF012
+    # The checked arguments kept as they are (`_KEPT_NUMBERS`).
+    control_hz: int
+    laser_range: float
+    cruise_altitude: float
+    start_offset: float
+    start_velocity: float
+    max_altitude: float
+    lateral_bound: float
+    max_tilt: float
+    control_cost: float
+    tilt_cost: float
+    crash_penalty: float
+    # The last finite state read (`_read_state`), as Python floats (``_state_list``, None: no
+    # episode, reset is needed) and as an array; Bullet's quaternion of it, its body-frame
+    # velocity and tilt cosine. The rules run on the floats. The side passed: a code of
+    # `quadrotor_gym.rules.SIDES`.
+    _state: np.ndarray
+    _quaternion: Sequence[float]
+    _body_velocity: list[float]
+    _cos_tilt: float
+    _side: int
 
     def __init__(
         self,
@@ -427,120 +287,36 @@ class QuadrotorObstacleEnv(gym.Env):
         # The arguments as given, first thing (locals() holds only them here), copied so that a
         # caller's later change to a list (obstacles) does not reach them: a copy of the env is
         # rebuilt from them (see __getstate__).
-        self._init_kwargs: dict[str, Any] = copy.deepcopy(
-            {name: value for name, value in locals().items() if name != "self"})
-        if render_mode not in (None, *RENDER_MODES):
-            raise ValueError(f"unknown render_mode {render_mode!r}: expected None or one of "
-                             f"{RENDER_MODES}")
-        if obs_mode not in ("full", "laser"):
-            raise ValueError(f"unknown obs_mode {obs_mode!r}: expected 'full' or 'laser'")
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"unknown action_mode {action_mode!r}: expected one of "
-                             f"{ACTION_MODES}")
-        if camera not in ("chase", "top"):
-            raise ValueError(f"unknown camera {camera!r}: expected 'chase' or 'top'")
-        if len(render_size) != 2:
-            raise ValueError(f"render_size must be (width, height) in pixels, got {render_size!r}")
-        width, height = (_integer(f"render_size[{i}]", v, lambda v: v >= 1, ">= 1 (pixels)")
-                         for i, v in enumerate(render_size))
-        control_hz = _integer("control_hz", control_hz,
-                              lambda v: v > 0 and PHYSICS_HZ % v == 0, f"dividing {PHYSICS_HZ}")
-        n_beams = _integer("n_beams", n_beams, lambda v: 1 <= v <= MAX_BEAMS,
-                           f"in [1, {MAX_BEAMS}] (PyBullet's batch ray-test limit)")
-        laser_fov = _real("laser_fov", laser_fov, lambda v: 0 < v <= 2 * math.pi, "in (0, 2 pi]")
-        laser_range = _real("laser_range", laser_range, lambda v: v > 0, "> 0")
-        n_obstacles = _integer("n_obstacles", n_obstacles, lambda v: v >= 0, ">= 0")
-        obstacle_distance = _real("obstacle_distance", obstacle_distance)
-        obstacle_radius = _real("obstacle_radius", obstacle_radius, lambda v: v > 0, "> 0")
-        obstacle_spacing = _real("obstacle_spacing", obstacle_spacing)
-        if goal_x is not None:
-            goal_x = _real("goal_x", goal_x)
-        ground = 0.5 * params.collision_height  # a centre this low touches the ground
-        max_altitude = _real(
-            "max_altitude", max_altitude, lambda v: ground < v < OBSTACLE_HEIGHT,
-            f"in ({ground}, {OBSTACLE_HEIGHT}) (above ground contact, below the cylinders' top)")
-        cruise_altitude = _real("cruise_altitude", cruise_altitude,
-                                lambda v: ground < v < max_altitude,
-                                f"in ({ground}, max_altitude = {max_altitude})")
-        lateral_bound = _real("lateral_bound", lateral_bound, lambda v: v > 0, "> 0")
-        start_offset = _real("start_offset", start_offset, lambda v: 0 <= v < lateral_bound,
-                             f"in [0, lateral_bound = {lateral_bound})")
-        start_velocity = _real("start_velocity", start_velocity, lambda v: v >= 0, ">= 0")
-        max_tilt = _real("max_tilt", max_tilt, lambda v: 0 < v <= math.pi, "in (0, pi]")
-        control_cost = _real("control_cost", control_cost, lambda v: v >= 0, ">= 0")
-        tilt_cost = _real("tilt_cost", tilt_cost, lambda v: v >= 0, ">= 0")
-        crash_penalty = _real("crash_penalty", crash_penalty, lambda v: v >= 0, ">= 0")
-        if obstacles is None:
-            obstacles = [
-                (obstacle_distance + i * obstacle_spacing, 0.0, obstacle_radius)
-                for i in range(n_obstacles)
-            ]
-        scene = []
-        for i, obstacle in enumerate(obstacles):
-            try:
-                x, y, radius = obstacle
-            except (TypeError, ValueError):
-                raise ValueError(
-                    f"obstacles[{i}] must be an (x, y, radius) triple, got {obstacle!r}") from None
-            scene.append((_real(f"obstacles[{i}] x", x), _real(f"obstacles[{i}] y", y),
-                          _real(f"obstacles[{i}] radius", radius, lambda v: v > 0, "> 0")))
-        self.obstacles: list[tuple[float, float, float]] = sorted(scene, key=lambda o: o[0])
-
-        self.render_mode = render_mode
-        self.metadata = {**DEFAULT_METADATA, "render_fps": control_hz}
-        self.obs_mode = obs_mode
-        self.action_mode = action_mode
-        self.params = params
-        self.control_hz = control_hz
+        arguments = {name: value for name, value in locals().items() if name != "self"}
+        self._init_kwargs: dict[str, Any] = copy.deepcopy(arguments)
+        self.render_size = check_modes(arguments)
+        numbers = check_numbers(arguments)
+        self.obstacles: list[tuple[float, float, float]] = check_obstacles(obstacles, numbers)
+        for name in _KEPT_NUMBERS:
+            setattr(self, name, numbers[name])
+        self.render_mode, self.obs_mode, self.action_mode = render_mode, obs_mode, action_mode
+        self.camera, self.params = camera, params
+        self.metadata = {**DEFAULT_METADATA, "render_fps": self.control_hz}
+        self.goal_x: float = (numbers["goal_x"] if numbers["goal_x"] is not None
+                              else (self.obstacles[-1][0] if self.obstacles else 0.0) + 3.5)
         self.controller = ({"attitude": AttitudeController, "velocity": VelocityController}
                            [action_mode](params) if action_mode != "rotor" else None)
-        self.dynamics = QuadrotorDynamics(params, 1.0 / PHYSICS_HZ, PHYSICS_HZ // control_hz,
+        self.dynamics = QuadrotorDynamics(params, 1.0 / PHYSICS_HZ, PHYSICS_HZ // self.control_hz,
                                           self.controller)
-        self.laser_range = laser_range
+        n_beams, laser_fov = numbers["n_beams"], numbers["laser_fov"]
         if laser_fov >= 2 * np.pi:  # full circle: do not cast the same beam twice
             self.laser_angles = np.linspace(-np.pi, np.pi, n_beams, endpoint=False)
         else:
             self.laser_angles = np.linspace(-laser_fov / 2, laser_fov / 2, n_beams)
-        self.goal_x = (
-            goal_x if goal_x is not None
-            else (self.obstacles[-1][0] if self.obstacles else 0.0) + 3.5
-        )
-        self.cruise_altitude = cruise_altitude
-        self.start_offset = start_offset
-        self.start_velocity = start_velocity
-        self.max_altitude = max_altitude
-        self.lateral_bound = lateral_bound
-        self.max_tilt = max_tilt
-        self.control_cost = control_cost
-        self.tilt_cost = tilt_cost
-        self.crash_penalty = crash_penalty
-        self.camera = camera
-        self.render_size = (width, height)
-
         self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
-        laser_low, laser_high = np.zeros(n_beams), np.ones(n_beams)
-        if obs_mode == "full":
-            proprio_high = np.array([np.pi] * 3 + [20.0] * 3 + [40.0] * 3 + [10.0])
-            proprio_low = -proprio_high
-            proprio_low[-1] = 0.0
-            laser_low = np.concatenate([laser_low, proprio_low])
-            laser_high = np.concatenate([laser_high, proprio_high])
-        self.observation_space = spaces.Box(
-            laser_low.astype(np.float32), laser_high.astype(np.float32), dtype=np.float32
-        )
-        self._proprio_bounds = (
-            self.observation_space.low[n_beams:].tolist(),
-            self.observation_space.high[n_beams:].tolist(),
-        )
-
-        self._hover_action = self.dynamics.hover_action.tolist()
-        self._half_max_thrust = 0.5 * params.max_thrust
-        self._beam_directions = list(
-            zip(np.cos(self.laser_angles).tolist(), np.sin(self.laser_angles).tolist(), strict=True)
-        )
+        box = self.observation_space = observation_space(obs_mode, n_beams)
+        self._rules = Rules(self, self.dynamics.hover_action, box, ON_FLOATS)
+        self._obs_dim = box.shape[0]
+        self._fan = BeamFan(self.laser_angles)
+        self._rotors = Rotors(params, self.controller, self.dynamics.substeps)
         self._client = -1
-        self._state_list: list[float] | None = None  # set by reset
-        self._side: str | None = None
+        self._state_list: list[float] | None = None  # set by reset (see `_read_state`)
+        self._side = 0
         self._build_world()
 
     # -- world ---------------------------------------------------------------------------
@@ -564,8 +340,7 @@ class QuadrotorObstacleEnv(gym.Env):
         self._disconnect = weakref.finalize(self, pb.disconnect, physicsClientId=cid)
         self._ground, self._obstacle_ids = build_course(cid, self.obstacles, self.params.gravity)
         self._drone = add_vehicle(cid, self.params, self.cruise_altitude)
-        self._rotor_positions = [list(r) for r in self.params.rotor_positions]
-        self._yaw_mixer = self.params.mixer[2].tolist()
+        self._vehicles = {self._drone: 0}  # the vehicle's row in the rules' batch of one
 
     # -- gymnasium API -------------------------------------------------------------------
 
@@ -588,29 +363,19 @@ class QuadrotorObstacleEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}: expected 'initial_state'")
         if "initial_state" in options:
-            state = _real_array("initial_state", options["initial_state"], (STATE_DIM,))
+            state = real_array("initial_state", options["initial_state"], (STATE_DIM,))
         else:
             state = np.zeros(STATE_DIM)
             offset, velocity = self.start_offset, self.start_velocity
             draw = self.np_random.uniform([-offset, *[-velocity] * 3], [offset, *[velocity] * 3])
             state[1], state[6:9] = draw[0], draw[1:]
             state[2] = self.cruise_altitude
-        quaternion = pb.getQuaternionFromEuler(state[3:6].tolist())
-        rotation = np.array(pb.getMatrixFromQuaternion(quaternion)).reshape(3, 3)
-        cid = self._client
-        pb.resetBasePositionAndOrientation(
-            self._drone, state[0:3].tolist(), quaternion, physicsClientId=cid
-        )
-        pb.resetBaseVelocity(
-            self._drone, state[6:9].tolist(), (rotation @ state[9:12]).tolist(),
-            physicsClientId=cid,
-        )
-        self._side = None
+        place_vehicles(self._client, [self._drone], state[None])
+        self._side = 0
         if not self._read_state():
             self._state_list = None  # no episode: step() needs a new reset
             raise ValueError(f"initial_state {state.tolist()} is not finite in PyBullet")
-        obs, info = self._observe(crash_reason=None, success=False)
-        return obs, info
+        return self._observe(crash=0, success=False)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Hold ``action`` (4,), clipped to [-1, 1], through the physics steps of one control step.
@@ -624,60 +389,20 @@ class QuadrotorObstacleEnv(gym.Env):
             ResetNeeded: before the first `reset`.
             ValueError: if ``action`` is not a finite real array of shape (4,).
         """
-        if self._state_list is None:
-            raise ResetNeeded("call reset() before step()")
-        values = [min(1.0, max(-1.0, v)) for v in _real_array("action", action, (4,)).tolist()]
-        x_before = self._state_list[0]
-        # PyBullet's calls take positional arguments here: it parses them faster than keywords.
-        cid, drone, frame = self._client, self._drone, pb.LINK_FRAME
-        force, torque, simulate = pb.applyExternalForce, pb.applyExternalTorque, pb.stepSimulation
-        p0, p1, p2, p3 = self._rotor_positions
-        m0, m1, m2, m3 = self._yaw_mixer
-        # Each thrust at its rotor and the rotors' drag torque at the body, before each physics
-        # step (Bullet clears external forces after every step). The drag torque is summed from
-        # 0.0 in the rotors' order.
-        if self.controller is None:  # thrusts held over the control step
-            t0, t1, t2, t3 = [(v + 1.0) * self._half_max_thrust for v in values]
-            f0, f1, f2, f3 = [0.0, 0.0, t0], [0.0, 0.0, t1], [0.0, 0.0, t2], [0.0, 0.0, t3]
-            drag = [0.0, 0.0, 0.0 + m0 * t0 + m1 * t1 + m2 * t2 + m3 * t3]
-            for _ in range(self.dynamics.substeps):
-                force(drone, -1, f0, p0, frame, cid)
-                force(drone, -1, f1, p1, frame, cid)
-                force(drone, -1, f2, p2, frame, cid)
-                force(drone, -1, f3, p3, frame, cid)
-                torque(drone, -1, drag, frame, cid)
-                simulate(cid)
-        else:  # the onboard loop, on the current physics state
-            loop, state = self.controller.hold(values), self._state_list
-            for substep in range(self.dynamics.substeps):
-                if substep:
-                    state = body_state(cid, drone)[0]  # `_physics_state`, inlined
-                t0, t1, t2, t3 = loop(state)
-                force(drone, -1, [0.0, 0.0, t0], p0, frame, cid)
-                force(drone, -1, [0.0, 0.0, t1], p1, frame, cid)
-                force(drone, -1, [0.0, 0.0, t2], p2, frame, cid)
-                force(drone, -1, [0.0, 0.0, t3], p3, frame, cid)
-                torque(drone, -1, [0.0, 0.0, 0.0 + m0 * t0 + m1 * t1 + m2 * t2 + m3 * t3], frame,
-                       cid)
-                simulate(cid)
-        if not self._read_state():  # progress and tilt of a non-finite state mean nothing
-            obs, info = self._observe("diverged", success=False)
-            return obs, -self.crash_penalty, True, False, info
-
-        x, y = self._state_list[0:2]
-        crash_reason = self._crash_reason()
-        success = crash_reason is None and x >= self.goal_x
-        if self._side is None and self.obstacles and x >= self.obstacles[0][0]:
-            self._side = "left" if y >= self.obstacles[0][1] else "right"
-        tilt = math.acos(min(1.0, max(-1.0, self._cos_tilt)))
-        control = sum((v - h) ** 2 for v, h in zip(values, self._hover_action, strict=True))
-        reward = x - x_before - self.control_cost * control - self.tilt_cost * tilt**2
-        if crash_reason is not None:
-            reward -= self.crash_penalty
-        obs, info = self._observe(crash_reason, success)
+        state = self._current_state()
+        values = [min(1.0, max(-1.0, v)) for v in real_array("action", action, (4,)).tolist()]
+        self._rotors.fly(self._client, [self._drone], [values], [state])
+        finite = self._read_state()  # if not, the state is the last finite one
+        contact = (contact_codes(pb.getContactPoints(bodyA=self._drone,
+                                                     physicsClientId=self._client),
+                                 self._vehicles, self._ground, 1)[0] if finite else 0)
+        crash, success, reward, self._side = self._rules.judge(
+            self._current_state()[0:3], state[0], values, self._cos_tilt, contact, True,
+            finite, self._side)
+        obs, info = self._observe(crash, success)
         if self.render_mode == "human":
             self._follow_camera()
-        return obs, float(reward), crash_reason is not None or success, False, info
+        return obs, reward, crash != 0 or success, False, info
 
     def render(self) -> np.ndarray | None:
         """The current frame as a ``(height, width, 3)`` uint8 RGB array.
@@ -689,9 +414,10 @@ class QuadrotorObstacleEnv(gym.Env):
         if self._state_list is None:
             raise ResetNeeded("call reset() before render()")
         width, height = self.render_size
-        position = self._state[0:3]
+        state = self._state
+        position = state[0:3]
         if self.camera == "chase":
-            yaw = self._state[5]
+            yaw = state[5]
             eye = position + np.array([-2.5 * math.cos(yaw), -2.5 * math.sin(yaw), 1.2])
             target = position + np.array([1.5 * math.cos(yaw), 1.5 * math.sin(yaw), -0.3])
             up = [0, 0, 1]
@@ -707,6 +433,7 @@ class QuadrotorObstacleEnv(gym.Env):
             width, height, view, projection, renderer=pb.ER_TINY_RENDERER, physicsClientId=cid
         )
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
+
 
     def close(self) -> None:
         """Disconnect from the PyBullet server; calling it again does nothing.
@@ -785,13 +512,11 @@ class QuadrotorObstacleEnv(gym.Env):
             path.write_bytes(world)
             pb.restoreState(fileName=str(path), physicsClientId=self._client)
 
+
     # -- internals -----------------------------------------------------------------------
 
     def _physics_state(self) -> tuple[list[float], Sequence[float], Sequence[float]]:
-        """`body_state` of the vehicle: state, quaternion, rotation at the current physics step.
-
-        The onboard loops read it at every physics step.
-        """
+        """`body_state` of the vehicle: state, quaternion, rotation at the current physics step."""
         return body_state(self._client, self._drone)
 
     def _read_state(self) -> bool:
@@ -806,10 +531,10 @@ class QuadrotorObstacleEnv(gym.Env):
             and rate component to 100 (m/s, rad/s), so a finite state cannot run away.
         """
         state, quaternion, r = self._physics_state()
-        body_velocity = _to_body(r, state[6:9])
-        if not all(map(math.isfinite, state + body_velocity)):
+        velocity = body_velocity(r, state[6:9])
+        if not all(map(math.isfinite, state + velocity)):
             return False
-        self._state_list, self._quaternion, self._body_velocity = state, quaternion, body_velocity
+        self._state_list, self._quaternion, self._body_velocity = state, quaternion, velocity
         self._cos_tilt = r[8]
         self._state = np.array(state)
         return True
@@ -824,70 +549,44 @@ class QuadrotorObstacleEnv(gym.Env):
             raise ResetNeeded("call reset() first")
         return self._state_list
 
-    def _cast_laser(self) -> list[float]:
-        """Raw laser distances in metres (n_beams floats), ``laser_range`` where nothing is hit.
+    def _cast_laser(self) -> np.ndarray:
+        """Raw laser distances in metres (n_beams,), ``laser_range`` where nothing is hit.
 
         Beams start at the vehicle's centre; the vehicle's own body is excluded from the ray
-        test by its collision filter group.
+        test by its collision filter group. Every beam is cast (leaving out those that cannot
+        hit, as the vector env does, saves a single env less than the test costs it).
         """
         state = self._current_state()
-        x, y, z = state[0:3]
-        yaw = state[5]
-        cos_yaw, sin_yaw, reach = math.cos(yaw), math.sin(yaw), self.laser_range
-        ends = [
-            [x + reach * (c * cos_yaw - s * sin_yaw), y + reach * (s * cos_yaw + c * sin_yaw), z]
-            for c, s in self._beam_directions
-        ]
-        hits = pb.rayTestBatch(
-            [[x, y, z]] * len(ends), ends, collisionFilterMask=_WORLD_GROUP,
-            physicsClientId=self._client,
-        )
-        return [reach * h[2] for h in hits]  # a miss has hit fraction 1
+        ends = self._fan.ends_of_one(state, self.laser_range)
+        return self.laser_range * np.array(cast_rays(self._client, [state[0:3]] * len(ends), ends))
 
-    def _crash_reason(self) -> str | None:
-        x, y, z = self._current_state()[0:3]
-        radius = self.params.collision_radius
-        for contact in pb.getContactPoints(bodyA=self._drone, physicsClientId=self._client):
-            return "ground" if contact[2] == self._ground else "obstacle"
-        for ox, oy, orad in self.obstacles:
-            if (x - ox) ** 2 + (y - oy) ** 2 <= (orad + radius) ** 2:
-                return "obstacle"
-        if z <= 0.5 * self.params.collision_height:
-            return "ground"
-        if z > self.max_altitude:
-            return "altitude"
-        if abs(y) > self.lateral_bound or x < -2.0:
-            return "out_of_bounds"
-        if self._cos_tilt < math.cos(self.max_tilt):
-            return "flip"
-        return None
+    def _observe(self, crash: int, success: bool) -> tuple[np.ndarray, dict[str, Any]]:
+        """The observation and info of the current state.
 
-    def _observe(self, crash_reason: str | None,
-                 success: bool) -> tuple[np.ndarray, dict[str, Any]]:
+        Args:
+            crash: the crash reason's code (`quadrotor_gym.rules.CRASH_REASONS`).
+            success: whether the vehicle reached the goal.
+        """
         laser = self._cast_laser()
-        scale = 1.0 / self.laser_range
-        values = [d * scale for d in laser]
-        state = self._current_state()
-        if self.obs_mode == "full":
-            proprio = [*state[3:6], *self._body_velocity, *state[9:12], state[2]]
-            low, high = self._proprio_bounds
-            values += [min(hi, max(lo, v)) for v, lo, hi in zip(proprio, low, high, strict=True)]
+        state, floats = self._state, self._current_state()
+        observation = np.empty(self._obs_dim, dtype=np.float32)
+        self._rules.observe(laser, [*floats[3:6], *self._body_velocity, *floats[9:12], floats[2]],
+                            observation)
+        reason = CRASH_REASONS[crash]
         info = {
-            "position": np.array(state[0:3]),
+            "position": state[0:3].copy(),
             "quaternion": np.array(self._quaternion),
-            "velocity": np.array(state[6:9]),
-            "angular_velocity": np.array(state[9:12]),
-            "state": self._state.copy(),
-            "laser": np.array(laser),
-            "crashed": crash_reason is not None,
-            "crash_reason": crash_reason,
+            "velocity": state[6:9].copy(),
+            "angular_velocity": state[9:12].copy(),
+            "state": state.copy(),
+            "laser": laser,
+            "crashed": reason is not None,
+            "crash_reason": reason,
             "success": bool(success),
-            "side": self._side,
+            "side": SIDES[self._side],
         }
-        return np.array(values, dtype=np.float32), info
+        return observation, info
 
     def _follow_camera(self) -> None:
-        pb.resetDebugVisualizerCamera(
-            3.0, -90.0 + math.degrees(self._state[5]), -25.0, self._state[0:3].tolist(),
-            physicsClientId=self._client,
-        )
+        pb.resetDebugVisualizerCamera(3.0, -90.0 + math.degrees(self._state[5]), -25.0,
+                                      self._state[0:3].tolist(), physicsClientId=self._client)
