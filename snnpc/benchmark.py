@@ -229,8 +229,7 @@ def aggregate_method(task: Task, seeds: Sequence[int],
         "entropy": {"mean": mean, "interval_across_seeds": [low, high], "per_seed": entropies,
                     "seeds_defined": len(defined),
                     "interval_pooled_rollouts": list(entropy_bootstrap_interval(
-                        outcomes, lambda labels: task.entropy(labels[labels >= 0]),
-                        BOOTSTRAP))},
+                        outcomes, task.entropy, BOOTSTRAP))},
         "crash_rate": None, "inference_seconds": None}
     if task.counts_crashes:
         entry["crash_rate"] = _rate(records, "crash_rate",

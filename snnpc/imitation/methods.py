@@ -26,7 +26,8 @@ adapted to SB3-style ``predict`` by `ActorPredictor`.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -55,6 +56,14 @@ from snnpc.stages.training import warm_start
 
 INFERENCE_CALLS = 200  # batch-1 actions timed per method and seed
 Spaces = tuple[spaces.Box, spaces.Box]  # a task's observation and action spaces
+
+
+@contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """Torch's global generator seeded by ``seed`` inside, as it was outside (new weights)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        yield
 
 
 class ActorPredictor:
@@ -98,8 +107,7 @@ def build_snn(task_spaces: Spaces, settings: BenchmarkSettings, seed: int,
               hidden_sizes: Sequence[int] | None = None) -> SNNPolicy:
     """An untrained `SNNPolicy` for a task's ``(observation, action)`` spaces, from ``seed``."""
     observation_space, action_space = task_spaces
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
+    with _seeded(seed):
         return SNNPolicy(observation_space, action_space, ConstantSchedule(0.0),
                          hidden_sizes=tuple(hidden_sizes or settings.hidden_sizes),
                          stochastic_sizes=tuple(stochastic_sizes
@@ -186,8 +194,7 @@ def _train_mlp(task_spaces: Spaces, settings: BenchmarkSettings, dataset: gps.De
     """SB3's ``ActorCriticPolicy`` fitted by weighted least squares (`EMTrainer`)."""
     observation_space, action_space = task_spaces
     data = dataset.transitions()
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(training)
+    with _seeded(training):
         model = ActorCriticPolicy(
             observation_space, action_space, ConstantSchedule(0.0),
             net_arch=dict(pi=list(settings.hidden_sizes), vf=[64, 64]),
@@ -204,8 +211,7 @@ def _train_mdn(task_spaces: Spaces, settings: BenchmarkSettings, dataset: gps.De
     """An `MDN` of ``mdn_components`` fitted by `EMTrainer` with the precisions."""
     observation_space, action_space = task_spaces
     data = dataset.transitions()
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(training)
+    with _seeded(training):
         model = MDN(int(np.prod(observation_space.shape)), int(np.prod(action_space.shape)),
                     settings.hidden_sizes, settings.mdn_components,
                     activation=settings.activation)
@@ -245,8 +251,7 @@ def _train_rsnn(task_spaces: Spaces, settings: BenchmarkSettings, dataset: gps.D
                 progress: bool) -> tuple[nn.Module, dict[str, Any]]:
     """`RecurrentSNNPolicy` warm-started from ``snn``, fine-tuned by `SMCEMTrainer`."""
     observation_space, action_space = task_spaces
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(training)
+    with _seeded(training):
         model = RecurrentSNNPolicy(observation_space, action_space,
                                    hidden_sizes=settings.hidden_sizes,
                                    stochastic_sizes=settings.snn_stochastic_sizes,
@@ -273,8 +278,7 @@ def _train_generative(task_spaces: Spaces, method: str, settings: BenchmarkSetti
     data = dataset.transitions()
     kind, n_steps = (("diffusion", settings.diffusion_steps) if method == "Diffusion"
                      else ("flow", settings.flow_steps))
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(training)
+    with _seeded(training):
         model = GenerativePolicy(observation_space, action_space, kind=kind,
                                  network_kwargs=dict(hidden_sizes=settings.peer_hidden_sizes,
                                                      n_steps=n_steps),

@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Protocol
 
+import numpy as np
 from gymnasium import spaces
 
 import gps
@@ -40,6 +41,9 @@ class TaskParts(Protocol):
     @property
     def crash_reason(self) -> str:
         """The crash reason its rollouts record (its saved rollouts keep a flag)."""
+
+    def entropy(self, labels: np.ndarray) -> float:
+        """The normalized entropy of successful rollouts' modes (-1: unlabelled, left out)."""
 
     def spaces(self) -> tuple[spaces.Box, spaces.Box]:
         """The env's observation and action spaces."""

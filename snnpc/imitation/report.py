@@ -15,7 +15,6 @@ from snnpc.imitation.files import load_evaluation, result_path
 from snnpc.imitation.parts import TaskParts
 from snnpc.imitation.settings import BenchmarkSettings
 from snnpc.runfolder import write_json_atomic, write_text_atomic
-from snnpc.tasks.base import normalized_entropy
 
 
 def aggregate(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> dict[str, Any]:
@@ -115,10 +114,6 @@ def write_report(task: TaskParts, settings: BenchmarkSettings, seeds: Sequence[i
                  max_paths: int | None = 100) -> dict[str, Any]:
     """``results.json``, ``results.md`` and ``paths.png`` (the first seed's rollouts)."""
     table = aggregate(results, settings.methods)
-    n_modes = len(task.mode_names)
-
-    def entropy(labels: np.ndarray) -> float:
-        return normalized_entropy(labels[labels >= 0], n_modes)
 
     evaluations: dict[str, list[ModeEvaluation]] = {}
     for method in table:
@@ -134,7 +129,7 @@ def write_report(task: TaskParts, settings: BenchmarkSettings, seeds: Sequence[i
         total = int(sum(e.n_rollouts for e in runs))
         entry["pooled"] = {"success_interval": list(wilson_interval(successes, total)),
                            "entropy_interval": list(entropy_bootstrap_interval(
-                               [(e.successes, e.modes) for e in runs], entropy,
+                               [(e.successes, e.modes) for e in runs], task.entropy,
                                bootstrap=min(settings.bootstrap, 500)))}
     report = {"env_id": task.env_id, "n_modes": len(task.mode_names),
               "settings": settings.to_dict(),

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from gymnasium import spaces
 from torch import nn
 from tqdm.auto import tqdm
 
@@ -52,17 +53,18 @@ from snnpc.workers import process_pool
 
 
 def evaluate_model(task: TaskParts, model: nn.Module, settings: BenchmarkSettings, seed: int,
-                   observation: np.ndarray) -> tuple[ModeEvaluation, dict[str, float]]:
+                   observation: np.ndarray, action_space: spaces.Box
+                   ) -> tuple[ModeEvaluation, dict[str, float]]:
     """The task's metrics of ``model`` over ``settings.test_rollouts`` rollouts, and timings.
 
-    One batch-1 action is timed at ``observation`` (obs_dim,) (a demonstration's first).
+    One batch-1 action is timed at ``observation`` (obs_dim,) (a demonstration's first);
+    actions are clipped to the task's ``action_space``.
 
     Returns:
         The evaluation and ``{"evaluation_seconds": ..., "inference_seconds": ...}`` (the
         lockstep evaluation's wall time; the median time of one batch-1 action).
     """
     seeds = SeedValues.of(seed)
-    _, action_space = task.spaces()
     predictor = ActorPredictor(make_actor(model, seeds.evaluation, settings.snn_draws),
                                action_space.low, action_space.high)
     start = time.perf_counter()
@@ -121,14 +123,15 @@ def compute_method(task: TaskParts, method: str, seed: int, settings: BenchmarkS
         if has_artifact(out, snn_file) and has_artifact(out, snn_result):
             snn = SNNPolicy.load(str(snn_file), device="cpu").eval()
             snn_history = json.loads(snn_result.read_text())["training"]
-    model, record = train_method(task.spaces(), method, settings, dataset, seed, snn,
+    task_spaces = task.spaces()  # the task's env made once for the pair
+    model, record = train_method(task_spaces, method, settings, dataset, seed, snn,
                                  snn_history, progress)
     with tempfile.TemporaryDirectory() as folder:
         saved = Path(folder) / "model.zip"
         model.save(str(saved))  # type: ignore[operator]
         model_bytes = saved.read_bytes()
     evaluation, timings = evaluate_model(task, model, settings, seed,
-                                         dataset.observations[0][0])
+                                         dataset.observations[0][0], task_spaces[1])
     result = {"method": method, "seed": seed, "seeds": dataclasses.asdict(SeedValues.of(seed)),
               "demonstrations": {"trajectories": len(dataset),
                                  "transitions": int(sum(len(o) for o in

@@ -144,8 +144,12 @@ class Task(ABC):
         return len(self.mode_names)
 
     def entropy(self, labels: Sequence[int] | np.ndarray) -> float:
-        """The task's normalized entropy of successful rollouts' modes (`normalized_entropy`)."""
-        return normalized_entropy(labels, self.n_modes)
+        """The normalized entropy of successful rollouts' modes (`normalized_entropy`).
+
+        Labels of -1 (a success the task could not label) are left out.
+        """
+        values = np.asarray(labels, dtype=np.int64).reshape(-1)
+        return normalized_entropy(values[values >= 0], self.n_modes)
 
     @abstractmethod
     def settings(self, seed: int, quick: bool, overrides: Mapping[str, Any]) -> TaskSettings:

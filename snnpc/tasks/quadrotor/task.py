@@ -42,8 +42,11 @@ class QuadrotorTask(Task):
         return dataclasses.replace(settings, checkpoints=(settings.epochs,))
 
     def entropy(self, labels: Sequence[int] | np.ndarray) -> float:
-        """The side entropy of successful rollouts' sides (NaN for none, as Table 1 has it)."""
-        return side_entropy([SIDES[int(label)] for label in labels])
+        """The side entropy of successful rollouts' sides (NaN for none, as Table 1 has it).
+
+        Labels of -1 (no side recorded) are left out.
+        """
+        return side_entropy([SIDES[int(label)] for label in labels if label >= 0])
 
     @staticmethod
     def row(settings: Settings, method: str) -> str:
