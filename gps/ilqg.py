@@ -353,6 +353,156 @@ def _check_options(max_iter: int, tol_fun: float, tol_grad: float, mu_init: floa
     return np.sort(steps)[::-1]
 
 
+@dataclass
+class _Solve:
+    """The state of one solve as it iterates.
+
+    The current trajectory, its cost and expansion (``None`` once a step moved it), the last
+    successful backward pass with its ``mu``, the timings and the per-iteration records.
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    J: float
+    timings: dict[str, float]
+    expansion: _Expansion | None = None
+    last_backward: tuple[_BackwardPass, float] | None = None
+
+    def __post_init__(self) -> None:
+        self.cost_history = [self.J]
+        self.history: list[ILQGIteration] = []
+
+    def expand(self, dynamics: Dynamics, cost: Cost) -> _Expansion:
+        """The expansion along the current trajectory (made once per trajectory), timed."""
+        if self.expansion is None:
+            tic = time.perf_counter()
+            self.expansion = _expand(dynamics, cost, self.X, self.U)
+            self.timings["derivatives"] += time.perf_counter() - tic
+        return self.expansion
+
+
+def _initial_trajectory(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The checked problem's initial rollout ``X`` (T + 1, n), actions ``U`` (T, m), cost."""
+    if not isinstance(dynamics, Dynamics):
+        raise TypeError("dynamics must implement the gps.Dynamics protocol (state_dim, "
+                        "action_dim, dt, step, linearize)")
+    if not isinstance(cost, Cost):
+        raise TypeError("cost must implement the gps.Cost protocol (evaluate, derivatives)")
+    n, m = int(dynamics.state_dim), int(dynamics.action_dim)
+    x0 = finite_array(x0, "x0", (n,))
+    U = finite_array(U_init, "U_init", (None, m))
+    if U.shape[0] == 0:
+        raise ValueError("U_init must have at least one step (T >= 1)")
+    X = _open_loop_rollout(dynamics, x0, U)
+    if not np.all(np.isfinite(X)):
+        raise ValueError("the rollout of U_init from x0 is not finite")
+    with np.errstate(all="ignore"):
+        J = cost.evaluate(X, U)
+    if np.ndim(J) != 0 or not np.isfinite(J):
+        raise ValueError(f"cost.evaluate of the initial trajectory must be a finite scalar, "
+                         f"got {J!r}")
+    return X, U, float(J)
+
+
+def _regularized_backward_pass(expansion: _Expansion, schedule: _Regularization
+                               ) -> tuple[_BackwardPass | None, float]:
+    """The backward pass at the schedule's ``mu``, and the ``mu`` it ran at.
+
+    ``mu`` is raised until the pass succeeds or ``mu`` passes ``mu_max`` (then ``None``).
+    """
+    mu_used = schedule.mu
+    backward = _backward_pass(expansion, schedule.mu)
+    while backward is None and schedule.increase():
+        mu_used = schedule.mu
+        backward = _backward_pass(expansion, schedule.mu)
+    return backward, mu_used
+
+
+VERBOSE_HEADER = (f"{'iter':>4} {'cost':>13} {'reduction':>10} {'expected':>10} "
+                  f"{'gradient':>10} {'log10 mu':>8} {'alpha':>8}")
+
+
+def _print_iteration(record: ILQGIteration) -> None:
+    """One line of ``verbose`` output."""
+    log_mu = f"{np.log10(record.mu):8.2f}" if record.mu > 0 else f"{'-inf':>8}"
+    step = f"{record.alpha:8.4f}" if record.alpha is not None else f"{'-':>8}"
+    print(f"{record.iteration:4d} {record.cost:13.6g} {record.reduction:10.3g} "
+          f"{record.expected_reduction:10.3g} {record.gradient_norm:10.3g} {log_mu} {step}")
+
+
+def _iteration(dynamics: Dynamics, cost: Cost, solve: _Solve, schedule: _Regularization,
+               alphas: np.ndarray, iteration: int, tol_fun: float, tol_grad: float, z_min: float
+               ) -> tuple[ILQGIteration | None, bool, str]:
+    """One iteration: a backward pass, then a line search unless the gradient test converged.
+
+    Moves ``solve`` to the accepted step and updates the regularization ``schedule``.
+
+    Returns:
+        The iteration's record (``None`` when no backward pass succeeds up to ``mu_max``),
+        whether the solve converged, and the stopping reason if this iteration gives one
+        (else "").
+    """
+    expansion = solve.expand(dynamics, cost)
+    tic = time.perf_counter()
+    backward, mu_used = _regularized_backward_pass(expansion, schedule)
+    solve.timings["backward_pass"] += time.perf_counter() - tic
+    if backward is None:
+        return None, False, (f"Quu not positive definite for any regularization up to "
+                             f"mu_max={schedule.mu_max:g}")
+    solve.last_backward = backward, mu_used
+    gradient = float(np.mean(np.max(np.abs(backward.kd) / (np.abs(solve.U) + 1.0), axis=1)))
+    full_step_expected = -(backward.dV[0] + backward.dV[1])
+    accepted, alpha, reduction, expected = False, None, 0.0, full_step_expected
+    converged, reason = False, ""
+    if gradient < tol_grad and mu_used < MU_CONVERGED:
+        schedule.decrease()
+        converged, reason = True, f"gradient norm {gradient:.3g} below tol_grad={tol_grad:g}"
+    else:
+        tic = time.perf_counter()
+        found = _line_search(dynamics, cost, solve.X, solve.U, backward, alphas, solve.J, z_min)
+        solve.timings["line_search"] += time.perf_counter() - tic
+        if found is not None:
+            alpha, solve.X, solve.U, J_new, expected = found
+            accepted, reduction = True, solve.J - J_new
+            solve.expansion = None
+            schedule.decrease()
+            if reduction < tol_fun * abs(solve.J):
+                converged, reason = True, f"relative cost change below tol_fun={tol_fun:g}"
+            solve.J = J_new
+            solve.cost_history.append(J_new)
+        elif mu_used < MU_CONVERGED and full_step_expected < tol_fun * abs(solve.J):
+            converged = True
+            reason = f"no improving step; predicted reduction below tol_fun={tol_fun:g}"
+        elif not schedule.increase():
+            reason = f"no improving step found up to mu_max={schedule.mu_max:g}"
+    record = ILQGIteration(iteration=iteration, cost=solve.J, reduction=reduction,
+                           expected_reduction=expected, alpha=alpha, mu=mu_used,
+                           gradient_norm=gradient, accepted=accepted)
+    return record, converged, reason
+
+
+def _final_gains(dynamics: Dynamics, cost: Cost, solve: _Solve, mu_min: float, mu_max: float,
+                 mu_factor: float) -> tuple[_BackwardPass, float, str]:
+    """The backward pass for the controller, its ``mu``, and a note for the stopping reason.
+
+    The least-regularized pass at the final trajectory, or else the last successful one (the
+    note says so; otherwise it is "").
+    """
+    expansion = solve.expand(dynamics, cost)
+    tic = time.perf_counter()
+    final = _final_backward_pass(expansion, mu_min, mu_max, mu_factor)
+    solve.timings["backward_pass"] += time.perf_counter() - tic
+    if final is not None:
+        return final[0], final[1], ""
+    if solve.last_backward is not None:
+        return (*solve.last_backward, "; gains from the last successful backward pass (Quu not "
+                "positive definite at the final trajectory)")
+    raise ValueError(f"Quu is not positive definite at the initial trajectory for any "
+                     f"regularization up to mu_max={mu_max:g}: luu must be positive "
+                     f"definite in the input directions the dynamics ignore")
+
+
 def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
          max_iter: int = 100, tol_fun: float = 1e-7, tol_grad: float = 1e-4,
          mu_init: float = 0.0, mu_min: float = 1e-6, mu_max: float = 1e10,
@@ -400,96 +550,26 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
             in the input directions the dynamics ignore).
     """
     start = time.perf_counter()
-    if not isinstance(dynamics, Dynamics):
-        raise TypeError("dynamics must implement the gps.Dynamics protocol (state_dim, "
-                        "action_dim, dt, step, linearize)")
-    if not isinstance(cost, Cost):
-        raise TypeError("cost must implement the gps.Cost protocol (evaluate, derivatives)")
     alphas = _check_options(max_iter, tol_fun, tol_grad, mu_init, mu_min, mu_max, mu_factor,
                             alphas, z_min, temperature, callback)
-    n, m = int(dynamics.state_dim), int(dynamics.action_dim)
-    x0 = finite_array(x0, "x0", (n,))
-    U = finite_array(U_init, "U_init", (None, m))
-    if U.shape[0] == 0:
-        raise ValueError("U_init must have at least one step (T >= 1)")
-
-    X = _open_loop_rollout(dynamics, x0, U)
-    if not np.all(np.isfinite(X)):
-        raise ValueError("the rollout of U_init from x0 is not finite")
-    with np.errstate(all="ignore"):
-        J = cost.evaluate(X, U)
-    if np.ndim(J) != 0 or not np.isfinite(J):
-        raise ValueError(f"cost.evaluate of the initial trajectory must be a finite scalar, "
-                         f"got {J!r}")
-    J = float(J)
-    timings = {"derivatives": 0.0, "backward_pass": 0.0,
-               "line_search": time.perf_counter() - start}
-
+    X, U, J = _initial_trajectory(dynamics, cost, x0, U_init)
+    solve = _Solve(X, U, J, {"derivatives": 0.0, "backward_pass": 0.0,
+                             "line_search": time.perf_counter() - start})
     schedule = _Regularization(float(mu_init), mu_min, mu_max, mu_factor)
-    expansion: _Expansion | None = None
-    last_backward: tuple[_BackwardPass, float] | None = None
     iterations = 0
-    cost_history = [J]
-    history: list[ILQGIteration] = []
     converged, reason = False, f"iteration limit max_iter={max_iter} reached"
     if verbose:
-        print(f"{'iter':>4} {'cost':>13} {'reduction':>10} {'expected':>10} {'gradient':>10} "
-              f"{'log10 mu':>8} {'alpha':>8}")
-
+        print(VERBOSE_HEADER)
     for iteration in range(1, max_iter + 1):
         iterations = iteration
-        tic = time.perf_counter()
-        if expansion is None:
-            expansion = _expand(dynamics, cost, X, U)
-        toc = time.perf_counter()
-        mu_used = schedule.mu
-        backward = _backward_pass(expansion, schedule.mu)
-        while backward is None and schedule.increase():
-            mu_used = schedule.mu
-            backward = _backward_pass(expansion, schedule.mu)
-        timings["derivatives"] += toc - tic
-        timings["backward_pass"] += time.perf_counter() - toc
-        if backward is None:
-            reason = (f"Quu not positive definite for any regularization up to "
-                      f"mu_max={mu_max:g}")
+        record, converged, why = _iteration(dynamics, cost, solve, schedule, alphas, iteration,
+                                            tol_fun, tol_grad, z_min)
+        reason = why or reason
+        if record is None:
             break
-        last_backward = backward, mu_used
-        gradient = float(np.mean(np.max(np.abs(backward.kd) / (np.abs(U) + 1.0), axis=1)))
-        full_step_expected = -(backward.dV[0] + backward.dV[1])
-        accepted, alpha, reduction, expected = False, None, 0.0, full_step_expected
-
-        if gradient < tol_grad and mu_used < MU_CONVERGED:
-            schedule.decrease()
-            converged, reason = True, f"gradient norm {gradient:.3g} below tol_grad={tol_grad:g}"
-        else:
-            tic = time.perf_counter()
-            found = _line_search(dynamics, cost, X, U, backward, alphas, J, z_min)
-            timings["line_search"] += time.perf_counter() - tic
-            if found is not None:
-                alpha, X, U, J_new, expected = found
-                accepted, reduction = True, J - J_new
-                expansion = None
-                schedule.decrease()
-                if reduction < tol_fun * abs(J):
-                    converged = True
-                    reason = f"relative cost change below tol_fun={tol_fun:g}"
-                J = J_new
-                cost_history.append(J)
-            elif mu_used < MU_CONVERGED and full_step_expected < tol_fun * abs(J):
-                converged = True
-                reason = f"no improving step; predicted reduction below tol_fun={tol_fun:g}"
-            elif not schedule.increase():
-                reason = f"no improving step found up to mu_max={mu_max:g}"
-
-        record = ILQGIteration(iteration=iteration, cost=J, reduction=reduction,
-                               expected_reduction=expected, alpha=alpha, mu=mu_used,
-                               gradient_norm=gradient, accepted=accepted)
-        history.append(record)
+        solve.history.append(record)
         if verbose:
-            log_mu = f"{np.log10(mu_used):8.2f}" if mu_used > 0 else f"{'-inf':>8}"
-            step = f"{alpha:8.4f}" if alpha is not None else f"{'-':>8}"
-            print(f"{iteration:4d} {J:13.6g} {reduction:10.3g} {expected:10.3g} "
-                  f"{gradient:10.3g} {log_mu} {step}")
+            _print_iteration(record)
         stop_requested = callback is not None and bool(callback(record))
         if converged or schedule.mu > mu_max:
             break
@@ -497,33 +577,23 @@ def ilqg(dynamics: Dynamics, cost: Cost, x0: np.ndarray, U_init: np.ndarray, *,
             reason = "stopped by callback"
             break
 
-    tic = time.perf_counter()
-    if expansion is None:
-        expansion = _expand(dynamics, cost, X, U)
-    toc = time.perf_counter()
-    final = _final_backward_pass(expansion, mu_min, mu_max, mu_factor)
-    timings["derivatives"] += toc - tic
-    timings["backward_pass"] += time.perf_counter() - toc
-    if final is not None:
-        backward, regularization = final
-    elif last_backward is not None:
-        backward, regularization = last_backward
-        reason += "; gains from the last successful backward pass (Quu not positive definite "
-        reason += "at the final trajectory)"
-    else:
-        raise ValueError(f"Quu is not positive definite at the initial trajectory for any "
-                         f"regularization up to mu_max={mu_max:g}: luu must be positive "
-                         f"definite in the input directions the dynamics ignore")
+    backward, regularization, note = _final_gains(dynamics, cost, solve, mu_min, mu_max,
+                                                  mu_factor)
     if verbose:
-        print(f"ilqg: {reason}; cost {J:.6g} after {iterations} iterations")
+        print(f"ilqg: {reason + note}; cost {solve.J:.6g} after {iterations} iterations")
+    return _result(solve, backward, regularization, float(temperature), converged, iterations,
+                   reason + note, start)
 
-    K = backward.K
-    k = U - np.einsum("tmn,tn->tm", K, X[:-1])
+
+def _result(solve: _Solve, backward: _BackwardPass, regularization: float, temperature: float,
+            converged: bool, iterations: int, reason: str, start: float) -> ILQGResult:
+    """The solve's result: its trajectory, the controller around it, and its record."""
+    k = solve.U - np.einsum("tmn,tn->tm", backward.K, solve.X[:-1])
     covariance = temperature * np.linalg.inv(backward.Quu)
     covariance = 0.5 * (covariance + np.swapaxes(covariance, 1, 2))
-    timings["total"] = time.perf_counter() - start
-    return ILQGResult(X=X, U=U, K=K, k=k, control_cov=covariance, cost=J, converged=converged,
-                      iterations=iterations, reason=reason,
-                      cost_history=np.array(cost_history), history=tuple(history),
-                      regularization=regularization, temperature=float(temperature),
-                      timings=timings)
+    solve.timings["total"] = time.perf_counter() - start
+    return ILQGResult(X=solve.X, U=solve.U, K=backward.K, k=k, control_cov=covariance,
+                      cost=solve.J, converged=converged, iterations=iterations, reason=reason,
+                      cost_history=np.array(solve.cost_history), history=tuple(solve.history),
+                      regularization=regularization, temperature=temperature,
+                      timings=solve.timings)

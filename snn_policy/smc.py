@@ -194,19 +194,90 @@ class ParticleModel(Protocol):
         """The 0/1 Bernoulli states inside a state, ``(..., k)``."""
 
 
-def particle_filter(
-    net: ParticleModel,
-    inputs: torch.Tensor,
-    targets: torch.Tensor,
-    factor: torch.Tensor | None,
-    mask: torch.Tensor,
-    n_samples: int | None,
-    threshold: float,
-    generator: torch.Generator | None = None,
-    carry: ParticleCarry | None = None,
-    track_paths: bool = False,
-    track_means: bool = False,
-) -> ParticleFilterResult:
+@dataclass(frozen=True)
+class _Draws:
+    """The filter's randomness: every path enumerated, or every particle's draws up front.
+
+    Attributes:
+        exhaustive: every path is enumerated (no particles, no resampling).
+        n: the number of paths or particles.
+        values: every path's stochastic states, ``(n, 1, T, k)``, when exhaustive.
+        uniforms: the proposals' uniforms, ``(T, n, B, k)``, when sampling.
+        resample_uniforms: systematic resampling's uniform per step and sequence, ``(T, B)``,
+            when sampling with resampling.
+    """
+
+    exhaustive: bool
+    n: int
+    values: torch.Tensor | None = None
+    uniforms: torch.Tensor | None = None
+    resample_uniforms: torch.Tensor | None = None
+
+    @classmethod
+    def make(cls, net: ParticleModel, batch: int, steps: int, n_samples: int | None,
+             threshold: float, generator: torch.Generator | None, carry: ParticleCarry | None,
+             dtype: torch.dtype, device: torch.device) -> _Draws:
+        """Enumerate when ``n_samples`` is None or ``net`` has no stochastic units; else draw."""
+        k = net.n_stochastic
+        if n_samples is None or k == 0:
+            if carry is not None:
+                raise ValueError("exact enumeration covers whole sequences; it cannot carry "
+                                 "state")
+            codes = net.path_configurations(steps)  # (S, steps * k)
+            return cls(True, codes.shape[0], values=codes.reshape(codes.shape[0], 1, steps, k))
+        uniforms = torch.rand((steps, n_samples, batch, k), generator=generator, dtype=dtype,
+                              device=device)
+        resample_uniforms = torch.rand((steps, batch), generator=generator, dtype=dtype,
+                                       device=device) if threshold > 0 else None
+        return cls(False, n_samples, uniforms=uniforms, resample_uniforms=resample_uniforms)
+
+    def at(self, t: int) -> dict[str, torch.Tensor | None]:
+        """Step ``t``'s draws, as ``ParticleModel.transition``'s keyword arguments."""
+        return {"values": None if self.values is None else self.values[:, :, t],
+                "uniforms": None if self.uniforms is None else self.uniforms[t]}
+
+
+def _whitened_targets(net: ParticleModel, targets: torch.Tensor, factor: torch.Tensor | None,
+                      mask: torch.Tensor
+                      ) -> tuple[bool, Sequence[torch.Tensor], torch.Tensor, list[torch.Tensor]]:
+    """The likelihood's pieces that do not depend on the particles, computed once.
+
+    log p(u_t | h_t) = -|z_t|^2 / 2 + c_t with z_t = W_t u_t - W_t mu_t (W_t^T W_t = P_t).
+    The constants c_t are the same for every particle: they leave the weights unchanged and
+    enter each sum once.
+
+    Returns:
+        Whether the factors are full matrices, each step's factor W_t, the constants c_t
+        ``(B, T)``, and each step's whitened targets W_t u_t ``(B, d)``.
+    """
+    batch, steps = mask.shape
+    if factor is None:
+        full, scale = False, torch.exp(-net.log_std)  # the model's std: a diagonal factor
+        step_factors: Sequence[torch.Tensor] = [scale] * steps
+    else:
+        full, scale = factor.ndim == 4, factor
+        step_factors = factor.unbind(1)
+    constants = torch.broadcast_to(log_normalizer(scale, full), (batch, steps))
+    return full, step_factors, constants, list(whiten(targets, scale, full).unbind(1))
+
+
+def _enumerated_totals(log_joint: torch.Tensor, mask: torch.Tensor, k: int, dtype: torch.dtype
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact enumeration's log-likelihood per sequence ``(B,)`` and paths' log-weights.
+
+    Paths that differ only on padded steps are copies of one another (those steps count
+    neither likelihood nor prior): 2^(k * padding) copies of each real path.
+    """
+    copies = (mask.shape[1] - mask.sum(dim=1)).to(dtype) * (k * math.log(2.0))
+    return (torch.logsumexp(log_joint, dim=0) - copies,
+            torch.log_softmax(log_joint.detach(), dim=0))
+
+
+def particle_filter(net: ParticleModel, inputs: torch.Tensor, targets: torch.Tensor,
+                    factor: torch.Tensor | None, mask: torch.Tensor, n_samples: int | None,
+                    threshold: float, generator: torch.Generator | None = None,
+                    carry: ParticleCarry | None = None, track_paths: bool = False,
+                    track_means: bool = False) -> ParticleFilterResult:
     """Run SIS/SIR (or exact enumeration) of ``net`` over validated, padded sequences.
 
     Args:
@@ -224,28 +295,11 @@ def particle_filter(
     """
     batch, steps = mask.shape
     k = net.n_stochastic
-    exhaustive = n_samples is None or k == 0
     dtype, device = targets.dtype, targets.device
-    values = uniforms = resample_uniforms = None
-    if exhaustive:
-        if carry is not None:
-            raise ValueError("exact enumeration covers whole sequences; it cannot carry state")
-        codes = net.path_configurations(steps)  # (S, steps * k)
-        n = codes.shape[0]
-        values = codes.reshape(n, 1, steps, k)
-    else:
-        assert n_samples is not None  # exhaustive covers None
-        n = n_samples
-        uniforms = torch.rand((steps, n, batch, k), generator=generator, dtype=dtype, device=device)
-        if threshold > 0:
-            resample_uniforms = torch.rand(
-                (steps, batch), generator=generator, dtype=dtype, device=device
-            )
-
+    draws = _Draws.make(net, batch, steps, n_samples, threshold, generator, carry, dtype, device)
+    exhaustive, n = draws.exhaustive, draws.n
     state = net.initial_state(batch)[None] if carry is None else carry.state
-    log_weights = (
-        inputs.new_full((n, batch), -math.log(n)) if carry is None else carry.log_weights
-    )
+    log_weights = inputs.new_full((n, batch), -math.log(n)) if carry is None else carry.log_weights
     log_likelihood = inputs.new_zeros(batch) if carry is None else carry.log_likelihood
     n_resampled = torch.zeros(batch, dtype=torch.long, device=device)
     history: list[torch.Tensor] = []
@@ -254,18 +308,7 @@ def particle_filter(
     rows = torch.arange(batch, device=device)
     padded = not bool(mask.all())
     ess = effective_sample_size(log_weights)
-
-    # log p(u_t | h_t) = -|z_t|^2 / 2 + c_t with z_t = W_t u_t - W_t mu_t (W_t^T W_t = P_t):
-    # W_t u_t and the constants c_t are computed once for all steps. The constants are the
-    # same for every particle: they leave the weights unchanged and enter each sum once.
-    if factor is None:
-        full, scale = False, torch.exp(-net.log_std)  # the model's std: a diagonal factor
-        step_factors: Sequence[torch.Tensor] = [scale] * steps
-    else:
-        full, scale = factor.ndim == 4, factor
-        step_factors = factor.unbind(1)
-    constants = torch.broadcast_to(log_normalizer(scale, full), (batch, steps))
-    white_targets = whiten(targets, scale, full).unbind(1)
+    full, step_factors, constants, white_targets = _whitened_targets(net, targets, factor, mask)
     projected = net.project_inputs(net.input_normalizer(inputs)).unbind(1)
     real_steps = mask.unbind(1)
     log_joint = torch.where(mask, constants, 0.0).sum(dim=1).expand(n, batch)
@@ -273,10 +316,10 @@ def particle_filter(
         log_likelihood = log_likelihood + log_joint[0].detach()
     for t in range(steps):
         real = real_steps[t]
-        if resample_uniforms is not None and (t > 0 or carry is not None):
+        if draws.resample_uniforms is not None and (t > 0 or carry is not None):
             need = real if math.isinf(threshold) else real & (ess < threshold * n)
             if bool(need.any()):
-                ancestors = systematic_resample(log_weights, resample_uniforms[t])
+                ancestors = systematic_resample(log_weights, draws.resample_uniforms[t])
                 ancestors = torch.where(need[None], ancestors, particles)
                 state = state.expand(n, -1, -1)[ancestors, rows]
                 log_joint = log_joint[ancestors, rows]
@@ -284,12 +327,7 @@ def particle_filter(
                 mean_history = [m[ancestors, rows] for m in mean_history]
                 log_weights = torch.where(need[None], -math.log(n), log_weights)
                 n_resampled = n_resampled + need
-        state, means, log_prior = net.transition(
-            projected[t],
-            state,
-            values=None if values is None else values[:, :, t],
-            uniforms=None if uniforms is None else uniforms[t],
-        )
+        state, means, log_prior = net.transition(projected[t], state, **draws.at(t))
         z = white_targets[t] - whiten(means, step_factors[t], full)
         log_lik = -0.5 * z.square().sum(dim=-1)
         if padded:
@@ -304,19 +342,12 @@ def particle_filter(
             log_weights, increment, ess = _reweight(log_weights, log_lik.detach())
             log_likelihood = log_likelihood + increment
     if exhaustive:
-        # Paths that differ only on padded steps are copies of one another (those steps
-        # count neither likelihood nor prior): 2^(k * padding) copies of each real path.
-        copies = (steps - mask.sum(dim=1)).to(dtype) * (k * math.log(2.0))
-        log_likelihood = torch.logsumexp(log_joint, dim=0) - copies
-        log_weights = torch.log_softmax(log_joint.detach(), dim=0)
-    state = state.detach().expand(n, -1, -1)
+        log_likelihood, log_weights = _enumerated_totals(log_joint, mask, k, dtype)
     return ParticleFilterResult(
-        log_joint=log_joint,
-        log_weights=log_weights,
+        log_joint=log_joint, log_weights=log_weights,
         log_likelihood=log_likelihood if exhaustive else log_likelihood.detach(),
-        carry=ParticleCarry(state, log_weights, log_likelihood.detach()),
-        n_resampled=n_resampled,
-        exhaustive=exhaustive,
+        carry=ParticleCarry(state.detach().expand(n, -1, -1), log_weights,
+                            log_likelihood.detach()),
+        n_resampled=n_resampled, exhaustive=exhaustive,
         paths=torch.stack(history, dim=2) if track_paths else None,
-        means=torch.stack(mean_history, dim=2) if track_means else None,
-    )
+        means=torch.stack(mean_history, dim=2) if track_means else None)
