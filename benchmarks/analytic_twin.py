@@ -13,14 +13,14 @@ Issue #14's target: the twin at least 100x the baseline's steps per second. Both
 printed: wall time, and this process's CPU time, which other jobs sharing the core do not
 inflate (the process is single-threaded, so on an idle core the two agree).
 
-With ``--agreement`` it measures instead how far the twin's states are from PyBullet's on the
-same actions from the same starts (the table of docs/analytic_twin.md): flights from the env's
-start draws, in an open course (no cylinder, wide bounds, so that no contact or crash rule
-intervenes), under actions about hover (rotor mode: the attitude loop's thrusts on PyBullet's
-state at each control step, which keep the vehicle up; velocity mode: random set points).
+Then it measures how far the twin's states are from PyBullet's on the same actions from the
+same starts (the table of docs/analytic_twin.md): flights from the env's start draws, in an
+open course (no cylinder, wide bounds, so that no contact or crash rule intervenes), under
+actions about hover (rotor mode: the attitude loop's thrusts on PyBullet's state at each
+control step, which keep the vehicle up; velocity mode: random set points).
 
-    python benchmarks/analytic_twin.py [--envs 1024] [--steps 200] [--rounds 3]
-    python benchmarks/analytic_twin.py --agreement [--flights 32]
+    python benchmarks/analytic_twin.py [--envs 1024] [--steps 200] [--rounds 3] [--flights 32]
+        [--save docs/results/benchmarks/analytic_twin.json]
 """
 
 from __future__ import annotations
@@ -31,16 +31,22 @@ for _name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[_name] = "1"  # before numpy loads its BLAS
 
 import argparse  # noqa: E402 (after the thread settings)
+import sys  # noqa: E402
 import time  # noqa: E402
+from typing import Any  # noqa: E402
 
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from results_file import add_save_argument, machine_line, print_tables, save  # noqa: E402
 
 import quadrotor_gym  # noqa: E402, F401 (registers QuadrotorObstacle-v0)
 from quadrotor_gym import AttitudeController, QuadrotorObstacleEnv  # noqa: E402
 
 MODES = ("rotor", "velocity")
+HORIZONS = (1, 10, 100)
+BLOCKS = ("position (m)", "angles (rad)", "velocity (m/s)", "body rates (rad/s)")
+TARGET = 100.0  # issue #14: the twin at least 100x the single PyBullet env's steps per second
 
 
 def twin_steps_per_second(env: gym.vector.VectorEnv, actions: np.ndarray) -> tuple[float, float]:
@@ -64,11 +70,13 @@ def single_steps_per_second(env: gym.Env, actions: np.ndarray) -> tuple[float, f
     return len(actions) / (time.perf_counter() - wall), len(actions) / (time.process_time() - cpu)
 
 
-def speed(args: argparse.Namespace) -> None:
+def speed(args: argparse.Namespace) -> dict[str, Any]:
+    """Best steps/s per mode and clock: ``{mode: {"twin": {wall, cpu}, "pybullet": {...}}}``."""
     rng = np.random.default_rng(0)
     print(f"QuadrotorObstacle-v0, one core, uniformly random actions, best of {args.rounds} "
           f"rounds: twin {args.envs} vehicles x {args.steps} steps, PyBullet "
           f"{args.single_steps} steps")
+    measured: dict[str, Any] = {}
     for mode in MODES:
         twin = gym.make_vec("QuadrotorObstacle-v0", num_envs=args.envs,
                             vectorization_mode="vector_entry_point", backend="analytic",
@@ -85,20 +93,26 @@ def speed(args: argparse.Namespace) -> None:
                                      single_steps_per_second(limited, single_actions))
         twin.close()
         limited.close()
+        measured[mode] = {"twin": {"wall": twin_best[0], "cpu": twin_best[1]},
+                          "pybullet": {"wall": single_best[0], "cpu": single_best[1]}}
         for clock, i in (("wall", 0), ("CPU", 1)):
             print(f"  {mode:8s} ({clock:4s}): twin {twin_best[i]:10,.0f} steps/s, PyBullet "
                   f"{single_best[i]:7,.0f} steps/s, ratio {twin_best[i] / single_best[i]:6.1f}x "
-                  "(target >= 100)")
+                  f"(target >= {TARGET:.0f})")
+    return measured
 
 
-def agreement(args: argparse.Namespace) -> None:
-    horizons = (1, 10, 100)
+def agreement(args: argparse.Namespace) -> dict[str, Any]:
+    """Per mode, horizon k and state block: the max and median over flights of the worst error.
+
+    ``{mode: {str(k): {block: {"max": m, "median": m}}}}``, in the block's units.
+    """
+    horizons = HORIZONS
     course = {"n_obstacles": 0, "lateral_bound": 50.0, "max_altitude": 7.9, "max_tilt": np.pi}
     rng = np.random.default_rng(0)
     print(f"State difference twin - PyBullet after k steps on the same actions, {args.flights} "
-          "flights from the env's start draws (max over flights; median in brackets)")
-    print("| mode | k | position (m) | angles (rad) | velocity (m/s) | body rates (rad/s) |")
-    print("|---|---|---|---|---|---|")
+          "flights from the env's start draws")
+    measured: dict[str, Any] = {}
     for mode in MODES:
         single = QuadrotorObstacleEnv(action_mode=mode, **course)
         twin = gym.make_vec("QuadrotorObstacle-v0", num_envs=args.flights,
@@ -131,14 +145,39 @@ def agreement(args: argparse.Namespace) -> None:
             assert not (terminated | truncated).any()
             twin_states.append(info["state"])
         difference = np.abs(np.array(twin_states).transpose(1, 0, 2) - reference_array)
+        measured[mode] = {}
         for k in horizons:
-            cells = []
-            for block in (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)):
-                worst = difference[:, k, block].max(axis=1)
-                cells.append(f"{worst.max():.1e} ({np.median(worst):.1e})")
-            print(f"| {mode} | {k} | " + " | ".join(cells) + " |")
+            measured[mode][str(k)] = {}
+            for name, first in zip(BLOCKS, range(0, 12, 3), strict=True):
+                worst = difference[:, k, first:first + 3].max(axis=1)
+                measured[mode][str(k)][name] = {"max": float(worst.max()),
+                                                "median": float(np.median(worst))}
         single.close()
         twin.close()
+    return measured
+
+
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' tables of one result file: ``speed`` and ``agreement``."""
+    measured = result["measured"]
+    speed_rows = ["| mode | twin, env steps/s | PyBullet env, steps/s | ratio | target |",
+                  "|---|---|---|---|---|"]
+    for mode, rates in measured["speed"].items():
+        twin, single = rates["twin"]["cpu"], rates["pybullet"]["cpu"]
+        speed_rows.append(f"| {mode} | {twin:,.0f} | {single:,.0f} | {twin / single:.0f}x "
+                          f"| >= {TARGET:.0f}x |")
+    flights = measured["flights"]
+    agreement_rows = ["| mode | k | " + " | ".join(BLOCKS) + " |",
+                      "|---|---|" + "---|" * len(BLOCKS)]
+    for mode, by_horizon in measured["agreement"].items():
+        for k, blocks in by_horizon.items():
+            cells = [f"{blocks[b]['max']:.1e} ({blocks[b]['median']:.1e})" for b in BLOCKS]
+            agreement_rows.append(f"| {mode} | {k} | " + " | ".join(cells) + " |")
+    line = machine_line(result)
+    return {"speed": "\n".join(speed_rows) + "\n\nPer second of the process's CPU time, best of "
+                     f"{measured['rounds']} rounds. {line}\n",
+            "agreement": "\n".join(agreement_rows) + f"\n\nMax over {flights} flights (median "
+                         f"in brackets) of the largest error in each block. {line}\n"}
 
 
 def main() -> None:
@@ -148,17 +187,16 @@ def main() -> None:
     parser.add_argument("--single-steps", type=int, default=5000,
                         help="PyBullet env steps per round")
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--agreement", action="store_true",
-                        help="measure the state difference to PyBullet instead")
-    parser.add_argument("--flights", type=int, default=32, help="flights for --agreement")
+    parser.add_argument("--flights", type=int, default=32,
+                        help="flights for the agreement with PyBullet")
+    add_save_argument(parser)
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     torch.set_num_threads(1)
-    if args.agreement:
-        agreement(args)
-    else:
-        speed(args)
+    measured = {"rounds": args.rounds, "flights": args.flights, "speed": speed(args),
+                "agreement": agreement(args)}
+    print_tables(tables(save(args.save, "analytic_twin", sys.argv[1:], measured)))
 
 
 if __name__ == "__main__":

@@ -12,32 +12,38 @@ per-sample precisions, hidden 20, 15 with 2 Bernoulli units). Targets: SNN epoch
 the MLP epoch, and more than 20x faster than the per-sample loop.
 
     python benchmarks/em_epoch.py [--points 1000] [--repeats 5]
+        [--save docs/results/benchmarks/em_epoch.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import sys
+from typing import Any
 
 import numpy as np
 import torch
+from results_file import add_save_argument, machine_line, print_tables, save
 
 from snn_policy import SNN, EMTrainer
 
+TARGET_SNN_VS_MLP = 3.0  # the SNN epoch at most this many MLP epochs
+TARGET_LOOP_VS_SNN = 20.0  # the per-sample loop's epoch more than this many SNN epochs
 
-def epoch_seconds(net: SNN, trainer: EMTrainer, data: tuple, repeats: int) -> float:
-    """Median wall-clock seconds of one epoch (after one warm-up epoch).
+
+def epoch_seconds(net: SNN, trainer: EMTrainer, data: tuple, repeats: int) -> list[float]:
+    """Wall-clock seconds of each of ``repeats`` timed epochs (after one warm-up epoch).
 
     Each timed epoch is the first of a two-epoch run, so for a stochastic network it is an
     annealed epoch (its likelihood factors recomputed for the epoch's scale), the dearer kind.
     """
     inputs, targets, precisions = data
     trainer.fit(net, inputs, targets, precisions, epochs=1, progress=False)
-    times = [
+    return [
         trainer.fit(net, inputs, targets, precisions, epochs=2, progress=False).epoch_seconds[0]
         for _ in range(repeats)
     ]
-    return statistics.median(times)
 
 
 def synthetic_problem(n: int, rng: np.random.Generator) -> tuple:
@@ -54,21 +60,38 @@ def policy_problem(n: int, rng: np.random.Generator) -> tuple:
     return obs, actions, precisions
 
 
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' table of one result file: ``epochs`` (per problem, the three epochs' times)."""
+    measured = result["measured"]
+    rows = ["| problem | MLP epoch | SNN epoch | SNN vs MLP | per-sample loop epoch "
+            "| loop vs SNN |", "|---|---|---|---|---|---|"]
+    for problem in measured["problems"]:
+        mlp, snn, loop = (statistics.median(problem[k]) for k in ("mlp", "snn", "loop"))
+        rows.append(f"| {problem['problem']} | {1e3 * mlp:.1f} ms | {1e3 * snn:.1f} ms | "
+                    f"{snn / mlp:.2f}x | {1e3 * loop:,.0f} ms | {loop / snn:.0f}x |")
+    note = (f"One EM epoch over {measured['points']} points, M = 30, one CPU thread; median of "
+            f"{measured['repeats']} timed epochs after a warm-up (the per-sample loop: "
+            f"{measured['loop_repeats']}). Targets: SNN vs MLP <= {TARGET_SNN_VS_MLP:.0f}x, "
+            f"loop vs SNN > {TARGET_LOOP_VS_SNN:.0f}x. {machine_line(result)}")
+    return {"epochs": "\n".join(rows) + "\n\n" + note + "\n"}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--points", type=int, default=1000, help="data points per epoch")
     parser.add_argument("--repeats", type=int, default=5, help="timed epochs (median)")
     parser.add_argument("--seed", type=int, default=0)
+    add_save_argument(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
     problems = {
-        "synthetic 1-D (32, 36, 32), 4 Bernoulli": (
+        "synthetic 1-D (hidden 32, 36, 32; 4 Bernoulli units)": (
             synthetic_problem(args.points, rng),
             dict(input_dim=1, output_dim=1, hidden_sizes=(32, 36, 32)),
             (0, 4, 0),
         ),
-        "policy-shaped 40->4 (20, 15), 2 Bernoulli": (
+        "policy-shaped (40 -> 4, full precision matrices; hidden 20, 15; 2 Bernoulli units)": (
             policy_problem(args.points, rng),
             dict(input_dim=40, output_dim=4, hidden_sizes=(20, 15)),
             (0, 2),
@@ -76,28 +99,23 @@ def main() -> None:
     }
     batched = EMTrainer(n_samples=30, batch_size=100, seed=args.seed)
     per_sample = EMTrainer(n_samples=30, batch_size=1, seed=args.seed)
-    print(
-        f"One EM epoch over {args.points} points, 1 CPU thread, median of {args.repeats} "
-        "(per-sample loop: 1 epoch)"
-    )
-    header = (
-        f"{'problem':<44} {'MLP ms':>8} {'SNN ms':>8} {'SNN/MLP':>8} "
-        f"{'loop ms':>9} {'loop/SNN':>9}"
-    )
-    print(header)
-    print("-" * len(header))
+    loop_repeats = 1
+    print(f"One EM epoch over {args.points} points, 1 CPU thread, median of {args.repeats} "
+          f"(per-sample loop: {loop_repeats} epoch)")
+    measured: dict[str, Any] = {"points": args.points, "repeats": args.repeats,
+                                "loop_repeats": loop_repeats, "seed": args.seed, "problems": []}
     for name, (data, sizes, stochastic) in problems.items():
         torch.manual_seed(args.seed)
         mlp = SNN(**sizes, stochastic_sizes=(0,) * len(stochastic), activation="tanh")
         snn = SNN(**sizes, stochastic_sizes=stochastic, activation="tanh")
-        t_mlp = epoch_seconds(mlp, batched, data, args.repeats)
-        t_snn = epoch_seconds(snn, batched, data, args.repeats)
-        t_loop = epoch_seconds(snn, per_sample, data, 1)
-        print(
-            f"{name:<44} {1e3 * t_mlp:8.1f} {1e3 * t_snn:8.1f} {t_snn / t_mlp:7.2f}x "
-            f"{1e3 * t_loop:9.0f} {t_loop / t_snn:8.1f}x"
-        )
-    print("targets: SNN/MLP <= 3x, loop/SNN > 20x")
+        times = {"mlp": epoch_seconds(mlp, batched, data, args.repeats),
+                 "snn": epoch_seconds(snn, batched, data, args.repeats),
+                 "loop": epoch_seconds(snn, per_sample, data, loop_repeats)}
+        print(f"  {name}: " + ", ".join(f"{key} {1e3 * statistics.median(seconds):.1f} ms"
+                                        for key, seconds in times.items()), flush=True)
+        measured["problems"].append({"problem": name, **sizes, "stochastic_sizes": stochastic,
+                                     **times})
+    print_tables(tables(save(args.save, "em_epoch", sys.argv[1:], measured)))
 
 
 if __name__ == "__main__":

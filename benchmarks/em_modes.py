@@ -17,6 +17,7 @@ only a state can keep it: a ``RecurrentSNNPolicy`` trained by ``SMCEMTrainer()``
 and counted as keeping its mode when every action of the rollout has the sign of the first.
 
     python benchmarks/em_modes.py                 # every probe, 5 seeds (about 25 minutes)
+    python benchmarks/em_modes.py --save docs/results/benchmarks/em_modes.json  # the docs' table
     python benchmarks/em_modes.py --probes two_modes four_modes --seeds 2
     python benchmarks/em_modes.py --probes inverse --split validation --stochastic 0 4 0
     python benchmarks/em_modes.py --probes ring --fan-out-std none --lr-schedule constant \
@@ -29,6 +30,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,6 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 from gymnasium import spaces
+from results_file import add_save_argument, machine_line, print_tables, save
 from scipy.optimize import minimize
 from tqdm.auto import tqdm
 
@@ -44,6 +47,10 @@ from snn_policy import MDN, SNN, EMTrainer, RecurrentSNNPolicy, SMCEMTrainer
 from snn_policy.training import LR_SCHEDULES, check_fan_out_std
 
 NOISE = 0.03  # std of every point mode, target units
+FAIL_GAP = 0.1  # a seed fails more than this many nats below the MDN, ...
+FAIL_BETWEEN = 0.05  # ... or with this share of its samples or more between the modes, ...
+FAIL_SHARE = 0.15  # ... or a mode's share this far from its true share
+FAIL_KEEP = 0.9  # the sequence probe: a seed fails keeping its side in fewer rollouts
 RING_NOISE = 0.05
 
 
@@ -336,6 +343,7 @@ def main() -> None:
     parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None,
                         help="both models' learning-rate schedule (default: the trainer's, "
                              "cosine)")
+    add_save_argument(parser)
     args = parser.parse_args()
     if not (args.lr > 0 and math.isfinite(args.lr)):
         parser.error(f"--lr must be a finite number > 0, got {args.lr}")
@@ -345,9 +353,6 @@ def main() -> None:
     if args.fan_out_std is not None:
         trainer_options["fan_out_std"] = args.fan_out_std[0]
     torch.set_num_threads(1)
-    print("| probe | method | held-out nats | true | gap to MDN | between | worst mode share "
-          "error | fails |")
-    print("|---|---|---|---|---|---|---|---|")
     chosen = {}  # every probe's settings, checked before any training
     for name in args.probes:
         if name == "sequence":
@@ -366,38 +371,96 @@ def main() -> None:
         if overrides["epochs"] < 1:
             parser.error(f"--epochs must be at least 1, got {args.epochs}")
         chosen[name] = dataclasses.replace(probe, **overrides)
+    measured: dict[str, Any] = {"split": args.split, "seeds": args.seeds, "probes": {}}
     for name in args.probes:
         if name == "sequence":
             sequence_options = {k: v for k, v in trainer_options.items() if k == "lr_schedule"}
-            runs = [sequence_probe(s, **sequence_options)
-                    for s in tqdm(range(args.seeds), desc=name)]
-            keeps = [r["keep"] for r in runs]
-            rights = interval([r["right"] for r in runs])
-            print(f"| sequence | RSNN | - | - | - | - | right {rights} | keeps its mode "
-                  f"{interval(keeps)} (min {min(keeps):.3f}) |")
+            measured["probes"][name] = {"RSNN": [sequence_probe(s, **sequence_options)
+                                                 for s in tqdm(range(args.seeds), desc=name)]}
             continue
         probe = chosen[name]
-        results = {m: [run_probe(probe, m, s, split=args.split, **trainer_options)
-                       for s in tqdm(range(args.seeds), desc=f"{name} {m}")]
-                   for m in ("MDN", "SNN")}
+        entry: dict[str, Any] = {
+            "settings": {k: v for k, v in dataclasses.asdict(probe).items()
+                         if k not in ("draw", "log_density", "modes")},
+            **{m: [run_probe(probe, m, s, split=args.split, **trainer_options)
+                   for s in tqdm(range(args.seeds), desc=f"{name} {m}")]
+               for m in ("MDN", "SNN")}}
         if name == "ring" and probe.output_std == "learned":  # the ceiling of one shared std
             k = sum(probe.stochastic)
             offset = HELD_OUT_SEEDS[args.split]
-            ceilings = [ring_ceiling(2**k, probe.draw(4000, np.random.default_rng(offset + s))[1])
-                        for s in range(args.seeds)]
-            print(f"| ring | best {2**k} equal-weight points, one shared std | "
-                  f"{interval(ceilings)} | - | - | - | - | - |")
-        for method, runs in results.items():
-            gaps = [r["nats"] - m["nats"] for r, m in zip(runs, results["MDN"], strict=True)]
-            errors = [max((abs(a - b) for a, b in zip(r["shares"], probe.shares, strict=True)),
-                          default=0.0) for r in runs]
-            fails = [i for i, (r, g, e) in enumerate(zip(runs, gaps, errors, strict=True))
-                     if g < -0.1 or r["between"] >= 0.05 or e > 0.15]
-            print(f"| {name} | {method} | {interval([r['nats'] for r in runs])} | "
-                  f"{np.mean([r['true'] for r in runs]):.3f} | {interval(gaps)} | "
-                  f"{interval([r['between'] for r in runs])} | {interval(errors)} | "
-                  f"{len(fails)} of {len(runs)} seeds |")
+            entry["ceiling"] = [
+                ring_ceiling(2**k, probe.draw(4000, np.random.default_rng(offset + s))[1])
+                for s in range(args.seeds)]
+        measured["probes"][name] = entry
+    print_tables(tables(save(args.save, "em_modes", sys.argv[1:], measured)))
 
+
+def failing_seeds(runs: list[dict[str, Any]], mdn: list[dict[str, Any]],
+                  true_shares: list[float]) -> tuple[list[float], list[float], int]:
+    """Per seed, the gap to the MDN (nats) and the worst share error; how many seeds fail.
+
+    A seed fails when the model is more than ``FAIL_GAP`` nats below the MDN, puts
+    ``FAIL_BETWEEN`` or more of its samples between the modes, or misses a mode's share by more
+    than ``FAIL_SHARE``.
+    """
+    gaps = [r["nats"] - m["nats"] for r, m in zip(runs, mdn, strict=True)]
+    errors = [max((abs(a - b) for a, b in zip(r["shares"], true_shares, strict=True)),
+                  default=0.0) for r in runs]
+    fails = sum(g < -FAIL_GAP or r["between"] >= FAIL_BETWEEN or e > FAIL_SHARE
+                for r, g, e in zip(runs, gaps, errors, strict=True))
+    return gaps, errors, fails
+
+
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' tables of one result file: ``probes`` (every probe, mean +- std over seeds)
+    and ``per-seed`` (each seed's held-out nats)."""
+    measured = result["measured"]
+    rows = ["| probe | method | held-out nats | true density | minus the MDN, nats | between "
+            "| worst share error | seeds failing |", "|---|---|---|---|---|---|---|---|"]
+    seed_rows = ["| probe | method | " + " | ".join(f"seed {s}" for s in range(measured["seeds"]))
+                 + " |", "|---|---|" + "---|" * measured["seeds"]]
+    order = [*make_probes(), "sequence"]  # the result file's keys are sorted
+    for name in sorted(measured["probes"], key=order.index):
+        entry = measured["probes"][name]
+        if name == "sequence":
+            runs = entry["RSNN"]
+            keeps = [r["keep"] for r in runs]
+            fails = sum(k < FAIL_KEEP for k in keeps)
+            rows.append(f"| sequence | RSNN | keeps its side in {percent(keeps)} of rollouts "
+                        f"(worst seed {min(keeps):.1%}) | | | | right in "
+                        f"{percent([r['right'] for r in runs])} | {fails} of {len(runs)} |")
+            seed_rows.append("| sequence | RSNN, keeps its side | "
+                             + " | ".join(f"{k:.1%}" for k in keeps) + " |")
+            continue
+        if "ceiling" in entry:
+            rows.append(f"| ring | best {2 ** sum(entry['settings']['stochastic'])} "
+                        f"equal-weight points, one shared std | {interval(entry['ceiling'])} "
+                        "| | | | | |")
+        true_shares = entry["settings"]["shares"]
+        for method in ("MDN", "SNN"):
+            runs = entry[method]
+            gaps, errors, fails = failing_seeds(runs, entry["MDN"], true_shares)
+            error = interval(errors) if true_shares else "-"
+            rows.append(f"| {name} | {method} | {interval([r['nats'] for r in runs])} | "
+                        f"{np.mean([r['true'] for r in runs]):.3f} | {interval(gaps)} | "
+                        f"{interval([r['between'] for r in runs])} | {error} | "
+                        f"{fails} of {len(runs)} |")
+            seed_rows.append(f"| {name} | {method} | "
+                             + " | ".join(f"{r['nats']:.3f}" for r in runs) + " |")
+    minutes = sum(r["seconds"] for entry in measured["probes"].values()
+                  for key, runs in entry.items() if key in ("MDN", "SNN", "RSNN")
+                  for r in runs) / 60
+    line = machine_line(result)
+    note = (f"{measured['split'].capitalize()} draws, {measured['seeds']} seeds, mean +- std "
+            f"over seeds; {minutes:.0f} minutes of training in all. {line}\n")
+    return {"probes": "\n".join(rows) + "\n\n" + note,
+            "per-seed": "\n".join(seed_rows) + "\n\nHeld-out nats per point (the sequence probe: "
+                        "the share of rollouts that keep their side). " + line + "\n"}
+
+
+def percent(values: list[float]) -> str:
+    """Mean +- std over seeds, as percentages."""
+    return f"{np.mean(values):.1%} +- {np.std(values):.1%}"
 
 if __name__ == "__main__":
     main()

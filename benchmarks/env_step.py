@@ -16,9 +16,10 @@ every physics step (random set points about hover, ``hover + 0.3 U(-1, 1)``; rep
 the rotor-mode env, in the same rounds).
 
 Rates are per second of this process's CPU time (other jobs on the core inflate it less than
-wall-clock time, which is printed too for the env).
+wall-clock time, which is printed too).
 
     python benchmarks/env_step.py [--steps 20000] [--rounds 5]
+        [--save docs/results/benchmarks/env_step.json]
 
 With ``--compare-with PATH`` it compares instead this checkout's envs with those of another
 checkout of the project (e.g. ``git worktree add /tmp/env_old HEAD``): the single env, the
@@ -27,7 +28,7 @@ PyBullet vector env (``gym.make_vec``, ``--vector-envs`` vehicles) and the analy
 actions, resets and autoresets included. Each version runs in a subprocess of its own (its
 ``quadrotor_gym`` first on ``PYTHONPATH``), pinned to one core, the two alternating over the
 rounds (the best round of each counts); it prints each version's steps per CPU second and the
-ratios this checkout / PATH.
+ratios this checkout / PATH (printed only, never saved).
 
     python benchmarks/env_step.py --compare-with /tmp/env_old [--rounds 5]
 """
@@ -41,18 +42,25 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pybullet as pb
+from results_file import add_save_argument, machine_line, print_tables, save
 
 import quadrotor_gym
 from quadrotor_gym import QuadrotorObstacleEnv
 from quadrotor_gym.obstacle_env import ACTION_MODES
 
+RESET_CALLS = 2000  # resets timed per round
+# Issue #14's targets: the env's time per step at most 1.5x the floor's, a reset under 2 ms,
+# the attitude and velocity modes at least 0.8x the rotor mode's steps per second.
+FLOOR_TARGET, RESET_TARGET_MS, MODE_TARGET = 1.5, 2.0, 0.8
+
 
 def env_steps_per_second(
-    env: QuadrotorObstacleEnv, actions: np.ndarray
+    env: gym.Env, actions: np.ndarray
 ) -> tuple[float, float, dict[int, list[float]]]:
     """Steps per CPU second and per wall second over ``actions`` (n, 4), resetting whenever an
     episode ends; and the resets as ``{step: start position}``."""
@@ -70,8 +78,9 @@ def env_steps_per_second(
 
 def floor_steps_per_second(
     env: QuadrotorObstacleEnv, actions: np.ndarray, resets: dict[int, list[float]]
-) -> float:
-    """Steps/s of a bare PyBullet loop on the env's own world (client, bodies, rays).
+) -> tuple[float, float]:
+    """Steps per CPU second and per wall second of a bare PyBullet loop on the env's own world
+    (client, bodies, rays).
 
     It applies the same rotor forces as the env run and moves the body back to the start at
     the same steps, so the physics does the same work, and casts the same 40 rays from the
@@ -85,7 +94,7 @@ def floor_steps_per_second(
     rotors = [list(r) for r in env.params.rotor_positions]
     offsets = [(env.laser_range * c, env.laser_range * s)
                for c, s in zip(np.cos(env.laser_angles), np.sin(env.laser_angles), strict=True)]
-    start = time.process_time()
+    cpu, wall = time.process_time(), time.perf_counter()
     for i, (thrust, torque) in enumerate(zip(thrusts, torques, strict=True)):
         forces = [[0.0, 0.0, t] for t in thrust]
         for _ in range(env.dynamics.substeps):
@@ -102,14 +111,16 @@ def floor_steps_per_second(
             pb.resetBasePositionAndOrientation(drone, resets[i], [0, 0, 0, 1],
                                                physicsClientId=cid)
             pb.resetBaseVelocity(drone, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
-    return len(actions) / (time.process_time() - start)
+    return (len(actions) / (time.process_time() - cpu),
+            len(actions) / (time.perf_counter() - wall))
 
 
-def reset_milliseconds(env: QuadrotorObstacleEnv, n: int = 2000) -> float:
+def reset_seconds(env: QuadrotorObstacleEnv, n: int = RESET_CALLS) -> float:
+    """CPU seconds per ``reset()``, over ``n`` resets with seeds 0 to n - 1."""
     start = time.process_time()
     for i in range(n):
         env.reset(seed=i)
-    return (time.process_time() - start) / n * 1e3
+    return (time.process_time() - start) / n
 
 
 def vector_steps_per_second(env: gym.vector.VectorEnv, actions: np.ndarray) -> float:
@@ -171,6 +182,75 @@ def compare_versions(args: argparse.Namespace) -> None:
         print(f"  {key:26s}: {rate:10,.0f} / {other:10,.0f}  ratio {rate / other:5.3f}")
 
 
+def speeds(steps: int, rounds: int) -> dict[str, Any]:
+    """The env in every action mode and the floor, ``rounds`` interleaved rounds; the resets.
+
+    Args:
+        steps: control steps per round.
+        rounds: rounds; the best counts, per clock.
+
+    Returns:
+        ``{"steps", "rounds", "resets" (per round, rotor mode), "reset_calls",
+        "reset_seconds" (CPU seconds per reset, best round), "env": {mode: {"cpu", "wall"}},
+        "floor": {"cpu", "wall"}}``, rates in steps per second of CPU and wall-clock time.
+    """
+    envs = {mode: QuadrotorObstacleEnv(action_mode=mode) for mode in ACTION_MODES}
+    env = envs["rotor"]
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, 4)).astype(np.float32)
+    mode_actions = {mode: actions if mode == "rotor" else
+                    (envs[mode].dynamics.hover_action + 0.3 * actions).astype(np.float32)
+                    for mode in ACTION_MODES}
+    best = {mode: {"cpu": 0.0, "wall": 0.0} for mode in ACTION_MODES}
+    floor = {"cpu": 0.0, "wall": 0.0}
+    resets: dict[int, list[float]] = {}
+    for _ in range(rounds):  # all modes and the floor in every round: the same conditions
+        for mode in ACTION_MODES:
+            cpu, wall, mode_resets = env_steps_per_second(envs[mode], mode_actions[mode])
+            best[mode] = {"cpu": max(best[mode]["cpu"], cpu),
+                          "wall": max(best[mode]["wall"], wall)}
+            if mode == "rotor":
+                resets = mode_resets
+                floor_cpu, floor_wall = floor_steps_per_second(env, actions, resets)
+                floor = {"cpu": max(floor["cpu"], floor_cpu),
+                         "wall": max(floor["wall"], floor_wall)}
+    reset = min(reset_seconds(env) for _ in range(rounds))
+    for each in envs.values():
+        each.close()
+    return {"steps": steps, "rounds": rounds, "resets": len(resets), "reset_calls": RESET_CALLS,
+            "reset_seconds": reset, "env": best, "floor": floor}
+
+
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' table of one result file: ``speed`` (the env's modes, the floor, a reset)."""
+    measured = result["measured"]
+    env, floor = measured["env"], measured["floor"]
+    rotor = env["rotor"]
+    rows = ["| | steps/s | ratio | steps per wall-clock second | ratio, wall clock | target |",
+            "|---|---|---|---|---|---|",
+            f"| `QuadrotorObstacle-v0` | {rotor['cpu']:,.0f} | "
+            f"{floor['cpu'] / rotor['cpu']:.2f}x the floor's time per step | "
+            f"{rotor['wall']:,.0f} | {floor['wall'] / rotor['wall']:.2f}x | "
+            f"<= {FLOOR_TARGET}x |",
+            f"| bare PyBullet floor | {floor['cpu']:,.0f} | 1 | {floor['wall']:,.0f} | 1 | |"]
+    for mode in ACTION_MODES[1:]:
+        rates = env[mode]
+        rows.append(f"| `action_mode=\"{mode}\"` | {rates['cpu']:,.0f} | "
+                    f"{rates['cpu'] / rotor['cpu']:.2f}x the rotor-mode env's steps/s | "
+                    f"{rates['wall']:,.0f} | {rates['wall'] / rotor['wall']:.2f}x | "
+                    f">= {MODE_TARGET}x |")
+    rows.append(f"| `reset()`, CPU time | {1e3 * measured['reset_seconds']:.3f} ms | | | | "
+                f"< {RESET_TARGET_MS:.0f} ms |")
+    note = (f"Best of {measured['rounds']} interleaved rounds of {measured['steps']:,} steps "
+            f"on one pinned core ({measured['resets']} resets a round in the rotor mode), "
+            "steps per second of the process's CPU time and of wall-clock time; a reset: "
+            f"CPU time, best of {measured['rounds']} rounds of {measured['reset_calls']:,}. "
+            "Targets (issue #14): the env's time per step at most "
+            f"{FLOOR_TARGET}x the floor's, a reset under {RESET_TARGET_MS:.0f} ms, the attitude "
+            f"and velocity modes at least {MODE_TARGET}x the rotor mode's steps/s. "
+            f"{machine_line(result)}\n")
+    return {"speed": "\n".join(rows) + "\n\n" + note}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="control steps per round")
@@ -188,7 +268,10 @@ def main() -> None:
     parser.add_argument("--twin-steps", type=int, default=200,
                         help="--compare-with: twin steps per mode and round")
     parser.add_argument("--speeds", action="store_true", help=argparse.SUPPRESS)  # a child
+    add_save_argument(parser)
     args = parser.parse_args()
+    if args.save and (args.compare_with or args.speeds):
+        parser.error("--save saves the default run; --compare-with only prints")
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     if args.compare_with:
@@ -198,37 +281,10 @@ def main() -> None:
         print(json.dumps({"imported from": quadrotor_gym.__file__, **version_speeds(args)}))
         return
 
-    envs = {mode: QuadrotorObstacleEnv(action_mode=mode) for mode in ACTION_MODES}
-    env = envs["rotor"]
-    actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 4)).astype(np.float32)
-    mode_actions = {mode: actions if mode == "rotor" else
-                    (envs[mode].dynamics.hover_action + 0.3 * actions).astype(np.float32)
-                    for mode in ACTION_MODES}
-    best = {mode: (0.0, 0.0) for mode in ACTION_MODES}
-    floor_best, resets = 0.0, {}
-    for _ in range(args.rounds):  # all modes and the floor in every round: the same conditions
-        for mode in ACTION_MODES:
-            cpu, wall, mode_resets = env_steps_per_second(envs[mode], mode_actions[mode])
-            best[mode] = (max(best[mode][0], cpu), max(best[mode][1], wall))
-            if mode == "rotor":
-                resets = mode_resets
-                floor_best = max(floor_best, floor_steps_per_second(env, actions, resets))
-    reset_ms = min(reset_milliseconds(env) for _ in range(args.rounds))
-    for each in envs.values():
-        each.close()
-
-    env_best, env_wall = best["rotor"]
     print(f"QuadrotorObstacle-v0 (30 Hz control, 240 Hz physics, 40 beams, one core), "
-          f"best of {args.rounds} rounds of {args.steps} steps, per CPU second")
-    print(f"  env   : {env_best:8.0f} steps/s  ({env_wall:.0f} per wall-clock second; "
-          f"{len(resets)} resets per round)")
-    print(f"  floor : {floor_best:8.0f} steps/s  (bare PyBullet loop, same substeps and rays)")
-    print(f"  ratio : {floor_best / env_best:8.2f}x  floor/env (target <= 1.5)")
-    print(f"  reset : {reset_ms:8.3f} ms     (target < 2)")
-    for mode in ACTION_MODES[1:]:
-        rate, wall = best[mode]
-        print(f"  {mode} mode env: {rate:8.0f} steps/s, {rate / env_best:.2f}x the rotor-mode "
-              f"env's ({wall / env_wall:.2f}x per wall-clock second; target >= 0.8x)")
+          f"{args.rounds} rounds of {args.steps} steps")
+    measured = speeds(args.steps, args.rounds)
+    print_tables(tables(save(args.save, "env_step", sys.argv[1:], measured)))
 
 
 if __name__ == "__main__":

@@ -20,23 +20,30 @@ Everything runs in this process, pinned to one core:
 Targets: one condition under 1 s, the whole collection under 60 s.
 
     python benchmarks/ilqg_solve.py [--conditions 15] [--rollouts 5] [--baseline-conditions 3]
+        [--save docs/results/benchmarks/ilqg_solve.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import platform
+import sys
 import time
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
+from results_file import add_save_argument, machine_line, print_tables, save
 
 import gps
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
+from quadrotor_gym import QuadrotorObstacleEnv
 from snnpc.tasks import quadrotor
 
 SPLIT = ("derivatives", "backward_pass", "line_search")
+CONDITION_TARGET = 1.0  # s per condition, both sides
+COLLECTION_TARGET = 60.0  # s for the whole collection, one worker
+ALPHAS = 10.0 ** np.linspace(0.0, -3.0, 11)  # the line search's default step sizes
 
 
 class PerStepFiniteDifferences:
@@ -68,20 +75,28 @@ class PerStepFiniteDifferences:
         return A, B
 
 
-def solve_both_sides(env, x0, dynamics=None) -> dict:
-    """Seconds, iterations and timing split of solving ``x0`` on both sides."""
+def solve_both_sides(env, x0, dynamics=None) -> dict[str, Any]:
+    """Solve ``x0`` on both sides.
+
+    Returns:
+        ``seconds`` (wall, both sides), ``split`` (seconds per part of ``SPLIT``, summed over
+        both sides' guided and final solves), ``iterations`` (per side, guided + final) and
+        ``costs`` (per side, the final solve's cost).
+    """
     start = time.perf_counter()
     split = dict.fromkeys(SPLIT, 0.0)
-    iterations = []
+    iterations, costs = [], []
     for side in ("left", "right"):
         solution = quadrotor.solve_condition(env, x0, side, dynamics=dynamics)
         assert solution.nominal_side == side, f"{side} solve passed {solution.nominal_side}"
+        assert solution.guided is not None  # a side was asked for
         for result in (solution.guided, solution.result):
             for key in SPLIT:
                 split[key] += result.timings[key]
-        iterations.append(solution.guided.iterations + solution.result.iterations)
+        iterations.append(int(solution.guided.iterations + solution.result.iterations))
+        costs.append(float(solution.result.cost))
     return {"seconds": time.perf_counter() - start, "split": split, "iterations": iterations,
-            "cost": solution.result.cost}
+            "costs": costs}
 
 
 def line_search_rollouts(env, x0, repeats: int = 5) -> tuple[float, float]:
@@ -90,7 +105,6 @@ def line_search_rollouts(env, x0, repeats: int = 5) -> tuple[float, float]:
     dynamics = env.unwrapped.dynamics
     controller = quadrotor.solve_condition(env, x0, "left").controller()
     K, k = controller.K, controller.k
-    alphas = 10.0 ** np.linspace(0.0, -3.0, 11)
 
     def single() -> None:
         x = x0.copy()
@@ -98,9 +112,9 @@ def line_search_rollouts(env, x0, repeats: int = 5) -> tuple[float, float]:
             x = dynamics.step(x, K[t] @ x + k[t])
 
     def batched() -> None:
-        x = np.tile(x0, (alphas.shape[0], 1))
+        x = np.tile(x0, (ALPHAS.shape[0], 1))
         for t in range(K.shape[0]):
-            x = dynamics.step(x, x @ K[t].T + k[t] + 0.0 * alphas[:, None])
+            x = dynamics.step(x, x @ K[t].T + k[t] + 0.0 * ALPHAS[:, None])
 
     times = []
     for rollout in (single, batched):
@@ -113,33 +127,25 @@ def line_search_rollouts(env, x0, repeats: int = 5) -> tuple[float, float]:
     return times[0], times[1]
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--conditions", type=int, default=15, help="conditions (default 15)")
-    parser.add_argument("--rollouts", type=int, default=5, help="rollouts per condition")
-    parser.add_argument("--baseline-conditions", type=int, default=3,
-                        help="conditions also solved by the finite-difference baselines")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    """The solves, the baselines, the line search's rollouts and the collection, in one run.
 
+    Returns:
+        ``horizon`` (T), ``conditions``, ``rollouts``, ``seed``; ``solves`` (one
+        :func:`solve_both_sides` dict per condition), ``batched_fd`` and ``per_step_fd`` (the
+        same for the first ``--baseline-conditions`` conditions); ``line_search`` (seconds:
+        ``single``, one candidate on single states, and ``batched``, ``candidates`` as one
+        batch); ``collection`` (wall ``seconds``, and the metadata's ``solve`` and ``rollout``
+        seconds summed) and ``demonstrations`` (crash rate, side counts, two-sided conditions).
+    """
     env = gym.make("QuadrotorObstacle-v0")
-    model = env.unwrapped.dynamics
+    model = cast(QuadrotorObstacleEnv, env.unwrapped).dynamics
     conditions = quadrotor.sample_conditions(env, args.conditions, args.seed)
     solve_both_sides(env, conditions[0])  # warm-up (imports, caches)
-
-    runs = [solve_both_sides(env, x0) for x0 in conditions]
-    seconds = np.array([r["seconds"] for r in runs])
-    split = {key: sum(r["split"][key] for r in runs) for key in SPLIT}
-    iterations = np.array([r["iterations"] for r in runs])
-    subset = slice(0, args.baseline_conditions)
-    fd = [solve_both_sides(env, x0, gps.FiniteDifferenceDynamics(model))
-          for x0 in conditions[subset]]
-    per_step = [solve_both_sides(env, x0, PerStepFiniteDifferences(model))
-                for x0 in conditions[subset]]
-    fd_cost_gap = max(abs(f["cost"] - r["cost"]) / r["cost"] for f, r in zip(fd, runs,
-                                                                             strict=False))
+    solves = [solve_both_sides(env, x0) for x0 in conditions]
+    subset = conditions[:args.baseline_conditions]
+    batched_fd = [solve_both_sides(env, x0, gps.FiniteDifferenceDynamics(model)) for x0 in subset]
+    per_step_fd = [solve_both_sides(env, x0, PerStepFiniteDifferences(model)) for x0 in subset]
     single, batched = line_search_rollouts(env, conditions[0])
     env.close()
 
@@ -150,33 +156,87 @@ def main() -> None:
     collection = time.perf_counter() - start
     summary = quadrotor.demonstration_summary(dataset)
     timings = dataset.metadata["timings"]
+    return {"horizon": quadrotor.DemoSettings().horizon, "conditions": args.conditions,
+            "rollouts": args.rollouts, "seed": args.seed, "solves": solves,
+            "batched_fd": batched_fd, "per_step_fd": per_step_fd,
+            "line_search": {"single": single, "batched": batched, "candidates": len(ALPHAS)},
+            "collection": {"seconds": collection, "solve": float(sum(timings["solve"])),
+                           "rollout": float(sum(timings["rollout"]))},
+            "demonstrations": {key: summary[key] for key in
+                               ("n_conditions", "n_trajectories", "crash_rate", "left", "right",
+                                "two_sided_conditions")}}
 
-    print(f"iLQG on QuadrotorObstacle-v0, one core ({platform.processor() or platform.machine()})"
-          f", T = {quadrotor.DemoSettings().horizon} steps, n = 12, m = 4")
-    print(f"  per condition (both sides): {seconds.mean():.3f} s mean, {seconds.max():.3f} s "
-          f"max over {len(runs)} conditions (target < 1 s)")
-    print(f"  per condition and side    : {seconds.mean() / 2:.3f} s; iterations per side "
-          f"(guided + final) {iterations.mean():.1f} mean, {iterations.max()} max")
+
+def baseline_row(name: str, runs: list[dict[str, Any]], solves: list[dict[str, Any]]) -> str:
+    """A baseline's row: its mean seconds per condition over the analytic solve's on the same
+    conditions, and the largest relative difference of a side's final cost."""
+    same = solves[:len(runs)]
+    ratio = np.mean([r["seconds"] for r in runs]) / np.mean([s["seconds"] for s in same])
+    gap = max(abs(b - a) / abs(a) for r, s in zip(runs, same, strict=True)
+              for b, a in zip(r["costs"], s["costs"], strict=True))
+    return (f"| {name} | {ratio:.3g}x slower ({np.mean([r['seconds'] for r in runs]):.3f} s per "
+            f"condition); final costs within {gap:.1e} (relative) |")
+
+
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' tables of one result file: ``solve`` and ``collection``."""
+    measured = result["measured"]
+    solves = measured["solves"]
+    seconds = np.array([r["seconds"] for r in solves])
+    iterations = np.array([r["iterations"] for r in solves])
+    split = {key: sum(r["split"][key] for r in solves) for key in SPLIT}
     total = sum(split.values())
-    print("  split: " + ", ".join(f"{key} {100 * value / total:.0f}%"
-                                  for key, value in split.items())
-          + f" ({1e3 * total / iterations.sum():.1f} ms per iteration)")
-    analytic = seconds[subset].mean()
-    print(f"  baseline FiniteDifferenceDynamics (batched central differences): "
-          f"{np.mean([f['seconds'] for f in fd]):.3f} s per condition, "
-          f"{np.mean([f['seconds'] for f in fd]) / analytic:.2f}x the analytic-Jacobian solve "
-          f"on the same {len(fd)} conditions (max relative cost difference {fd_cost_gap:.1e})")
-    print(f"  baseline per-step finite-difference loop: "
-          f"{np.mean([p['seconds'] for p in per_step]):.3f} s per condition, "
-          f"{np.mean([p['seconds'] for p in per_step]) / analytic:.1f}x")
-    print(f"  line search rollout: {1e3 * single:.1f} ms for one candidate on single states, "
-          f"{1e3 * batched:.1f} ms for 11 candidates as one batch ({batched / single:.1f}x)")
-    print(f"collection {args.conditions} conditions x {args.rollouts} rollouts, one worker: "
-          f"{collection:.1f} s (target < 60 s): solves {sum(timings['solve']):.1f} s, PyBullet "
-          f"rollouts {sum(timings['rollout']):.1f} s")
-    print(f"  demonstrations: crash rate {100 * summary['crash_rate']:.1f}%, left "
-          f"{summary['left']} / right {summary['right']}, "
-          f"{summary['two_sided_conditions']} conditions on both sides")
+    shares = ", ".join(f"{key.replace('_', ' ')} {value / total:.0%}"
+                       for key, value in split.items())
+    search = measured["line_search"]
+    rows = ["| | |", "|---|---|",
+            f"| iLQG, one condition (both sides) | {seconds.mean():.3f} s mean, "
+            f"{seconds.max():.3f} s max (target < {CONDITION_TARGET:g} s) |",
+            f"| iterations per side (guided + final) | {iterations.mean():.1f} mean, "
+            f"{iterations.max()} max |",
+            f"| time split | {shares}; {1e3 * total / iterations.sum():.1f} ms per iteration |",
+            baseline_row("the same solves with batched finite-difference Jacobians "
+                         "(`gps.FiniteDifferenceDynamics`)", measured["batched_fd"], solves),
+            baseline_row("with a per-step finite-difference loop", measured["per_step_fd"],
+                         solves),
+            f"| line search: one candidate rolled out on single states, against "
+            f"{search['candidates']} as one batch | {1e3 * search['single']:.1f} ms, "
+            f"{1e3 * search['batched']:.1f} ms ({search['batched'] / search['single']:.1f}x) |"]
+    collection, demos = measured["collection"], measured["demonstrations"]
+    collection_rows = [
+        "| | |", "|---|---|",
+        f"| {measured['conditions']} x {measured['rollouts']} collection, one worker | "
+        f"{collection['seconds']:.1f} s (target < {COLLECTION_TARGET:g} s): solves "
+        f"{collection['solve']:.1f} s, PyBullet rollouts {collection['rollout']:.1f} s |",
+        f"| demonstrations | {demos['crash_rate']:.1%} crashes, {demos['left']} left / "
+        f"{demos['right']} right, {demos['two_sided_conditions']} of {demos['n_conditions']} "
+        "conditions on both sides |"]
+    line = machine_line(result)
+    baselines = len(measured["batched_fd"])
+    return {"solve": "\n".join(rows) + f"\n\nOne pinned core, T = {measured['horizon']} steps, "
+                     f"{len(solves)} conditions (seed {measured['seed']}), both sides each, "
+                     f"wall seconds; the baselines on the first {baselines} of them, their "
+                     f"ratios to the analytic-Jacobian solves of the same conditions. {line}\n",
+            "collection": "\n".join(collection_rows) + "\n\n`quadrotor.collect_demonstrations`"
+                          f" (seed {measured['seed']}) in this process, wall seconds; the solves "
+                          f"and rollouts from its metadata. {line}\n"}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--conditions", type=int, default=15, help="conditions (default 15)")
+    parser.add_argument("--rollouts", type=int, default=5, help="rollouts per condition")
+    parser.add_argument("--baseline-conditions", type=int, default=3,
+                        help="conditions also solved by the finite-difference baselines")
+    parser.add_argument("--seed", type=int, default=0)
+    add_save_argument(parser)
+    args = parser.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    print(f"iLQG on QuadrotorObstacle-v0, one core, {args.conditions} conditions, baselines on "
+          f"{args.baseline_conditions}, then the {args.conditions} x {args.rollouts} collection")
+    measured = measure(args)
+    print_tables(tables(save(args.save, "ilqg_solve", sys.argv[1:], measured)))
 
 
 if __name__ == "__main__":

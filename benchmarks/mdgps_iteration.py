@@ -18,6 +18,7 @@ budget (issue #13) is 2x. The test evaluation of the new policy is not part of a
 
     python benchmarks/mdgps_iteration.py [--workers 2] [--method SNN] [--sampling policy]
         [--conditions 15] [--seed 0] [--gps-epochs E] [--snn-draws step|episode]
+        [--save docs/results/benchmarks/mdgps_iteration.json]
 """
 
 from __future__ import annotations
@@ -25,12 +26,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
+import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
+from results_file import add_save_argument, machine_line, print_tables, save
 
 from snnpc.runfolder import open_run_folder
 from snnpc.settings import Seeds, Settings
@@ -40,6 +43,61 @@ from snnpc.stages.training import train
 from snnpc.workers import process_pool
 
 BUDGET = 2.0  # one iteration / the demonstration stage (issue #13)
+
+
+def measure(settings: Settings, workers: int, method: str) -> dict[str, Any]:
+    """Wall seconds of each part, in one run folder, on one pool of ``workers`` processes.
+
+    Returns:
+        ``demonstrations`` (the baseline), ``training`` (the supervised phase), ``controllers``
+        (the local controllers re-solved once), ``iteration`` (one MDGPS iteration) and
+        ``s_step`` (the iteration's S-step, from its ``history.json``).
+    """
+    seeds = Seeds.from_settings(settings)
+    with tempfile.TemporaryDirectory() as folder, process_pool(workers) as pool, \
+            open_run_folder(Path(folder) / "run", settings.to_dict()) as run:
+        start = time.perf_counter()
+        dataset = demonstrations(settings, run, seeds, progress=False, executor=pool)
+        demos = time.perf_counter() - start
+        start = time.perf_counter()
+        trained = train(settings, run, dataset, 0, seeds, progress=False)
+        training = time.perf_counter() - start
+        start = time.perf_counter()
+        controllers = initial_controllers(settings, run, dataset, pool, progress=False)
+        solving = time.perf_counter() - start
+        start = time.perf_counter()
+        mdgps_seed(settings, run, dataset, controllers, trained, 0, method, False, pool)
+        iteration = time.perf_counter() - start
+        history = run / "gps" / "seed0" / "it2" / method / "history.json"
+        s_step = json.loads(history.read_text())["seconds"]
+    return {"demonstrations": demos, "training": training, "controllers": solving,
+            "iteration": iteration, "s_step": s_step}
+
+
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' table of one result file: ``iteration``."""
+    measured = result["measured"]
+    seconds = measured["seconds"]
+    demos = seconds["demonstrations"]
+    ratio = seconds["iteration"] / demos
+    rest = seconds["iteration"] - seconds["s_step"]
+    verdict = "met" if ratio <= BUDGET else "not met"
+    rows = ["| part | seconds | of the demonstration stage |", "|---|---|---|",
+            f"| demonstration stage (the baseline) | {demos:.1f} | 1 |",
+            f"| one MDGPS iteration | {seconds['iteration']:.1f} | **{ratio:.2f}x** (budget "
+            f"<= {BUDGET:g}x: {verdict}) |",
+            f"| of which sampling, local models, C-steps | {rest:.1f} | {rest / demos:.2f}x |",
+            f"| of which the S-step | {seconds['s_step']:.1f} | "
+            f"{seconds['s_step'] / demos:.2f}x |",
+            f"| supervised phase, all epochs (not compared) | {seconds['training']:.1f} | |",
+            f"| local controllers re-solved, once per run (not compared) | "
+            f"{seconds['controllers']:.1f} | |"]
+    note = (f"{measured['method']}, sampling `{measured['sampling']}`, draws "
+            f"`{measured['snn_draws']}`, {measured['samples']} samples per controller, "
+            f"S-step epochs {measured['s_step_epochs']}; {measured['conditions']} conditions x "
+            f"{measured['rollouts']} rollouts, pool workers {measured['workers']}, one run "
+            f"folder; wall seconds. {machine_line(result)}")
+    return {"iteration": "\n".join(rows) + "\n\n" + note + "\n"}
 
 
 def main() -> None:
@@ -56,6 +114,7 @@ def main() -> None:
                         help="S-step epochs (default: the supervised phase's, 15)")
     parser.add_argument("--snn-draws", choices=("step", "episode"), default="step",
                         help="how the SNN's samples draw their configurations (step)")
+    add_save_argument(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)
     settings = Settings(seed=args.seed, n_conditions=args.conditions, obs_mode="laser",
@@ -63,38 +122,17 @@ def main() -> None:
                         gps_iterations=2, gps_sampling=args.sampling,
                         gps_methods=(args.method,), gps_epochs=args.gps_epochs,
                         snn_draws=args.snn_draws)
-    seeds = Seeds.from_settings(settings)
-    print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"{args.workers} workers; {args.conditions} conditions x {settings.n_rollouts} "
-          f"rollouts; {args.method}, sampling {args.sampling!r}, {settings.gps_samples} samples "
-          f"per controller, draws {args.snn_draws!r}, S-step epochs "
-          f"{settings.gps_epochs or settings.epochs}")
-    with tempfile.TemporaryDirectory() as folder, process_pool(args.workers) as pool, \
-            open_run_folder(Path(folder) / "run", settings.to_dict()) as run:
-        start = time.perf_counter()
-        dataset = demonstrations(settings, run, seeds, progress=False, executor=pool)
-        demos = time.perf_counter() - start
-        start = time.perf_counter()
-        trained = train(settings, run, dataset, 0, seeds, progress=False)
-        training = time.perf_counter() - start
-        start = time.perf_counter()
-        controllers = initial_controllers(settings, run, dataset, pool, progress=False)
-        solving = time.perf_counter() - start
-        start = time.perf_counter()
-        mdgps_seed(settings, run, dataset, controllers, trained, 0, args.method, False, pool)
-        iteration = time.perf_counter() - start
-        history = run / "gps" / "seed0" / "it2" / args.method / "history.json"
-        s_step = json.loads(history.read_text())["seconds"]
-    ratio = iteration / demos
-    print(f"demonstration stage (baseline)       {demos:7.1f} s")
-    print(f"supervised phase (all epochs)        {training:7.1f} s   (not compared)")
-    print(f"local controllers re-solved (once)   {solving:7.1f} s   (not compared)")
-    print(f"one MDGPS iteration                  {iteration:7.1f} s   "
-          f"{ratio:.2f}x the demonstration stage (budget {BUDGET:g}x: "
-          f"{'met' if ratio <= BUDGET else 'NOT met'})")
-    print(f"  sampling, local models, C-steps    {iteration - s_step:7.1f} s   "
-          f"{(iteration - s_step) / demos:.2f}x")
-    print(f"  S-step                             {s_step:7.1f} s   {s_step / demos:.2f}x")
+    print(f"{os.cpu_count()} CPUs, {args.workers} workers; {args.conditions} conditions x "
+          f"{settings.n_rollouts} rollouts; {args.method}, sampling {args.sampling!r}, "
+          f"{settings.gps_samples} samples per controller, draws {args.snn_draws!r}, S-step "
+          f"epochs {settings.gps_epochs or settings.epochs}")
+    measured = {"workers": args.workers, "method": args.method, "sampling": args.sampling,
+                "conditions": args.conditions, "rollouts": settings.n_rollouts,
+                "seed": args.seed, "samples": settings.gps_samples,
+                "s_step_epochs": settings.gps_epochs or settings.epochs,
+                "snn_draws": args.snn_draws,
+                "seconds": measure(settings, args.workers, args.method)}
+    print_tables(tables(save(args.save, "mdgps_iteration", sys.argv[1:], measured)))
 
 
 if __name__ == "__main__":

@@ -10,24 +10,32 @@ the same hidden layers, on one CPU thread, without gradients:
 - flow: 1, 4 and 16 Euler steps (``FlowModel.sample``).
 
 The weights are untrained (inference cost does not depend on them). Times are medians over
-repeats of one call, for a batch of 1 (one env) and of 256 (per action).
+repeats of one call, for a batch of 1 (one env) and of 256 (per action). By default every model
+is measured with hidden layers (20, 15) and again with (256, 256, 256); ``--hidden`` measures
+one set of sizes instead.
 
     python benchmarks/peer_inference.py [--hidden 20 15] [--repeats 200]
+        [--save docs/results/benchmarks/peer_inference.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import torch
+from results_file import add_save_argument, machine_line, print_tables, save
 from torch import nn
 
 from snn_policy import MDN, SNN, DiffusionModel, FlowModel
 
 OBS_DIM, ACTION_DIM = 50, 4
+HIDDEN = ((20, 15), (256, 256, 256))  # the hidden layers measured by default
+BATCHES = (1, 256)
 
 
 def seconds_per_call(act: Callable[[torch.Tensor], torch.Tensor], batch: int,
@@ -52,8 +60,8 @@ def models(hidden: tuple[int, ...]) -> dict[str, tuple[nn.Module, Callable]]:
     diffusion = DiffusionModel(OBS_DIM, ACTION_DIM, hidden)
     flow = FlowModel(OBS_DIM, ACTION_DIM, hidden)
     return {
-        "SNN": (snn, lambda obs: snn.sample(obs, 1, generator)),
-        "MDN": (mdn, lambda obs: mdn.sample(obs, 1, generator)),
+        "SNN (2 Bernoulli units)": (snn, lambda obs: snn.sample(obs, 1, generator)),
+        "MDN (4 components)": (mdn, lambda obs: mdn.sample(obs, 1, generator)),
         "diffusion, 16 DDIM steps": (diffusion, lambda obs: diffusion.sample(obs, 1, generator,
                                                                              n_steps=16)),
         "diffusion, 4 DDIM steps": (diffusion, lambda obs: diffusion.sample(obs, 1, generator,
@@ -64,32 +72,66 @@ def models(hidden: tuple[int, ...]) -> dict[str, tuple[nn.Module, Callable]]:
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--hidden", type=int, nargs="+", default=[20, 15],
-                        help="hidden layer sizes of every model")
-    parser.add_argument("--repeats", type=int, default=200, help="timed calls (median)")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    hidden = tuple(args.hidden)
-    timings = {}
+def measure(hidden: tuple[int, ...], repeats: int) -> list[dict[str, Any]]:
+    """Per model: its parameters and the median seconds per action at each batch.
+
+    Returns:
+        ``[{"model": name, "parameters": n, "seconds_per_action": {str(batch): s}}, ...]``,
+        the SNN first.
+    """
+    rows = []
     with torch.no_grad():
         for name, (model, act) in models(hidden).items():
             model.eval()
-            parameters = sum(p.numel() for p in model.parameters())
-            timings[name] = (parameters, seconds_per_call(act, 1, args.repeats),
-                             seconds_per_call(act, 256, args.repeats) / 256)
-    print(f"Inference per action, obs {OBS_DIM} -> action {ACTION_DIM}, hidden {hidden}, "
-          f"1 CPU thread, median of {args.repeats} calls")
-    header = (f"{'model':<26} {'params':>7} {'batch 1 us':>11} {'/SNN':>7} "
-              f"{'batch 256 us':>13} {'/SNN':>7}")
-    print(header)
-    print("-" * len(header))
-    _, snn_one, snn_many = timings["SNN"]
-    for name, (parameters, one, many) in timings.items():
-        print(f"{name:<26} {parameters:>7} {1e6 * one:11.1f} {one / snn_one:6.2f}x "
-              f"{1e6 * many:13.2f} {many / snn_many:6.2f}x")
+            rows.append({"model": name, "parameters": sum(p.numel() for p in model.parameters()),
+                         "seconds_per_action": {str(b): seconds_per_call(act, b, repeats) / b
+                                                for b in BATCHES}})
+    return rows
+
+
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' table of one result file: ``ratios`` (each model's time per action vs the SNN's,
+    per hidden layers and batch)."""
+    measured = result["measured"]
+    sizes = measured["sizes"]
+    batches = sorted(sizes[0]["models"][0]["seconds_per_action"], key=int)
+    header = "| model | " + " | ".join(
+        f"hidden {tuple(size['hidden'])}, batch {b}" if i == 0 else f"batch {b}"
+        for size in sizes for i, b in enumerate(batches)) + " |"
+    rows = [header, "|---|" + "---|" * (len(sizes) * len(batches))]
+    for i, row in enumerate(sizes[0]["models"]):
+        cells = []
+        for size in sizes:
+            times = size["models"][i]["seconds_per_action"]
+            snn = size["models"][0]["seconds_per_action"]
+            cells += [f"1 ({1e6 * snn[b]:.3g} us)" if i == 0 else f"{times[b] / snn[b]:.3g}x"
+                      for b in batches]
+        rows.append(f"| {row['model']} | " + " | ".join(cells) + " |")
+    note = (f"Time per sampled action as a ratio to the SNN's in the same run (in brackets: the "
+            f"SNN's), observation {OBS_DIM} -> action {ACTION_DIM}, one CPU thread, without "
+            f"gradients; median of {measured['repeats']} calls (a batch of {batches[-1]}: per "
+            f"action). {machine_line(result)}")
+    return {"ratios": "\n".join(rows) + "\n\n" + note + "\n"}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--hidden", type=int, nargs="+",
+                        help="hidden layer sizes of every model (default: (20, 15), then "
+                             "(256, 256, 256))")
+    parser.add_argument("--repeats", type=int, default=200, help="timed calls (median)")
+    add_save_argument(parser)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    measured: dict[str, Any] = {"repeats": args.repeats, "sizes": []}
+    for hidden in HIDDEN if args.hidden is None else (tuple(args.hidden),):
+        rows = measure(hidden, args.repeats)
+        measured["sizes"].append({"hidden": hidden, "models": rows})
+        print(f"hidden {hidden}: " + ", ".join(
+            f"{row['model']} {1e6 * row['seconds_per_action']['1']:.0f} us" for row in rows),
+            flush=True)
+    print_tables(tables(save(args.save, "peer_inference", sys.argv[1:], measured)))
 
 
 if __name__ == "__main__":

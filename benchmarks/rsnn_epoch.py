@@ -13,24 +13,32 @@ Same layer sizes (hidden 20, 15; 2 Bernoulli units in the second layer). Target:
 within 5x of the SNN epoch.
 
     python benchmarks/rsnn_epoch.py [--trajectories 75] [--steps 130] [--repeats 3]
+        [--save docs/results/benchmarks/rsnn_epoch.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import statistics
+import sys
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
+from results_file import add_save_argument, machine_line, print_tables, save
 
 from snn_policy import SNN, EMTrainer, RecurrentSNN, SMCEMTrainer
 
+TARGET = 5.0  # the RSNN epoch at most this many SNN epochs
+RSNN_SETTINGS = ((16, None), (16, 40), (32, 40))  # (sequences per minibatch, unroll)
 
-def median_epoch(fit: Callable[[], list[float]], repeats: int) -> float:
-    """Median wall-clock seconds of one epoch (after one warm-up epoch)."""
+
+def epoch_times(fit: Callable[[], list[float]], repeats: int) -> list[float]:
+    """Wall-clock seconds of each of ``repeats`` timed epochs (after one warm-up epoch)."""
     fit()
-    return statistics.median(fit()[0] for _ in range(repeats))
+    return [fit()[0] for _ in range(repeats)]
 
 
 def demonstrations(n: int, steps: int, rng: np.random.Generator) -> tuple[list, list, list]:
@@ -44,12 +52,33 @@ def demonstrations(n: int, steps: int, rng: np.random.Generator) -> tuple[list, 
     return obs, actions, precisions
 
 
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' table of one result file: ``epochs`` (each model's epoch, and vs the SNN's)."""
+    measured = result["measured"]
+    snn = statistics.median(measured["snn"])
+    rows = ["| model | minibatch | epoch | vs the SNN epoch |", "|---|---|---|---|",
+            f"| SNN, `EMTrainer` | 100 points | {snn:.2f} s | 1 |"]
+    for rsnn in measured["rsnn"]:
+        seconds = statistics.median(rsnn["seconds"])
+        window = ("whole sequences" if rsnn["unroll"] is None
+                  else f"windows of {rsnn['unroll']} steps")
+        default = " (the default)" if rsnn["default"] else ""
+        rows.append(f"| RSNN, `SMCEMTrainer` | {rsnn['batch']} trajectories, {window}{default} "
+                    f"| {seconds:.2f} s | {seconds / snn:.2f}x |")
+    note = (f"One epoch over {measured['trajectories']} trajectories x {measured['steps']} steps "
+            "(50-D observations, 4-D actions, full precisions), M = 30, one CPU thread; median "
+            f"of {measured['repeats']} timed epochs after a warm-up. Target: RSNN vs SNN <= "
+            f"{TARGET:.0f}x. {machine_line(result)}")
+    return {"epochs": "\n".join(rows) + "\n\n" + note + "\n"}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--trajectories", type=int, default=75)
     parser.add_argument("--steps", type=int, default=130, help="steps per trajectory")
     parser.add_argument("--repeats", type=int, default=3, help="timed epochs (median)")
     parser.add_argument("--seed", type=int, default=0)
+    add_save_argument(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
@@ -60,11 +89,16 @@ def main() -> None:
     torch.manual_seed(args.seed)
     snn = SNN(**sizes)
     em = EMTrainer(n_samples=30, batch_size=100, seed=args.seed)
-    t_snn = median_epoch(
-        lambda: em.fit(snn, *flat, epochs=1, progress=False).epoch_seconds, args.repeats
-    )
-    rows = [("SNN, EMTrainer, batch 100 points", t_snn)]
-    for batch, unroll in ((16, None), (16, 40), (32, 40)):
+    measured: dict[str, Any] = {
+        "trajectories": args.trajectories, "steps": args.steps, "repeats": args.repeats,
+        "seed": args.seed, "rsnn": [],
+        "snn": epoch_times(lambda: em.fit(snn, *flat, epochs=1, progress=False).epoch_seconds,
+                           args.repeats)}
+    print(f"SNN, EMTrainer, batch 100 points: {statistics.median(measured['snn']):.2f} s",
+          flush=True)
+    parameters = inspect.signature(SMCEMTrainer).parameters
+    defaults = (parameters["batch_size"].default, parameters["unroll"].default)
+    for batch, unroll in RSNN_SETTINGS:
         torch.manual_seed(args.seed)
         rsnn = RecurrentSNN(**sizes)
         smc = SMCEMTrainer(n_samples=30, batch_size=batch, unroll=unroll, seed=args.seed)
@@ -73,17 +107,13 @@ def main() -> None:
             history = trainer.fit(net, obs, actions, precisions, epochs=1, progress=False)
             return history.epoch_seconds
 
+        seconds = epoch_times(fit, args.repeats)
+        measured["rsnn"].append({"batch": batch, "unroll": unroll, "seconds": seconds,
+                                 "default": (batch, unroll) == defaults})
         label = "whole sequences" if unroll is None else f"windows of {unroll}"
-        rows.append((f"RSNN, SMCEMTrainer, {batch} seqs, {label}", median_epoch(fit, args.repeats)))
-
-    print(
-        f"One epoch over {args.trajectories} trajectories x {args.steps} steps (50-D obs, 4-D "
-        f"actions, full precisions), M = 30, 1 CPU thread, median of {args.repeats}"
-    )
-    print(f"{'model':<52} {'epoch s':>8} {'vs SNN':>7}")
-    for name, seconds in rows:
-        print(f"{name:<52} {seconds:8.2f} {seconds / t_snn:6.2f}x")
-    print("target: RSNN / SNN <= 5x")
+        print(f"RSNN, SMCEMTrainer, {batch} seqs, {label}: {statistics.median(seconds):.2f} s",
+              flush=True)
+    print_tables(tables(save(args.save, "rsnn_epoch", sys.argv[1:], measured)))
 
 
 if __name__ == "__main__":

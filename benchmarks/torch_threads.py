@@ -7,23 +7,30 @@ with ``"MlpPolicy"``, each with torch's default threads and with one, alternatel
 the ratio. ``--busy N`` runs N spinning processes beside it, as a loaded machine has.
 
     python benchmarks/torch_threads.py [--steps 4096] [--busy 2]
+        [--save docs/results/benchmarks/torch_threads.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import multiprocessing
+import sys
 import time
+from typing import Any
 
 import torch
+from results_file import add_save_argument, machine_line, print_tables, save
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 
 import quadrotor_gym  # noqa: F401  # registers the env
 from snn_policy import SNNPolicy
 
+POLICIES = {"SNNPolicy": SNNPolicy, "MlpPolicy": "MlpPolicy"}  # name: SB3's policy argument
+
 
 def spin() -> None:
+    """Keep a core busy, forever."""
     while True:
         pass
 
@@ -40,25 +47,54 @@ def ppo_seconds(policy: object, threads: int, steps: int) -> float:
     return seconds
 
 
+def measure(steps: int, default: int) -> dict[str, Any]:
+    """Per policy, wall seconds with torch's ``default`` threads and with one, in that order.
+
+    Returns:
+        ``{policy name: {"default": seconds, "one": seconds}}``.
+    """
+    measured = {}
+    for name, policy in POLICIES.items():
+        many = ppo_seconds(policy, default, steps)
+        one = ppo_seconds(policy, 1, steps)
+        print(f"{name}: {steps} PPO steps, {default} threads {many:.1f} s, 1 thread {one:.1f} s")
+        measured[name] = {"default": many, "one": one}
+    return measured
+
+
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' table of one result file: ``ppo``."""
+    measured = result["measured"]
+    rows = [f"| policy | torch's default ({measured['default_threads']} threads) | 1 thread "
+            "| default / 1 thread |", "|---|---|---|---|"]
+    for name in POLICIES:  # the result file's keys are sorted
+        seconds = measured["seconds"][name]
+        label = "`SNNPolicy`" if name == "SNNPolicy" else '`"MlpPolicy"`'
+        rows.append(f"| {label} | {seconds['default']:.1f} s | {seconds['one']:.1f} s | "
+                    f"{seconds['default'] / seconds['one']:.1f}x |")
+    note = (f"SB3's PPO, {measured['steps']:,} steps of 4 PyBullet envs (`n_steps=512`), wall "
+            f"seconds, {measured['busy']} spinning processes beside it. {machine_line(result)}")
+    return {"ppo": "\n".join(rows) + "\n\n" + note + "\n"}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=4096)
     parser.add_argument("--busy", type=int, default=0, help="spinning processes beside it")
+    add_save_argument(parser)
     args = parser.parse_args()
     default = torch.get_num_threads()
     spinners = [multiprocessing.Process(target=spin, daemon=True) for _ in range(args.busy)]
     for process in spinners:
         process.start()
     try:
-        for name, policy in (("SNNPolicy", SNNPolicy), ("MlpPolicy", "MlpPolicy")):
-            many = ppo_seconds(policy, default, args.steps)
-            one = ppo_seconds(policy, 1, args.steps)
-            print(f"{name}: {args.steps} PPO steps, {default} threads {many:.1f} s, "
-                  f"1 thread {one:.1f} s: one thread {many / one:.1f}x faster "
-                  f"({args.busy} busy processes beside it)")
+        seconds = measure(args.steps, default)
     finally:
         for process in spinners:
             process.terminate()
+    measured = {"steps": args.steps, "busy": args.busy, "default_threads": default,
+                "seconds": seconds}
+    print_tables(tables(save(args.save, "torch_threads", sys.argv[1:], measured)))
 
 
 if __name__ == "__main__":

@@ -27,12 +27,14 @@ each vehicle as a single env does, bit for bit (``tests/quadrotor_gym/test_vecto
 the three do the same physical work.
 
     python benchmarks/vector_env.py [--envs 32] [--steps 300] [--rounds 5]
+        [--save docs/results/benchmarks/vector_env.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -41,6 +43,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pybullet as pb
+from results_file import add_save_argument, machine_line, print_tables, save
 
 import quadrotor_gym  # noqa: F401  # registers the env
 from quadrotor_gym import QuadrotorObstacleEnv
@@ -57,6 +60,10 @@ PYBULLET_CALLS = {
     "resets, contacts": ("resetBasePositionAndOrientation", "resetBaseVelocity",
                          "getContactPoints"),
 }
+# Issue #14's targets: the vector env at least 2.5x the loop's vehicle steps per second in
+# these modes; the attitude and velocity modes at least 0.8x the rotor mode's.
+VECTOR_TARGET, VECTOR_TARGET_MODES, MODE_TARGET = 2.5, ("rotor", "velocity"), 0.8
+CLOCKS = {"cpu": "CPU", "wall": "wall clock"}
 
 
 def _timed(function: Callable[..., Any], group: str, totals: dict[str, float],
@@ -138,6 +145,7 @@ def loop_rates(envs: list[QuadrotorObstacleEnv], actions: np.ndarray) -> tuple[f
 
 
 def mode_actions(mode: str, steps: int, n: int) -> np.ndarray:
+    """``(steps, n, 4)`` actions: uniform in the rotor mode, set points about hover otherwise."""
     env = QuadrotorObstacleEnv(action_mode=mode)
     noise = np.random.default_rng(0).uniform(-1, 1, (steps, n, 4))
     actions = noise if mode == "rotor" else env.dynamics.hover_action + 0.3 * noise
@@ -145,71 +153,136 @@ def mode_actions(mode: str, steps: int, n: int) -> np.ndarray:
     return actions.astype(np.float32)
 
 
+def measure(n: int, steps: int, rounds: int) -> dict[str, Any]:
+    """The vector env, the loop and ``SyncVectorEnv`` in every action mode; PyBullet's share.
+
+    Args:
+        n: vehicles.
+        steps: control steps per round.
+        rounds: interleaved rounds; the best counts, per clock.
+
+    Returns:
+        ``{"envs", "steps", "rounds", "timer_overhead_seconds", "modes": {mode: {"rates":
+        {env: {"cpu", "wall"}}, "pybullet": {"vector" | "loop": {group: seconds}}}}}``: vehicle
+        steps per second of CPU and wall-clock time (env ``vector``, ``loop``, ``sync``), and
+        the wall-clock seconds per vehicle step inside each group of `PYBULLET_CALLS`.
+    """
+    overhead = _timer_overhead()
+    modes: dict[str, Any] = {}
+    for mode in ACTION_MODES:
+        actions = mode_actions(mode, steps, n)
+        vector = PyBulletVectorEnv(n, action_mode=mode)
+        loop = [QuadrotorObstacleEnv(action_mode=mode) for _ in range(n)]
+        sync = gym.make_vec("QuadrotorObstacle-v0", num_envs=n, vectorization_mode="sync",
+                            action_mode=mode)
+        rates = {name: {"cpu": 0.0, "wall": 0.0} for name in ("vector", "loop", "sync")}
+        for _ in range(rounds):
+            for name, (cpu, wall) in [("vector", vector_rates(vector, actions)),
+                                      ("loop", loop_rates(loop, actions)),
+                                      ("sync", vector_rates(sync, actions))]:
+                rates[name] = {"cpu": max(rates[name]["cpu"], cpu),
+                               "wall": max(rates[name]["wall"], wall)}
+        with pybullet_clock(overhead) as vector_calls:
+            vector_rates(vector, actions)
+        with pybullet_clock(overhead) as loop_calls:
+            loop_rates(loop, actions)
+        vehicle_steps = actions.shape[0] * actions.shape[1]
+        modes[mode] = {"rates": rates, "pybullet": {
+            "vector": {group: t / vehicle_steps for group, t in vector_calls.items()},
+            "loop": {group: t / vehicle_steps for group, t in loop_calls.items()}}}
+        print(f"  {mode}: vector {rates['vector']['cpu']:,.0f}, loop {rates['loop']['cpu']:,.0f}"
+              f", sync {rates['sync']['cpu']:,.0f} vehicle steps per CPU second")
+        vector.close()
+        sync.close()
+        for env in loop:
+            env.close()
+    return {"envs": n, "steps": steps, "rounds": rounds, "timer_overhead_seconds": overhead,
+            "modes": modes}
+
+
+def bound(mode: dict[str, Any]) -> float:
+    """The loop's wall-clock time per vehicle step over the vector env's time in PyBullet."""
+    return 1 / mode["rates"]["loop"]["wall"] / sum(mode["pybullet"]["vector"].values())
+
+
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' tables of one result file: ``rates`` (vehicle steps/s of the three ways to fly
+    N vehicles), ``pybullet-calls`` (us per vehicle step inside PyBullet's calls) and ``bound``
+    (what those calls leave a vector env bit-equal to the single env)."""
+    measured = result["measured"]
+    modes, n = measured["modes"], measured["envs"]
+    line = machine_line(result)
+    rate_rows = [f"| mode | clock | vector env, vehicle steps/s | {n} single envs in a loop | "
+                 "`SyncVectorEnv` | vector / loop | vector / `SyncVectorEnv` | mode / rotor, "
+                 "vector env |", "|---|---|---|---|---|---|---|---|"]
+    for clock, clock_name in CLOCKS.items():
+        for mode in ACTION_MODES:
+            rates = {name: r[clock] for name, r in modes[mode]["rates"].items()}
+            rotor = modes["rotor"]["rates"]["vector"][clock]
+            rate_rows.append(
+                f"| {mode} | {clock_name} | {rates['vector']:,.0f} | {rates['loop']:,.0f} | "
+                f"{rates['sync']:,.0f} | {rates['vector'] / rates['loop']:.2f}x | "
+                f"{rates['vector'] / rates['sync']:.2f}x | {rates['vector'] / rotor:.2f}x |")
+    targets = (f"Targets (issue #14): vector / loop >= {VECTOR_TARGET}x in the "
+               f"{' and '.join(VECTOR_TARGET_MODES)} modes")
+    rates_note = (f"{n} vehicles, best of {measured['rounds']} interleaved rounds of "
+                  f"{measured['steps']} steps on one pinned core, resets included; vehicle steps "
+                  "per second of the process's CPU time and of wall-clock time. "
+                  f"{targets}; the attitude and velocity modes >= {MODE_TARGET}x the rotor "
+                  f"mode. {line}\n")
+    groups = list(PYBULLET_CALLS)
+    call_rows = ["| mode | env | " + " | ".join(groups) + " | all PyBullet | the rest | total |",
+                 "|---|---|" + "---|" * (len(groups) + 3)]
+    bound_rows = ["| mode | loop, time per vehicle step | vector env, inside PyBullet | bound | "
+                  "vector / loop, wall clock | target |", "|---|---|---|---|---|---|"]
+    for mode in ACTION_MODES:
+        entry = modes[mode]
+        for kind in ("vector", "loop"):
+            calls = entry["pybullet"][kind]
+            inside, total = sum(calls.values()), 1 / entry["rates"][kind]["wall"]
+            cells = [f"{1e6 * calls[g]:.0f} us" for g in groups]
+            inside_cell, total_cell = f"{1e6 * inside:.0f} us", f"{1e6 * total:.0f} us"
+            if kind == "vector":
+                inside_cell = f"**{inside_cell}**"
+            else:
+                total_cell = f"**{total_cell}**"
+            call_rows.append(f"| {mode} | {kind} | " + " | ".join(cells)
+                             + f" | {inside_cell} | {1e6 * (total - inside):.0f} us "
+                             f"| {total_cell} |")
+        rates = entry["rates"]
+        target = f">= {VECTOR_TARGET}x" if mode in VECTOR_TARGET_MODES else "-"
+        bound_rows.append(
+            f"| {mode} | {1e6 / rates['loop']['wall']:.0f} us | "
+            f"{1e6 * sum(entry['pybullet']['vector'].values()):.0f} us | {bound(entry):.2f}x | "
+            f"{rates['vector']['wall'] / rates['loop']['wall']:.2f}x | {target} |")
+    calls_note = ("Microseconds per vehicle step inside PyBullet's calls, wall clock, timed in "
+                  "one more run of each env after the rounds (each call less the timer's own "
+                  f"{1e6 * measured['timer_overhead_seconds']:.2f} us); total: the best round's "
+                  "wall-clock time per vehicle step; the rest: total minus all PyBullet, "
+                  "Python's share. In bold, the two figures the bound divides. "
+                  f"{line}\n")
+    bound_note = ("The loop's wall-clock time per vehicle step over the vector env's time "
+                  "inside PyBullet's calls: what a vector env whose every output equals the "
+                  "single env's can reach against the loop, with no Python at all. "
+                  f"{targets}. {line}\n")
+    return {"rates": "\n".join(rate_rows) + "\n\n" + rates_note,
+            "pybullet-calls": "\n".join(call_rows) + "\n\n" + calls_note,
+            "bound": "\n".join(bound_rows) + "\n\n" + bound_note}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", type=int, default=32, help="vehicles N")
     parser.add_argument("--steps", type=int, default=300, help="control steps per round")
     parser.add_argument("--rounds", type=int, default=5)
+    add_save_argument(parser)
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-
-    n = args.envs
-    overhead = _timer_overhead()
-    best: dict[str, dict[str, tuple[float, float]]] = {}
-    inside: dict[str, dict[str, dict[str, float]]] = {}  # us per vehicle step in PyBullet calls
-    for mode in ACTION_MODES:
-        actions = mode_actions(mode, args.steps, n)
-        vector = PyBulletVectorEnv(n, action_mode=mode)
-        loop = [QuadrotorObstacleEnv(action_mode=mode) for _ in range(n)]
-        sync = gym.make_vec("QuadrotorObstacle-v0", num_envs=n, vectorization_mode="sync",
-                            action_mode=mode)
-        rates = {"vector": (0.0, 0.0), "loop": (0.0, 0.0), "sync": (0.0, 0.0)}
-        for _ in range(args.rounds):
-            for name, rate in [("vector", vector_rates(vector, actions)),
-                               ("loop", loop_rates(loop, actions)),
-                               ("sync", vector_rates(sync, actions))]:
-                rates[name] = (max(rates[name][0], rate[0]), max(rates[name][1], rate[1]))
-        best[mode] = rates
-        steps = actions.shape[0] * actions.shape[1]
-        with pybullet_clock(overhead) as vector_calls:
-            vector_rates(vector, actions)
-        with pybullet_clock(overhead) as loop_calls:
-            loop_rates(loop, actions)
-        inside[mode] = {"vector": {group: 1e6 * t / steps for group, t in vector_calls.items()},
-                        "loop": {group: 1e6 * t / steps for group, t in loop_calls.items()}}
-        vector.close()
-        sync.close()
-        for env in loop:
-            env.close()
-
-    print(f"QuadrotorObstacle-v0, N = {n} vehicles (30 Hz control, 240 Hz physics, 40 beams, "
-          f"one core), best of {args.rounds} rounds of {args.steps} steps")
-    for clock, k in (("CPU", 0), ("wall-clock", 1)):
-        print(f"vehicle steps per {clock} second:")
-        print(f"  {'mode':9} {'vector':>8} {'loop':>8} {'sync':>8}  vector/loop  vector/sync")
-        for mode, rates in best.items():
-            ours, looped, synced = rates["vector"][k], rates["loop"][k], rates["sync"][k]
-            print(f"  {mode:9} {ours:8.0f} {looped:8.0f} {synced:8.0f}  {ours / looped:10.2f}x  "
-                  f"{ours / synced:10.2f}x")
-        rotor = best["rotor"]["vector"][k]
-        print("  vector env, " + ", ".join(
-            f"{mode} mode {best[mode]['vector'][k] / rotor:.2f}x" for mode in ACTION_MODES[1:])
-            + " the rotor mode's steps/s")
-    print("inside PyBullet's calls, us per vehicle step (one more run each, wall clock):")
-    groups = list(PYBULLET_CALLS)
-    print(f"  {'mode':9} {'env':7} " + " ".join(f"{g:>16}" for g in groups)
-          + f" {'all':>7} {'total':>7}")
-    for mode, envs in inside.items():
-        for kind, calls in envs.items():
-            total = 1e6 / best[mode][kind][1]
-            print(f"  {mode:9} {kind:7} " + " ".join(f"{calls[g]:16.1f}" for g in groups)
-                  + f" {sum(calls.values()):7.1f} {total:7.1f}")
-    print("  so a vector env bit-equal to the single env reaches at most, with no Python at all: "
-          + ", ".join(f"{mode} {1e6 / best[mode]['loop'][1] / sum(envs['vector'].values()):.2f}x"
-                      for mode, envs in inside.items()) + " the loop's steps/s")
-    print("targets (issue #14): vector/loop >= 2.5x in the rotor and velocity modes; the "
-          "attitude and velocity modes >= 0.8x the rotor mode")
+    print(f"QuadrotorObstacle-v0, N = {args.envs} vehicles (30 Hz control, 240 Hz physics, "
+          f"40 beams, one core), {args.rounds} rounds of {args.steps} steps")
+    measured = measure(args.envs, args.steps, args.rounds)
+    print_tables(tables(save(args.save, "vector_env", sys.argv[1:], measured)))
 
 
 if __name__ == "__main__":

@@ -9,7 +9,11 @@ No results table in the README or docs/ is typed: each lies between the markers
     <!-- end generated -->
 
 or fills a whole file (`WHOLE_FILES`), and is rendered here from docs/results/*.json, the
-summaries of the runs that give it (`collect` writes them from run folders). Run
+summaries of the runs that give it (`collect` writes them from run folders). A block named
+``bench-<script>-<table>`` is a benchmark's: ``benchmarks/<script>.py``'s own ``tables``
+function renders it from the result file that script wrote with ``--save``,
+``docs/results/benchmarks/<script>.json`` (see benchmarks/results_file.py). Every markdown file
+of the README and docs/ (not docs/history/, the record of earlier sessions) may hold blocks. Run
 
     python tools/render_tables.py              # rewrite every generated table
     python tools/render_tables.py --check      # exit 1 if a committed table differs
@@ -21,8 +25,10 @@ tests/test_docs_tables.py runs the check, so a table and its result files cannot
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
+import os
 import re
 import sys
 from collections.abc import Callable
@@ -33,6 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
 BEGIN = "<!-- generated: {name} (python tools/render_tables.py) -->"
 END = "<!-- end generated -->"
+BLOCK_START = re.compile(r"<!-- generated: [\w-]+ ")
 BLOCK = re.compile(r"<!-- generated: (?P<name>[\w-]+) \(python tools/render_tables\.py\) -->\n"
                    r"(?P<body>.*?)" + re.escape(END), re.DOTALL)
 BASE_SEEDS = (0, 1, 2, 3, 4)
@@ -42,13 +49,15 @@ PAPER_ROWS = (("MLP", "paper", "MLP"), ("SNN (5 epochs)", "paper", "SNN(5)"),
               ("SNN (15 epochs), `--snn-draws episode`", "paper_episode", "SNN(15)"),
               ("MDN (mixture density)", "paper", "MDN"), ("recurrent SNN", "paper", "RSNN"))
 # Base seed 0's run of the paper's experiment (the README's second command) again, under
-# changes that should not matter, by result file; the last two are what other machines gave.
+# changes that should not matter, by result file; the last three are what other machines gave.
 PERTURBATIONS = (("as run (docs/results/paper_seed0.json)", "paper_seed0"),
                  ("run again", "paper_seed0_again"),
                  ("torch on 2 threads in every process", "paper_seed0_threads2"),
                  ("numpy's BLAS on its Sandy Bridge kernels (no FMA)", "paper_seed0_blas"),
                  ("another machine: the history log's (2026-12-15)", "paper_seed0_machine_log"),
-                 ("another machine: a fresh clone's (issue #28)", "paper_seed0_machine_issue28"))
+                 ("another machine: a fresh clone's (issue #28)", "paper_seed0_machine_issue28"),
+                 ("another machine: this session's (2026-12-24, `--workers 1`)",
+                  "paper_seed0_machine_2026_12_24"))
 TABLE1_METHODS = ("MLP", "SNN(5)", "SNN(10)", "SNN(15)", "MDN", "RSNN")
 
 
@@ -187,8 +196,32 @@ def imitation_table(name: str, task_name: str) -> Callable[[Callable[[str], dict
     return render
 
 
+def run_stages_table(results: Callable[[str], dict[str, Any]]) -> str:
+    """Seconds per stage of the README's two runs (their result files' ``timings_s``).
+
+    Stages run as tasks on the run's workers, side by side, so they add up to more than the
+    run's wall time.
+    """
+    runs = (("default observation", "default_seed0"), ("paper's experiment", "paper_seed0"))
+    timings = [results(name)["timings_s"] for _, name in runs]
+    seeds = results("paper_seed0")["settings"]["n_seeds"]
+    lines = ["| stage, s | " + " | ".join(label for label, _ in runs) + " |",
+             "|---|" + "---|" * len(runs),
+             "| demonstrations | " + " | ".join(f"{t['demonstrations']:.0f}" for t in timings)
+             + " |"]
+    for stage in ("training", "evaluation"):
+        cells = [" / ".join(f"{t[f'{stage}_seed{i}']:.0f}" for i in range(seeds)) for t in timings]
+        lines.append(f"| {stage}, per training seed | " + " | ".join(cells) + " |")
+    first = results("paper_seed0")
+    return ("\n".join(lines) + f"\n\nEach stage's own seconds (training seeds 0 / 1 / 2), as "
+            f"the runs' result files record them, on {first.get('machine', 'an x86-64 CPU')} "
+            "with `--workers 2`: the stages run side by side on the workers, so they add up to "
+            "more than a run's wall time.\n")
+
+
 BLOCKS: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "readme-table1": paper_table, "readme-table1-sizes": paper_sizes,
+    "readme-run-stages": run_stages_table,
     "perturbations": perturbation_table,
     "paper-per-base-seed": per_base_seed_table("paper"),
     "paper-episode-per-base-seed": per_base_seed_table("paper_episode"),
@@ -201,24 +234,64 @@ WHOLE_FILES: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "docs/table1.md": table1("default_seed0"),
     "docs/table1_laser_velocity_wide.md": table1("paper_wide_seed0"),
 }
-MARKED_FILES = ("README.md", "docs/results.md")
+BENCHMARK_BLOCK = re.compile(r"bench-(?P<script>[a-z_]+)-(?P<table>[\w-]+)")
+
+
+def marked_files(root: Path = ROOT) -> list[str]:
+    """The files that may hold generated blocks: the README and docs/*.md, by relative path."""
+    docs = sorted(str(p.relative_to(root)) for p in (root / "docs").glob("*.md"))
+    return ["README.md", *(path for path in docs if path not in WHOLE_FILES)]
+
+
+def benchmark_tables(script: str) -> Callable[[dict[str, Any]], dict[str, str]]:
+    """The ``tables`` function of ``benchmarks/<script>.py`` (this checkout's)."""
+    spec = importlib.util.spec_from_file_location(f"benchmark_{script}",
+                                                  ROOT / "benchmarks" / f"{script}.py")
+    if spec is None or spec.loader is None:
+        raise KeyError(f"no benchmark script benchmarks/{script}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # a dataclass's annotations are resolved through it
+    environment = dict(os.environ)  # a script pins the BLAS's threads when it is imported
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+        os.environ.clear()
+        os.environ.update(environment)
+    tables: Callable[[dict[str, Any]], dict[str, str]] = module.tables
+    return tables
 
 
 def render_all(root: Path = ROOT) -> dict[Path, str]:
     """Every generated file's text as it should be, by path (unchanged text for none)."""
     cache: dict[str, dict[str, Any]] = {}
+    benchmarks: dict[str, dict[str, str]] = {}
 
     def results(name: str) -> dict[str, Any]:
         if name not in cache:
             cache[name] = json.loads((root / "docs" / "results" / f"{name}.json").read_text())
         return cache[name]
 
+    def benchmark_table(path: str, script: str, table: str) -> str:
+        if script not in benchmarks:
+            result = results(f"benchmarks/{script}")
+            benchmarks[script] = benchmark_tables(script)(result)
+        if table not in benchmarks[script]:
+            raise KeyError(f"{path}: benchmarks/{script}.py renders no table {table!r} "
+                           f"(it renders {sorted(benchmarks[script])})")
+        return benchmarks[script][table].rstrip("\n") + "\n"
+
     texts = {root / path: render(results) for path, render in WHOLE_FILES.items()}
-    for path in MARKED_FILES:
+    for path in marked_files(root):
         text = (root / path).read_text()
 
         def fill(match: re.Match[str], path: str = path) -> str:
             name = match["name"]
+            bench = BENCHMARK_BLOCK.fullmatch(name)
+            if bench:
+                body = benchmark_table(path, bench["script"], bench["table"])
+                return BEGIN.format(name=name) + "\n\n" + body + "\n" + END
             if name not in BLOCKS:
                 raise KeyError(f"{path}: no generator for the table {name!r}")
             # Blank lines around the table: markdown renders it apart from the markers.
@@ -226,6 +299,41 @@ def render_all(root: Path = ROOT) -> dict[Path, str]:
 
         texts[root / path] = BLOCK.sub(fill, text)
     return texts
+
+
+# A measured figure in a table row: a decimal, a percentage, a thousands-grouped count, a
+# ratio ("1.3x") or a time ("89 us"). A bound stated as such ("<= 1.5x", "at least 0.8x") is a
+# target, not a figure.
+MEASURED = re.compile(r"\d+\.\d+|\d+\s?%|\d{1,3}(,\d{3})+|\d+x\b|\d+\s?(us|ms|s|min)\b")
+BOUND = re.compile(r"(<=|>=|<|>|at most|at least|target|budget)\s*\d+(\.\d+)?(\s?%|x|\s?s\b|"
+                   r"\s?ms\b)?")
+# Tables of inputs and rules, not of results: their numbers are arguments or specifications.
+NOT_RESULTS = {
+    "| fault | what happens |": "faults and the messages they give",
+    "| fault | what it gives |": "faults and the messages they give",
+    "| | PyBullet (`QuadrotorObstacleEnv`, `PyBulletVectorEnv`) | analytic twin |":
+        "the two backends' rules side by side",
+}
+
+
+def typed_tables(text: str) -> list[str]:
+    """The header rows of tables in ``text``, outside generated blocks, whose rows hold a
+    measured figure typed by hand (``MEASURED``), unless the table is one of ``NOT_RESULTS``."""
+    found, header, inside = [], None, False
+    for line in text.splitlines():
+        if BLOCK_START.match(line):
+            inside = True
+        elif line.startswith(END):
+            inside = False
+        elif not inside and line.startswith("|"):
+            if header is None:
+                header = line
+            elif (header not in NOT_RESULTS and not line.startswith("|---")
+                  and MEASURED.search(BOUND.sub("", line)) and header not in found):
+                found.append(header)
+        else:
+            header = None
+    return found
 
 
 def collect(run: Path, name: str, machine: str | None = None) -> Path:
@@ -257,6 +365,12 @@ def main() -> int:
     if args.collect:
         print(f"wrote {collect(Path(args.collect[0]), args.collect[1], args.machine)}")
         return 0
+    typed = [f"{path}: {header}" for path in marked_files()
+             for header in typed_tables((ROOT / path).read_text())]
+    if typed:
+        print("results tables typed by hand (generate them from a result file):\n  "
+              + "\n  ".join(typed), file=sys.stderr)
+        return 1
     stale = []
     for path, text in render_all().items():
         if path.read_text() != text:
