@@ -6,7 +6,7 @@ In one run folder (a temporary directory), with the pipeline's own stages and on
 - baseline: the demonstration stage (`snnpc.stages.demonstrations.demonstrations`): 15
   conditions x 5 rollouts, iLQG on both sides of each, rolled out in PyBullet;
 - then, not timed against it: the supervised phase (`snnpc.stages.training.train`, the policy to
-  guide) and the local controllers re-solved from the demonstrations (once per run,
+  guide) and the local controllers, loaded as the demonstration stage kept them (once per run,
   `snnpc.stages.policy_search.initial_controllers`; printed apart);
 - one MDGPS iteration of the policy exactly as ``snnpc reproduce --gps-iterations 2`` runs it
   (`snnpc.stages.policy_search.mdgps_seed`): sampling (the policy's samples flown on the pool
@@ -50,8 +50,8 @@ def measure(settings: Settings, workers: int, method: str) -> dict[str, Any]:
 
     Returns:
         ``demonstrations`` (the baseline), ``training`` (the supervised phase), ``controllers``
-        (the local controllers re-solved once), ``iteration`` (one MDGPS iteration) and
-        ``s_step`` (the iteration's S-step, from its ``history.json``).
+        (loading the local controllers the demonstrations kept), ``iteration`` (one MDGPS
+        iteration) and ``s_step`` (the iteration's S-step, from its ``history.json``).
     """
     seeds = Seeds.from_settings(settings)
     with tempfile.TemporaryDirectory() as folder, process_pool(workers) as pool, \
@@ -90,7 +90,7 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
             f"| of which the S-step | {seconds['s_step']:.1f} | "
             f"{seconds['s_step'] / demos:.2f}x |",
             f"| supervised phase, all epochs (not compared) | {seconds['training']:.1f} | |",
-            f"| local controllers re-solved, once per run (not compared) | "
+            f"| local controllers, loaded once per run (not compared) | "
             f"{seconds['controllers']:.1f} | |"]
     note = (f"{measured['method']}, sampling `{measured['sampling']}`, draws "
             f"`{measured['snn_draws']}`, {measured['samples']} samples per controller, "

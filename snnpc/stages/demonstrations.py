@@ -2,7 +2,8 @@
 
 iLQG controllers from ``n_conditions`` initial states, each rolled out ``n_rollouts`` times in
 PyBullet (`snnpc.tasks.quadrotor.collect_demonstrations`), saved as the run folder's
-``demos.npz``; a run refuses to train on them when too many crashed (`DemoCrashRateError`).
+``demos.npz``, with the controllers that flew them (``demo_controllers.npz``); a run refuses
+to train on them when too many crashed (`DemoCrashRateError`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,10 @@ from snnpc.runfolder import has_artifact, write_artifact
 from snnpc.settings import ENV_ID, Seeds, Settings
 from snnpc.tasks import quadrotor
 from snnpc.workers import check_parallelism
+
+#: The demonstrations' iLQG controllers, one per condition and planned side
+#: (`quadrotor.LocalControllers`), kept beside ``demos.npz`` for mirror-descent GPS.
+CONTROLLERS_FILE = "demo_controllers.npz"
 
 
 class DemoCrashRateError(RuntimeError):
@@ -66,7 +71,7 @@ def demonstrations(settings: Settings, run: Path, seeds: Seeds, workers: int = 1
     path = run / "demos.npz"
     if has_artifact(run, path):
         return _checked_crash_rate(settings, gps.DemoDataset.load(path), path)
-    dataset = quadrotor.collect_demonstrations(
+    dataset, controllers = quadrotor.collect_demonstrations_and_controllers(
         ENV_ID, n_conditions=settings.n_conditions, n_rollouts=settings.n_rollouts,
         seed=seeds.demonstrations, n_workers=workers, executor=executor, progress=progress,
         settings=quadrotor.DemoSettings(
@@ -75,5 +80,6 @@ def demonstrations(settings: Settings, run: Path, seeds: Seeds, workers: int = 1
         ),
         **settings.env_kwargs,
     )
+    write_artifact(run, run / CONTROLLERS_FILE, controllers.save)
     write_artifact(run, path, dataset.save)
     return _checked_crash_rate(settings, dataset, path)

@@ -36,6 +36,7 @@ from snnpc.runfolder import (
     write_text_atomic,
 )
 from snnpc.settings import ENV_ID, METHOD_KINDS, Seeds, Settings
+from snnpc.stages.demonstrations import CONTROLLERS_FILE
 from snnpc.stages.evaluation import evaluate, make_actor
 from snnpc.stages.training import load_model, save_env_record, save_model, train
 from snnpc.tasks import quadrotor
@@ -55,8 +56,13 @@ def gps_method_name(settings: Settings, iteration: int, kind: str = "SNN") -> st
 def initial_controllers(settings: Settings, run: Path, dataset: gps.DemoDataset,
                          executor: Executor | None, progress: bool
                          ) -> quadrotor.LocalControllers:
-    """The demonstrations' iLQG controllers (``gps/controllers_it1.npz``), re-solved once."""
-    path = run / "gps" / "controllers_it1.npz"
+    """The demonstrations' iLQG controllers, as the demonstrations stage kept them.
+
+    A run folder whose demonstrations were collected before the stage kept their controllers
+    (no ``demo_controllers.npz``) has them solved again, once (iLQG is deterministic: the
+    same controllers), and kept there.
+    """
+    path = run / CONTROLLERS_FILE
     if has_artifact(run, path):
         return quadrotor.LocalControllers.load(path)
     controllers = quadrotor.LocalControllers.solve(dataset, executor=executor,
@@ -319,11 +325,11 @@ def gps_policy_search(settings: Settings, run: Path, dataset: gps.DemoDataset,
     """Iterations 2 to ``settings.gps_iterations``: MDGPS after the supervised phase.
 
     Per seed and guided kind (``settings.gps_kinds``), from its trained policy (`mdgps_seed`):
-    the demonstrations' iLQG controllers, one per condition and side (re-solved once,
-    ``gps/controllers_it1.npz``), are the local controllers; each iteration samples the policy
-    from every condition, each sample going to the controller of the side it passed
-    (``gps_sampling="policy"``), or the controllers themselves (``"controllers"``); each
-    C-step keeps a controller within the KL step of the policy's component that its samples
+    the demonstrations' iLQG controllers, one per condition and side (kept by the
+    demonstrations stage, ``demo_controllers.npz``), are the local controllers; each iteration
+    samples the policy from every condition, each sample going to the controller of the side
+    it passed (``gps_sampling="policy"``), or the controllers themselves (``"controllers"``);
+    each C-step keeps a controller within the KL step of the policy's component that its samples
     follow (`quadrotor.ComponentFollowingPolicy`, the env's analytic model as the local
     dynamics), and the policy is fine-tuned on the new controllers by EM. Each iteration's
     policy is flown from the test states like the other rows

@@ -59,7 +59,7 @@ def test_every_kind_gets_its_rows_and_its_own_iteration_folder(run):
 
 @pytest.mark.slow
 def test_each_policy_sample_goes_to_a_controller_of_its_condition_and_side(run):
-    local = quadrotor.LocalControllers.load(run / "gps" / "controllers_it1.npz")
+    local = quadrotor.LocalControllers.load(run / "demo_controllers.npz")
     assert local.sides == ("left", "right", "left", "right")  # --quick: 2 conditions
     for kind in KINDS:
         folder = run / "gps" / "seed0" / "it2" / kind

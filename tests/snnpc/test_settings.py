@@ -13,6 +13,7 @@ from snnpc.runfolder import open_run_folder
 from snnpc.settings import Settings
 from snnpc.stages import demonstrations
 from snnpc.stages.demonstrations import DemoCrashRateError
+from snnpc.tasks import quadrotor
 
 
 @pytest.mark.parametrize("offset", [3.0, 5.0])
@@ -62,8 +63,11 @@ CRASHING = ["obstacle", "out_of_bounds", None, None, None]  # crash rate 0.4
 def collected(monkeypatch):
     """Make the pipeline's collection return the dataset put in the list it yields."""
     made: list[gps.DemoDataset] = []
-    monkeypatch.setattr(demonstrations.quadrotor, "collect_demonstrations",
-                        lambda *args, **kwargs: made[0])
+    controller = gps.LinearGaussianController(np.zeros((3, 1, 2)), np.zeros((3, 1)),
+                                              np.ones((3, 1, 1)))
+    kept = quadrotor.LocalControllers((controller,), [0], ["left"], np.zeros((1, 2)))
+    monkeypatch.setattr(demonstrations.quadrotor, "collect_demonstrations_and_controllers",
+                        lambda *args, **kwargs: (made[0], kept))
     return made
 
 

@@ -14,6 +14,7 @@ from snnpc.tasks.quadrotor.cost import LateralGuidance, ObstacleAvoidanceCost, O
 from snnpc.tasks.quadrotor.demonstrations import (
     DemonstrationPhase,
     collect_demonstrations,
+    collect_demonstrations_and_controllers,
     demonstration_summary,
     sample_conditions,
 )
@@ -46,6 +47,7 @@ __all__ = [
     "QuadrotorSampler",
     "SampleOutcome",
     "collect_demonstrations",
+    "collect_demonstrations_and_controllers",
     "demo_settings",
     "demonstration_summary",
     "episode_targets",

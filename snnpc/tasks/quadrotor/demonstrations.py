@@ -34,6 +34,7 @@ from tqdm.auto import tqdm
 from gps import DemoDataset, LinearGaussianController
 from quadrotor_gym.vector_env import QuadrotorVectorEnvBase
 from snnpc.tasks.quadrotor.cost import ObstacleAvoidanceCost
+from snnpc.tasks.quadrotor.mdgps_controllers import LocalControllers
 from snnpc.tasks.quadrotor.rollouts import DemoRollout, rollout_controllers
 from snnpc.tasks.quadrotor.solver import (
     SIDES,
@@ -90,6 +91,8 @@ class _SolvedCondition:
     solutions: dict[str, dict[str, Any]]
     controllers: list[LinearGaussianController]  # one per rollout, in order
     planned_sides: list[str]
+    # MDGPS's local controllers: every side of a condition planned "both", else the planned one
+    local_controllers: dict[str, LinearGaussianController]
     solve_time: float
 
 
@@ -117,6 +120,8 @@ def _solve_condition(task: _ConditionTask) -> _SolvedCondition:
             condition_id=task.condition_id,
             solutions={side: solution.summary() for side, solution in solutions.items()},
             controllers=[controllers[side] for side in planned], planned_sides=planned,
+            local_controllers={side: controllers[side] for side in SIDES
+                               if task.plan == "both" or side in planned},
             solve_time=time.perf_counter() - start)
     finally:
         env.close()
@@ -241,6 +246,24 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
         iterations, convergence, nominal side, timings), the planned side of each trajectory
         and wall-clock timings (the only entries that differ between runs).
     """
+    return collect_demonstrations_and_controllers(
+        env_id, n_conditions, n_rollouts, seed, n_workers, executor, progress, settings, sides,
+        **env_kwargs)[0]
+
+
+def collect_demonstrations_and_controllers(
+        env_id: str = "QuadrotorObstacle-v0", n_conditions: int = 15, n_rollouts: int = 5,
+        seed: int = 0, n_workers: int = 1, executor: Executor | None = None,
+        progress: bool = True, settings: DemoSettings | None = None,
+        sides: str | Sequence[str] = "both", **env_kwargs: Any
+) -> tuple[DemoDataset, LocalControllers]:
+    """:func:`collect_demonstrations` (the same arguments), and the controllers that flew it.
+
+    The iLQG controllers of every condition and planned side, in the order of
+    :class:`~snnpc.tasks.quadrotor.LocalControllers` (by condition; left, then right), kept
+    from the solves: what ``LocalControllers.solve(dataset)`` would solve again, for
+    mirror-descent GPS to start from.
+    """
     _check_collection(n_conditions, n_rollouts, seed, n_workers, executor)
     settings = DemoSettings() if settings is None else settings
     plans = _condition_plans(sides, n_conditions)
@@ -270,7 +293,19 @@ def collect_demonstrations(env_id: str = "QuadrotorObstacle-v0", n_conditions: i
                     "rollout_groups": [[group.start, group.stop] for group in groups],
                     "n_workers": n_workers if executor is None else type(executor).__name__},
     }
-    return DemoDataset(**columns, mode_names=SIDES, metadata=metadata)
+    dataset = DemoDataset(**columns, mode_names=SIDES, metadata=metadata)
+    return dataset, _local_controllers(solved, conditions)
+
+
+def _local_controllers(solved: list[_SolvedCondition], initial_states: np.ndarray
+                       ) -> LocalControllers:
+    """The solves' local controllers, by condition, then side (``SIDES`` order)."""
+    kept = [(outcome.condition_id, side, controller) for outcome in solved
+            for side, controller in outcome.local_controllers.items()]
+    return LocalControllers(controllers=tuple(controller for _, _, controller in kept),
+                            condition_ids=np.array([condition for condition, _, _ in kept]),
+                            sides=tuple(side for _, side, _ in kept),
+                            initial_states=np.array([initial_states[c] for c, _, _ in kept]))
 
 
 def _check_collection(n_conditions: int, n_rollouts: int, seed: int, n_workers: int,

@@ -3,7 +3,9 @@
 `gps.MDGPSPhase` knows no system; the quadrotor task gives it its pieces, one module each:
 
 - **local controllers** (`snnpc.tasks.quadrotor.mdgps_controllers`): one per (condition, side),
-  re-solved from what a demonstrations file records, both modes of every condition kept;
+  both modes of every condition kept: those the demonstrations were flown with
+  (`collect_demonstrations_and_controllers`), or re-solved from what a demonstrations file
+  records;
 - **the samplers**: the controllers' (`snnpc.tasks.quadrotor.mdgps_samplers`: each flown ``N``
   times from its condition's initial state in the PyBullet env, each sample ``T`` steps long)
   and the global policy's (on-policy MDGPS, `snnpc.tasks.quadrotor.mdgps_policy_sampler`: the

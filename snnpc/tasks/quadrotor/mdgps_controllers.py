@@ -1,9 +1,10 @@
 """MDGPS's local controllers on ``QuadrotorObstacle-v0``: one per (condition, side).
 
-:class:`LocalControllers` holds them, re-solved with
+:class:`LocalControllers` holds them, so both modes of every condition are kept and never
+merged: as the collection kept them
+(`~snnpc.tasks.quadrotor.collect_demonstrations_and_controllers`), or re-solved with
 :func:`~snnpc.tasks.quadrotor.solve_condition` from what a demonstrations file records
-(:meth:`LocalControllers.solve`), so both modes of every condition are kept and never merged;
-they are saved and loaded as plain arrays.
+(:meth:`LocalControllers.solve`). They are saved and loaded as plain arrays.
 """
 
 from __future__ import annotations

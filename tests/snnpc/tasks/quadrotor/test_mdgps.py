@@ -361,3 +361,31 @@ def test_one_iteration_is_the_run_without_the_flag(tmp_path, iterated):
     # The first iteration of the two-iteration run is this run too.
     first = json.loads((iterated / "results.json").read_text())["methods"]
     assert {name: row for name, row in first.items() if " it" not in name} == plain["methods"]
+
+
+@pytest.mark.slow
+def test_the_collection_keeps_the_controllers_that_solving_again_gives(demos, local):
+    kept_demos, kept = quadrotor.collect_demonstrations_and_controllers(
+        n_conditions=2, n_rollouts=2, seed=3, progress=False)
+    for a, b in zip(kept_demos.actions, demos.actions, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert kept.sides == local.sides
+    np.testing.assert_array_equal(kept.condition_ids, local.condition_ids)
+    np.testing.assert_array_equal(kept.initial_states, local.initial_states)
+    # iLQG is deterministic: the kept controllers are those a second solve gives, bit for bit.
+    for a, b in zip(kept.controllers, local.controllers, strict=True):
+        for name in ("K", "k", "covariance"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_the_kept_controllers_follow_each_conditions_plan():
+    # "both" keeps both sides even when one rollout flies only the first; "natural" and a named
+    # side keep the side planned, as LocalControllers.solve does.
+    demos, kept = quadrotor.collect_demonstrations_and_controllers(
+        n_conditions=3, n_rollouts=1, seed=5, progress=False, sides=["both", "natural", "right"])
+    again = quadrotor.LocalControllers.solve(demos)
+    assert kept.sides == again.sides and kept.sides[:2] == ("left", "right")
+    assert kept.sides[-1] == "right" and len(kept) == 4
+    np.testing.assert_array_equal(kept.condition_ids, again.condition_ids)
+    for a, b in zip(kept.controllers, again.controllers, strict=True):
+        np.testing.assert_array_equal(a.K, b.K)
