@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gps.protocols import Cost, CostDerivatives
+
 
 def finite_array(value: object, name: str, shape: tuple[int | None, ...] | None = None
                  ) -> np.ndarray:
@@ -44,3 +46,31 @@ def symmetric_matrix(value: object, name: str, size: int, definite: bool) -> np.
     elif np.linalg.eigvalsh(matrix).min() < -1e-10 * scale:
         raise ValueError(f"{name} must be positive semidefinite")
     return matrix
+
+
+def checked_derivatives(cost: Cost, X: np.ndarray, U: np.ndarray, along: str) -> CostDerivatives:
+    """``cost.derivatives(X, U)``, checked against the trajectory it was asked for.
+
+    Args:
+        cost: a :class:`gps.Cost`.
+        X: states, ``(T + 1, n)``.
+        U: actions, ``(T, m)``.
+        along: what the trajectory is, for the message ("a finite trajectory", "a sample").
+
+    Raises:
+        TypeError: the result is not a :class:`gps.CostDerivatives`.
+        ValueError: its ``(T, n, m)`` are not the trajectory's, or it is not finite.
+    """
+    d = cost.derivatives(X, U)
+    if not isinstance(d, CostDerivatives):
+        raise TypeError(f"cost.derivatives must return gps.CostDerivatives, got "
+                        f"{type(d).__name__}")
+    returned, expected = (d.horizon, d.lx.shape[1], d.lu.shape[1]), (U.shape[0], X.shape[1],
+                                                                      U.shape[1])
+    if returned != expected:
+        raise ValueError(f"cost.derivatives returned (T, n, m) = {returned} for a trajectory "
+                         f"of (T, n, m) = {expected}")
+    for name in ("l", "lx", "lu", "lxx", "luu", "lux"):
+        if not np.all(np.isfinite(getattr(d, name))):
+            raise ValueError(f"cost.derivatives returned non-finite {name} along {along}")
+    return d

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lapack
 
-from gps.checks import finite_array
+from gps.checks import checked_derivatives, finite_array
 from gps.controller import LinearGaussianController
-from gps.protocols import Cost, CostDerivatives, Dynamics
+from gps.protocols import Cost, Dynamics
 
 #: The gradient-norm and predicted-reduction convergence tests are only trusted below this
 #: regularization: a heavily regularized step is short whatever the gradient (Tassa et al.).
@@ -162,18 +162,7 @@ def _expand(dynamics: Dynamics, cost: Cost, X: np.ndarray, U: np.ndarray) -> _Ex
         if not np.all(np.isfinite(J)):
             raise ValueError(f"dynamics.linearize returned non-finite {name} along a finite "
                              f"trajectory")
-    d = cost.derivatives(X, U)
-    if not isinstance(d, CostDerivatives):
-        raise TypeError(f"cost.derivatives must return gps.CostDerivatives, got "
-                        f"{type(d).__name__}")
-    if (d.horizon, d.lx.shape[1], d.lu.shape[1]) != (horizon, n, m):
-        raise ValueError(f"cost.derivatives returned derivatives for T={d.horizon}, "
-                         f"n={d.lx.shape[1]}, m={d.lu.shape[1]}: expected "
-                         f"T={horizon}, n={n}, m={m}")
-    for name in ("l", "lx", "lu", "lxx", "luu", "lux"):
-        if not np.all(np.isfinite(getattr(d, name))):
-            raise ValueError(f"cost.derivatives returned non-finite {name} along a finite "
-                             f"trajectory")
+    d = checked_derivatives(cost, X, U, "a finite trajectory")
     u = slice(n + 1, n + 1 + m)
     F = np.zeros((horizon, n + 1, n + 1 + m))
     F[:, :n, :n] = A

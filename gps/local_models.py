@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gps.checks import finite_array
+from gps.checks import checked_derivatives, finite_array
 from gps.gaussian_fit import RIDGE, fit_linear_gaussian
 from gps.protocols import Cost, CostDerivatives, Dynamics
 from gps.trajectory_distribution import LinearGaussianDynamics
@@ -120,20 +120,9 @@ def local_cost(cost: Cost, X: np.ndarray, U: np.ndarray) -> CostDerivatives:
     if not isinstance(cost, Cost):
         raise TypeError("cost must implement the gps.Cost protocol (evaluate, derivatives)")
     X, U = _samples(X, U)
-    horizon, n, m = U.shape[1], X.shape[2], U.shape[2]
     models = []
     for x, u in zip(X, U, strict=True):
-        d = cost.derivatives(x, u)
-        if not isinstance(d, CostDerivatives):
-            raise TypeError(f"cost.derivatives must return gps.CostDerivatives, got "
-                            f"{type(d).__name__}")
-        if (d.horizon, d.lx.shape[1], d.lu.shape[1]) != (horizon, n, m):
-            raise ValueError(f"cost.derivatives returned (T, n, m) = "
-                             f"{(d.horizon, d.lx.shape[1], d.lu.shape[1])}, the samples "
-                             f"{(horizon, n, m)}")
-        for name in ("l", "lx", "lu", "lxx", "luu", "lux"):
-            if not np.all(np.isfinite(getattr(d, name))):
-                raise ValueError(f"cost.derivatives returned non-finite {name} along a sample")
+        d = checked_derivatives(cost, x, u, "a sample")
         stage = x[:-1]  # the states the actions are taken in
         lx = d.lx - np.einsum("tij,tj->ti", d.lxx, x)
         lx[:-1] -= np.einsum("tji,tj->ti", d.lux, u)
