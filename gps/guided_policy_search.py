@@ -76,7 +76,9 @@ class GuidedPolicySearch(Generic[PolicyT]):
 
     Iteration ``i`` calls ``trajectory_phase(i, policy)`` (``policy`` is ``None`` at ``i = 0``,
     then the previous iteration's) and fits ``policy = supervised(dataset)`` on that
-    iteration's demonstrations.
+    iteration's demonstrations. A search may also start later, from a policy trained before
+    (``run(policy, first_iteration)``): a pipeline that trained its first policy on its own
+    hands it to the later iterations.
 
     Args:
         supervised: the supervised phase, ``fit(dataset) -> policy`` (for a trainer object,
@@ -109,11 +111,27 @@ class GuidedPolicySearch(Generic[PolicyT]):
         self.trajectory_phase = trajectory_phase
         self.n_iterations = n_iterations
 
-    def run(self) -> GPSResult[PolicyT]:
-        """Run all iterations; see the class docstring."""
-        policy: PolicyT | None = None
+    def run(self, policy: PolicyT | None = None, first_iteration: int = 0
+            ) -> GPSResult[PolicyT]:
+        """Run iterations ``first_iteration`` to ``n_iterations - 1``; see the class docstring.
+
+        Args:
+            policy: the policy the first of them starts from (``None`` at iteration 0).
+            first_iteration: where to start; later than 0 needs the policy of the iteration
+                before.
+
+        Returns:
+            The policies, datasets, timings and records of the iterations run.
+        """
+        if isinstance(first_iteration, bool) or not isinstance(first_iteration, int) or not (
+                0 <= first_iteration < self.n_iterations):
+            raise ValueError(f"first_iteration must be an integer in [0, n_iterations = "
+                             f"{self.n_iterations}), got {first_iteration!r}")
+        if first_iteration > 0 and policy is None:
+            raise ValueError(f"first_iteration={first_iteration} needs the policy of the "
+                             f"iteration before")
         policies, datasets, timings, records = [], [], [], []
-        for iteration in range(self.n_iterations):
+        for iteration in range(first_iteration, self.n_iterations):
             start = time.perf_counter()
             output = self.trajectory_phase(iteration, policy)
             dataset, record = ((output.dataset, output.record) if isinstance(output, PhaseOutput)

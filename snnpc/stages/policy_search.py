@@ -105,46 +105,96 @@ def mdgps_seed(settings: Settings, run: Path, dataset: gps.DemoDataset,
     policy = trained["models"][first_method_name(settings, kind)]
     fitted = trained["histories"][kind].get("precision_scale", 1.0)
     scale = settings.precision_scale * (fitted if settings.gps_fitted_scale else 1.0)
-    history_of_targets: list[gps.DemoDataset] = [dataset]  # the S-step's data so far
     sampler, phase = _sampler_and_phase(settings, dataset, controllers, executor)
-    policies: dict[int, nn.Module] = {}
-    records = []
+    trajectory_phase = _CachedPhase(settings, run, seed_index, kind, controllers, sampler, phase)
+    bar = tqdm(total=settings.gps_iterations - 1, desc=f"MDGPS {kind} seed {seed_index}",
+               disable=not progress)
+    s_step = _CachedSStep(settings, run, seed_index, kind, dataset, policy, scale, progress,
+                          bar)
+    search: gps.GuidedPolicySearch[nn.Module] = gps.GuidedPolicySearch(
+        s_step, trajectory_phase, n_iterations=settings.gps_iterations)
     try:
-        for k in tqdm(range(2, settings.gps_iterations + 1),
-                      desc=f"MDGPS {kind} seed {seed_index}", disable=not progress):
-            cache = _IterationCache.of(run, seed_index, k, kind)
-            replay = cache.samples()
-            sampler.begin(_iteration_seed(settings, seed_index, kind, k, 0), replay)
-            follower = quadrotor.ComponentFollowingPolicy.of(policy, sampler.actions_for)
-            output = phase(k - 1, follower)
-            samples = replay
-            if samples is None:
-                samples = sampler.dataset(output.dataset, {"iteration": k,
-                                                           "seed_index": seed_index,
-                                                           "method": kind})
-                cache.save_samples(samples)
-            cache.check_controllers(controllers.replace(phase.controllers))
-            targets = quadrotor.episode_targets(
-                samples if settings.gps_target_covariances == "controllers"
-                else floor_target_covariances(samples, controllers))
-            history_of_targets.append(targets)
-            saved = cache.policy(kind, settings)
-            if saved is None:
-                policy, history = _s_step(
-                    settings, policy,
-                    history_of_targets if settings.gps_train_on == "all" else targets,
-                    _iteration_seed(settings, seed_index, kind, k, 1), scale, progress)
-                cache.save_policy(policy, history, settings)
-            else:
-                policy = saved
-            record = quadrotor.iteration_record(output.record, sampler.outcomes,
-                                                follower.chosen, k)
-            cache.save_record(record)
-            policies[k] = policy
-            records.append(record)
+        # Iteration 1 is the supervised phase the pipeline ran; GPS counts from 0.
+        result = search.run(policy, first_iteration=1)
     finally:
+        bar.close()
         sampler.close()
-    return policies, records
+    return ({k: p for k, p in enumerate(result.policies, start=2)}, list(result.records))
+
+
+class _CachedPhase:
+    """MDGPS's trajectory phase for `gps.GuidedPolicySearch`, each iteration cached.
+
+    GPS iteration ``i`` is the run's iteration ``k = i + 1`` (the supervised phase is the
+    first). Its samples are drawn (and saved), or the saved ones replayed through the phase,
+    which must give the saved controllers again; the phase returns the S-step's targets and the
+    iteration's record (saved too).
+    """
+
+    policy_aware = True  # the phase's C-steps are constrained to the current policy
+
+    def __init__(self, settings: Settings, run: Path, seed_index: int, kind: str,
+                 controllers: quadrotor.LocalControllers,
+                 sampler: quadrotor.QuadrotorSampler | quadrotor.QuadrotorPolicySampler,
+                 phase: gps.MDGPSPhase) -> None:
+        self.settings, self.run, self.seed_index, self.kind = settings, run, seed_index, kind
+        self.controllers, self.sampler, self.phase = controllers, sampler, phase
+
+    def __call__(self, iteration: int, policy: nn.Module) -> gps.PhaseOutput:
+        k = iteration + 1
+        cache = _IterationCache.of(self.run, self.seed_index, k, self.kind)
+        replay = cache.samples()
+        self.sampler.begin(_iteration_seed(self.settings, self.seed_index, self.kind, k, 0),
+                           replay)
+        follower = quadrotor.ComponentFollowingPolicy.of(policy, self.sampler.actions_for)
+        output = self.phase(iteration, follower)
+        samples = replay
+        if samples is None:
+            samples = self.sampler.dataset(output.dataset, {
+                "iteration": k, "seed_index": self.seed_index, "method": self.kind})
+            cache.save_samples(samples)
+        cache.check_controllers(self.controllers.replace(self.phase.controllers))
+        targets = quadrotor.episode_targets(
+            samples if self.settings.gps_target_covariances == "controllers"
+            else floor_target_covariances(samples, self.controllers))
+        record = quadrotor.iteration_record(output.record, self.sampler.outcomes,
+                                            follower.chosen, k)
+        cache.save_record(record)
+        return gps.PhaseOutput(targets, record)
+
+
+class _CachedSStep:
+    """MDGPS's S-step for `gps.GuidedPolicySearch`: the policy fine-tuned by EM, cached.
+
+    Called once per iteration, in order, with the iteration's targets; it trains on every
+    iteration's targets and the demonstrations (``gps_train_on="all"``) or on the latest, and
+    reloads the policy an earlier run of the iteration saved.
+    """
+
+    def __init__(self, settings: Settings, run: Path, seed_index: int, kind: str,
+                 demonstrations: gps.DemoDataset, policy: nn.Module, precision_scale: float,
+                 progress: bool, bar: tqdm) -> None:
+        self.settings, self.run, self.seed_index, self.kind = settings, run, seed_index, kind
+        self.precision_scale, self.progress, self.bar = precision_scale, progress, bar
+        self.targets = [demonstrations]  # the S-step's data so far
+        self.policy = policy  # the supervised phase's, then each S-step's
+
+    def __call__(self, targets: gps.DemoDataset) -> nn.Module:
+        self.targets.append(targets)
+        k = len(self.targets)  # the demonstrations, then one targets set per iteration 2..k
+        cache = _IterationCache.of(self.run, self.seed_index, k, self.kind)
+        saved = cache.policy(self.kind, self.settings)
+        if saved is None:
+            data = self.targets if self.settings.gps_train_on == "all" else targets
+            self.policy, history = _s_step(
+                self.settings, self.policy, data,
+                _iteration_seed(self.settings, self.seed_index, self.kind, k, 1),
+                self.precision_scale, self.progress)
+            cache.save_policy(self.policy, history, self.settings)
+        else:
+            self.policy = saved
+        self.bar.update()
+        return self.policy
 
 
 def _iteration_seed(settings: Settings, seed_index: int, kind: str, iteration: int,
