@@ -38,7 +38,8 @@ from typing import Any  # noqa: E402
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from results_file import add_save_argument, machine_line, print_tables, save  # noqa: E402
+from results_file import benchmark_parser, machine_line, pin_to_one_core, print_tables, save  # noqa: E402
+from vector_env import vector_rates  # noqa: E402 (the same clock)
 
 import quadrotor_gym  # noqa: E402, F401 (registers QuadrotorObstacle-v0)
 from quadrotor_gym import AttitudeController, QuadrotorObstacleEnv  # noqa: E402
@@ -49,25 +50,15 @@ BLOCKS = ("position (m)", "angles (rad)", "velocity (m/s)", "body rates (rad/s)"
 TARGET = 100.0  # issue #14: the twin at least 100x the single PyBullet env's steps per second
 
 
-def twin_steps_per_second(env: gym.vector.VectorEnv, actions: np.ndarray) -> tuple[float, float]:
-    """Env steps per wall and per CPU second over ``actions`` (steps, N, 4), autoreset included."""
-    env.reset(seed=0)
-    wall, cpu = time.perf_counter(), time.process_time()
-    for batch in actions:
-        env.step(batch)
-    steps = actions.shape[0] * actions.shape[1]
-    return steps / (time.perf_counter() - wall), steps / (time.process_time() - cpu)
-
-
 def single_steps_per_second(env: gym.Env, actions: np.ndarray) -> tuple[float, float]:
-    """Steps per wall and per CPU second over ``actions`` (steps, 4), resets included."""
+    """Steps per CPU and per wall second over ``actions`` (steps, 4), resets included."""
     env.reset(seed=0)
-    wall, cpu = time.perf_counter(), time.process_time()
+    cpu, wall = time.process_time(), time.perf_counter()
     for action in actions:
         _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             env.reset()
-    return len(actions) / (time.perf_counter() - wall), len(actions) / (time.process_time() - cpu)
+    return len(actions) / (time.process_time() - cpu), len(actions) / (time.perf_counter() - wall)
 
 
 def speed(args: argparse.Namespace) -> dict[str, Any]:
@@ -86,16 +77,16 @@ def speed(args: argparse.Namespace) -> dict[str, Any]:
         limited = gym.wrappers.TimeLimit(single, max_episode_steps=300)
         twin_actions = rng.uniform(-1, 1, (args.steps, args.envs, 4))
         single_actions = rng.uniform(-1, 1, (args.single_steps, 4))
-        twin_best, single_best = np.zeros(2), np.zeros(2)  # (wall, CPU)
+        twin_best, single_best = np.zeros(2), np.zeros(2)  # (CPU, wall)
         for _ in range(args.rounds):
-            twin_best = np.maximum(twin_best, twin_steps_per_second(twin, twin_actions))
+            twin_best = np.maximum(twin_best, vector_rates(twin, twin_actions))
             single_best = np.maximum(single_best,
                                      single_steps_per_second(limited, single_actions))
         twin.close()
         limited.close()
-        measured[mode] = {"twin": {"wall": twin_best[0], "cpu": twin_best[1]},
-                          "pybullet": {"wall": single_best[0], "cpu": single_best[1]}}
-        for clock, i in (("wall", 0), ("CPU", 1)):
+        measured[mode] = {"twin": {"cpu": twin_best[0], "wall": twin_best[1]},
+                          "pybullet": {"cpu": single_best[0], "wall": single_best[1]}}
+        for clock, i in (("CPU", 0), ("wall", 1)):
             print(f"  {mode:8s} ({clock:4s}): twin {twin_best[i]:10,.0f} steps/s, PyBullet "
                   f"{single_best[i]:7,.0f} steps/s, ratio {twin_best[i] / single_best[i]:6.1f}x "
                   f"(target >= {TARGET:.0f})")
@@ -181,7 +172,7 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--envs", type=int, default=1024, help="vehicles of the twin")
     parser.add_argument("--steps", type=int, default=200, help="twin vector steps per round")
     parser.add_argument("--single-steps", type=int, default=5000,
@@ -189,10 +180,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--flights", type=int, default=32,
                         help="flights for the agreement with PyBullet")
-    add_save_argument(parser)
     args = parser.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    pin_to_one_core()
     torch.set_num_threads(1)
     measured = {"rounds": args.rounds, "flights": args.flights, "speed": speed(args),
                 "agreement": agreement(args)}

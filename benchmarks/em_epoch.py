@@ -17,14 +17,13 @@ the MLP epoch, and more than 20x faster than the per-sample loop.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 from typing import Any
 
 import numpy as np
 import torch
-from results_file import add_save_argument, machine_line, print_tables, save
+from results_file import benchmark_parser, print_tables, save, table
 
 from snn_policy import SNN, EMTrainer
 
@@ -72,16 +71,15 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
     note = (f"One EM epoch over {measured['points']} points, M = 30, one CPU thread; median of "
             f"{measured['repeats']} timed epochs after a warm-up (the per-sample loop: "
             f"{measured['loop_repeats']}). Targets: SNN vs MLP <= {TARGET_SNN_VS_MLP:.0f}x, "
-            f"loop vs SNN > {TARGET_LOOP_VS_SNN:.0f}x. {machine_line(result)}")
-    return {"epochs": "\n".join(rows) + "\n\n" + note + "\n"}
+            f"loop vs SNN > {TARGET_LOOP_VS_SNN:.0f}x.")
+    return {"epochs": table(rows, note, result)}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--points", type=int, default=1000, help="data points per epoch")
     parser.add_argument("--repeats", type=int, default=5, help="timed epochs (median)")
     parser.add_argument("--seed", type=int, default=0)
-    add_save_argument(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)

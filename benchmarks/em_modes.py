@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 from gymnasium import spaces
-from results_file import add_save_argument, machine_line, print_tables, save
+from results_file import benchmark_parser, machine_line, print_tables, save
 from scipy.optimize import minimize
 from tqdm.auto import tqdm
 
@@ -313,7 +313,7 @@ def interval(values: list[float]) -> str:
 
 def main() -> None:
     probes = make_probes()
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--probes", nargs="+", default=[*probes, "sequence"],
                         choices=[*probes, "sequence"],
                         help="the probes (the sequence probe, a RecurrentSNNPolicy with its "
@@ -343,7 +343,6 @@ def main() -> None:
     parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None,
                         help="both models' learning-rate schedule (default: the trainer's, "
                              "cosine)")
-    add_save_argument(parser)
     args = parser.parse_args()
     if not (args.lr > 0 and math.isfinite(args.lr)):
         parser.error(f"--lr must be a finite number > 0, got {args.lr}")

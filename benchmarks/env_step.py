@@ -47,7 +47,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pybullet as pb
-from results_file import add_save_argument, machine_line, print_tables, save
+from results_file import benchmark_parser, machine_line, pin_to_one_core, print_tables, save
 
 import quadrotor_gym
 from quadrotor_gym import QuadrotorObstacleEnv
@@ -252,7 +252,7 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--steps", type=int, default=20000, help="control steps per round")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--compare-with", metavar="PATH",
@@ -268,12 +268,10 @@ def main() -> None:
     parser.add_argument("--twin-steps", type=int, default=200,
                         help="--compare-with: twin steps per mode and round")
     parser.add_argument("--speeds", action="store_true", help=argparse.SUPPRESS)  # a child
-    add_save_argument(parser)
     args = parser.parse_args()
     if args.save and (args.compare_with or args.speeds):
         parser.error("--save saves the default run; --compare-with only prints")
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    pin_to_one_core()
     if args.compare_with:
         compare_versions(args)
         return

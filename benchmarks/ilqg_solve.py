@@ -26,14 +26,13 @@ Targets: one condition under 1 s, the whole collection under 60 s.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
-from results_file import add_save_argument, machine_line, print_tables, save
+from results_file import benchmark_parser, machine_line, pin_to_one_core, print_tables, save
 
 import gps
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
@@ -223,16 +222,14 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--conditions", type=int, default=15, help="conditions (default 15)")
     parser.add_argument("--rollouts", type=int, default=5, help="rollouts per condition")
     parser.add_argument("--baseline-conditions", type=int, default=3,
                         help="conditions also solved by the finite-difference baselines")
     parser.add_argument("--seed", type=int, default=0)
-    add_save_argument(parser)
     args = parser.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    pin_to_one_core()
     print(f"iLQG on QuadrotorObstacle-v0, one core, {args.conditions} conditions, baselines on "
           f"{args.baseline_conditions}, then the {args.conditions} x {args.rollouts} collection")
     measured = measure(args)

@@ -23,7 +23,6 @@ budget (issue #13) is 2x. The test evaluation of the new policy is not part of a
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -33,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from results_file import add_save_argument, machine_line, print_tables, save
+from results_file import benchmark_parser, print_tables, save, table
 
 from snnpc.runfolder import open_run_folder
 from snnpc.settings import Seeds, Settings
@@ -96,13 +95,13 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
             f"`{measured['snn_draws']}`, {measured['samples']} samples per controller, "
             f"S-step epochs {measured['s_step_epochs']}; {measured['conditions']} conditions x "
             f"{measured['rollouts']} rollouts, pool workers {measured['workers']}, one run "
-            f"folder; wall seconds. {machine_line(result)}")
-    return {"iteration": "\n".join(rows) + "\n\n" + note + "\n"}
+            f"folder; wall seconds.")
+    return {"iteration": table(rows, note, result)}
 
 
 def main() -> None:
     """Time the demonstration stage and one MDGPS iteration in one run; print the ratio."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--workers", type=int, default=2, help="pool processes (2)")
     parser.add_argument("--method", choices=("MLP", "SNN", "MDN"), default="SNN",
                         help="the policy to guide (SNN)")
@@ -114,7 +113,6 @@ def main() -> None:
                         help="S-step epochs (default: the supervised phase's, 15)")
     parser.add_argument("--snn-draws", choices=("step", "episode"), default="step",
                         help="how the SNN's samples draw their configurations (step)")
-    add_save_argument(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)
     settings = Settings(seed=args.seed, n_conditions=args.conditions, obs_mode="laser",

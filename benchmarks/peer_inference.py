@@ -20,7 +20,6 @@ one set of sizes instead.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 import time
@@ -28,7 +27,7 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
-from results_file import add_save_argument, machine_line, print_tables, save
+from results_file import benchmark_parser, print_tables, save, table
 from torch import nn
 
 from snn_policy import MDN, SNN, DiffusionModel, FlowModel
@@ -110,17 +109,16 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
     note = (f"Time per sampled action as a ratio to the SNN's in the same run (in brackets: the "
             f"SNN's), observation {OBS_DIM} -> action {ACTION_DIM}, one CPU thread, without "
             f"gradients; median of {measured['repeats']} calls (a batch of {batches[-1]}: per "
-            f"action). {machine_line(result)}")
-    return {"ratios": "\n".join(rows) + "\n\n" + note + "\n"}
+            f"action).")
+    return {"ratios": table(rows, note, result)}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--hidden", type=int, nargs="+",
                         help="hidden layer sizes of every model (default: (20, 15), then "
                              "(256, 256, 256))")
     parser.add_argument("--repeats", type=int, default=200, help="timed calls (median)")
-    add_save_argument(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)

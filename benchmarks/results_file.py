@@ -32,11 +32,25 @@ from snnpc.runfolder import write_json_atomic
 LIBRARIES = ("numpy", "scipy", "torch", "pybullet", "gymnasium", "stable_baselines3", "mujoco")
 
 
-def add_save_argument(parser: argparse.ArgumentParser) -> None:
-    """``--save PATH``: write the result file there (``docs/results/benchmarks/<script>.json``)."""
+def benchmark_parser(doc: str) -> argparse.ArgumentParser:
+    """A benchmark's command line: described by its docstring's first line, with ``--save PATH``
+    (the result file to write, ``docs/results/benchmarks/<script>.json`` for the docs)."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--save", type=Path, metavar="PATH",
                         help="write what was measured to this result file (JSON), e.g. "
                              "docs/results/benchmarks/<script>.json for the docs' tables")
+    return parser
+
+
+def pin_to_one_core() -> None:
+    """Run this process on one core (the lowest it may use), as the speed benchmarks do."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+
+
+def table(rows: list[str], note: str, result: Mapping[str, Any]) -> str:
+    """A markdown table's ``rows``, then ``note`` and where the result was measured."""
+    return "\n".join(rows) + "\n\n" + note + " " + machine_line(result) + "\n"
 
 
 def machine() -> dict[str, Any]:

@@ -18,7 +18,6 @@ within 5x of the SNN epoch.
 
 from __future__ import annotations
 
-import argparse
 import inspect
 import statistics
 import sys
@@ -27,7 +26,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from results_file import add_save_argument, machine_line, print_tables, save
+from results_file import benchmark_parser, print_tables, save, table
 
 from snn_policy import SNN, EMTrainer, RecurrentSNN, SMCEMTrainer
 
@@ -68,17 +67,16 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
     note = (f"One epoch over {measured['trajectories']} trajectories x {measured['steps']} steps "
             "(50-D observations, 4-D actions, full precisions), M = 30, one CPU thread; median "
             f"of {measured['repeats']} timed epochs after a warm-up. Target: RSNN vs SNN <= "
-            f"{TARGET:.0f}x. {machine_line(result)}")
-    return {"epochs": "\n".join(rows) + "\n\n" + note + "\n"}
+            f"{TARGET:.0f}x.")
+    return {"epochs": table(rows, note, result)}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--trajectories", type=int, default=75)
     parser.add_argument("--steps", type=int, default=130, help="steps per trajectory")
     parser.add_argument("--repeats", type=int, default=3, help="timed epochs (median)")
     parser.add_argument("--seed", type=int, default=0)
-    add_save_argument(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)

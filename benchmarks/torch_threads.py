@@ -12,14 +12,13 @@ the ratio. ``--busy N`` runs N spinning processes beside it, as a loaded machine
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing
 import sys
 import time
 from typing import Any
 
 import torch
-from results_file import add_save_argument, machine_line, print_tables, save
+from results_file import benchmark_parser, print_tables, save, table
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -73,15 +72,14 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
         rows.append(f"| {label} | {seconds['default']:.1f} s | {seconds['one']:.1f} s | "
                     f"{seconds['default'] / seconds['one']:.1f}x |")
     note = (f"SB3's PPO, {measured['steps']:,} steps of 4 PyBullet envs (`n_steps=512`), wall "
-            f"seconds, {measured['busy']} spinning processes beside it. {machine_line(result)}")
-    return {"ppo": "\n".join(rows) + "\n\n" + note + "\n"}
+            f"seconds, {measured['busy']} spinning processes beside it.")
+    return {"ppo": table(rows, note, result)}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--steps", type=int, default=4096)
     parser.add_argument("--busy", type=int, default=0, help="spinning processes beside it")
-    add_save_argument(parser)
     args = parser.parse_args()
     default = torch.get_num_threads()
     spinners = [multiprocessing.Process(target=spin, daemon=True) for _ in range(args.busy)]

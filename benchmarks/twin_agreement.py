@@ -29,7 +29,6 @@ both crash, flight times), from which `tables` renders every table.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import socket
@@ -41,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from results_file import add_save_argument, machine_line, print_tables, save
+from results_file import benchmark_parser, machine_line, print_tables, save
 
 from snnpc.evaluation import PolicyRollout, run_rollouts, wilson_interval
 from snnpc.runfolder import LOCK_FILE, SETTINGS_FILE, has_artifact
@@ -313,7 +312,7 @@ def saved_rollouts(run: Path, seed_index: int, name: str) -> list[PolicyRollout]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("runs", type=Path, nargs="+", help="run folders of snnpc reproduce")
     parser.add_argument("--workers", type=int, default=1, help="processes (one model each)")
     parser.add_argument("--per-run", action="store_true",
@@ -321,7 +320,6 @@ def main() -> None:
     parser.add_argument("--wait", type=float, default=3600.0,
                         help="seconds to wait for a run folder still being written")
     parser.add_argument("--out", type=Path, help="also write the tables to this file")
-    add_save_argument(parser)
     args = parser.parse_args()
     runs = [run.resolve() for run in args.runs]
     for option, path in (("--out", args.out), ("--save", args.save)):

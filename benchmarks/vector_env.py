@@ -32,8 +32,6 @@ the three do the same physical work.
 
 from __future__ import annotations
 
-import argparse
-import os
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -43,7 +41,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pybullet as pb
-from results_file import add_save_argument, machine_line, print_tables, save
+from results_file import benchmark_parser, machine_line, pin_to_one_core, print_tables, save
 
 import quadrotor_gym  # noqa: F401  # registers the env
 from quadrotor_gym import QuadrotorObstacleEnv
@@ -271,14 +269,12 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--envs", type=int, default=32, help="vehicles N")
     parser.add_argument("--steps", type=int, default=300, help="control steps per round")
     parser.add_argument("--rounds", type=int, default=5)
-    add_save_argument(parser)
     args = parser.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    pin_to_one_core()
     print(f"QuadrotorObstacle-v0, N = {args.envs} vehicles (30 Hz control, 240 Hz physics, "
           f"40 beams, one core), {args.rounds} rounds of {args.steps} steps")
     measured = measure(args.envs, args.steps, args.rounds)
