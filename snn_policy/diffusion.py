@@ -61,6 +61,8 @@ class DiffusionModel(GenerativeModel):
         time_embedding_dim: sinusoidal features of the timestep (even).
         train_timesteps: K, the diffusion timesteps of training.
         n_steps: DDIM steps per sample by default; it must divide K.
+        residual: a residual noise-prediction MLP (D3IL's layout, see
+            :func:`snn_policy.generative.denoising_network`).
 
     Raises:
         ValueError: bad sizes, or an ``n_steps`` that does not divide ``train_timesteps``.
@@ -76,10 +78,11 @@ class DiffusionModel(GenerativeModel):
         time_embedding_dim: int = 32,
         train_timesteps: int = 16,
         n_steps: int = 16,
+        residual: bool = False,
     ) -> None:
         self.train_timesteps = check_positive_int(train_timesteps, "train_timesteps")
         super().__init__(input_dim, output_dim, hidden_sizes, activation, time_embedding_dim,
-                         n_steps)
+                         n_steps, residual)
         self.scheduler = ddim_scheduler(self.train_timesteps)
 
     def check_steps(self, n_steps: int) -> int:

@@ -32,6 +32,7 @@ class FlowModel(GenerativeModel):
         activation: ``"mish"``, ``"relu"`` or ``"tanh"``.
         time_embedding_dim: sinusoidal features of the time (even).
         n_steps: Euler steps per sample by default.
+        residual: a residual velocity MLP (see :func:`snn_policy.generative.denoising_network`).
 
     Raises:
         ValueError: bad sizes or ``n_steps``.
@@ -45,9 +46,10 @@ class FlowModel(GenerativeModel):
         activation: str = "mish",
         time_embedding_dim: int = 32,
         n_steps: int = 16,
+        residual: bool = False,
     ) -> None:
         super().__init__(input_dim, output_dim, hidden_sizes, activation, time_embedding_dim,
-                         n_steps)
+                         n_steps, residual)
 
     def _loss(
         self, inputs: torch.Tensor, targets: torch.Tensor, generator: torch.Generator | None

@@ -2,7 +2,8 @@
 
 A :class:`GenerativeModel` represents p(y|x) as a map from noise z ~ N(0, I) to y, computed
 by a few steps of one network f(y_t, t, x): an MLP on the concatenation of the noisy action
-y_t, a sinusoidal embedding of the time t in [0, 1] and the normalized input x. Subclasses say
+y_t, a sinusoidal embedding of the time t in [0, 1] and the normalized input x (plain, or with
+residual blocks as D3IL's agents have, ``residual=True``). Subclasses say
 what f predicts, what loss trains it and how the steps go:
 
 - :class:`~snn_policy.DiffusionModel`: the noise (DDPM's epsilon), sampled by DDIM;
@@ -10,9 +11,9 @@ what f predicts, what loss trains it and how the steps go:
   sampled by Euler steps.
 
 Both work in normalized units: inputs by a mean and std (``set_input_normalization``), targets
-mapped to [-1, 1] per dimension by their range (``set_target_range``; Chi et al. 2023), both
-saved with the state dict and set from the training data by
-:class:`~snn_policy.GenerativeTrainer`.
+mapped to [-1, 1] per dimension by their range (``set_target_range``; Chi et al. 2023) or by a
+mean and std (``set_target_normalization``; D3IL), both saved with the state dict and set from
+the training data by :class:`~snn_policy.GenerativeTrainer`.
 """
 
 from __future__ import annotations
@@ -30,6 +31,50 @@ from snn_policy.network import SavableNetwork
 from snn_policy.normalization import InputNormalizer
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"mish": nn.Mish, "relu": nn.ReLU, "tanh": nn.Tanh}
+
+
+class ResidualBlock(nn.Module):
+    """``h + W2 act(W1 act(h))``: two pre-activation layers of one width and a skip.
+
+    Args:
+        width: the units of both layers.
+        activation: the activation's class.
+    """
+
+    def __init__(self, width: int, activation: type[nn.Module]) -> None:
+        super().__init__()
+        self.layers = nn.Sequential(activation(), nn.Linear(width, width), activation(),
+                                    nn.Linear(width, width))
+
+    def forward(self, hidden: torch.Tensor) -> torch.Tensor:
+        """``(N, width) -> (N, width)``."""
+        return hidden + self.layers(hidden)
+
+
+def denoising_network(n_in: int, n_out: int, hidden_sizes: tuple[int, ...], activation: str,
+                      residual: bool) -> nn.Sequential:
+    """The network f: an MLP, or a residual MLP of equal-width hidden layers in pairs.
+
+    The residual MLP (the layout of D3IL's agents) is an input layer to the width, one
+    :class:`ResidualBlock` per two hidden layers, and the activation and an output layer; so
+    ``hidden_sizes = (128,) * 6`` gives 6 hidden layers of 128 in 3 blocks.
+
+    Raises:
+        ValueError: ``residual`` with hidden sizes that are not an even number of one width.
+    """
+    act = ACTIVATIONS[activation]
+    if not residual:
+        widths = (n_in, *hidden_sizes)
+        layers: list[nn.Module] = []
+        for a, b in itertools.pairwise(widths):
+            layers += [nn.Linear(a, b), act()]
+        return nn.Sequential(*layers, nn.Linear(widths[-1], n_out))
+    if len(set(hidden_sizes)) != 1 or len(hidden_sizes) % 2:
+        raise ValueError(f"a residual network needs an even number of hidden layers of one "
+                         f"width (two per block), got hidden_sizes={hidden_sizes}")
+    width = hidden_sizes[0]
+    blocks = [ResidualBlock(width, act) for _ in range(len(hidden_sizes) // 2)]
+    return nn.Sequential(nn.Linear(n_in, width), *blocks, act(), nn.Linear(width, n_out))
 
 
 def sinusoidal_embedding(times: torch.Tensor, dim: int) -> torch.Tensor:
@@ -62,10 +107,12 @@ class GenerativeModel(SavableNetwork, ABC):
         activation: ``"mish"`` (Chi et al. 2023), ``"relu"`` or ``"tanh"``.
         time_embedding_dim: sinusoidal features of the time t (even).
         n_steps: network evaluations per sample when :meth:`sample` is not told otherwise.
+        residual: a residual MLP (:func:`denoising_network`) instead of a plain one.
 
     Raises:
         ValueError: a size that is not a positive integer, an odd ``time_embedding_dim``, an
-            unknown activation or a bad ``n_steps``.
+            unknown activation, a bad ``n_steps``, or hidden sizes a residual network cannot
+            take.
     """
 
     def __init__(
@@ -76,6 +123,7 @@ class GenerativeModel(SavableNetwork, ABC):
         activation: str,
         time_embedding_dim: int,
         n_steps: int,
+        residual: bool = False,
     ) -> None:
         super().__init__()
         self.input_dim = check_positive_int(input_dim, "input_dim")
@@ -92,12 +140,10 @@ class GenerativeModel(SavableNetwork, ABC):
         self.n_steps = self.check_steps(n_steps)
         self.input_normalizer = InputNormalizer(self.input_dim)
         self.target_normalizer = InputNormalizer(self.output_dim)
-        widths = (self.output_dim + self.time_embedding_dim + self.input_dim, *self.hidden_sizes)
-        layers: list[nn.Module] = []
-        for n_in, n_out in itertools.pairwise(widths):
-            layers += [nn.Linear(n_in, n_out), ACTIVATIONS[activation]()]
-        layers.append(nn.Linear(widths[-1], self.output_dim))
-        self.net = nn.Sequential(*layers)
+        self.residual = bool(residual)
+        self.net = denoising_network(self.output_dim + self.time_embedding_dim + self.input_dim,
+                                     self.output_dim, self.hidden_sizes, activation,
+                                     self.residual)
 
     def check_steps(self, n_steps: int) -> int:
         """Return ``n_steps`` if this model can sample with that many steps, else raise.
@@ -227,6 +273,15 @@ class GenerativeModel(SavableNetwork, ABC):
         low_t, high_t = (torch.as_tensor(v, dtype=self.target_normalizer.mean.dtype)
                          for v in (low, high))
         self.target_normalizer.set_statistics((low_t + high_t) / 2, (high_t - low_t) / 2)
+
+    def set_target_normalization(self, mean: ArrayLike, std: ArrayLike) -> None:
+        """Normalize targets as (y - mean) / std per dimension from now on (saved; D3IL's).
+
+        Args:
+            mean: shape ``(d,)``.
+            std: shape ``(d,)``.
+        """
+        self.target_normalizer.set_statistics(mean, std)
 
     def _inputs(self, inputs: ArrayLike) -> torch.Tensor:
         ref = self.input_normalizer.mean
