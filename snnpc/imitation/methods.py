@@ -278,14 +278,16 @@ def _train_generative(task_spaces: Spaces, method: str, settings: BenchmarkSetti
     data = dataset.transitions()
     kind, n_steps = (("diffusion", settings.diffusion_steps) if method == "Diffusion"
                      else ("flow", settings.flow_steps))
+    network = dict(hidden_sizes=settings.peer_hidden_sizes, n_steps=n_steps)
+    if settings.peer_residual:  # only when asked: a default run saves what it did before
+        network["residual"] = True
     with _seeded(training):
         model = GenerativePolicy(observation_space, action_space, kind=kind,
-                                 network_kwargs=dict(hidden_sizes=settings.peer_hidden_sizes,
-                                                     n_steps=n_steps),
-                                 noise_seed=training)
+                                 network_kwargs=network, noise_seed=training)
     record = GenerativeTrainer(lr=settings.peer_lr, batch_size=settings.peer_batch_size,
-                               seed=training).fit(
-        model, data["observations"], data["action_means"], epochs=settings.peer_epochs,
+                               seed=training, ema_decay=settings.peer_ema_decay,
+                               target_scaling=settings.peer_target_scaling).fit(
+        model, data["observations"], data[settings.peer_targets], epochs=settings.peer_epochs,
         normalize_inputs=True, progress=progress).to_dict()
     return model, record
 

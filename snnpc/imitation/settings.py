@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from snn_policy import GenerativeTrainer
 from snn_policy.training import check_fan_out_std, check_lr_schedule
 from snnpc.actors import check_draws
 
@@ -19,7 +20,13 @@ METHODS = ("MLP", "SNN", "MDN", "MDN-tuned", "RSNN", "Diffusion", "Flow")
 #: settings.json lacks one resumes when the run asks for this value
 #: (`snnpc.runfolder.open_run_folder`).
 SETTINGS_BEFORE_THEY_EXISTED: dict[str, Any] = {"lr_schedule": "constant", "fan_out_std": None,
-                                                "mdn_components": 32}
+                                                "mdn_components": 32, "peer_residual": False,
+                                                "peer_ema_decay": None,
+                                                "peer_target_scaling": "range",
+                                                "peer_targets": "action_means"}
+#: What the diffusion and flow peers can be fitted to: the demonstrator's mean actions, or
+#: the actions it executed (D3IL's agents fit those).
+PEER_TARGETS = ("action_means", "actions")
 
 
 @dataclass(frozen=True)
@@ -52,6 +59,11 @@ class BenchmarkSettings:
             persistence prior of its warm start (`snn_policy.RecurrentSNN.from_snn`).
         peer_hidden_sizes, peer_epochs, peer_lr, peer_batch_size: the diffusion and flow
             models' layers and `GenerativeTrainer`'s settings (their classes' defaults).
+        peer_residual, peer_ema_decay, peer_target_scaling, peer_targets: their network
+            residual or not, `GenerativeTrainer`'s average of the weights and target
+            scaling, and what they are fitted to (`PEER_TARGETS`); D3IL trains its agents
+            with ``True``, ``0.995``, ``"standard"`` and ``"actions"``
+            (``benchmarks/peer_learning_curve.py``).
         diffusion_steps, flow_steps: DDIM and Euler steps per action (their defaults).
         test_rollouts: test rollouts per method and seed (D3IL: 480).
         bootstrap: resamples of the entropy's interval.
@@ -84,6 +96,10 @@ class BenchmarkSettings:
     peer_epochs: int = 100
     peer_lr: float = 1e-3
     peer_batch_size: int = 256
+    peer_residual: bool = False
+    peer_ema_decay: float | None = None
+    peer_target_scaling: str = "range"
+    peer_targets: str = "action_means"
     diffusion_steps: int = 16
     flow_steps: int = 16
     test_rollouts: int = 480
@@ -118,6 +134,11 @@ class BenchmarkSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.peer_targets not in PEER_TARGETS:
+            raise ValueError(f"peer_targets must be one of {PEER_TARGETS}, got "
+                             f"{self.peer_targets!r}")
+        GenerativeTrainer(ema_decay=self.peer_ema_decay,
+                          target_scaling=self.peer_target_scaling)  # checks both
         for name in ("lr", "rsnn_lr", "peer_lr"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {getattr(self, name)}")
@@ -155,5 +176,5 @@ class SeedValues:
         return cls(*values)
 
 
-__all__ = ["METHODS", "QUICK_SIZES", "SETTINGS_BEFORE_THEY_EXISTED", "BenchmarkSettings",
-           "SeedValues"]
+__all__ = ["METHODS", "PEER_TARGETS", "QUICK_SIZES", "SETTINGS_BEFORE_THEY_EXISTED",
+           "BenchmarkSettings", "SeedValues"]

@@ -225,3 +225,37 @@ def test_two_workers_store_what_one_process_computes(quick_run, tmp_path):
     assert {r["method"]: r["summary"] for r in parallel["results"]} == {m: one[m] for m in methods}
     manifest = json.loads((tmp_path / "w2" / "checksums.json").read_text())["sha256"]
     assert len(manifest) == 4 * len(methods)  # model, its env record, rollouts, result
+
+
+def test_the_peers_train_as_d3il_trains_them_when_asked(tmp_path):
+    settings = BenchmarkSettings.quick(methods=("Diffusion", "Flow"), peer_residual=True,
+                                       peer_hidden_sizes=(16, 16), peer_ema_decay=0.9,
+                                       peer_target_scaling="standard", peer_targets="actions")
+    run_benchmark(settings, [0], tmp_path, progress=False)
+    from snn_policy import GenerativePolicy
+    from snn_policy.generative import ResidualBlock
+    from snnpc.tasks.avoiding.demonstrations import collect_demonstrations
+
+    actions = collect_demonstrations(settings.n_per_mode, SeedValues.of(0).demonstrations
+                                     ).transitions()["actions"]
+    for method in ("Diffusion", "Flow"):
+        policy = GenerativePolicy.load(model_path(tmp_path, method, 0))
+        assert any(isinstance(m, ResidualBlock) for m in policy.model.net)
+        # z-scored by the executed actions, not mapped from the mean actions' range (the
+        # trainer's mean is a float32 sum: round-off of 1e-4 relative at most here)
+        scale = policy.model.target_normalizer
+        np.testing.assert_allclose(scale.mean.numpy(), actions.mean(axis=0), rtol=1e-4, atol=1e-8)
+        np.testing.assert_allclose(scale.std.numpy(), actions.std(axis=0), rtol=1e-4)
+        history = json.loads(result_path(tmp_path, method, 0).read_text())
+        assert len(history["training"]["loss"]) == settings.peer_epochs, list(history)
+    assert json.loads((tmp_path / "results.json").read_text())["settings"][
+        "peer_ema_decay"] == 0.9
+
+
+def test_bad_peer_settings_are_refused():
+    with pytest.raises(ValueError, match="peer_targets must be one of"):
+        BenchmarkSettings(peer_targets="means")
+    with pytest.raises(ValueError, match="ema_decay must be a number in"):
+        BenchmarkSettings(peer_ema_decay=1.5)
+    with pytest.raises(ValueError, match="target_scaling must be one of"):
+        BenchmarkSettings(peer_target_scaling="minmax")
