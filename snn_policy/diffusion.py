@@ -32,11 +32,12 @@ if TYPE_CHECKING:
     from diffusers.schedulers.scheduling_ddim import DDIMScheduler
 
 
-def ddim_scheduler(train_timesteps: int) -> DDIMScheduler:
+def ddim_scheduler(train_timesteps: int, clip: float = 1.0) -> DDIMScheduler:
     """The diffusers DDIM scheduler of K = ``train_timesteps`` timesteps used here.
 
     Squared-cosine betas (``"squaredcos_cap_v2"``), epsilon prediction, the predicted clean
-    action clipped to [-1, 1], "trailing" spacing of the sampling timesteps.
+    action clipped to [-clip, clip] (the normalized targets' bound), "trailing" spacing of the
+    sampling timesteps.
 
     Raises:
         ImportError: diffusers is not installed.
@@ -46,7 +47,7 @@ def ddim_scheduler(train_timesteps: int) -> DDIMScheduler:
     except ImportError as error:
         raise ImportError('DiffusionModel needs diffusers: pip install "snnpc[peers]"') from error
     return DDIMScheduler(num_train_timesteps=train_timesteps, beta_schedule="squaredcos_cap_v2",
-                         prediction_type="epsilon", clip_sample=True, clip_sample_range=1.0,
+                         prediction_type="epsilon", clip_sample=True, clip_sample_range=clip,
                          timestep_spacing="trailing")
 
 
@@ -112,7 +113,14 @@ class DiffusionModel(GenerativeModel):
         return (predicted - noise).square().mean(dim=-1)
 
     def _generate(self, inputs: torch.Tensor, noise: torch.Tensor, n_steps: int) -> torch.Tensor:
-        """``n_steps`` DDIM steps (eta = 0) from ``noise`` at the noisiest timestep."""
+        """``n_steps`` DDIM steps (eta = 0) from ``noise`` at the noisiest timestep.
+
+        The predicted clean action is clipped to the training targets' bound (``target_bound``:
+        [-1, 1] for targets mapped from their range).
+        """
+        bound = float(self.target_bound)
+        if self.scheduler.config["clip_sample_range"] != bound:
+            self.scheduler = ddim_scheduler(self.train_timesteps, bound)
         self.scheduler.set_timesteps(n_steps, device=noise.device)
         actions = noise
         for timestep in self.scheduler.timesteps:

@@ -22,6 +22,7 @@ import itertools
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -115,6 +116,8 @@ class GenerativeModel(SavableNetwork, ABC):
             take.
     """
 
+    target_bound: torch.Tensor
+
     def __init__(
         self,
         input_dim: int,
@@ -140,6 +143,10 @@ class GenerativeModel(SavableNetwork, ABC):
         self.n_steps = self.check_steps(n_steps)
         self.input_normalizer = InputNormalizer(self.input_dim)
         self.target_normalizer = InputNormalizer(self.output_dim)
+        # The largest |normalized target| of the training data: 1 for targets mapped from
+        # their range, more for z-scored ones (a diffusion model clips its predicted clean
+        # action to it).
+        self.register_buffer("target_bound", torch.ones(()))
         self.residual = bool(residual)
         self.net = denoising_network(self.output_dim + self.time_embedding_dim + self.input_dim,
                                      self.output_dim, self.hidden_sizes, activation,
@@ -273,15 +280,27 @@ class GenerativeModel(SavableNetwork, ABC):
         low_t, high_t = (torch.as_tensor(v, dtype=self.target_normalizer.mean.dtype)
                          for v in (low, high))
         self.target_normalizer.set_statistics((low_t + high_t) / 2, (high_t - low_t) / 2)
+        self.target_bound.fill_(1.0)
 
-    def set_target_normalization(self, mean: ArrayLike, std: ArrayLike) -> None:
+    def set_target_normalization(self, mean: ArrayLike, std: ArrayLike, bound: float) -> None:
         """Normalize targets as (y - mean) / std per dimension from now on (saved; D3IL's).
 
         Args:
             mean: shape ``(d,)``.
             std: shape ``(d,)``.
+            bound: the largest |(y - mean) / std| of the training targets, > 0: a diffusion
+                model clips its predicted clean action to [-bound, bound].
         """
+        if not (math.isfinite(bound) and bound > 0):
+            raise ValueError(f"bound must be a finite number > 0, got {bound!r}")
         self.target_normalizer.set_statistics(mean, std)
+        self.target_bound.fill_(float(bound))
+
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str,
+                              *args: Any, **kwargs: Any) -> None:
+        # A model saved before the bound existed had its targets mapped to [-1, 1].
+        state_dict.setdefault(prefix + "target_bound", torch.ones(()))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def _inputs(self, inputs: ArrayLike) -> torch.Tensor:
         ref = self.input_normalizer.mean

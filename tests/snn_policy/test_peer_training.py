@@ -98,3 +98,32 @@ def test_standard_scaling_z_scores_the_targets():
 def test_bad_training_settings_are_refused(options, message):
     with pytest.raises(ValueError, match=message):
         GenerativeTrainer(**options)
+
+
+def test_z_scored_targets_are_sampled_beyond_one_std():
+    # Modes at 0 and 3 with weights 0.8 / 0.2: z-scored, the far mode lies 2 stds out. The
+    # predicted clean action is clipped to the training targets' bound, not to one std (which
+    # would keep every sample below mean + std).
+    rng = np.random.default_rng(0)
+    x = np.zeros((2000, 1), np.float32)
+    y = np.where(rng.random((2000, 1)) < 0.8, 0.0, 3.0).astype(np.float32)
+    y += 0.05 * rng.standard_normal(y.shape).astype(np.float32)
+    torch.manual_seed(0)
+    model = DiffusionModel(1, 1, hidden_sizes=(64, 64))
+    GenerativeTrainer(seed=0, batch_size=500, target_scaling="standard").fit(
+        model, x, y, epochs=400, progress=False)
+    z = np.abs((y - y.mean()) / y.std()).max()
+    assert float(model.target_bound) == pytest.approx(z, rel=1e-5)
+    samples = model.sample(torch.zeros(1, 1), 400, generator=torch.Generator().manual_seed(1))
+    # the far mode's share is 0.2 (about 0.15-0.18 after this short training); clipped to one
+    # std it would be 0
+    assert float(((samples - 3.0).abs() < 0.3).float().mean()) > 0.1
+
+
+def test_a_model_saved_before_the_bound_loads_with_the_range_bound(tmp_path):
+    model = DiffusionModel(2, 1, hidden_sizes=(8,))
+    state = {k: v for k, v in model.state_dict().items() if k != "target_bound"}
+    fresh = DiffusionModel(2, 1, hidden_sizes=(8,))
+    fresh.target_bound.fill_(5.0)
+    fresh.load_state_dict(state)
+    assert float(fresh.target_bound) == 1.0
