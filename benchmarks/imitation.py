@@ -17,6 +17,7 @@ every cached file checksummed, and a folder of other settings refused unless ``-
     python benchmarks/imitation.py --quick --out /tmp/avoiding-quick   # seconds: a smoke run
     python benchmarks/imitation.py --n-per-mode 16 --epochs 25 --peer-epochs 25 --rsnn-epochs 1
     python benchmarks/imitation.py --select-snn --out runs/avoiding-select  # choose the SNN
+    python benchmarks/imitation.py --methods Diffusion Flow --peers d3il --out runs/avoiding-d3il
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import torch
 
 from snnpc.imitation import METHODS, ImitationTask, run_benchmark
 from snnpc.imitation.methods import select_snn
+from snnpc.imitation.settings import D3IL_PEERS
 from snnpc.runfolder import RunFolderError, write_json_atomic
 from snnpc.tasks.registry import TASKS
 
@@ -66,6 +68,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="training epochs of Diffusion and Flow (default 100)")
     parser.add_argument("--rsnn-epochs", type=int, default=None,
                         help="SMC-EM epochs of the RSNN (default 5)")
+    parser.add_argument("--peers", choices=("shipped", "d3il"), default="shipped",
+                        help="train Diffusion and Flow as shipped, or as D3IL trains its agents "
+                             "(snnpc.imitation.settings.D3IL_PEERS; --peer-epochs still rules)")
     parser.add_argument("--select-snn", action="store_true",
                         help="instead: score SNN sizes by held-out demonstrations' "
                              "log-likelihood on a draw that is no benchmark seed")
@@ -77,7 +82,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
-    overrides: dict[str, object] = {"methods": tuple(args.methods)}
+    overrides: dict[str, object] = {"methods": tuple(args.methods),
+                                    **(D3IL_PEERS if args.peers == "d3il" else {})}
     for name, key in (("rollouts", "test_rollouts"), ("n_per_mode", "n_per_mode"),
                       ("epochs", "epochs"), ("peer_epochs", "peer_epochs"),
                       ("rsnn_epochs", "rsnn_epochs")):

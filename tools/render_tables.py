@@ -228,6 +228,7 @@ BLOCKS: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "default-per-training-seed": training_seed_table("default_seed0"),
     "wide-per-training-seed": training_seed_table("paper_wide_seed0"),
     "pointmaze-benchmark": imitation_table("pointmaze", "pointmaze"),
+    "avoiding-d3il-peers": imitation_table("avoiding_d3il_peers", "avoiding"),
 }
 WHOLE_FILES: dict[str, Callable[[Callable[[str], dict[str, Any]]], str]] = {
     "docs/table1_laser_velocity.md": table1("paper_seed0"),

@@ -148,6 +148,15 @@ class BenchmarkSettings:
         return dataclasses.asdict(self)
 
 
+#: The diffusion and flow peers trained as D3IL trains its agents (shared/reference.md,
+#: section 10): a residual MLP of 6 layers of 128, batch 1024, z-scored executed actions, an
+#: average of the weights; 3,000 epochs are 24,000 steps on Avoiding's 96 demonstrations
+#: (``benchmarks/peer_learning_curve.py``).
+D3IL_PEERS: dict[str, Any] = dict(
+    peer_hidden_sizes=(128,) * 6, peer_residual=True, peer_batch_size=1024, peer_lr=1e-3,
+    peer_ema_decay=0.995, peer_target_scaling="standard", peer_targets="actions",
+    peer_epochs=3000)
+
 #: The quick settings' sizes (`BenchmarkSettings.quick`): a smoke run, not a result.
 QUICK_SIZES: dict[str, Any] = dict(
     n_per_mode=1, hidden_sizes=(16, 16), epochs=4, n_samples=10, mdn_components=4,
@@ -176,5 +185,5 @@ class SeedValues:
         return cls(*values)
 
 
-__all__ = ["METHODS", "PEER_TARGETS", "QUICK_SIZES", "SETTINGS_BEFORE_THEY_EXISTED",
+__all__ = ["D3IL_PEERS", "METHODS", "PEER_TARGETS", "QUICK_SIZES", "SETTINGS_BEFORE_THEY_EXISTED",
            "BenchmarkSettings", "SeedValues"]
