@@ -132,11 +132,25 @@ def train_snn(task_spaces: Spaces, settings: BenchmarkSettings, dataset: gps.Dem
     seeds = SeedValues.of(seed)
     policy = build_snn(task_spaces, settings, seeds.training)
     start = time.perf_counter()
-    history = em_trainer(settings, seeds.training).fit(
-        policy, data["observations"], data["action_means"],
-        target_precisions=data["action_precisions"], epochs=settings.epochs,
-        normalize_inputs=True, progress=progress)
-    return policy.eval(), {**history.to_dict(), "seconds": time.perf_counter() - start}
+    record = _fit(em_trainer(settings, seeds.training),
+                  policy, data["observations"], data["action_means"],
+                  target_precisions=data["action_precisions"], epochs=settings.epochs,
+                  normalize_inputs=True, progress=progress)
+    return policy.eval(), {**record, "seconds": time.perf_counter() - start}
+
+
+def _fit(trainer: Any, model: nn.Module, *args: Any, **kwargs: Any) -> dict[str, Any]:
+    """``trainer.fit(model, ...)``'s history as a record.
+
+    A fit that diverges (the trainers' collapse check, or a non-finite loss) leaves the model
+    with its weights from before the epoch that diverged; the record then says so
+    (``"diverged"``: the trainer's message), and the method is evaluated as it stands, so one
+    method's collapse on one seed does not end the benchmark (the report lists it).
+    """
+    try:
+        return trainer.fit(model, *args, **kwargs).to_dict()
+    except FloatingPointError as error:
+        return {"diverged": str(error)}
 
 
 def train_method(task_spaces: Spaces, method: str, settings: BenchmarkSettings,
@@ -199,10 +213,10 @@ def _train_mlp(task_spaces: Spaces, settings: BenchmarkSettings, dataset: gps.De
             observation_space, action_space, ConstantSchedule(0.0),
             net_arch=dict(pi=list(settings.hidden_sizes), vf=[64, 64]),
             activation_fn=nn.Sigmoid, features_extractor_class=NormalizedFlattenExtractor)
-    record = em_trainer(settings, training).fit(
-        model, data["observations"], data["action_means"],
-        target_precisions=data["action_precisions"], epochs=settings.epochs,
-        normalize_inputs=True, progress=progress).to_dict()
+    record = _fit(em_trainer(settings, training),
+                  model, data["observations"], data["action_means"],
+                  target_precisions=data["action_precisions"], epochs=settings.epochs,
+                  normalize_inputs=True, progress=progress)
     return model, record
 
 
@@ -215,10 +229,10 @@ def _train_mdn(task_spaces: Spaces, settings: BenchmarkSettings, dataset: gps.De
         model = MDN(int(np.prod(observation_space.shape)), int(np.prod(action_space.shape)),
                     settings.hidden_sizes, settings.mdn_components,
                     activation=settings.activation)
-    record = em_trainer(settings, training).fit(
-        model, data["observations"], data["action_means"],
-        target_precisions=data["action_precisions"], epochs=settings.epochs,
-        normalize_inputs=True, progress=progress).to_dict()
+    record = _fit(em_trainer(settings, training),
+                  model, data["observations"], data["action_means"],
+                  target_precisions=data["action_precisions"], epochs=settings.epochs,
+                  normalize_inputs=True, progress=progress)
     return model, record
 
 
@@ -258,14 +272,14 @@ def _train_rsnn(task_spaces: Spaces, settings: BenchmarkSettings, dataset: gps.D
                                    activation=settings.activation)
     warm_start(model, snn, settings.rsnn_persistence)
     fitted = snn_history.get("precision_scale", 1.0)
-    record = SMCEMTrainer(
+    trainer = SMCEMTrainer(
         n_samples=settings.n_samples, resample=0.5, unroll=settings.rsnn_unroll,
         lr=settings.rsnn_lr, weight_decay=settings.weight_decay,
         batch_size=settings.rsnn_batch_size, seed=training, annealing=None,
-        init_output=False, lr_schedule="constant",
-    ).fit(model, list(dataset.observations), list(dataset.action_means),
-          [fitted * np.linalg.inv(c) for c in dataset.action_covariances],
-          epochs=settings.rsnn_epochs, normalize_inputs=True, progress=progress).to_dict()
+        init_output=False, lr_schedule="constant")
+    record = _fit(trainer, model, list(dataset.observations), list(dataset.action_means),
+                  [fitted * np.linalg.inv(c) for c in dataset.action_covariances],
+                  epochs=settings.rsnn_epochs, normalize_inputs=True, progress=progress)
     record["snn_seconds"] = snn_history.get("seconds")
     return model, record
 
@@ -284,11 +298,11 @@ def _train_generative(task_spaces: Spaces, method: str, settings: BenchmarkSetti
     with _seeded(training):
         model = GenerativePolicy(observation_space, action_space, kind=kind,
                                  network_kwargs=network, noise_seed=training)
-    record = GenerativeTrainer(lr=settings.peer_lr, batch_size=settings.peer_batch_size,
-                               seed=training, ema_decay=settings.peer_ema_decay,
-                               target_scaling=settings.peer_target_scaling).fit(
-        model, data["observations"], data[settings.peer_targets], epochs=settings.peer_epochs,
-        normalize_inputs=True, progress=progress).to_dict()
+    trainer = GenerativeTrainer(lr=settings.peer_lr, batch_size=settings.peer_batch_size,
+                                seed=training, ema_decay=settings.peer_ema_decay,
+                                target_scaling=settings.peer_target_scaling)
+    record = _fit(trainer, model, data["observations"], data[settings.peer_targets],
+                  epochs=settings.peer_epochs, normalize_inputs=True, progress=progress)
     return model, record
 
 

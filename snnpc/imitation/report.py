@@ -43,6 +43,8 @@ def aggregate(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> dict
             entry[key] = stats([float(r["summary"][key]) for r in rows])
         for key in ("training_seconds", "evaluation_seconds", "inference_seconds"):
             entry[key] = stats([float(r["timings"][key]) for r in rows])
+        entry["diverged"] = [{"seed": r["seed"], "reason": r["training"]["diverged"]}
+                             for r in rows if "diverged" in r.get("training", {})]
         entry["per_seed_intervals"] = {
             "success": [r["summary"]["success_interval"] for r in rows],
             "entropy": [r["summary"]["entropy_interval"] for r in rows]}
@@ -95,6 +97,13 @@ def markdown_table(task: TaskParts, table: dict[str, Any], settings: BenchmarkSe
         lines.append(f"| {method} | " + " | ".join(
             f"{cells[s][0]:.2f} / {cells[s][1]:.2f}" if s in cells else "-" for s in seeds)
             + " |")
+    diverged = [(method, d) for method, entry in table.items()
+                for d in entry.get("diverged", [])]
+    if diverged:
+        lines += ["", "Training that diverged (evaluated with the weights from before the "
+                  "epoch that diverged):", ""]
+        lines += [f"- {method}, seed {d['seed']}: {d['reason'].split(';')[0]}"
+                  for method, d in diverged]
     return "\n".join(lines) + "\n"
 
 

@@ -259,3 +259,24 @@ def test_bad_peer_settings_are_refused():
         BenchmarkSettings(peer_ema_decay=1.5)
     with pytest.raises(ValueError, match="target_scaling must be one of"):
         BenchmarkSettings(peer_target_scaling="minmax")
+
+
+def test_a_method_whose_training_diverges_is_reported_not_fatal(tmp_path, monkeypatch):
+    from snn_policy import MDN, EMTrainer
+
+    fit = EMTrainer.fit
+
+    def diverging(self, model, *args, **kwargs):
+        if isinstance(model, MDN):
+            raise FloatingPointError("EM diverged in epoch 3 (a test); the model keeps its "
+                                     "weights from before that epoch")
+        return fit(self, model, *args, **kwargs)
+
+    monkeypatch.setattr(EMTrainer, "fit", diverging)
+    report = run_benchmark(BenchmarkSettings.quick(methods=("MLP", "MDN")), [0], tmp_path,
+                           progress=False)
+    assert report["methods"]["MDN"]["diverged"] == [
+        {"seed": 0, "reason": "EM diverged in epoch 3 (a test); the model keeps its weights "
+                              "from before that epoch"}]
+    assert report["methods"]["MLP"]["diverged"] == []
+    assert "- MDN, seed 0: EM diverged in epoch 3 (a test)" in (tmp_path / "results.md").read_text()
