@@ -282,19 +282,18 @@ class GenerativeModel(SavableNetwork, ABC):
         self.target_normalizer.set_statistics((low_t + high_t) / 2, (high_t - low_t) / 2)
         self.target_bound.fill_(1.0)
 
-    def set_target_normalization(self, mean: ArrayLike, std: ArrayLike, bound: float) -> None:
-        """Normalize targets as (y - mean) / std per dimension from now on (saved; D3IL's).
+    def set_target_normalization(self, targets: torch.Tensor) -> None:
+        """Normalize targets by the mean and std of ``targets`` from now on (saved; D3IL's).
+
+        The bound a diffusion model clips its predicted clean action to becomes the largest
+        |normalized target| of ``targets``.
 
         Args:
-            mean: shape ``(d,)``.
-            std: shape ``(d,)``.
-            bound: the largest |(y - mean) / std| of the training targets, > 0: a diffusion
-                model clips its predicted clean action to [-bound, bound].
+            targets: the training targets, ``(N, d)``.
         """
-        if not (math.isfinite(bound) and bound > 0):
-            raise ValueError(f"bound must be a finite number > 0, got {bound!r}")
-        self.target_normalizer.set_statistics(mean, std)
-        self.target_bound.fill_(float(bound))
+        self.target_normalizer.set_statistics(targets.mean(dim=0),
+                                              targets.std(dim=0, unbiased=False))
+        self.target_bound.fill_(float(self.target_normalizer(targets).abs().max()))
 
     def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str,
                               *args: Any, **kwargs: Any) -> None:

@@ -184,9 +184,7 @@ class GenerativeTrainer:
         if normalize_targets and self.target_scaling == "range":
             net.set_target_range(y.min(dim=0).values, y.max(dim=0).values)
         elif normalize_targets:
-            mean, std = y.mean(dim=0), y.std(dim=0, unbiased=False)
-            scale = torch.where(std < 1e-6, torch.ones_like(std), std)  # as InputNormalizer
-            net.set_target_normalization(mean, std, float(((y - mean) / scale).abs().max()))
+            net.set_target_normalization(y)
         seed = self.seed if self.seed is not None else int(torch.randint(0, 2**62, ()).item())
         generator = torch.Generator(device=self.device).manual_seed(seed)
         optimizer = decoupled_adamw(net.parameters(), self.lr, self.weight_decay)
