@@ -1,9 +1,17 @@
-"""The EM trainers' collapse check: a fixed batch of training points, held across an epoch.
+"""The EM trainers' collapse check: a fixed batch of training points, held across epochs.
 
 After every epoch the trainer checks that the fit did not collapse (:func:`collapsed`): the
 mean log-likelihood of a fixed batch of training points (:func:`spread_indices` picks them),
 measured before and after the epoch with the same draws (:class:`HeldFit`), must not fall by
-far more than an EM step can lower it.
+far more than an EM step can lower it. A fall is a collapse only if it lasts: the fit of
+precise data dips for an epoch or two and climbs back (an MDN's on the Avoiding task fell
+from 1.9 to -58 nats per point in one epoch and was back at -23 the next), where a step
+that throws the weights far away leaves the fit where it fell, its units saturated (a rate
+of 1e8 for one epoch, then the trainer's own: -20.7 nats per point, epoch after epoch). So
+after a fall training goes on, and after each epoch the check batch of the epoch that fell
+is evaluated again, with that epoch's likelihood: the fall is over once the fit has climbed
+back halfway to where it was before, and a collapse, the weights from before it restored,
+if it has not within `COLLAPSE_EPOCHS` epochs of the fall (or when the epochs run out first).
 """
 
 from __future__ import annotations
@@ -24,6 +32,10 @@ import torch
 #: learning rate of 1e8 takes an SNN from -1.3 to -3e7.
 COLLAPSE_NATS = 10.0
 COLLAPSE_FACTOR = 10.0
+#: A fall (`collapsed`) is a collapse when the fit has not climbed back halfway within this
+#: many epochs (the falling one included): twice the longest dip of the Avoiding task's MDN
+#: fits (base seeds 0-4, and the tuned MDN's grid at a rate of 0.01 on seeds 0-2: 4 epochs).
+COLLAPSE_EPOCHS = 8
 COLLAPSE_POINTS = 256
 COLLAPSE_SEQUENCES = 4  # SMC-EM's check: a few whole sequences (hundreds of steps)
 
@@ -38,6 +50,9 @@ class HeldFit:
         before: their mean log-likelihood before the epoch (nats per point).
         after: the same after the epoch, once checked; None until then.
         state: the model's state (weights and buffers) ``after`` was measured with.
+        falls: how many epochs the current fall has lasted (0: healthy). During a fall,
+            ``data``, ``batch`` and ``before`` stay those of the epoch that fell.
+        fell_to: the value that epoch left on them.
     """
 
     data: Any = None
@@ -45,6 +60,13 @@ class HeldFit:
     before: float = math.nan
     after: float | None = None
     state: dict[str, torch.Tensor] | None = None
+    falls: int = 0
+    fell_to: float = math.nan
+
+
+def state_copy(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """A detached copy of ``module``'s state (weights and buffers)."""
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
 
 
 def equal_states(state: dict[str, torch.Tensor], other: dict[str, torch.Tensor]) -> bool:

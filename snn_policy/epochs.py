@@ -54,6 +54,21 @@ class TrainingHistory:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class Fault:
+    """What ``diagnose`` found wrong with the model after an epoch (see :func:`run_epochs`).
+
+    Attributes:
+        message: what is wrong, for the error.
+        recoverable: a fall the next epochs may still undo (a transient dip of the fit):
+            training goes on, and the fault is raised only if the fit has not recovered when
+            ``diagnose`` says so or when the epochs run out.
+    """
+
+    message: str
+    recoverable: bool = False
+
+
 def run_epochs(
     model: nn.Module,
     epochs: int,
@@ -64,13 +79,16 @@ def run_epochs(
     desc: str,
     early_stopping: int | None = None,
     callback: Callable[[int, TrainingHistory], None] | None = None,
-    diagnose: Callable[[], str | None] | None = None,
+    diagnose: Callable[[], Fault | None] | None = None,
 ) -> TrainingHistory:
     """The epoch loop of ``fit``: train, time, validate, report, stop early, call back.
 
-    Every epoch starts from a copy of the model's weights. If the epoch fails (a non-finite
-    objective, or ``diagnose`` finding a fault after it), the model gets those weights back
-    and ``FloatingPointError`` is raised, so a diverged run never leaves a broken model.
+    Every healthy epoch starts from a copy of the model's weights. If an
+    epoch fails (a non-finite objective, or ``diagnose`` finding a fault after it), the model
+    gets those weights back and ``FloatingPointError`` is raised, so a diverged run never
+    leaves a broken model. A recoverable fault (a fall of the fit) lets training go on from
+    where it is: the fault is raised, with the weights from before the fall, once ``diagnose``
+    says the fit has not recovered, or if the epochs run out before it does.
 
     Args:
         model: the module being trained (train/eval mode, best-weights snapshot).
@@ -88,28 +106,41 @@ def run_epochs(
             non-finite weights), or None if nothing is.
 
     Raises:
-        FloatingPointError: an epoch diverged (the model keeps its weights from before it).
+        FloatingPointError: an epoch diverged, or a fall did not recover (the model keeps its
+            weights from before that epoch).
     """
     best_value, best_state = -float("inf"), None
+    healthy_state, fall = None, None  # fall: (epoch, Fault)
     bar = tqdm(range(1, epochs + 1), desc=desc, disable=not progress)
+
+    def fail(epoch: int, fault: Fault, note: str = "") -> FloatingPointError:
+        assert healthy_state is not None
+        model.load_state_dict(healthy_state)
+        bar.close()
+        return FloatingPointError(
+            f"EM diverged in epoch {epoch} ({fault.message}{note}); the model keeps its "
+            "weights from before that epoch; lower the learning rate or check the data")
+
     for epoch in bar:
         model.train()
         start = time.perf_counter()
-        good_state = copy.deepcopy(model.state_dict())
+        if fall is None:
+            healthy_state = copy.deepcopy(model.state_dict())
         try:
             objective, log_likelihood = train_epoch(epoch)
             fault = None if diagnose is None else diagnose()
         except FloatingPointError as error:
-            fault = str(error)
+            fault = Fault(str(error))
         if fault is None and not (math.isfinite(objective) and math.isfinite(log_likelihood)):
-            fault = f"non-finite epoch objective {objective} / log-likelihood {log_likelihood}"
-        if fault is not None:
-            model.load_state_dict(good_state)
-            bar.close()
-            raise FloatingPointError(
-                f"EM diverged in epoch {epoch} ({fault}); the model keeps its weights from "
-                "before that epoch; lower the learning rate or check the data"
-            )
+            fault = Fault(f"non-finite epoch objective {objective} / log-likelihood "
+                          f"{log_likelihood}")
+        if fault is not None and not fault.recoverable:
+            raise fail(epoch, fault) if fall is None else fail(
+                fall[0], fall[1], f", and {epoch - fall[0]} epochs later {fault.message}")
+        if fault is None:
+            fall = None
+        elif fall is None:
+            fall = (epoch, fault)
         history.epoch_seconds.append(time.perf_counter() - start)
         history.objective.append(objective)
         history.train_log_likelihood.append(log_likelihood)
@@ -118,7 +149,7 @@ def run_epochs(
             value = validate()
             history.validation_log_likelihood.append(value)
             postfix["val_ll"] = f"{value:.3f}"
-            if early_stopping is not None and value > best_value:
+            if early_stopping is not None and value > best_value and fall is None:
                 best_value, best_state = value, copy.deepcopy(model.state_dict())
                 history.best_epoch = epoch
         bar.set_postfix(postfix)
@@ -127,6 +158,8 @@ def run_epochs(
         if early_stopping is not None and epoch - (history.best_epoch or 0) >= early_stopping:
             history.stopped_early = True
             break
+    if fall is not None and best_state is None:
+        raise fail(fall[0], fall[1], "; the fit had not recovered by the last epoch")
     bar.close()
     if best_state is not None:
         model.load_state_dict(best_state)

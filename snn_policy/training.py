@@ -22,9 +22,15 @@ from torch import nn
 
 from snn_policy.annealing import OutputAnnealing, annealed_factor, factor_variances
 from snn_policy.checks import ArrayLike, check_positive_int
-from snn_policy.collapse import COLLAPSE_POINTS, HeldFit, equal_states
+from snn_policy.collapse import (
+    COLLAPSE_EPOCHS,
+    COLLAPSE_POINTS,
+    HeldFit,
+    equal_states,
+    state_copy,
+)
 from snn_policy.collapse import collapsed as collapsed
-from snn_policy.epochs import TrainingHistory, run_epochs
+from snn_policy.epochs import Fault, TrainingHistory, run_epochs
 from snn_policy.optimization import LR_SCHEDULES as LR_SCHEDULES
 from snn_policy.optimization import (
     check_fan_out_std,
@@ -236,7 +242,8 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         Raises:
             FloatingPointError: an epoch diverged (a non-finite loss, weights or training
                 likelihood) or collapsed the fit (`collapsed`: the log-likelihood of a fixed
-                batch of training points fell by far more than an EM step can lower it); the
+                batch of training points fell by far more than an EM step can lower it, and
+                stayed that far below for `COLLAPSE_EPOCHS` epochs or to the end); the
                 model keeps its weights from before that epoch.
         """
         view = self._view(model)
@@ -427,8 +434,12 @@ class Trainer(ABC, Generic[ViewT, DataT]):
 
         Its check batch is `_collapse_rows` points (or sequences) spread over ``data``, with
         ``data``'s likelihood (an annealed epoch's is broader). The last check's value is
-        reused when the likelihood and the state are those it was measured with.
+        reused when the likelihood and the state are those it was measured with. After a
+        fall, the batch and its likelihood stay those of the epoch that fell, until the fit
+        climbs back (`_watch_fall`).
         """
+        if held.falls:
+            return
         same = (held.data is data and held.after is not None and held.state is not None
                 and equal_states(model.state_dict(), held.state))
         if same:
@@ -439,27 +450,49 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             held.before = self._batch_log_likelihood(view, held.batch, seed)
         held.after, held.state = None, None
 
-    def _diagnose(self, view: ViewT, model: nn.Module, seed: int, held: HeldFit) -> str | None:
+    def _diagnose(self, view: ViewT, model: nn.Module, seed: int, held: HeldFit
+                  ) -> Fault | None:
         """What is wrong with the model after an epoch, or None.
 
         Checks that every weight is finite, that the log-likelihood of the epoch's check batch
         (``held``: the same points and draws as before the epoch) is finite, and that the
-        epoch did not collapse the fit (`collapsed`): a too large step can leave finite
-        weights at which the data is impossible, or merely very unlikely.
+        fit did not fall (`collapsed`): a too large step can leave finite weights at which
+        the data is impossible, or merely very unlikely. A fall is a recoverable fault, watched
+        over the next epochs (`_watch_fall`).
         """
         for name, parameter in model.named_parameters():
             if not bool(torch.isfinite(parameter).all()):
-                return f"non-finite weights in {name}"
+                return Fault(f"non-finite weights in {name}")
         assert held.batch is not None, "the epoch's check batch is recorded before it (_hold)"
         after = self._batch_log_likelihood(view, held.batch, seed)
         if not math.isfinite(after):
-            return "the log-likelihood of the training data is no longer finite"
+            return Fault("the log-likelihood of the training data is no longer finite")
+        if held.falls:
+            return self._watch_fall(model, held, after)
         if math.isfinite(held.before) and collapsed(held.before, after):
-            return (f"the log-likelihood of a fixed batch of training points fell from "
-                    f"{held.before:.4g} to {after:.4g} nats per point in one epoch")
-        held.after = after
-        held.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            held.falls, held.fell_to = 1, after
+            return Fault(f"the log-likelihood of a fixed batch of training points fell from "
+                         f"{held.before:.4g} to {after:.4g} nats per point in one epoch",
+                         recoverable=True)
+        held.after, held.state = after, state_copy(model)
         return None
+
+    @staticmethod
+    def _watch_fall(model: nn.Module, held: HeldFit, after: float) -> Fault | None:
+        """After a fall: None once the fit has climbed back halfway, else a `Fault`.
+
+        ``after`` is the fit on the batch and likelihood of the epoch that fell, which went
+        from ``held.before`` to ``held.fell_to`` on them. A transient dip climbs back; a step
+        that threw the weights far away leaves the fit where it fell (its units saturated,
+        its gradients gone). The fault is recoverable until the fall has lasted
+        `COLLAPSE_EPOCHS` epochs.
+        """
+        if after - held.fell_to >= 0.5 * (held.before - held.fell_to):
+            held.falls, held.after, held.state = 0, after, state_copy(model)
+            return None
+        held.falls += 1
+        return Fault(f"it was still at {after:.4g}",
+                     recoverable=held.falls < COLLAPSE_EPOCHS)
 
     def _batch_log_likelihood(self, view: ViewT, batch: DataT, seed: int) -> float:
         """Mean log-likelihood of ``batch`` (nats per data point), the same draws every call."""

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from snn_policy import SNN, EMTrainer, RecurrentSNN, SMCEMTrainer
+from snn_policy import MDN, SNN, EMTrainer, RecurrentSNN, SMCEMTrainer
+from snn_policy.collapse import COLLAPSE_EPOCHS
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -91,8 +92,9 @@ def test_a_collapse_that_stays_finite_raises_and_keeps_the_last_good_epoch(monke
     after_first, seen = {}, {}
 
     def raise_the_rate(epoch, history):
-        after_first.update(weights(model))
-        seen["ll"] = history.train_log_likelihood[-1]
+        if epoch == 1:  # (the callback also runs after epoch 2, which is watched, see below)
+            after_first.update(weights(model))
+            seen["ll"] = history.train_log_likelihood[-1]
         for group in optimizers[-1].param_groups:
             group["lr"] = 1e8
 
@@ -101,6 +103,64 @@ def test_a_collapse_that_stays_finite_raises_and_keeps_the_last_good_epoch(monke
         trainer.fit(model, x, y, epochs=2, progress=False, callback=raise_the_rate)
     assert same_weights(weights(model), after_first)
     assert trainer.evaluate(model, x, y) > -5.0  # epoch 1's sane fit (the collapse: < -10)
+
+
+def test_a_collapse_that_lasts_raises_once_the_fit_has_not_recovered(monkeypatch):
+    """The rate is 1e8 for epoch 2 only, then the trainer's own again. The step throws the
+    weights to about 1e8, the units saturate, and the fit stays where it fell (about -20 nats
+    per point, epoch after epoch): after `COLLAPSE_EPOCHS` epochs of that the fall is raised
+    as the collapse of epoch 2, and the model gets epoch 1's weights back."""
+    optimizers = made_optimizers(monkeypatch)
+    x, y = points()
+    torch.manual_seed(0)
+    model = SNN(2, 1, (8, 8), (0, 2), activation="tanh")
+    after_first, epochs = {}, []
+
+    def spike_once(epoch, history):
+        epochs.append(epoch)
+        if epoch == 1:
+            after_first.update(weights(model))
+        for group in optimizers[-1].param_groups:
+            group["lr"] = 1e8 if epoch == 1 else 3e-3
+
+    trainer = EMTrainer(lr=3e-3, batch_size=100, seed=0, lr_schedule="constant")
+    with pytest.raises(FloatingPointError, match=r"diverged in epoch 2 .*fell from.*still at"):
+        trainer.fit(model, x, y, epochs=COLLAPSE_EPOCHS + 4, progress=False,
+                    callback=spike_once)
+    assert epochs == list(range(1, COLLAPSE_EPOCHS + 1))  # trained on through the watch
+    assert same_weights(weights(model), after_first)
+
+
+def test_a_dip_that_climbs_back_is_not_a_collapse(monkeypatch):
+    """Precise targets (precision 1000, as the Avoiding task's) and a rate of 0.3 for one
+    epoch: the fit falls from about -10 to below -100 nats per point, which one epoch's rule
+    calls a collapse, and climbs back within a few epochs at the trainer's own rate, as the
+    Avoiding task's MDN fits do. Training goes on to the last epoch. (Before the watch, fit
+    raised in the spiking epoch.)"""
+    optimizers = made_optimizers(monkeypatch)
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((400, 2)).astype(np.float32)
+    side = np.where(rng.random(400) < 0.5, 1.0, -1.0)[:, None]
+    y = (side * np.tanh(x[:, :1]) + 0.05 * rng.standard_normal((400, 1))).astype(np.float32)
+    precisions = np.full((400, 1), 1000.0, np.float32)
+    torch.manual_seed(0)
+    model = MDN(2, 1, (16, 16), 4, activation="tanh")
+    trainer = EMTrainer(lr=3e-3, batch_size=50, seed=0, lr_schedule="constant", **PLAIN)
+    fit = {}
+
+    def spike_once(epoch, history):
+        for group in optimizers[-1].param_groups:
+            group["lr"] = 0.3 if epoch == 4 else 3e-3
+        fit[epoch] = trainer.evaluate(model, x, y, precisions)
+
+    history = trainer.fit(model, x, y, target_precisions=precisions, epochs=20,
+                          progress=False, callback=spike_once)
+    assert len(history.train_log_likelihood) == 20
+    # The fall is far past one epoch's rule (10 nats and ten times its size; margins of
+    # 10x and more), and the end is far above where it fell.
+    from snn_policy.training import collapsed
+    assert collapsed(fit[4], fit[5]) and fit[5] < -100.0
+    assert fit[20] > fit[5] / 4
 
 
 def test_ordinary_noisy_training_never_trips_the_collapse_check():
