@@ -31,14 +31,12 @@ for _name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[_name] = "1"  # before numpy loads its BLAS
 
 import argparse  # noqa: E402 (after the thread settings)
-import sys  # noqa: E402
 import time  # noqa: E402
 from typing import Any  # noqa: E402
 
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from results_file import benchmark_parser, machine_line, pin_to_one_core, print_tables, save  # noqa: E402
+from results_file import benchmark_parser, machine_line, run  # noqa: E402
 from vector_env import vector_rates  # noqa: E402 (the same clock)
 
 import quadrotor_gym  # noqa: E402, F401 (registers QuadrotorObstacle-v0)
@@ -171,21 +169,18 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
                          f"in brackets) of the largest error in each block. {line}\n"}
 
 
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    """The speeds (`speed`) and the agreement (`agreement`)."""
+    return {"rounds": args.rounds, "flights": args.flights, "speed": speed(args),
+            "agreement": agreement(args)}
+
+
 def main() -> None:
-    parser = benchmark_parser(__doc__)
-    parser.add_argument("--envs", type=int, default=1024, help="vehicles of the twin")
-    parser.add_argument("--steps", type=int, default=200, help="twin vector steps per round")
-    parser.add_argument("--single-steps", type=int, default=5000,
-                        help="PyBullet env steps per round")
-    parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--flights", type=int, default=32,
-                        help="flights for the agreement with PyBullet")
-    args = parser.parse_args()
-    pin_to_one_core()
-    torch.set_num_threads(1)
-    measured = {"rounds": args.rounds, "flights": args.flights, "speed": speed(args),
-                "agreement": agreement(args)}
-    print_tables(tables(save(args.save, "analytic_twin", sys.argv[1:], measured)))
+    run(benchmark_parser(__doc__, envs=(1024, "vehicles of the twin"),
+                         steps=(200, "twin vector steps per round"),
+                         single_steps=(5000, "PyBullet env steps per round"), rounds=3,
+                         flights=(32, "flights for the agreement with PyBullet")),
+        "analytic_twin", measure, tables, one_core=True, torch_threads=1)
 
 
 if __name__ == "__main__":

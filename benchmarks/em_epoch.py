@@ -17,13 +17,13 @@ the MLP epoch, and more than 20x faster than the per-sample loop.
 
 from __future__ import annotations
 
+import argparse
 import statistics
-import sys
 from typing import Any
 
 import numpy as np
 import torch
-from results_file import benchmark_parser, print_tables, save, table
+from results_file import after_warm_up, benchmark_parser, run, table
 
 from snn_policy import SNN, EMTrainer
 
@@ -38,11 +38,12 @@ def epoch_seconds(net: SNN, trainer: EMTrainer, data: tuple, repeats: int) -> li
     annealed epoch (its likelihood factors recomputed for the epoch's scale), the dearer kind.
     """
     inputs, targets, precisions = data
-    trainer.fit(net, inputs, targets, precisions, epochs=1, progress=False)
-    return [
-        trainer.fit(net, inputs, targets, precisions, epochs=2, progress=False).epoch_seconds[0]
-        for _ in range(repeats)
-    ]
+
+    def fit(epochs: int) -> list[float]:
+        return trainer.fit(net, inputs, targets, precisions, epochs=epochs,
+                           progress=False).epoch_seconds
+
+    return after_warm_up(lambda: fit(2)[0], repeats, warm_up=lambda: fit(1))
 
 
 def synthetic_problem(n: int, rng: np.random.Generator) -> tuple:
@@ -59,29 +60,8 @@ def policy_problem(n: int, rng: np.random.Generator) -> tuple:
     return obs, actions, precisions
 
 
-def tables(result: dict[str, Any]) -> dict[str, str]:
-    """The docs' table of one result file: ``epochs`` (per problem, the three epochs' times)."""
-    measured = result["measured"]
-    rows = ["| problem | MLP epoch | SNN epoch | SNN vs MLP | per-sample loop epoch "
-            "| loop vs SNN |", "|---|---|---|---|---|---|"]
-    for problem in measured["problems"]:
-        mlp, snn, loop = (statistics.median(problem[k]) for k in ("mlp", "snn", "loop"))
-        rows.append(f"| {problem['problem']} | {1e3 * mlp:.1f} ms | {1e3 * snn:.1f} ms | "
-                    f"{snn / mlp:.2f}x | {1e3 * loop:,.0f} ms | {loop / snn:.0f}x |")
-    note = (f"One EM epoch over {measured['points']} points, M = 30, one CPU thread; median of "
-            f"{measured['repeats']} timed epochs after a warm-up (the per-sample loop: "
-            f"{measured['loop_repeats']}). Targets: SNN vs MLP <= {TARGET_SNN_VS_MLP:.0f}x, "
-            f"loop vs SNN > {TARGET_LOOP_VS_SNN:.0f}x.")
-    return {"epochs": table(rows, note, result)}
-
-
-def main() -> None:
-    parser = benchmark_parser(__doc__)
-    parser.add_argument("--points", type=int, default=1000, help="data points per epoch")
-    parser.add_argument("--repeats", type=int, default=5, help="timed epochs (median)")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
-    torch.set_num_threads(1)
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    """Both problems' epochs: the MLP's, the SNN's and the per-sample loop's."""
     rng = np.random.default_rng(args.seed)
     problems = {
         "synthetic 1-D (hidden 32, 36, 32; 4 Bernoulli units)": (
@@ -113,7 +93,29 @@ def main() -> None:
                                         for key, seconds in times.items()), flush=True)
         measured["problems"].append({"problem": name, **sizes, "stochastic_sizes": stochastic,
                                      **times})
-    print_tables(tables(save(args.save, "em_epoch", sys.argv[1:], measured)))
+    return measured
+
+
+def tables(result: dict[str, Any]) -> dict[str, str]:
+    """The docs' table of one result file: ``epochs`` (per problem, the three epochs' times)."""
+    measured = result["measured"]
+    rows = ["| problem | MLP epoch | SNN epoch | SNN vs MLP | per-sample loop epoch "
+            "| loop vs SNN |", "|---|---|---|---|---|---|"]
+    for problem in measured["problems"]:
+        mlp, snn, loop = (statistics.median(problem[k]) for k in ("mlp", "snn", "loop"))
+        rows.append(f"| {problem['problem']} | {1e3 * mlp:.1f} ms | {1e3 * snn:.1f} ms | "
+                    f"{snn / mlp:.2f}x | {1e3 * loop:,.0f} ms | {loop / snn:.0f}x |")
+    note = (f"One EM epoch over {measured['points']} points, M = 30, one CPU thread; median of "
+            f"{measured['repeats']} timed epochs after a warm-up (the per-sample loop: "
+            f"{measured['loop_repeats']}). Targets: SNN vs MLP <= {TARGET_SNN_VS_MLP:.0f}x, "
+            f"loop vs SNN > {TARGET_LOOP_VS_SNN:.0f}x.")
+    return {"epochs": table(rows, note, result)}
+
+
+def main() -> None:
+    run(benchmark_parser(__doc__, points=(1000, "data points per epoch"),
+                         repeats=(5, "timed epochs (median)"), seed=0),
+        "em_epoch", measure, tables, torch_threads=1)
 
 
 if __name__ == "__main__":

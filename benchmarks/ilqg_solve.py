@@ -26,13 +26,12 @@ Targets: one condition under 1 s, the whole collection under 60 s.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
-from results_file import benchmark_parser, machine_line, pin_to_one_core, print_tables, save
+from results_file import benchmark_parser, machine_line, run, timed
 
 import gps
 import quadrotor_gym  # noqa: F401 (registers QuadrotorObstacle-v0)
@@ -137,6 +136,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         batch); ``collection`` (wall ``seconds``, and the metadata's ``solve`` and ``rollout``
         seconds summed) and ``demonstrations`` (crash rate, side counts, two-sided conditions).
     """
+    print(f"iLQG on QuadrotorObstacle-v0, one core, {args.conditions} conditions, baselines on "
+          f"{args.baseline_conditions}, then the {args.conditions} x {args.rollouts} collection")
     env = gym.make("QuadrotorObstacle-v0")
     model = cast(QuadrotorObstacleEnv, env.unwrapped).dynamics
     conditions = quadrotor.sample_conditions(env, args.conditions, args.seed)
@@ -148,11 +149,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     single, batched = line_search_rollouts(env, conditions[0])
     env.close()
 
-    start = time.perf_counter()
-    dataset = quadrotor.collect_demonstrations(n_conditions=args.conditions,
-                                               n_rollouts=args.rollouts, seed=args.seed,
-                                               progress=False)
-    collection = time.perf_counter() - start
+    dataset, collection = timed(quadrotor.collect_demonstrations, n_conditions=args.conditions,
+                                n_rollouts=args.rollouts, seed=args.seed, progress=False)
     summary = quadrotor.demonstration_summary(dataset)
     timings = dataset.metadata["timings"]
     return {"horizon": quadrotor.DemoSettings().horizon, "conditions": args.conditions,
@@ -222,18 +220,11 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
 
 
 def main() -> None:
-    parser = benchmark_parser(__doc__)
-    parser.add_argument("--conditions", type=int, default=15, help="conditions (default 15)")
-    parser.add_argument("--rollouts", type=int, default=5, help="rollouts per condition")
-    parser.add_argument("--baseline-conditions", type=int, default=3,
-                        help="conditions also solved by the finite-difference baselines")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
-    pin_to_one_core()
-    print(f"iLQG on QuadrotorObstacle-v0, one core, {args.conditions} conditions, baselines on "
-          f"{args.baseline_conditions}, then the {args.conditions} x {args.rollouts} collection")
-    measured = measure(args)
-    print_tables(tables(save(args.save, "ilqg_solve", sys.argv[1:], measured)))
+    run(benchmark_parser(__doc__, conditions=(15, "conditions (default 15)"),
+                         rollouts=(5, "rollouts per condition"),
+                         baseline_conditions=(3, "conditions also solved by the "
+                                                 "finite-difference baselines"), seed=0),
+        "ilqg_solve", measure, tables, one_core=True)
 
 
 if __name__ == "__main__":

@@ -23,16 +23,14 @@ budget (issue #13) is 2x. The test evaluation of the new policy is not part of a
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
-import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
-import torch
-from results_file import benchmark_parser, print_tables, save, table
+from results_file import benchmark_parser, run, table, timed
 
 from snnpc.runfolder import open_run_folder
 from snnpc.settings import Seeds, Settings
@@ -44,7 +42,7 @@ from snnpc.workers import process_pool
 BUDGET = 2.0  # one iteration / the demonstration stage (issue #13)
 
 
-def measure(settings: Settings, workers: int, method: str) -> dict[str, Any]:
+def part_seconds(settings: Settings, workers: int, method: str) -> dict[str, Any]:
     """Wall seconds of each part, in one run folder, on one pool of ``workers`` processes.
 
     Returns:
@@ -54,20 +52,15 @@ def measure(settings: Settings, workers: int, method: str) -> dict[str, Any]:
     """
     seeds = Seeds.from_settings(settings)
     with tempfile.TemporaryDirectory() as folder, process_pool(workers) as pool, \
-            open_run_folder(Path(folder) / "run", settings.to_dict()) as run:
-        start = time.perf_counter()
-        dataset = demonstrations(settings, run, seeds, progress=False, executor=pool)
-        demos = time.perf_counter() - start
-        start = time.perf_counter()
-        trained = train(settings, run, dataset, 0, seeds, progress=False)
-        training = time.perf_counter() - start
-        start = time.perf_counter()
-        controllers = initial_controllers(settings, run, dataset, pool, progress=False)
-        solving = time.perf_counter() - start
-        start = time.perf_counter()
-        mdgps_seed(settings, run, dataset, controllers, trained, 0, method, False, pool)
-        iteration = time.perf_counter() - start
-        history = run / "gps" / "seed0" / "it2" / method / "history.json"
+            open_run_folder(Path(folder) / "run", settings.to_dict()) as run_folder:
+        dataset, demos = timed(demonstrations, settings, run_folder, seeds, progress=False,
+                               executor=pool)
+        trained, training = timed(train, settings, run_folder, dataset, 0, seeds, progress=False)
+        controllers, solving = timed(initial_controllers, settings, run_folder, dataset, pool,
+                                     progress=False)
+        _, iteration = timed(mdgps_seed, settings, run_folder, dataset, controllers, trained, 0,
+                             method, False, pool)
+        history = run_folder / "gps" / "seed0" / "it2" / method / "history.json"
         s_step = json.loads(history.read_text())["seconds"]
     return {"demonstrations": demos, "training": training, "controllers": solving,
             "iteration": iteration, "s_step": s_step}
@@ -99,22 +92,8 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
     return {"iteration": table(rows, note, result)}
 
 
-def main() -> None:
-    """Time the demonstration stage and one MDGPS iteration in one run; print the ratio."""
-    parser = benchmark_parser(__doc__)
-    parser.add_argument("--workers", type=int, default=2, help="pool processes (2)")
-    parser.add_argument("--method", choices=("MLP", "SNN", "MDN"), default="SNN",
-                        help="the policy to guide (SNN)")
-    parser.add_argument("--sampling", choices=("policy", "controllers"), default="policy",
-                        help="what the iteration samples (policy)")
-    parser.add_argument("--conditions", type=int, default=15, help="conditions (15)")
-    parser.add_argument("--seed", type=int, default=0, help="base seed (0)")
-    parser.add_argument("--gps-epochs", type=int, default=None,
-                        help="S-step epochs (default: the supervised phase's, 15)")
-    parser.add_argument("--snn-draws", choices=("step", "episode"), default="step",
-                        help="how the SNN's samples draw their configurations (step)")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    """The settings the run took, and each part's seconds (`part_seconds`)."""
     settings = Settings(seed=args.seed, n_conditions=args.conditions, obs_mode="laser",
                         action_mode="velocity", start_offset=0.3, methods=(args.method,),
                         gps_iterations=2, gps_sampling=args.sampling,
@@ -124,13 +103,27 @@ def main() -> None:
           f"{settings.n_rollouts} rollouts; {args.method}, sampling {args.sampling!r}, "
           f"{settings.gps_samples} samples per controller, draws {args.snn_draws!r}, S-step "
           f"epochs {settings.gps_epochs or settings.epochs}")
-    measured = {"workers": args.workers, "method": args.method, "sampling": args.sampling,
-                "conditions": args.conditions, "rollouts": settings.n_rollouts,
-                "seed": args.seed, "samples": settings.gps_samples,
-                "s_step_epochs": settings.gps_epochs or settings.epochs,
-                "snn_draws": args.snn_draws,
-                "seconds": measure(settings, args.workers, args.method)}
-    print_tables(tables(save(args.save, "mdgps_iteration", sys.argv[1:], measured)))
+    return {"workers": args.workers, "method": args.method, "sampling": args.sampling,
+            "conditions": args.conditions, "rollouts": settings.n_rollouts, "seed": args.seed,
+            "samples": settings.gps_samples,
+            "s_step_epochs": settings.gps_epochs or settings.epochs,
+            "snn_draws": args.snn_draws,
+            "seconds": part_seconds(settings, args.workers, args.method)}
+
+
+def main() -> None:
+    """Time the demonstration stage and one MDGPS iteration in one run; print the ratio."""
+    parser = benchmark_parser(
+        __doc__, workers=(2, "pool processes (2)"), conditions=(15, "conditions (15)"),
+        seed=(0, "base seed (0)"),
+        gps_epochs=(None, "S-step epochs (default: the supervised phase's, 15)"))
+    parser.add_argument("--method", choices=("MLP", "SNN", "MDN"), default="SNN",
+                        help="the policy to guide (SNN)")
+    parser.add_argument("--sampling", choices=("policy", "controllers"), default="policy",
+                        help="what the iteration samples (policy)")
+    parser.add_argument("--snn-draws", choices=("step", "episode"), default="step",
+                        help="how the SNN's samples draw their configurations (step)")
+    run(parser, "mdgps_iteration", measure, tables, torch_threads=1)
 
 
 if __name__ == "__main__":

@@ -20,14 +20,13 @@ one set of sizes instead.
 
 from __future__ import annotations
 
+import argparse
 import statistics
-import sys
-import time
 from collections.abc import Callable
 from typing import Any
 
 import torch
-from results_file import benchmark_parser, print_tables, save, table
+from results_file import after_warm_up, benchmark_parser, run, table, timed
 from torch import nn
 
 from snn_policy import MDN, SNN, DiffusionModel, FlowModel
@@ -41,13 +40,7 @@ def seconds_per_call(act: Callable[[torch.Tensor], torch.Tensor], batch: int,
                      repeats: int) -> float:
     """Median wall-clock seconds of ``act`` on a batch of observations (after a warm-up)."""
     observations = torch.randn(batch, OBS_DIM)
-    act(observations)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        act(observations)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return statistics.median(after_warm_up(lambda: timed(act, observations)[1], repeats))
 
 
 def models(hidden: tuple[int, ...]) -> dict[str, tuple[nn.Module, Callable]]:
@@ -71,7 +64,7 @@ def models(hidden: tuple[int, ...]) -> dict[str, tuple[nn.Module, Callable]]:
     }
 
 
-def measure(hidden: tuple[int, ...], repeats: int) -> list[dict[str, Any]]:
+def model_rows(hidden: tuple[int, ...], repeats: int) -> list[dict[str, Any]]:
     """Per model: its parameters and the median seconds per action at each batch.
 
     Returns:
@@ -113,23 +106,25 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
     return {"ratios": table(rows, note, result)}
 
 
-def main() -> None:
-    parser = benchmark_parser(__doc__)
-    parser.add_argument("--hidden", type=int, nargs="+",
-                        help="hidden layer sizes of every model (default: (20, 15), then "
-                             "(256, 256, 256))")
-    parser.add_argument("--repeats", type=int, default=200, help="timed calls (median)")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    """Every model's rows (`model_rows`) per set of hidden layers."""
     torch.manual_seed(0)
     measured: dict[str, Any] = {"repeats": args.repeats, "sizes": []}
     for hidden in HIDDEN if args.hidden is None else (tuple(args.hidden),):
-        rows = measure(hidden, args.repeats)
+        rows = model_rows(hidden, args.repeats)
         measured["sizes"].append({"hidden": hidden, "models": rows})
         print(f"hidden {hidden}: " + ", ".join(
             f"{row['model']} {1e6 * row['seconds_per_action']['1']:.0f} us" for row in rows),
             flush=True)
-    print_tables(tables(save(args.save, "peer_inference", sys.argv[1:], measured)))
+    return measured
+
+
+def main() -> None:
+    parser = benchmark_parser(__doc__, repeats=(200, "timed calls (median)"))
+    parser.add_argument("--hidden", type=int, nargs="+",
+                        help="hidden layer sizes of every model (default: (20, 15), then "
+                             "(256, 256, 256))")
+    run(parser, "peer_inference", measure, tables, torch_threads=1)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,9 @@ versions, date) and the measurements, raw (seconds, steps per second, ratios), u
 from that file alone, and prints them at the end of a run. The docs show those same tables:
 ``tools/render_tables.py`` fills each block named ``bench-<script>-<table>`` with
 ``tables(result)[<table>]`` of ``docs/results/benchmarks/<script>.json``, so a table in the
-docs is what its committed result file gives, never typed.
+docs is what its committed result file gives, never typed. :func:`run` is a script's whole
+command: parse (:func:`benchmark_parser`), measure, save, print; :func:`timed` and
+:func:`after_warm_up` are the measuring loops the scripts share.
 
     python benchmarks/env_step.py --save docs/results/benchmarks/env_step.json
     python tools/render_tables.py
@@ -22,24 +24,73 @@ import json
 import os
 import platform
 import sys
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from snnpc.runfolder import write_json_atomic
 
 LIBRARIES = ("numpy", "scipy", "torch", "pybullet", "gymnasium", "stable_baselines3", "mujoco")
+T = TypeVar("T")
 
 
-def benchmark_parser(doc: str) -> argparse.ArgumentParser:
+def benchmark_parser(doc: str,
+                     **integers: int | tuple[int | None, str]) -> argparse.ArgumentParser:
     """A benchmark's command line: described by its docstring's first line, with ``--save PATH``
-    (the result file to write, ``docs/results/benchmarks/<script>.json`` for the docs)."""
+    (the result file to write, ``docs/results/benchmarks/<script>.json`` for the docs) and an
+    integer option per keyword, in their order: ``repeats=(5, "timed epochs")`` is
+    ``--repeats N`` (default 5, that help), ``seed=0`` one without help, ``single_steps``
+    ``--single-steps``."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--save", type=Path, metavar="PATH",
                         help="write what was measured to this result file (JSON), e.g. "
                              "docs/results/benchmarks/<script>.json for the docs' tables")
+    for name, option in integers.items():
+        default, help_text = option if isinstance(option, tuple) else (option, None)
+        parser.add_argument("--" + name.replace("_", "-"), type=int, default=default,
+                            help=help_text)
     return parser
+
+
+def run(parser: argparse.ArgumentParser, script: str,
+        measure: Callable[[argparse.Namespace], Mapping[str, Any]],
+        tables: Callable[[dict[str, Any]], dict[str, str]], *, one_core: bool = False,
+        torch_threads: int | None = None) -> None:
+    """Run ``benchmarks/<script>.py``: parse its command line, measure, save, print its tables.
+
+    Args:
+        parser: the script's command line (`benchmark_parser` and the script's own options).
+        script: the benchmark's file name without ``.py``.
+        measure: what the script measures, from the parsed arguments (JSON-serializable).
+        tables: the script's tables of a result (`save`'s).
+        one_core: measure on one core (`pin_to_one_core`).
+        torch_threads: measure with torch on this many threads (None: torch's default).
+    """
+    args = parser.parse_args()
+    if one_core:
+        pin_to_one_core()
+    if torch_threads is not None:
+        import torch  # only the scripts that time torch load it
+
+        torch.set_num_threads(torch_threads)
+    print_tables(tables(save(args.save, script, sys.argv[1:], measure(args))))
+
+
+def timed(function: Callable[..., T], /, *args: Any, **kwargs: Any) -> tuple[T, float]:
+    """What ``function(*args, **kwargs)`` returns, and the wall-clock seconds it took."""
+    start = time.perf_counter()
+    result = function(*args, **kwargs)
+    return result, time.perf_counter() - start
+
+
+def after_warm_up(measure: Callable[[], T], repeats: int,
+                  warm_up: Callable[[], object] | None = None) -> list[T]:
+    """``repeats`` calls of ``measure``, after a warm-up call not kept (``measure`` itself, or
+    ``warm_up`` where given)."""
+    (warm_up or measure)()
+    return [measure() for _ in range(repeats)]
 
 
 def pin_to_one_core() -> None:

@@ -18,26 +18,19 @@ within 5x of the SNN epoch.
 
 from __future__ import annotations
 
+import argparse
 import inspect
 import statistics
-import sys
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch
-from results_file import benchmark_parser, print_tables, save, table
+from results_file import after_warm_up, benchmark_parser, run, table
 
 from snn_policy import SNN, EMTrainer, RecurrentSNN, SMCEMTrainer
 
 TARGET = 5.0  # the RSNN epoch at most this many SNN epochs
 RSNN_SETTINGS = ((16, None), (16, 40), (32, 40))  # (sequences per minibatch, unroll)
-
-
-def epoch_times(fit: Callable[[], list[float]], repeats: int) -> list[float]:
-    """Wall-clock seconds of each of ``repeats`` timed epochs (after one warm-up epoch)."""
-    fit()
-    return [fit()[0] for _ in range(repeats)]
 
 
 def demonstrations(n: int, steps: int, rng: np.random.Generator) -> tuple[list, list, list]:
@@ -71,14 +64,9 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
     return {"epochs": table(rows, note, result)}
 
 
-def main() -> None:
-    parser = benchmark_parser(__doc__)
-    parser.add_argument("--trajectories", type=int, default=75)
-    parser.add_argument("--steps", type=int, default=130, help="steps per trajectory")
-    parser.add_argument("--repeats", type=int, default=3, help="timed epochs (median)")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
-    torch.set_num_threads(1)
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    """The SNN's epochs and each of `RSNN_SETTINGS`' (seconds of each timed epoch, after one
+    warm-up epoch)."""
     rng = np.random.default_rng(args.seed)
     obs, actions, precisions = demonstrations(args.trajectories, args.steps, rng)
     flat = [np.concatenate(part) for part in (obs, actions, precisions)]
@@ -90,8 +78,8 @@ def main() -> None:
     measured: dict[str, Any] = {
         "trajectories": args.trajectories, "steps": args.steps, "repeats": args.repeats,
         "seed": args.seed, "rsnn": [],
-        "snn": epoch_times(lambda: em.fit(snn, *flat, epochs=1, progress=False).epoch_seconds,
-                           args.repeats)}
+        "snn": after_warm_up(lambda: em.fit(snn, *flat, epochs=1,
+                                            progress=False).epoch_seconds[0], args.repeats)}
     print(f"SNN, EMTrainer, batch 100 points: {statistics.median(measured['snn']):.2f} s",
           flush=True)
     parameters = inspect.signature(SMCEMTrainer).parameters
@@ -101,17 +89,23 @@ def main() -> None:
         rsnn = RecurrentSNN(**sizes)
         smc = SMCEMTrainer(n_samples=30, batch_size=batch, unroll=unroll, seed=args.seed)
 
-        def fit(net=rsnn, trainer=smc) -> list[float]:
+        def fit(net=rsnn, trainer=smc) -> float:
             history = trainer.fit(net, obs, actions, precisions, epochs=1, progress=False)
-            return history.epoch_seconds
+            return history.epoch_seconds[0]
 
-        seconds = epoch_times(fit, args.repeats)
+        seconds = after_warm_up(fit, args.repeats)
         measured["rsnn"].append({"batch": batch, "unroll": unroll, "seconds": seconds,
                                  "default": (batch, unroll) == defaults})
         label = "whole sequences" if unroll is None else f"windows of {unroll}"
         print(f"RSNN, SMCEMTrainer, {batch} seqs, {label}: {statistics.median(seconds):.2f} s",
               flush=True)
-    print_tables(tables(save(args.save, "rsnn_epoch", sys.argv[1:], measured)))
+    return measured
+
+
+def main() -> None:
+    run(benchmark_parser(__doc__, trajectories=75, steps=(130, "steps per trajectory"),
+                         repeats=(3, "timed epochs (median)"), seed=0),
+        "rsnn_epoch", measure, tables, torch_threads=1)
 
 
 if __name__ == "__main__":

@@ -12,13 +12,12 @@ the ratio. ``--busy N`` runs N spinning processes beside it, as a loaded machine
 
 from __future__ import annotations
 
+import argparse
 import multiprocessing
-import sys
-import time
 from typing import Any
 
 import torch
-from results_file import benchmark_parser, print_tables, save, table
+from results_file import benchmark_parser, run, table, timed
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -39,14 +38,12 @@ def ppo_seconds(policy: object, threads: int, steps: int) -> float:
     torch.set_num_threads(threads)
     env = make_vec_env("QuadrotorObstacle-v0", n_envs=4, seed=0)
     model = PPO(policy, env, n_steps=512, batch_size=256, seed=0, device="cpu")  # type: ignore[arg-type]
-    start = time.perf_counter()
-    model.learn(steps)
-    seconds = time.perf_counter() - start
+    _, seconds = timed(model.learn, steps)
     env.close()
     return seconds
 
 
-def measure(steps: int, default: int) -> dict[str, Any]:
+def policy_seconds(steps: int, default: int) -> dict[str, Any]:
     """Per policy, wall seconds with torch's ``default`` threads and with one, in that order.
 
     Returns:
@@ -76,23 +73,24 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
     return {"ppo": table(rows, note, result)}
 
 
-def main() -> None:
-    parser = benchmark_parser(__doc__)
-    parser.add_argument("--steps", type=int, default=4096)
-    parser.add_argument("--busy", type=int, default=0, help="spinning processes beside it")
-    args = parser.parse_args()
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    """Each policy's seconds (`policy_seconds`), beside ``--busy`` spinning processes."""
     default = torch.get_num_threads()
     spinners = [multiprocessing.Process(target=spin, daemon=True) for _ in range(args.busy)]
     for process in spinners:
         process.start()
     try:
-        seconds = measure(args.steps, default)
+        seconds = policy_seconds(args.steps, default)
     finally:
         for process in spinners:
             process.terminate()
-    measured = {"steps": args.steps, "busy": args.busy, "default_threads": default,
-                "seconds": seconds}
-    print_tables(tables(save(args.save, "torch_threads", sys.argv[1:], measured)))
+    return {"steps": args.steps, "busy": args.busy, "default_threads": default,
+            "seconds": seconds}
+
+
+def main() -> None:
+    run(benchmark_parser(__doc__, steps=4096, busy=(0, "spinning processes beside it")),
+        "torch_threads", measure, tables)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ the three do the same physical work.
 
 from __future__ import annotations
 
-import sys
+import argparse
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -41,7 +41,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pybullet as pb
-from results_file import benchmark_parser, machine_line, pin_to_one_core, print_tables, save
+from results_file import benchmark_parser, machine_line, run
 
 import quadrotor_gym  # noqa: F401  # registers the env
 from quadrotor_gym import QuadrotorObstacleEnv
@@ -151,13 +151,12 @@ def mode_actions(mode: str, steps: int, n: int) -> np.ndarray:
     return actions.astype(np.float32)
 
 
-def measure(n: int, steps: int, rounds: int) -> dict[str, Any]:
+def measure(args: argparse.Namespace) -> dict[str, Any]:
     """The vector env, the loop and ``SyncVectorEnv`` in every action mode; PyBullet's share.
 
     Args:
-        n: vehicles.
-        steps: control steps per round.
-        rounds: interleaved rounds; the best counts, per clock.
+        args: ``envs``, the vehicles N; ``steps``, control steps per round; ``rounds``,
+            interleaved rounds (the best counts, per clock).
 
     Returns:
         ``{"envs", "steps", "rounds", "timer_overhead_seconds", "modes": {mode: {"rates":
@@ -165,6 +164,9 @@ def measure(n: int, steps: int, rounds: int) -> dict[str, Any]:
         steps per second of CPU and wall-clock time (env ``vector``, ``loop``, ``sync``), and
         the wall-clock seconds per vehicle step inside each group of `PYBULLET_CALLS`.
     """
+    n, steps, rounds = args.envs, args.steps, args.rounds
+    print(f"QuadrotorObstacle-v0, N = {n} vehicles (30 Hz control, 240 Hz physics, 40 beams, "
+          f"one core), {rounds} rounds of {steps} steps")
     overhead = _timer_overhead()
     modes: dict[str, Any] = {}
     for mode in ACTION_MODES:
@@ -269,16 +271,9 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
 
 
 def main() -> None:
-    parser = benchmark_parser(__doc__)
-    parser.add_argument("--envs", type=int, default=32, help="vehicles N")
-    parser.add_argument("--steps", type=int, default=300, help="control steps per round")
-    parser.add_argument("--rounds", type=int, default=5)
-    args = parser.parse_args()
-    pin_to_one_core()
-    print(f"QuadrotorObstacle-v0, N = {args.envs} vehicles (30 Hz control, 240 Hz physics, "
-          f"40 beams, one core), {args.rounds} rounds of {args.steps} steps")
-    measured = measure(args.envs, args.steps, args.rounds)
-    print_tables(tables(save(args.save, "vector_env", sys.argv[1:], measured)))
+    run(benchmark_parser(__doc__, envs=(32, "vehicles N"),
+                         steps=(300, "control steps per round"), rounds=5),
+        "vector_env", measure, tables, one_core=True)
 
 
 if __name__ == "__main__":

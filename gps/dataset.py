@@ -26,7 +26,7 @@ import json
 import numbers
 import os
 from collections.abc import Sequence, Sized
-from typing import Any
+from typing import Any, Generic, TypeVar, overload
 
 import numpy as np
 
@@ -43,6 +43,36 @@ from gps.dataset_file import (
 )
 from gps.dataset_file import FORMAT_VERSION as FORMAT_VERSION
 from gps.dataset_file import LEGACY_MODE_NAMES as LEGACY_MODE_NAMES
+
+T = TypeVar("T")
+_Arrays = tuple[np.ndarray, ...]  # one array per trajectory
+
+
+class _Stored(Generic[T]):
+    """A read-only attribute of a `DemoDataset`: the value it holds as ``_<name>``.
+
+    Args:
+        doc: the attribute's docstring.
+    """
+
+    def __init__(self, doc: str) -> None:
+        self.__doc__ = doc
+        self._name = self._private = ""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self._name, self._private = name, "_" + name
+
+    @overload
+    def __get__(self, instance: None, owner: type | None = None) -> _Stored[T]: ...
+
+    @overload
+    def __get__(self, instance: object, owner: type | None = None) -> T: ...
+
+    def __get__(self, instance: object | None, owner: type | None = None) -> T | _Stored[T]:
+        return self if instance is None else getattr(instance, self._private)
+
+    def __set__(self, instance: object, value: object) -> None:
+        raise AttributeError(f"{self._name} of a DemoDataset is read-only")
 
 
 def _json_default(value: object) -> object:
@@ -284,65 +314,39 @@ class DemoDataset:
         return array
 
     # ----------------------------------------------------------------- contents
+    observations: _Stored[_Arrays] = _Stored("Per trajectory ``(T_i, obs_dim)``.")
+    actions: _Stored[_Arrays] = _Stored("Executed actions, per trajectory ``(T_i, m)``.")
+    action_means: _Stored[_Arrays] = _Stored("Controller mean actions, per trajectory "
+                                             "``(T_i, m)``.")
+    action_covariances: _Stored[_Arrays] = _Stored("Controller action covariances, per "
+                                                   "trajectory ``(T_i, m, m)``.")
+    states: _Stored[_Arrays] = _Stored("Full states, per trajectory ``(T_i + 1, n)``.")
+    condition_ids: _Stored[np.ndarray] = _Stored("``(N,)`` int64.")
+    success: _Stored[np.ndarray] = _Stored("``(N,)`` bool.")
+    modes: _Stored[np.ndarray] = _Stored("Each trajectory's mode, ``(N,)`` int64 (read-only): "
+                                         "an index into `mode_names`, or -1.")
+    mode_names: _Stored[tuple[str, ...]] = _Stored("The names of modes ``0 .. K - 1``, ``(K,)``.")
+    crash_reasons: _Stored[tuple[str | None, ...]] = _Stored("Crash reason (or ``None``) per "
+                                                             "trajectory.")
+    # The outcomes, each ``None`` without them.
+    rewards: _Stored[_Arrays | None] = _Stored("The env's reward of each step, per trajectory "
+                                               "``(T_i,)``; ``None`` without outcomes.")
+    final_observations: _Stored[np.ndarray | None] = _Stored(
+        "The observation after each trajectory's last action, ``(N, obs_dim)``, or ``None``.")
+    terminated: _Stored[np.ndarray | None] = _Stored(
+        "Whether each trajectory's last step terminated it, ``(N,)`` bool, or ``None``.")
+    truncated: _Stored[np.ndarray | None] = _Stored(
+        "Whether each trajectory's last step truncated it, ``(N,)`` bool, or ``None``.")
+
     def __len__(self) -> int:
         """Number of trajectories."""
         return len(self._observations)
-
-    @property
-    def observations(self) -> tuple[np.ndarray, ...]:
-        """Per trajectory ``(T_i, obs_dim)``."""
-        return self._observations
-
-    @property
-    def actions(self) -> tuple[np.ndarray, ...]:
-        """Executed actions, per trajectory ``(T_i, m)``."""
-        return self._actions
-
-    @property
-    def action_means(self) -> tuple[np.ndarray, ...]:
-        """Controller mean actions, per trajectory ``(T_i, m)``."""
-        return self._action_means
-
-    @property
-    def action_covariances(self) -> tuple[np.ndarray, ...]:
-        """Controller action covariances, per trajectory ``(T_i, m, m)``."""
-        return self._action_covariances
-
-    @property
-    def states(self) -> tuple[np.ndarray, ...]:
-        """Full states, per trajectory ``(T_i + 1, n)``."""
-        return self._states
-
-    @property
-    def condition_ids(self) -> np.ndarray:
-        """``(N,)`` int64."""
-        return self._condition_ids
-
-    @property
-    def success(self) -> np.ndarray:
-        """``(N,)`` bool."""
-        return self._success
-
-    @property
-    def modes(self) -> np.ndarray:
-        """Each trajectory's mode, ``(N,)`` int64 (read-only): an index into `mode_names`, or -1."""
-        return self._modes
-
-    @property
-    def mode_names(self) -> tuple[str, ...]:
-        """The names of modes ``0 .. K - 1``, ``(K,)``."""
-        return self._mode_names
 
     @property
     def mode_labels(self) -> tuple[str | None, ...]:
         """Each trajectory's mode by name, ``(N,)``: ``mode_names[mode]``, or ``None`` for -1."""
         return tuple(None if mode == NO_MODE else self._mode_names[mode]
                      for mode in self._modes.tolist())
-
-    @property
-    def crash_reasons(self) -> tuple[str | None, ...]:
-        """Crash reason (or ``None``) per trajectory."""
-        return self._crash_reasons
 
     @property
     def metadata(self) -> dict[str, Any]:
@@ -353,26 +357,6 @@ class DemoDataset:
     def has_outcomes(self) -> bool:
         """Whether the dataset holds the outcomes (rewards, flags, final observations)."""
         return self._rewards is not None
-
-    @property
-    def rewards(self) -> tuple[np.ndarray, ...] | None:
-        """The env's reward of each step, per trajectory ``(T_i,)``; ``None`` without outcomes."""
-        return self._rewards
-
-    @property
-    def final_observations(self) -> np.ndarray | None:
-        """The observation after each trajectory's last action, ``(N, obs_dim)``, or ``None``."""
-        return self._final_observations
-
-    @property
-    def terminated(self) -> np.ndarray | None:
-        """Whether each trajectory's last step terminated it, ``(N,)`` bool, or ``None``."""
-        return self._terminated
-
-    @property
-    def truncated(self) -> np.ndarray | None:
-        """Whether each trajectory's last step truncated it, ``(N,)`` bool, or ``None``."""
-        return self._truncated
 
     @property
     def lengths(self) -> np.ndarray:

@@ -47,13 +47,9 @@ def real(name: str, value: Any, ok: Callable[[float], bool] = lambda _: True,
 
 
 def integer(name: str, value: Any, ok: Callable[[int], bool], expected: str) -> int:
-    """A constructor argument, checked to be an integer in range.
+    """A constructor argument, checked to be an integer in range: `real`'s check, for integers.
 
-    Args:
-        name: the argument's name, for the error message.
-        value: the argument.
-        ok: whether the value is in range.
-        expected: the range in words, for the error message.
+    The arguments are `real`'s (``ok`` takes the value as an int).
 
     Returns:
         The value as an int.

@@ -55,6 +55,7 @@ from quadrotor_gym.rules import (
     OBSTACLE_HEIGHT,
     ON_FLOATS,
     SIDES,
+    Course,
     Rules,
     body_velocity,
     observation_space,
@@ -93,7 +94,7 @@ DEFAULT_METADATA: dict[str, Any] = {
     "render_fps": 30}
 
 
-class QuadrotorObstacleEnv(gym.Env):
+class QuadrotorObstacleEnv(gym.Env, Course):
     """A quadrotor flies along +x past vertical cylinders, sensing them with a planar laser.
 
     ## Description
@@ -234,22 +235,11 @@ class QuadrotorObstacleEnv(gym.Env):
     # sets the instance's own, "human" only where a display is (see Rendering), which
     # check_env and the wrappers read. The class-level dict itself is never mutated.
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 30}  # noqa: RUF012
-    # The checked arguments kept as they are (`_KEPT_NUMBERS`).
-    control_hz: int
-    laser_range: float
-    cruise_altitude: float
-    start_offset: float
-    start_velocity: float
-    max_altitude: float
-    lateral_bound: float
-    max_tilt: float
-    control_cost: float
-    tilt_cost: float
-    crash_penalty: float
-    # The last finite state read (`_read_state`), as Python floats (``_state_list``, None: no
-    # episode, reset is needed) and as an array; Bullet's quaternion of it, its body-frame
-    # velocity and tilt cosine. The rules run on the floats. The side passed: a code of
-    # `quadrotor_gym.rules.SIDES`.
+    # The task's attributes (the checked arguments, `_KEPT_NUMBERS` among them) are declared by
+    # `quadrotor_gym.rules.Course`. The last finite state read (`_read_state`), as Python floats
+    # (``_state_list``, None: no episode, reset is needed) and as an array; Bullet's quaternion
+    # of it, its body-frame velocity and tilt cosine. The rules run on the floats. The side
+    # passed: a code of `quadrotor_gym.rules.SIDES`.
     _state: np.ndarray
     _quaternion: Sequence[float]
     _body_velocity: list[float]
@@ -291,14 +281,14 @@ class QuadrotorObstacleEnv(gym.Env):
         self._init_kwargs: dict[str, Any] = copy.deepcopy(arguments)
         self.render_size = check_modes(arguments)
         numbers = check_numbers(arguments)
-        self.obstacles: list[tuple[float, float, float]] = check_obstacles(obstacles, numbers)
+        self.obstacles = check_obstacles(obstacles, numbers)
         for name in _KEPT_NUMBERS:
             setattr(self, name, numbers[name])
         self.render_mode, self.obs_mode, self.action_mode = render_mode, obs_mode, action_mode
         self.camera, self.params = camera, params
         self.metadata = {**DEFAULT_METADATA, "render_fps": self.control_hz}
-        self.goal_x: float = (numbers["goal_x"] if numbers["goal_x"] is not None
-                              else (self.obstacles[-1][0] if self.obstacles else 0.0) + 3.5)
+        self.goal_x = (numbers["goal_x"] if numbers["goal_x"] is not None
+                       else (self.obstacles[-1][0] if self.obstacles else 0.0) + 3.5)
         self.controller = ({"attitude": AttitudeController, "velocity": VelocityController}
                            [action_mode](params) if action_mode != "rotor" else None)
         self.dynamics = QuadrotorDynamics(params, 1.0 / PHYSICS_HZ, PHYSICS_HZ // self.control_hz,

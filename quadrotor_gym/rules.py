@@ -43,11 +43,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
+from quadrotor_gym.dynamics import QuadrotorDynamics
+from quadrotor_gym.onboard_control import AttitudeController, VelocityController
 from quadrotor_gym.params import QuadrotorParams
 
 OBSTACLE_HEIGHT = 8.0  # m: above max_altitude, so the cylinder cannot be overflown
@@ -64,25 +66,37 @@ LEFT, RIGHT = 1, 2
 Value = Any
 
 
-class Course(Protocol):
-    """What the rules read of an env: its course, bounds and reward weights.
+class Course:
+    """The task an env holds: the single env's constructor arguments, checked, and what they make.
 
-    The single env's constructor arguments, checked, as `QuadrotorObstacleEnv` and the vector
-    envs hold them.
+    Declared once, here, for the three envs, which derive from it: `QuadrotorObstacleEnv` sets
+    these attributes from its arguments, and the vector envs take them over from a single env
+    built with theirs (`COURSE_ATTRIBUTES`). `Rules` reads the course, bounds, reward weights
+    and laser of them. See `QuadrotorObstacleEnv` for each argument's meaning and units.
     """
 
-    obstacles: list[tuple[float, float, float]]
+    obs_mode: str
+    action_mode: str
     params: QuadrotorParams
+    control_hz: int
+    controller: AttitudeController | VelocityController | None  # None in the rotor mode
+    dynamics: QuadrotorDynamics
+    laser_range: float
+    laser_angles: np.ndarray  # (n_beams,) beam angles from the heading, rad
+    obstacles: list[tuple[float, float, float]]  # (x, y, radius) per cylinder, m
     goal_x: float
+    cruise_altitude: float
+    start_offset: float
+    start_velocity: float
     max_altitude: float
     lateral_bound: float
     max_tilt: float
     control_cost: float
     tilt_cost: float
     crash_penalty: float
-    laser_range: float
-    laser_angles: np.ndarray
-    obs_mode: str
+
+
+COURSE_ATTRIBUTES = tuple(Course.__annotations__)  # the names, in their order above
 
 
 @dataclass(frozen=True)

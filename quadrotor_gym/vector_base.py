@@ -23,21 +23,13 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from quadrotor_gym.checks import integer, real_array
-from quadrotor_gym.dynamics import ACTION_DIM, STATE_DIM, QuadrotorDynamics
+from quadrotor_gym.dynamics import ACTION_DIM, STATE_DIM
 from quadrotor_gym.obstacle_env import QuadrotorObstacleEnv
-from quadrotor_gym.onboard_control import AttitudeController, VelocityController
-from quadrotor_gym.params import QuadrotorParams
-from quadrotor_gym.rules import CRASH_REASONS, SIDES, Elementwise, Rules
+from quadrotor_gym.rules import COURSE_ATTRIBUTES, CRASH_REASONS, SIDES, Course, Elementwise, Rules
 
 _AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED)
 _INFO_KEYS = ("position", "quaternion", "velocity", "angular_velocity", "state", "laser",
               "crashed", "crash_reason", "success", "side")
-# The single env's attributes the vector env takes over (from a single env built with its
-# arguments, which checks them).
-_TASK_ATTRIBUTES = ("obs_mode", "action_mode", "params", "control_hz", "controller", "dynamics",
-                    "laser_range", "laser_angles", "obstacles", "goal_x", "cruise_altitude",
-                    "start_offset", "start_velocity", "max_altitude", "lateral_bound",
-                    "max_tilt", "control_cost", "tilt_cost", "crash_penalty")
 # Start draws taken from a vehicle's generator at a time (`QuadrotorVectorEnvBase._draw_starts`).
 _PREDRAWN = 16
 
@@ -98,7 +90,7 @@ def _reset_mask(options: dict[str, Any], n: int, ready: bool) -> np.ndarray:
     return mask
 
 
-class QuadrotorVectorEnvBase(VectorEnv):
+class QuadrotorVectorEnvBase(VectorEnv, Course):
     """N vehicles on the course of `QuadrotorObstacleEnv`, simulated by a backend subclass.
 
     The task is the single env's, row by row (see the module docstring for what differs):
@@ -150,26 +142,6 @@ class QuadrotorVectorEnvBase(VectorEnv):
     metadata: dict[str, Any] = {  # noqa: RUF012  # gymnasium's VectorEnv declares it so
         "autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
     _elementwise: Elementwise
-    # The single env's attributes (`_TASK_ATTRIBUTES`).
-    obs_mode: str
-    action_mode: str
-    params: QuadrotorParams
-    control_hz: int
-    controller: AttitudeController | VelocityController | None
-    dynamics: QuadrotorDynamics
-    laser_range: float
-    laser_angles: np.ndarray
-    obstacles: list[tuple[float, float, float]]
-    goal_x: float
-    cruise_altitude: float
-    start_offset: float
-    start_velocity: float
-    max_altitude: float
-    lateral_bound: float
-    max_tilt: float
-    control_cost: float
-    tilt_cost: float
-    crash_penalty: float
 
     def __init__(self, num_envs: int, max_episode_steps: int | None = 300,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
@@ -184,9 +156,11 @@ class QuadrotorVectorEnvBase(VectorEnv):
             raise ValueError(f"the vector env does not render: render_mode must be None, got "
                              f"{env_kwargs['render_mode']!r}")
         self.env_kwargs = dict(env_kwargs)
-        template = QuadrotorObstacleEnv(**env_kwargs)  # checks the arguments
+        # The task's attributes (`quadrotor_gym.rules.Course`), taken over from a single env
+        # built with these arguments, which checks them.
+        template = QuadrotorObstacleEnv(**env_kwargs)
         try:
-            for name in _TASK_ATTRIBUTES:
+            for name in COURSE_ATTRIBUTES:
                 setattr(self, name, getattr(template, name))
             observation_space = cast(spaces.Box, template.observation_space)
             self.single_observation_space = observation_space
