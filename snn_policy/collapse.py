@@ -32,7 +32,7 @@ import torch
 #: learning rate of 1e8 takes an SNN from -1.3 to -3e7.
 COLLAPSE_NATS = 10.0
 COLLAPSE_FACTOR = 10.0
-#: A fall (`collapsed`) is a collapse when the fit has not climbed back halfway within this
+#: A fall (`collapsed`) is a collapse when the fit has not climbed back (`climbed_back`) within this
 #: many epochs (the falling one included): twice the longest dip of the Avoiding task's MDN
 #: fits (base seeds 0-4, and the tuned MDN's grid at a rate of 0.01 on seeds 0-2: 4 epochs).
 COLLAPSE_EPOCHS = 8
@@ -81,6 +81,21 @@ def spread_indices(total: int, n: int, device: torch.device | str) -> torch.Tens
     return torch.div(torch.arange(n, device=device) * total, n, rounding_mode="floor")
 
 
+def allowed_fall(before: float) -> float:
+    """How far (nats) one epoch may lower a mean log-likelihood of ``before`` (see `collapsed`)."""
+    return max(COLLAPSE_NATS, COLLAPSE_FACTOR * abs(before))
+
+
 def collapsed(before: float, after: float) -> bool:
     """Whether a mean log-likelihood that went from ``before`` to ``after`` (nats) collapsed."""
-    return before - after > max(COLLAPSE_NATS, COLLAPSE_FACTOR * abs(before))
+    return before - after > allowed_fall(before)
+
+
+def climbed_back(before: float, fell_to: float, after: float) -> bool:
+    """Whether a fit that fell from ``before`` to ``fell_to`` is back, at ``after`` (nats).
+
+    Back means halfway on a log scale from the fall to what `allowed_fall` allows: a gap to
+    ``before`` of at most the geometric mean of the two. A fall of 60 nats from 1.9 (19
+    allowed) is over at -31; one of 6e18 nats from -1.1 is not over at -6e16.
+    """
+    return before - after <= math.sqrt(max(before - fell_to, 0.0) * allowed_fall(before))

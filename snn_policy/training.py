@@ -26,6 +26,7 @@ from snn_policy.collapse import (
     COLLAPSE_EPOCHS,
     COLLAPSE_POINTS,
     HeldFit,
+    climbed_back,
     equal_states,
     state_copy,
 )
@@ -479,7 +480,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
 
     @staticmethod
     def _watch_fall(model: nn.Module, held: HeldFit, after: float) -> Fault | None:
-        """After a fall: None once the fit has climbed back halfway, else a `Fault`.
+        """After a fall: None once the fit has climbed back (`climbed_back`), else a `Fault`.
 
         ``after`` is the fit on the batch and likelihood of the epoch that fell, which went
         from ``held.before`` to ``held.fell_to`` on them. A transient dip climbs back; a step
@@ -487,7 +488,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         its gradients gone). The fault is recoverable until the fall has lasted
         `COLLAPSE_EPOCHS` epochs.
         """
-        if after - held.fell_to >= 0.5 * (held.before - held.fell_to):
+        if climbed_back(held.before, held.fell_to, after):
             held.falls, held.after, held.state = 0, after, state_copy(model)
             return None
         held.falls += 1
