@@ -84,8 +84,9 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
                                 "loop_repeats": loop_repeats, "seed": args.seed, "problems": []}
     for name, (data, sizes, stochastic) in problems.items():
         torch.manual_seed(args.seed)
-        mlp = SNN(**sizes, stochastic_sizes=(0,) * len(stochastic), activation="tanh")
-        snn = SNN(**sizes, stochastic_sizes=stochastic, activation="tanh")
+        mlp = SNN(**sizes, stochastic_sizes=(0,) * len(stochastic), activation="tanh",
+                  output_std="learned")
+        snn = SNN(**sizes, stochastic_sizes=stochastic, activation="tanh", output_std="learned")
         times = {"mlp": epoch_seconds(mlp, batched, data, args.repeats),
                  "snn": epoch_seconds(snn, batched, data, args.repeats),
                  "loop": epoch_seconds(snn, per_sample, data, loop_repeats)}

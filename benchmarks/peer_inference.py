@@ -47,7 +47,7 @@ def models(hidden: tuple[int, ...]) -> dict[str, tuple[nn.Module, Callable]]:
     """Each model with its act function (observations -> one action each)."""
     generator = torch.Generator().manual_seed(0)
     stochastic = (2,) + (0,) * (len(hidden) - 1)
-    snn = SNN(OBS_DIM, ACTION_DIM, hidden, stochastic)
+    snn = SNN(OBS_DIM, ACTION_DIM, hidden, stochastic, activation="sigmoid", output_std="learned")
     mdn = MDN(OBS_DIM, ACTION_DIM, hidden, 4)
     diffusion = DiffusionModel(OBS_DIM, ACTION_DIM, hidden)
     flow = FlowModel(OBS_DIM, ACTION_DIM, hidden)

@@ -70,7 +70,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     rng = np.random.default_rng(args.seed)
     obs, actions, precisions = demonstrations(args.trajectories, args.steps, rng)
     flat = [np.concatenate(part) for part in (obs, actions, precisions)]
-    sizes = dict(input_dim=50, output_dim=4, hidden_sizes=(20, 15), stochastic_sizes=(0, 2))
+    sizes = dict(input_dim=50, output_dim=4, hidden_sizes=(20, 15), stochastic_sizes=(0, 2),
+                 activation="sigmoid", output_std="learned")
 
     torch.manual_seed(args.seed)
     snn = SNN(**sizes)

@@ -124,7 +124,9 @@ def main() -> None:
                 learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
                 # std 0.37 at the start (SB3's default: 1, with which the policy ended needing
                 # its noise to fly); chosen on the twin's returns, seed 0
+                # the paper's layout (sigmoid, one learned std), with which this was measured
                 policy_kwargs={"hidden_sizes": (20, 15), "stochastic_sizes": (0, 2),
+                               "activation": "sigmoid", "output_std": "learned",
                                "log_std_init": -1.0},
                 seed=args.seed, device="cpu", verbose=0)
     log = EpisodeLog()

@@ -36,7 +36,7 @@ STEPS, DT, NOISE = 20, 0.1, 0.1
 OBS_SPACE = gym.spaces.Box(0.0, np.inf, (1,), np.float32)
 ACTION_SPACE = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
 SIZES = dict(hidden_sizes=(16, 16), stochastic_sizes=(0, 1), activation="tanh",
-             log_std_init=-1.0)
+             output_std="learned", log_std_init=-1.0)
 
 
 def demonstrations(n: int, rng: np.random.Generator) -> tuple[list[np.ndarray], list[np.ndarray]]:

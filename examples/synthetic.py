@@ -112,10 +112,12 @@ def main() -> None:
     torch.manual_seed(args.seed)
     models = {
         MLP: SNN(
-            1, 1, (32, 36, 32), (0, 0, 0), activation="tanh", log_std_init=-2.0
+            1, 1, (32, 36, 32), (0, 0, 0), activation="tanh", output_std="learned",
+            log_std_init=-2.0
         ),
         SNN_NAME: SNN(
-            1, 1, (32, 36, 32), (0, 4, 0), activation="tanh", log_std_init=-2.0
+            1, 1, (32, 36, 32), (0, 4, 0), activation="tanh", output_std="learned",
+            log_std_init=-2.0
         ),
     }
     trainer = EMTrainer(n_samples=30, lr=3e-3, batch_size=100, seed=args.seed)

@@ -65,7 +65,8 @@ def main() -> None:
     settings = Settings()  # the pipeline's network and trainer settings, read, not copied
     policy = SNNPolicy(env.observation_space, env.action_space, ConstantSchedule(3e-4),
                        hidden_sizes=settings.hidden_sizes,
-                       stochastic_sizes=settings.snn_stochastic_sizes, activation="sigmoid")
+                       stochastic_sizes=settings.snn_stochastic_sizes, activation="sigmoid",
+                       output_std="learned")
     trainer = EMTrainer(n_samples=settings.n_samples, lr=settings.lr,
                         weight_decay=settings.weight_decay, batch_size=settings.batch_size,
                         seed=args.seed, lr_schedule=settings.lr_schedule,

@@ -39,7 +39,29 @@ FORMAT_VERSION = 1
 #: responds to the configurations non-additively.
 BERNOULLI_FAN_OUT_STD = 1.0
 
+#: The default layout of `SNN` and `SNNPolicy`: hidden layers (20, 15), three Bernoulli units in
+#: the first, tanh deterministic units and a std predicted per configuration. Chosen by
+#: ``benchmarks/snn_defaults.py``'s rule (the most cells passed against an MDN) among six
+#: layouts on its selection suite of data shapes, and reported on its held-out suite
+#: (``docs/em.md#the-default-layout``); the paper's layout (two units in the last layer,
+#: sigmoid, one learned std) passed half as many held-out cells.
+DEFAULT_HIDDEN_SIZES = (20, 15)
+DEFAULT_BERNOULLI_UNITS = 3
+DEFAULT_ACTIVATION = "tanh"
+DEFAULT_OUTPUT_STD = PREDICTED
+
 SelfSavableNetwork = TypeVar("SelfSavableNetwork", bound="SavableNetwork")
+
+
+def default_stochastic_sizes(hidden_sizes: Sequence[int]) -> tuple[int, ...]:
+    """The default layout's Bernoulli units per hidden layer.
+
+    `DEFAULT_BERNOULLI_UNITS` in the first layer (all of it, if it is narrower), none after.
+    """
+    sizes = tuple(int(n) for n in hidden_sizes)
+    if not sizes:
+        return ()
+    return (min(DEFAULT_BERNOULLI_UNITS, sizes[0]), *(0,) * (len(sizes) - 1))
 
 
 def check_output_std(output_std: float | str) -> float | str:
@@ -395,7 +417,7 @@ class HybridNetwork(SavableNetwork):
     def _init_hybrid_layers(
         self,
         hidden_sizes: Sequence[int],
-        stochastic_sizes: Sequence[int],
+        stochastic_sizes: Sequence[int] | None,
         activation: str,
         output_std: float | str,
         log_std_init: float,
@@ -406,13 +428,16 @@ class HybridNetwork(SavableNetwork):
 
         Args:
             hidden_sizes: units per hidden layer.
-            stochastic_sizes: Bernoulli units per hidden layer (same length).
+            stochastic_sizes: Bernoulli units per hidden layer (same length); None: the
+                default layout's (`default_stochastic_sizes`).
             activation: the deterministic units' activation.
             output_std: ``"learned"``, ``"predicted"`` or a fixed float.
             log_std_init: initial log std when learned.
             max_enumeration_bits: the most Bernoulli bits enumerated exactly.
             output_covariance: ``"diagonal"`` or ``"full"``.
         """
+        if stochastic_sizes is None:
+            stochastic_sizes = default_stochastic_sizes(hidden_sizes)
         self.hidden_sizes, self.stochastic_sizes = check_layer_sizes(hidden_sizes,
                                                                      stochastic_sizes)
         self.activation = check_activation(activation)

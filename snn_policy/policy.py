@@ -25,7 +25,13 @@ from torch import nn
 from snn_policy.checks import space_shape
 from snn_policy.distribution import SNNDistribution, sample_from_uniforms
 from snn_policy.io import write_atomic
-from snn_policy.network import LEARNED, architecture
+from snn_policy.network import (
+    DEFAULT_ACTIVATION,
+    DEFAULT_HIDDEN_SIZES,
+    DEFAULT_OUTPUT_STD,
+    architecture,
+    default_stochastic_sizes,
+)
 from snn_policy.normalization import NormalizedFlattenExtractor
 
 _OLD_NET_ARCH_WARNING = (
@@ -152,7 +158,9 @@ class SNNPolicy(ActorCriticPolicy):
     normalizes in its features extractor, so that the critic sees normalized observations too).
     Used exactly like SB3's policies::
 
-        PPO(SNNPolicy, env, policy_kwargs=dict(hidden_sizes=(20, 15), stochastic_sizes=(0, 2)))
+        PPO(SNNPolicy, env)  # the default layout, see `SNN`
+        PPO(SNNPolicy, env, policy_kwargs=dict(stochastic_sizes=(0, 2), activation="sigmoid",
+                                               output_std="learned"))  # the paper's
 
     The action space must be a ``Box`` (of any shape: the SNN models the flattened action);
     observations may be ``Box``, ``Discrete``, ``MultiDiscrete``, ``MultiBinary`` or a ``Dict``
@@ -167,12 +175,15 @@ class SNNPolicy(ActorCriticPolicy):
         observation_space: observation space.
         action_space: a ``Box`` action space.
         lr_schedule: learning-rate schedule of the policy optimizer (RL fine-tuning).
-        hidden_sizes: SNN units per hidden layer.
-        stochastic_sizes: Bernoulli units per hidden layer (same length as hidden_sizes).
-        activation: SNN deterministic-unit activation: ``"sigmoid"``, ``"tanh"``, ``"relu"``.
-        output_std: ``"learned"`` (state-independent std per action dim), ``"predicted"``
-            (a std per observation and configuration: the learned one plus a linear head on
-            the last hidden layer, see :class:`~snn_policy.SNN`) or a fixed float. A learned
+        hidden_sizes: SNN units per hidden layer (default ``(20, 15)``).
+        stochastic_sizes: Bernoulli units per hidden layer (same length as hidden_sizes);
+            None: the default layout, three in the first layer (see :class:`~snn_policy.SNN`).
+        activation: SNN deterministic-unit activation: ``"tanh"`` (the default),
+            ``"sigmoid"`` (the paper's), ``"relu"``.
+        output_std: ``"predicted"`` (the default: a std per observation and configuration,
+            the learned one plus a linear head on the last hidden layer, see
+            :class:`~snn_policy.SNN`), ``"learned"`` (one state-independent std per action
+            dim, the paper's) or a fixed float. A learned
             std is fitted by ``EMTrainer`` (or, with ``target_precisions``, set from the
             demonstrations' covariances, the head staying at zero), so ``predict(...,
             deterministic=False)`` samples with the demonstrations' noise.
@@ -234,10 +245,10 @@ class SNNPolicy(ActorCriticPolicy):
         observation_space: spaces.Space,
         action_space: spaces.Space,
         lr_schedule: Schedule,
-        hidden_sizes: Sequence[int] = (20, 15),
-        stochastic_sizes: Sequence[int] = (0, 2),
-        activation: str = "sigmoid",
-        output_std: float | str = LEARNED,
+        hidden_sizes: Sequence[int] = DEFAULT_HIDDEN_SIZES,
+        stochastic_sizes: Sequence[int] | None = None,
+        activation: str = DEFAULT_ACTIVATION,
+        output_std: float | str = DEFAULT_OUTPUT_STD,
         log_std_init: float = 0.0,
         max_enumeration_bits: int = 12,
         output_covariance: str = "diagonal",
@@ -268,7 +279,8 @@ class SNNPolicy(ActorCriticPolicy):
         extractor_class = _features_extractor_class(observation_space, features_extractor_class)
         # Read by _build, which the parent constructor calls.
         self.hidden_sizes = tuple(int(n) for n in hidden_sizes)
-        self.stochastic_sizes = tuple(int(s) for s in stochastic_sizes)
+        self.stochastic_sizes = (default_stochastic_sizes(hidden_sizes) if stochastic_sizes is None
+                                 else tuple(int(s) for s in stochastic_sizes))
         self.activation = activation
         self.output_std = output_std
         self.max_enumeration_bits = max_enumeration_bits

@@ -10,8 +10,10 @@ from snn_policy.checks import ArrayLike
 from snn_policy.components import Components
 from snn_policy.mixture import ConditionalGaussianMixture
 from snn_policy.network import (
+    DEFAULT_ACTIVATION,
+    DEFAULT_HIDDEN_SIZES,
+    DEFAULT_OUTPUT_STD,
     DIAGONAL,
-    LEARNED,
     HybridNetwork,
     bit_configurations,
 )
@@ -41,16 +43,19 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
     Args:
         input_dim: dimension of x.
         output_dim: dimension d of y.
-        hidden_sizes: units per hidden layer, e.g. ``(20, 15)``.
-        stochastic_sizes: Bernoulli units per hidden layer (same length), e.g. ``(0, 2)``.
-        activation: ``"sigmoid"`` (the paper), ``"tanh"`` or ``"relu"``, for the
-            deterministic units.
+        hidden_sizes: units per hidden layer (default ``(20, 15)``).
+        stochastic_sizes: Bernoulli units per hidden layer (same length), e.g. ``(0, 2)``
+            (the paper's); None: the default layout, three in the first layer
+            (``snn_policy.network.DEFAULT_HIDDEN_SIZES``' comment says how it was chosen).
+        activation: ``"tanh"`` (the default), ``"sigmoid"`` (the paper) or ``"relu"``, for
+            the deterministic units.
         output_std: a float (fixed std of every output dimension, in y units),
-            ``"learned"`` (one state-independent std per output dimension, a parameter) or
-            ``"predicted"`` (a std per input, configuration and output dimension: the
-            learned log std plus a linear head on the last hidden layer, starting at zero,
-            clamped to [-7, 5]; with Bernoulli units before a deterministic layer each
-            configuration then has its own std, as an MDN's components do). Data with
+            ``"learned"`` (one state-independent std per output dimension, a parameter: the
+            paper's) or ``"predicted"`` (the default: a std per input, configuration and
+            output dimension: the learned log std plus a linear head on the last hidden
+            layer, starting at zero, clamped to [-7, 5]; with Bernoulli units before a
+            deterministic layer each configuration then has its own std, as an MDN's
+            components do). Data with
             per-sample precisions (``target_precisions``) replaces it in the likelihood; the
             trainers then set a learned std from the targets' covariances after training (a
             predicted std's head gets no gradient then and stays at zero), so
@@ -80,10 +85,10 @@ class SNN(HybridNetwork, ConditionalGaussianMixture):
         self,
         input_dim: int,
         output_dim: int,
-        hidden_sizes: Sequence[int],
-        stochastic_sizes: Sequence[int],
-        activation: str = "sigmoid",
-        output_std: float | str = LEARNED,
+        hidden_sizes: Sequence[int] = DEFAULT_HIDDEN_SIZES,
+        stochastic_sizes: Sequence[int] | None = None,
+        activation: str = DEFAULT_ACTIVATION,
+        output_std: float | str = DEFAULT_OUTPUT_STD,
         log_std_init: float = 0.0,
         max_enumeration_bits: int = 12,
         output_covariance: str = DIAGONAL,

@@ -4,7 +4,7 @@
 # (docs/packages.md has the whole recipe: enjoy, record_video, and the EM-trained start.)
 QuadrotorObstacle-v0:
   policy: 'snn_policy.SNNPolicy'
-  policy_kwargs: "dict(hidden_sizes=(20, 15), stochastic_sizes=(2, 0))"
+  policy_kwargs: "dict(hidden_sizes=(20, 15), stochastic_sizes=(2, 0), activation='sigmoid', output_std='learned')"
   n_envs: 4
   n_timesteps: !!float 2e4
   n_steps: 512

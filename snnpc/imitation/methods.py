@@ -112,7 +112,7 @@ def build_snn(task_spaces: Spaces, settings: BenchmarkSettings, seed: int,
                          hidden_sizes=tuple(hidden_sizes or settings.hidden_sizes),
                          stochastic_sizes=tuple(stochastic_sizes
                                                 or settings.snn_stochastic_sizes),
-                         activation=settings.activation)
+                         activation=settings.activation, output_std="learned")
 
 
 def em_trainer(settings: BenchmarkSettings, seed: int, **overrides: Any) -> EMTrainer:

@@ -84,6 +84,7 @@ def build_models(settings: Settings, seed: int) -> dict[str, nn.Module]:
     snn = SNNPolicy(
         observation_space, action_space, schedule, hidden_sizes=settings.hidden_sizes,
         stochastic_sizes=settings.snn_stochastic_sizes, activation="sigmoid",
+        output_std="learned",
     )
     mdn = MDN(
         int(np.prod(observation_space.shape)), int(np.prod(action_space.shape)),

@@ -138,7 +138,7 @@ def test_carried_windows_give_the_same_estimator_as_one_pass():
 
 def test_without_recurrence_the_network_is_the_feed_forward_snn():
     torch.manual_seed(2)
-    snn = SNN(3, 2, (5, 4), (1, 2), activation="tanh").double()
+    snn = SNN(3, 2, (5, 4), (1, 2), activation="tanh", output_std="learned").double()
     x = torch.randn(4, 3, 3, dtype=torch.float64)
     u = torch.randn(4, 3, 2, dtype=torch.float64)
     a = torch.randn(4, 3, 2, 2, dtype=torch.float64)
@@ -156,7 +156,8 @@ def test_without_recurrence_the_network_is_the_feed_forward_snn():
                                        atol=1e-12)
     # The feed-forward network has exactly the SNN's parameters.
     plain = RecurrentSNN(3, 2, (5, 4), (1, 2), recurrent=False)
-    assert plain.state_dict().keys() == SNN(3, 2, (5, 4), (1, 2)).state_dict().keys()
+    feed_forward = SNN(3, 2, (5, 4), (1, 2), output_std="learned")
+    assert plain.state_dict().keys() == feed_forward.state_dict().keys()
 
 
 def test_recurrence_changes_the_distribution():
@@ -191,7 +192,7 @@ def test_padded_sequences_match_their_unpadded_likelihood():
 
 def test_persistence_shifts_each_bernoulli_unit_towards_its_previous_value():
     torch.manual_seed(3)
-    snn = SNN(3, 2, (5, 4), (1, 2), activation="tanh").double()
+    snn = SNN(3, 2, (5, 4), (1, 2), activation="tanh", output_std="learned").double()
     net = RecurrentSNN.from_snn(snn, persistence=1.5)
     x = torch.randn(6, 3, dtype=torch.float64)
     with torch.no_grad():

@@ -72,7 +72,7 @@ def test_without_recurrence_exact_training_is_feed_forward_em():
     EM over their steps take the same AdamW steps from the same start."""
     x, u, precisions = random_sequences(5, 4, seed=3)
     torch.manual_seed(4)
-    snn = SNN(2, 2, (5, 4), (1, 1), activation="tanh").double()
+    snn = SNN(2, 2, (5, 4), (1, 1), activation="tanh", output_std="learned").double()
     rsnn = RecurrentSNN.from_snn(snn, recurrent=False)
     start = snn.output.weight.detach().clone()
     options = dict(lr=2e-2, weight_decay=1e-2, exact=True, seed=0)

@@ -443,7 +443,7 @@ def test_gsde_holds_draws_and_squashing_is_refused(algorithm):  # tests/test_sde
     model = algorithm(SNNPolicy, "Pendulum-v1", use_sde=True, sde_sample_freq=4, seed=0,
                       device="cpu")
     model.learn(64)  # SB3's rollouts call reset_noise at their start and every 4 steps
-    assert model.policy.action_dist.held_uniforms.shape == (1, 2)
+    assert model.policy.action_dist.held_uniforms.shape == (1, 3)  # the default layout's 3 units
     with pytest.raises(ValueError, match="does not support squash_output=True"):
         algorithm(SNNPolicy, "Pendulum-v1", policy_kwargs=dict(squash_output=True))
 

@@ -34,7 +34,7 @@ def additive_residual(net: SNN) -> float:
 @pytest.mark.parametrize("seed", range(3))
 def test_the_fan_out_of_bernoulli_units_makes_the_next_layer_non_additive(seed):
     torch.manual_seed(seed)
-    net = SNN(1, 2, (16, 16), (3, 0))
+    net = SNN(1, 2, (16, 16), (3, 0), activation="sigmoid", output_std="learned")
     # PyTorch's default weights (+-1/4 here) keep the sigmoid layer nearly linear: measured
     # residuals 0.007-0.014 over seeds 0-4, so 0.03 leaves a factor 2 of room.
     assert additive_residual(net) < 0.03

@@ -106,7 +106,7 @@ def test_crn_log_prob_estimates_the_exact_log_prob():
 
 def test_sampling_draws_hidden_units_then_actions_and_mode_is_most_probable_mean():
     torch.manual_seed(1)
-    policy = make_policy(output_std=0.05)
+    policy = make_policy(output_std=0.05, stochastic_sizes=(0, 2), activation="sigmoid")
     with torch.no_grad():
         policy.snn.output.weight.zero_()
         policy.snn.output.weight[0, :2] = torch.tensor([1.5, -1.0])

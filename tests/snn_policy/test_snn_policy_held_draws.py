@@ -253,6 +253,6 @@ def test_reset_noise_needs_use_sde_and_use_sde_is_saved(tmp_path):
     model.save(tmp_path / "ppo.zip")
     loaded = PPO.load(tmp_path / "ppo.zip", device="cpu")
     assert loaded.use_sde and loaded.policy.use_sde
-    assert loaded.policy.action_dist.held_uniforms.shape == (1, 2)  # SB3's load redraws
+    assert loaded.policy.action_dist.held_uniforms.shape == (1, 3)  # (SB3's load redraws)
     model.policy.save(tmp_path / "policy.zip")
     assert SNNPolicy.load(tmp_path / "policy.zip").use_sde is True

@@ -42,13 +42,16 @@ def made_optimizers(monkeypatch) -> list[torch.optim.Optimizer]:
 # No annealing and no output initialization, so that the weights before the first epoch are
 # the constructor's, which the test can copy.
 PLAIN = {"annealing": None, "init_output": False}
+# The paper's layout, whose learned std lets a step of 1e6 make the likelihood non-finite (the
+# default's predicted std is clamped, so such a step leaves a finite collapse, tested below).
+PAPER = {"activation": "sigmoid", "output_std": "learned"}
 
 
 @pytest.mark.parametrize("batch_size", [200, 50])  # one step per epoch, and several
 def test_a_diverging_step_raises_and_restores_the_weights(batch_size):
     x, y = points()
     torch.manual_seed(0)
-    model = SNN(2, 1, (8, 8), (0, 2))
+    model = SNN(2, 1, (8, 8), (0, 2), **PAPER)
     before = weights(model)
     epochs = []
     trainer = EMTrainer(lr=1e6, batch_size=batch_size, seed=0, **PLAIN)
@@ -66,7 +69,7 @@ def test_a_later_divergence_keeps_the_last_good_epoch(monkeypatch):
     optimizers = made_optimizers(monkeypatch)
     x, y = points()
     torch.manual_seed(0)
-    model = SNN(2, 1, (8, 8), (0, 2))
+    model = SNN(2, 1, (8, 8), (0, 2), **PAPER)
     after_first = {}
 
     def raise_the_rate(epoch, history):
@@ -184,6 +187,17 @@ def test_ordinary_noisy_training_never_trips_the_collapse_check():
 def test_the_collapse_rule(before, after, expected):
     from snn_policy.training import collapsed
     assert collapsed(before, after) is expected
+
+
+@pytest.mark.parametrize(("before", "fell_to", "after", "expected"), [
+    (1.9, -58.0, -31.0, True),   # an MDN's dip on Avoiding: 60 nats down (19 allowed), back
+    (1.9, -58.0, -40.0, False),  # not yet: the geometric mean of 60 and 19 is 33.8 nats
+    (-1.1, -6e18, -6e16, False),  # a blow-up that has climbed 99% of the way in nats
+    (-1.1, -6e18, -2.0, True),
+])
+def test_a_fall_is_over_halfway_back_on_a_log_scale(before, fell_to, after, expected):
+    from snn_policy.collapse import climbed_back
+    assert climbed_back(before, fell_to, after) is expected
 
 
 def test_a_diverging_recurrent_step_raises_and_restores_the_weights():
