@@ -160,9 +160,15 @@ class RecurrentSNN(HybridNetwork):
                 which SMC-EM then adjusts.
 
         Raises:
-            ValueError: the SNN has a full output covariance, or ``persistence`` without
-                recurrent weights.
+            ValueError: the SNN has a full output covariance or a predicted std (the SNN's
+                default), or ``persistence`` without recurrent weights.
         """
+        if snn.output_std == PREDICTED:
+            raise ValueError(
+                "RecurrentSNN.from_snn needs an SNN with a learned or fixed output std; this "
+                "one predicts a std per configuration (output_std='predicted', the SNN "
+                "default): build the SNN with output_std='learned' to warm-start a recurrent "
+                "SNN from it")
         if snn.output_covariance != DIAGONAL:
             raise ValueError(f"RecurrentSNN has a diagonal output covariance; the SNN has "
                              f"output_covariance={snn.output_covariance!r}")

@@ -276,7 +276,8 @@ def test_bad_covariance_settings_are_refused_by_name():
     with pytest.raises(ValueError, match="needs output_std"):
         MDN(1, 2, (4,), 2, output_std=0.3, output_covariance="full")
     with pytest.raises(ValueError, match="RecurrentSNN has a diagonal output covariance"):
-        RecurrentSNN.from_snn(SNN(1, 2, (4,), (1,), output_covariance="full"))
+        RecurrentSNN.from_snn(SNN(1, 2, (4,), (1,), output_std="learned",
+                                  output_covariance="full"))
 
 
 def test_a_one_dimensional_full_covariance_is_the_diagonal_one():

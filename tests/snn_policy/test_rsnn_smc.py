@@ -290,3 +290,12 @@ def test_bad_inputs_get_clear_errors():
         net.step(x[:, 0], uniforms=torch.full((3, 1), 1.0))
     with pytest.raises(ValueError, match="equal length"):
         RecurrentSNN(2, 1, (4, 3), (1,))
+
+
+def test_a_default_snn_is_refused_as_a_warm_start_with_the_fix():
+    """The SNN's default layout predicts a std per configuration, which the recurrent SNN
+    has not: the copy is refused, saying what to build instead (before: the RSNN
+    constructor's own message, with no word of the warm start)."""
+    with pytest.raises(ValueError, match="build the SNN with output_std='learned'"):
+        RecurrentSNN.from_snn(SNN(3, 2))
+    assert RecurrentSNN.from_snn(SNN(3, 2, output_std="learned")).output_std == "learned"
