@@ -18,6 +18,7 @@ episodes) follows.
 from __future__ import annotations
 
 import argparse
+import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -33,8 +34,6 @@ EVAL_EPISODES = 20
 
 def train(policy: str, seed: int, steps: int) -> dict[str, Any]:
     """One PPO run from scratch; its learning curve, final return and evaluation."""
-    import time
-
     import gymnasium as gym
     import torch
     from stable_baselines3 import PPO

@@ -20,8 +20,8 @@ most selection cells wins; ties go to the higher mean of (SNN - MDN) nats.
 
 from __future__ import annotations
 
+import argparse
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from results_file import benchmark_parser, machine_line, print_tables, save
+from results_file import benchmark_parser, machine_line, run
 from tqdm.auto import tqdm
 
 from snn_policy import MDN, SNN, EMTrainer
@@ -207,18 +207,13 @@ def choose(selection: dict[str, Any]) -> str:
     return max(selection, key=lambda name: score(selection[name]))
 
 
-def main() -> None:
-    parser = benchmark_parser(__doc__)
-    parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--layouts", nargs="+", default=list(LAYOUTS), choices=list(LAYOUTS))
-    args = parser.parse_args()
-    torch.set_num_threads(1)
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    """Select on the selection suite, then report the chosen layout and the paper's held out."""
     selection = run_split("selection", args.layouts, args.seeds)
     chosen = choose(selection)
     reported = sorted({chosen, "paper"} & set(args.layouts), key=args.layouts.index)
-    measured = {"seeds": args.seeds, "chosen": chosen, "selection": selection,
-                "held_out": run_split("held_out", reported, args.seeds)}
-    print_tables(tables(save(args.save, "snn_defaults", sys.argv[1:], measured)))
+    return {"seeds": args.seeds, "chosen": chosen, "selection": selection,
+            "held_out": run_split("held_out", reported, args.seeds)}
 
 
 def _split_table(entry: dict[str, Any], seeds: int) -> list[str]:
@@ -257,6 +252,12 @@ def tables(result: dict[str, Any]) -> dict[str, str]:
         "held-out": "\n".join(_split_table(measured["held_out"], seeds)) + "\n\n" + legend
                     + f"Held-out parameters of every family. {line}\n",
     }
+
+
+def main() -> None:
+    parser = benchmark_parser(__doc__, seeds=(3, "seeds 0..N-1 of every family"))
+    parser.add_argument("--layouts", nargs="+", default=list(LAYOUTS), choices=list(LAYOUTS))
+    run(parser, "snn_defaults", measure, tables, torch_threads=1)
 
 
 if __name__ == "__main__":

@@ -10,8 +10,9 @@ that throws the weights far away leaves the fit where it fell, its units saturat
 of 1e8 for one epoch, then the trainer's own: -20.7 nats per point, epoch after epoch). So
 after a fall training goes on, and after each epoch the check batch of the epoch that fell
 is evaluated again, with that epoch's likelihood: the fall is over once the fit has climbed
-back halfway to where it was before, and a collapse, the weights from before it restored,
-if it has not within `COLLAPSE_EPOCHS` epochs of the fall (or when the epochs run out first).
+back halfway, on a log scale, to where it was before (`climbed_back`), and a collapse, the
+weights from before it restored, if it has not within `COLLAPSE_EPOCHS` epochs of the fall
+(or when the epochs run out first).
 """
 
 from __future__ import annotations

@@ -244,7 +244,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
             FloatingPointError: an epoch diverged (a non-finite loss, weights or training
                 likelihood) or collapsed the fit (`collapsed`: the log-likelihood of a fixed
                 batch of training points fell by far more than an EM step can lower it, and
-                stayed that far below for `COLLAPSE_EPOCHS` epochs or to the end); the
+                did not climb back within `COLLAPSE_EPOCHS` epochs or by the end); the
                 model keeps its weights from before that epoch.
         """
         view = self._view(model)
@@ -437,7 +437,7 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         ``data``'s likelihood (an annealed epoch's is broader). The last check's value is
         reused when the likelihood and the state are those it was measured with. After a
         fall, the batch and its likelihood stay those of the epoch that fell, until the fit
-        climbs back (`_watch_fall`).
+        climbs back (see `_diagnose`).
         """
         if held.falls:
             return
@@ -458,8 +458,11 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         Checks that every weight is finite, that the log-likelihood of the epoch's check batch
         (``held``: the same points and draws as before the epoch) is finite, and that the
         fit did not fall (`collapsed`): a too large step can leave finite weights at which
-        the data is impossible, or merely very unlikely. A fall is a recoverable fault, watched
-        over the next epochs (`_watch_fall`).
+        the data is impossible, or merely very unlikely. A fall is a recoverable fault: after
+        it, each epoch is checked on the batch of the epoch that fell, until the fit has
+        climbed back (`climbed_back`: a transient dip does; a step that threw the weights far
+        away leaves the fit where it fell, its units saturated) or the fall has lasted
+        `COLLAPSE_EPOCHS` epochs.
         """
         for name, parameter in model.named_parameters():
             if not bool(torch.isfinite(parameter).all()):
@@ -468,32 +471,19 @@ class Trainer(ABC, Generic[ViewT, DataT]):
         after = self._batch_log_likelihood(view, held.batch, seed)
         if not math.isfinite(after):
             return Fault("the log-likelihood of the training data is no longer finite")
-        if held.falls:
-            return self._watch_fall(model, held, after)
-        if math.isfinite(held.before) and collapsed(held.before, after):
+        if held.falls:  # ``after`` is on the batch and likelihood of the epoch that fell
+            if not climbed_back(held.before, held.fell_to, after):
+                held.falls += 1
+                return Fault(f"it was still at {after:.4g}",
+                             recoverable=held.falls < COLLAPSE_EPOCHS)
+            held.falls = 0
+        elif math.isfinite(held.before) and collapsed(held.before, after):
             held.falls, held.fell_to = 1, after
             return Fault(f"the log-likelihood of a fixed batch of training points fell from "
                          f"{held.before:.4g} to {after:.4g} nats per point in one epoch",
                          recoverable=True)
         held.after, held.state = after, state_copy(model)
         return None
-
-    @staticmethod
-    def _watch_fall(model: nn.Module, held: HeldFit, after: float) -> Fault | None:
-        """After a fall: None once the fit has climbed back (`climbed_back`), else a `Fault`.
-
-        ``after`` is the fit on the batch and likelihood of the epoch that fell, which went
-        from ``held.before`` to ``held.fell_to`` on them. A transient dip climbs back; a step
-        that threw the weights far away leaves the fit where it fell (its units saturated,
-        its gradients gone). The fault is recoverable until the fall has lasted
-        `COLLAPSE_EPOCHS` epochs.
-        """
-        if climbed_back(held.before, held.fell_to, after):
-            held.falls, held.after, held.state = 0, after, state_copy(model)
-            return None
-        held.falls += 1
-        return Fault(f"it was still at {after:.4g}",
-                     recoverable=held.falls < COLLAPSE_EPOCHS)
 
     def _batch_log_likelihood(self, view: ViewT, batch: DataT, seed: int) -> float:
         """Mean log-likelihood of ``batch`` (nats per data point), the same draws every call."""
